@@ -1,0 +1,1 @@
+"""The .mdp grammar, shipped as package data (grammars/mdp.lark)."""

@@ -1,0 +1,251 @@
+"""Structured diagnostics: every user-facing failure of mdpdsl is one of these.
+
+A :class:`Diagnostic` carries a stable code, a message, the source span it is
+about, an optional hint and, for model errors, an example state.  The library
+raises :class:`MdpdslError` (holding one or more diagnostics); the CLI renders
+them with :func:`render` and exits non-zero.  Nothing else should escape to a
+user as a traceback.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+from dataclasses import dataclass, field
+from typing import Iterable, Mapping, Sequence
+
+__all__ = [
+    "Span",
+    "Diagnostic",
+    "MdpdslError",
+    "render",
+    "suggest",
+    "CODES",
+]
+
+
+@dataclass(frozen=True)
+class Span:
+    """A region of one source file (1-based lines and columns, end exclusive)."""
+
+    line: int
+    column: int
+    end_line: int
+    end_column: int
+
+    @staticmethod
+    def point(line: int, column: int) -> "Span":
+        return Span(line, column, line, column + 1)
+
+    def merge(self, other: "Span | None") -> "Span":
+        if other is None:
+            return self
+        start = min((self.line, self.column), (other.line, other.column))
+        end = max((self.end_line, self.end_column), (other.end_line, other.end_column))
+        return Span(start[0], start[1], end[0], end[1])
+
+
+#: Stable error codes.  Golden tests pin the rendered text of each class.
+CODES: dict[str, str] = {
+    "E100": "syntax error",
+    "E101": "unexpected end of file",
+    "E102": "invalid character",
+    "E200": "unknown name",
+    "E201": "duplicate name",
+    "E202": "wrong number of arguments",
+    "E203": "recursive formula",
+    "E204": "not a set",
+    "E205": "unknown tag",
+    "E206": "misplaced construct",
+    "E300": "type error",
+    "E301": "chained comparison",
+    "E400": "update leaves the component's domain",
+    "E401": "probabilities do not sum to 1",
+    "E402": "probability outside [0, 1]",
+    "E403": "no available action",
+    "E404": "false clock claim",
+    "E405": "division by zero",
+    "E406": "index out of range",
+    "E407": "invalid arithmetic",
+    "E408": "empty initial distribution",
+    "E409": "bad discount",
+    "E410": "component assigned twice",
+    "E411": "undecidable domain",
+    "E500": "unknown parameter",
+    "E501": "bad parameter value",
+    "E502": "data file not found",
+    "E503": "data file shape or type mismatch",
+    "E504": "table entries",
+    "E600": "model too large",
+    "E601": "memory limit",
+    "E700": "no target set",
+    "E701": "decomposition unsound",
+    "E702": "goal can never hold",
+    "E703": "fidelity not supported",
+    "E704": "tracking component not indexed by a target",
+    "E800": "unknown backend",
+    "E801": "backend cannot handle this model",
+    "E802": "invalid state",
+    "E803": "file error",
+    "E804": "invalid option",
+}
+
+
+@dataclass(frozen=True)
+class Diagnostic:
+    """One problem found in a model or its inputs.
+
+    Parameters
+    ----------
+    code:
+        Stable identifier such as ``"E200"`` (see :data:`CODES`).
+    message:
+        One-line description.
+    span:
+        Where in ``path`` the problem is; ``None`` for problems with no
+        source location (a missing file, a bad command-line option).
+    path:
+        The file the span refers to (``"<string>"`` for in-memory text).
+    hint:
+        A suggestion for a fix, when one is cheap.
+    example_state:
+        For model errors, a state (component name -> value) exhibiting it.
+    severity:
+        ``"error"`` or ``"warning"``.
+    notes:
+        Extra lines of explanation.
+    """
+
+    code: str
+    message: str
+    span: Span | None = None
+    path: str | None = None
+    hint: str | None = None
+    example_state: Mapping[str, object] | None = None
+    severity: str = "error"
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    def location(self) -> str:
+        if self.path is None:
+            return "mdpdsl"
+        if self.span is None:
+            return self.path
+        return f"{self.path}:{self.span.line}:{self.span.column}"
+
+    def to_json(self) -> dict:
+        out: dict = {
+            "code": self.code,
+            "severity": self.severity,
+            "message": self.message,
+            "path": self.path,
+        }
+        if self.span is not None:
+            out.update(
+                line=self.span.line,
+                column=self.span.column,
+                end_line=self.span.end_line,
+                end_column=self.span.end_column,
+            )
+        if self.hint:
+            out["hint"] = self.hint
+        if self.example_state is not None:
+            out["example_state"] = {k: _jsonable(v) for k, v in self.example_state.items()}
+        if self.notes:
+            out["notes"] = list(self.notes)
+        return out
+
+
+def _jsonable(v: object) -> object:
+    if hasattr(v, "item"):
+        return v.item()  # numpy scalar
+    return v
+
+
+class MdpdslError(Exception):
+    """Raised by every public function for bad models, files and options.
+
+    Attributes
+    ----------
+    diagnostics:
+        The problems found; at least one.
+    sources:
+        Source texts by path, so that :func:`render` can show the culprit line.
+    """
+
+    def __init__(self, diagnostics: Diagnostic | Sequence[Diagnostic], sources: Mapping[str, str] | None = None):
+        if isinstance(diagnostics, Diagnostic):
+            diagnostics = [diagnostics]
+        self.diagnostics: list[Diagnostic] = list(diagnostics)
+        self.sources: dict[str, str] = dict(sources or {})
+        super().__init__(self.diagnostics[0].message if self.diagnostics else "mdpdsl error")
+
+    def __str__(self) -> str:
+        return render(self.diagnostics, self.sources)
+
+    def with_source(self, path: str, text: str) -> "MdpdslError":
+        self.sources.setdefault(path, text)
+        return self
+
+
+def suggest(name: str, candidates: Iterable[str]) -> str | None:
+    """Return a "did you mean" hint for ``name`` among ``candidates``."""
+    pool = sorted(set(candidates))
+    close = difflib.get_close_matches(name, pool, n=3, cutoff=0.6)
+    if not close:
+        lowered = {c.lower(): c for c in pool}
+        if name.lower() in lowered:
+            close = [lowered[name.lower()]]
+    if not close:
+        return None
+    if len(close) == 1:
+        return f"did you mean '{close[0]}'?"
+    return "did you mean " + ", ".join(f"'{c}'" for c in close[:-1]) + f" or '{close[-1]}'?"
+
+
+def _format_value(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if hasattr(v, "item"):
+        v = v.item()
+        if isinstance(v, bool):
+            return "true" if v else "false"
+    return str(v)
+
+
+def format_state(state: Mapping[str, object]) -> str:
+    return ", ".join(f"{k}={_format_value(v)}" for k, v in state.items())
+
+
+def render(diagnostics: Sequence[Diagnostic], sources: Mapping[str, str] | None = None) -> str:
+    """Render diagnostics in ``file:line:col: error[CODE]: message`` form with carets."""
+    sources = sources or {}
+    blocks = []
+    for d in diagnostics:
+        lines = [f"{d.location()}: {d.severity}[{d.code}]: {d.message}"]
+        text = sources.get(d.path or "")
+        if d.span is not None and text is not None:
+            src_lines = text.splitlines()
+            if 1 <= d.span.line <= len(src_lines):
+                src = src_lines[d.span.line - 1].expandtabs(1)
+                gutter = str(d.span.line)
+                pad = " " * len(gutter)
+                lines.append(f" {pad} |")
+                lines.append(f" {gutter} | {src}")
+                start = max(d.span.column, 1)
+                if d.span.end_line == d.span.line:
+                    width = max(d.span.end_column - d.span.column, 1)
+                else:
+                    width = max(len(src) - start + 1, 1)
+                lines.append(f" {pad} | " + " " * (start - 1) + "^" * width)
+        if d.example_state is not None:
+            lines.append(f"  = example state: {format_state(d.example_state)}")
+        for note in d.notes:
+            lines.append(f"  = note: {note}")
+        if d.hint:
+            lines.append(f"  = hint: {d.hint}")
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks)
+
+
+def to_json(diagnostics: Sequence[Diagnostic]) -> str:
+    return json.dumps({"diagnostics": [d.to_json() for d in diagnostics]}, indent=2)
