@@ -134,9 +134,12 @@ def fmt_count(n: int) -> str:
 @command("check")
 def cmd_check(args) -> int:
     from .compiler import check_file
+    from .lower import validate
 
     try:
         mir = check_file(args.file, parse_params(args.param))
+        if not args.syntax_only:
+            validate(mir, max_states=args.max_states)
     except MdpdslError as exc:
         if args.json:
             sys.stdout.write(json.dumps({"ok": False, "diagnostics": [d.to_json() for d in exc.diagnostics]}, indent=2) + "\n")
@@ -237,6 +240,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check", help="parse and check a model", description="Parse and check a model; exit 0 if it is valid, 1 otherwise.")
     _add_model_args(p)
     p.add_argument("--json", action="store_true", help="print diagnostics as JSON")
+    p.add_argument("--syntax-only", action="store_true",
+                   help="only parse and resolve (skip the model checks that evaluate every state)")
+    p.add_argument("--max-states", type=_max_states, default=50_000_000, metavar="N",
+                   help="refuse to check models with more states (default 50,000,000)")
 
     p = sub.add_parser("compile", help="compile a model to sparse matrices",
                        description="Compile a model and report its size; optionally save it as .npz.")
@@ -256,12 +263,16 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("-w", "--write", action="store_true", help="rewrite the file in place (atomically)")
     g.add_argument("--check", action="store_true", help="exit 1 if the file is not formatted")
 
-    for extra in _EXTRA_PARSERS:
-        extra(sub)
+    import importlib
+
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
     return parser
 
 
-_EXTRA_PARSERS: list[Callable] = []
+#: Modules that add subcommands: each has ``register(subparsers)`` and
+#: decorates its command functions with :func:`command`.
+COMMAND_MODULES: tuple[str, ...] = ()
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

@@ -35,7 +35,7 @@ from .errors import Diagnostic, MdpdslError, Span
 from .evaluate import Evaluator
 from .model import CompiledModel, ComponentSpec, RewardParts, StateCodec
 
-__all__ = ["Lowering", "compile_ir", "iter_layers", "DEFAULT_MAX_STATES", "PROB_TOLERANCE", "Layer"]
+__all__ = ["Lowering", "compile_ir", "iter_layers", "validate", "DEFAULT_MAX_STATES", "PROB_TOLERANCE", "Layer"]
 
 #: Refuse to build full models with more states than this unless told otherwise.
 DEFAULT_MAX_STATES = 50_000_000
@@ -629,6 +629,28 @@ def _compile_reachable(low: Lowering, max_states: Optional[int], progress) -> Co
         codec=codec, reward_parts=parts, layers=layers, clock=clock.name if clock is not None else None,
         params=dict(mir.params), source_path=mir.path, reachable_only=True, ir=mir,
     )
+
+
+def validate(model_ir: ir.ModelIR, *, max_states: Optional[int] = DEFAULT_MAX_STATES,
+             progress: Optional[Callable[[int, int], None]] = None) -> None:
+    """Run every model check of a full build without assembling matrices.
+
+    Raises
+    ------
+    MdpdslError
+        At the first model error (with an example state).
+    """
+    low = Lowering(model_ir)
+    low.check_size(max_states)
+    if model_ir.discount >= 1.0 and model_ir.clock is None:
+        compile_ir(model_ir, max_states=max_states)  # the γ = 1 check needs the transition graph
+        return
+    ranges = list(low.block_ranges())
+    for i, (lo, hi) in enumerate(ranges):
+        low.evaluate(low.grid_block(lo, hi), want_parts=False, want_cols=False)
+        if progress is not None:
+            progress(i + 1, len(ranges))
+    low.initial_codes()
 
 
 def iter_layers(model_ir: ir.ModelIR, *, reverse: bool = False) -> Iterator[Layer]:
