@@ -1,0 +1,157 @@
+"""``mdpdsl solve``, ``mdpdsl simulate`` and ``mdpdsl backends``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .cli import (EXIT_NOT_CONVERGED, EXIT_OK, Progress, _add_model_args, _max_states, command, emit_json,
+                  parse_params, peak_memory_mb)
+from .errors import Diagnostic, MdpdslError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("solve", help="solve a model (exact or model-free)",
+                       description="Solve a model and report the value under its initial distribution. "
+                                   "Exit 3 if an iterative backend stops at its iteration cap before its tolerance.")
+    _add_model_args(p)
+    p.add_argument("--backend", default="auto",
+                   help="solver backend (default: backward when the model has a clock, else vi); see 'mdpdsl backends'")
+    p.add_argument("--tol", type=float, default=None, help="stopping tolerance (meaning per backend; see 'mdpdsl backends')")
+    p.add_argument("--max-iter", type=int, default=None, help="iteration cap (episodes for qlearning/sarsa)")
+    p.add_argument("--seed", type=int, default=0, help="seed for model-free backends")
+    p.add_argument("--at", metavar="STATE", help="also report the value and action at STATE, e.g. x=1,y=1,t=1")
+    p.add_argument("--reachable", action="store_true", help="build only the reachable states")
+    p.add_argument("--max-states", type=_max_states, default=50_000_000, metavar="N",
+                   help="refuse full builds with more states (default 50,000,000)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("-o", "--output", metavar="POLICY.npz", help="write the policy (.npz)")
+    p.add_argument("--csv", metavar="FILE.csv", help="write the policy as CSV of named states")
+    p.add_argument("--bilevel", action="store_true", help="solve the bi-level decomposition instead of the flat model")
+    p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
+    p.add_argument("--executor", default="local", help="with --bilevel: where low-level solves run (local)")
+
+    p = sub.add_parser("simulate", help="score a policy by Monte-Carlo rollouts on the flat model",
+                       description="Roll out episodes from the initial distribution and report the discounted return.")
+    _add_model_args(p)
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--policy", metavar="POLICY.npz", help="a policy written by 'mdpdsl solve -o'")
+    g.add_argument("--backend", default=None, help="solve with this backend first (default: auto)")
+    p.add_argument("-n", type=int, default=500, help="number of episodes (default 500)")
+    p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    p.add_argument("--max-iter", type=int, default=None, help="iteration/episode cap for --backend")
+    p.add_argument("--tol", type=float, default=None)
+    p.add_argument("--max-steps", type=int, default=None, help="episode length cap (default: until the run ends)")
+    p.add_argument("--reachable", action="store_true", help="build only the reachable states")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--bilevel", action="store_true", help="score the bi-level controller")
+    p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
+
+    sub.add_parser("backends", help="list the solver backends", description="List the registered solver backends.")
+
+
+def _at(policy, text: str):
+    idx = policy.index(text)
+    return idx, float(policy.values[idx]), policy.action(idx)
+
+
+@command("solve")
+def cmd_solve(args) -> int:
+    from .compiler import check_file
+    from .lower import compile_ir
+    from .solvers.base import choose_backend, get_backend, solve
+
+    mir = check_file(args.file, parse_params(args.param))
+    if args.bilevel:
+        from . import cli_bilevel
+
+        return cli_bilevel.solve_bilevel(args, mir)
+    name = choose_backend(mir) if args.backend == "auto" else args.backend
+    backend = get_backend(name)
+    build_seconds = 0.0
+    bar = Progress(f"solving ({name})")
+    try:
+        if backend.streaming and not args.reachable:
+            policy = solve(mir, name, tol=args.tol, max_iter=args.max_iter, seed=args.seed, progress=bar,
+                           max_states=args.max_states)
+        else:
+            cbar = Progress("compiling")
+            try:
+                model = compile_ir(mir, reachable=args.reachable, max_states=args.max_states, progress=cbar)
+            finally:
+                cbar.close()
+            build_seconds = model.build_seconds
+            policy = solve(model, name, tol=args.tol, max_iter=args.max_iter, seed=args.seed, progress=bar)
+    finally:
+        bar.close()
+    info = {"model": mir.name, "states": policy.n_states, "actions": len(policy.action_names), **policy.summary(),
+            "build_seconds": round(build_seconds, 6), "peak_memory_mb": round(peak_memory_mb(), 1)}
+    if args.at:
+        idx, value, action = _at(policy, args.at)
+        info.update(state=policy.codec.state(idx), value=value, action=action)
+    if args.output:
+        info["output"] = str(policy.save(args.output))
+    if args.csv:
+        info["csv"] = str(policy.to_csv(args.csv))
+    if args.json:
+        emit_json(info)
+    else:
+        print(f"{mir.name}: {policy.n_states:,} states solved with '{policy.backend}' in {policy.seconds:.3f} s "
+              f"({policy.iterations} {'episodes' if not backend.exact else 'iterations'})")
+        print(f"value at the initial distribution: {info['value_at_init']:.10g}")
+        print(f"guarantee: {policy.guarantee}")
+        if args.at:
+            print(f"at {policy.codec.format(policy.index(args.at))}: value {info['value']:.10g}, action {info['action']}")
+        for key in ("output", "csv"):
+            if key in info:
+                print(f"wrote {info[key]}")
+    if not policy.converged:
+        sys.stderr.write(f"mdpdsl: warning: '{policy.backend}' stopped at its iteration cap ({policy.iterations}) "
+                         f"with residual {policy.residual:.3g}; raise --max-iter or --tol\n")
+        return EXIT_NOT_CONVERGED
+    return EXIT_OK
+
+
+@command("simulate")
+def cmd_simulate(args) -> int:
+    from .compiler import check_file
+    from .lower import compile_ir
+    from .policy import load_policy
+    from .simulate import simulate
+    from .solvers.base import solve
+
+    mir = check_file(args.file, parse_params(args.param))
+    model = compile_ir(mir, reachable=args.reachable)
+    if args.bilevel:
+        from . import cli_bilevel
+
+        return cli_bilevel.simulate_bilevel(args, mir, model)
+    if args.policy:
+        policy = load_policy(args.policy)
+        if policy.n_states != model.n_states:
+            raise MdpdslError(Diagnostic("E802", f"{args.policy} has {policy.n_states:,} states; this model has {model.n_states:,}",
+                                         hint="pass the same -p parameters (and --reachable) used when solving"))
+    else:
+        policy = solve(model, args.backend or "auto", tol=args.tol, max_iter=args.max_iter, seed=args.seed)
+    bar = Progress("simulating")
+    try:
+        res = simulate(model, policy, n=args.n, seed=args.seed, max_steps=args.max_steps, progress=bar)
+    finally:
+        bar.close()
+    out = {"model": mir.name, "backend": policy.backend, **res.summary()}
+    if args.json:
+        emit_json(out)
+    else:
+        print(f"{mir.name}: {res.n} episodes with '{policy.backend}' (seed {res.seed}): mean {res.mean:.6g}, "
+              f"std {res.std:.6g}, stderr {res.stderr:.3g}")
+    return EXIT_OK
+
+
+@command("backends")
+def cmd_backends(args) -> int:
+    from .solvers.base import backends
+
+    for name, b in sorted(backends().items()):
+        kind = "exact" if b.exact else "model-free"
+        print(f"{name:<10} {kind:<10} {b.summary}")
+    return EXIT_OK

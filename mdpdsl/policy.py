@@ -1,0 +1,208 @@
+"""A solved policy: values and actions for every state, with how it was obtained.
+
+Saved as ``.npz`` without pickle; exported as CSV of named states.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Optional
+
+import numpy as np
+
+from .errors import Diagnostic, MdpdslError
+from .model import ComponentSpec, StateCodec, atomic_write
+
+__all__ = ["Policy", "load_policy"]
+
+
+@dataclass
+class Policy:
+    """Values and greedy actions of a model's states, plus solver provenance.
+
+    Attributes
+    ----------
+    values:
+        ``(S,)`` value of each state (0 for terminal states).
+    actions:
+        ``(S,)`` index of the chosen action, ``-1`` where no action is available.
+    backend:
+        Name of the backend that produced it.
+    iterations:
+        Sweeps (or episodes, for model-free learners) performed.
+    residual:
+        Final max-norm change of the values (0 for exact one-pass methods).
+    converged:
+        Whether the stopping rule was met (``False``: the iteration cap hit first).
+    guarantee:
+        Human-readable statement of what was reached, e.g. ``"exact"`` or
+        ``"|V - V*| <= 1e-08"``.
+    error_bound:
+        Upper bound on ``max |V - V*|`` when one is known, else ``None``.
+    seconds:
+        Wall-clock solve time.
+    """
+
+    values: np.ndarray
+    actions: np.ndarray
+    backend: str
+    iterations: int
+    residual: float
+    converged: bool
+    guarantee: str
+    error_bound: Optional[float]
+    seconds: float
+    codec: StateCodec
+    action_names: list
+    discount: float
+    model_name: str = ""
+    init_index: Optional[np.ndarray] = None
+    init_prob: Optional[np.ndarray] = None
+    init_defaults: dict = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    # ---------------------------------------------------------------- queries
+    @property
+    def n_states(self) -> int:
+        return int(self.values.shape[0])
+
+    def index(self, state: Mapping[str, object] | str | int) -> int:
+        """State index of a named valuation (or an index, passed through)."""
+        if isinstance(state, (int, np.integer)):
+            return int(state)
+        return self.codec.index(state, self.init_defaults)
+
+    def value(self, state: Mapping[str, object] | str | int) -> float:
+        """The value of a state given by name -> value (or ``"x=1,y=2"``)."""
+        return float(self.values[self.index(state)])
+
+    def action(self, state: Mapping[str, object] | str | int) -> Optional[str]:
+        """The name of the action chosen in a state (``None`` where none is available)."""
+        a = int(self.actions[self.index(state)])
+        return None if a < 0 else self.action_names[a]
+
+    def value_at_init(self) -> float:
+        """Expected value under the model's initial distribution."""
+        if self.init_index is None:
+            raise MdpdslError(Diagnostic("E802", "this policy carries no initial distribution"))
+        return float(np.dot(self.init_prob, self.values[self.init_index]))
+
+    def summary(self) -> dict:
+        out = {
+            "backend": self.backend,
+            "iterations": int(self.iterations),
+            "residual": float(self.residual),
+            "converged": bool(self.converged),
+            "guarantee": self.guarantee,
+            "error_bound": self.error_bound,
+            "solve_seconds": float(self.seconds),
+        }
+        if self.init_index is not None:
+            out["value_at_init"] = self.value_at_init()
+        return out
+
+    # ---------------------------------------------------------------- persistence
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the policy to ``.npz`` atomically (no pickle)."""
+        meta = {
+            "kind": "mdpdsl.Policy",
+            "format": 1,
+            "backend": self.backend,
+            "iterations": int(self.iterations),
+            "residual": float(self.residual),
+            "converged": bool(self.converged),
+            "guarantee": self.guarantee,
+            "error_bound": self.error_bound,
+            "seconds": float(self.seconds),
+            "action_names": list(self.action_names),
+            "discount": self.discount,
+            "model_name": self.model_name,
+            "codec": self.codec.to_json(),
+            "init_defaults": self.init_defaults,
+            "info": _jsonable(self.info),
+        }
+        arrays = {
+            "meta": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+            "values": self.values,
+            "actions": self.actions,
+        }
+        if self.codec.codes is not None:
+            arrays["codes"] = self.codec.codes
+        if self.init_index is not None:
+            arrays["init_index"] = self.init_index
+            arrays["init_prob"] = self.init_prob
+        return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
+
+    def to_csv(self, path: str | os.PathLike, states: Optional[np.ndarray] = None) -> Path:
+        """Export ``state components..., action, value`` rows (all states, or ``states``)."""
+        idx = np.arange(self.n_states) if states is None else np.asarray(states)
+        names = self.codec.names
+
+        def write(f):
+            text = io.StringIO()
+            w = csv.writer(text)
+            w.writerow(["state"] + names + ["action", "value"])
+            chunk = 100_000
+            for s in range(0, idx.size, chunk):
+                part = idx[s:s + chunk]
+                digits = self.codec.digits(part)
+                for row, i in zip(digits, part):
+                    a = int(self.actions[i])
+                    vals = [_fmt(c.value(d)) for c, d in zip(self.codec.components, row)]
+                    w.writerow([int(i)] + vals + ["" if a < 0 else self.action_names[a], repr(float(self.values[i]))])
+                f.write(text.getvalue().encode())
+                text.seek(0)
+                text.truncate()
+
+        return atomic_write(path, write)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return "true" if v else "false"
+    return str(v)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def load_policy(path: str | os.PathLike) -> Policy:
+    """Read a policy written by :meth:`Policy.save`."""
+    path = Path(path)
+    if not path.is_file():
+        raise MdpdslError(Diagnostic("E803", f"no such file: {path}"))
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(bytes(z["meta"]).decode())
+            if meta.get("kind") != "mdpdsl.Policy":
+                raise MdpdslError(Diagnostic("E803", f"{path} is not an mdpdsl policy (it holds {meta.get('kind')})",
+                                             hint="bi-level missions are loaded with 'mdpdsl plan --policy'"))
+            codec = StateCodec([ComponentSpec.from_json(c) for c in meta["codec"]["components"]],
+                               meta["codec"]["order"], z["codes"] if "codes" in z else None)
+            return Policy(
+                values=z["values"], actions=z["actions"], backend=meta["backend"], iterations=meta["iterations"],
+                residual=meta["residual"], converged=meta["converged"], guarantee=meta["guarantee"],
+                error_bound=meta["error_bound"], seconds=meta["seconds"], codec=codec,
+                action_names=meta["action_names"], discount=meta["discount"], model_name=meta.get("model_name", ""),
+                init_index=z["init_index"] if "init_index" in z else None,
+                init_prob=z["init_prob"] if "init_prob" in z else None,
+                init_defaults=meta.get("init_defaults", {}), info=meta.get("info", {}),
+            )
+    except MdpdslError:
+        raise
+    except (OSError, ValueError, KeyError) as exc:
+        raise MdpdslError(Diagnostic("E803", f"cannot read {path}: {exc}")) from None
