@@ -303,6 +303,3 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                          "This is a bug in mdpdsl. Set MDPDSL_DEBUG=1 to see the traceback, and please report it.\n")
         return EXIT_INTERNAL
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

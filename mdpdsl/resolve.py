@@ -627,7 +627,9 @@ class Resolver:
             node = self.const_expr(e, scope, what)
             if node.ty is ERROR:
                 return None
-            return ir.FiniteSet("", "values", [node.value], span=s.span)
+            fs = ir.FiniteSet("", "values", [node.value], span=s.span)
+            fs.elem_ty = node.ty  # type: ignore[attr-defined]
+            return fs
         if isinstance(s, ast.SetRange):
             lo = self.const_expr(s.lo, scope, "the lower end of a range")
             hi = self.const_expr(s.hi, scope, "the upper end of a range")
