@@ -1,0 +1,365 @@
+"""The bi-level decomposition of a model: :class:`BiLevel`.
+
+``BiLevel`` ties the pieces together: the structure derived from the tags
+(:mod:`.structure`), one solved low level per target plus ``finish``
+(:mod:`.lowlevel`), and the high level over decision points
+(:mod:`.highlevel`) at the chosen fidelity:
+
+- ``exact`` — options: the high-level transition of choosing target ``k`` is
+  the end-state distribution of ``k``'s cached low-level policy (weighted by
+  ``gamma^tau``), its reward the expected discounted low-level reward;
+- ``optimistic`` — the shortest time to ``goal[k]`` in the low-level graph,
+  deterministic arrival, reward the target's ``tgts`` reward on that path;
+- ``declared`` — the model's ``heuristic`` legs (reproduces the reference's
+  Manhattan heuristic with one γ per leg).
+
+Whatever the fidelity, the *controller* is the same: decide with the high
+level at a decision point, run the chosen low-level policy until its option
+ends.  :meth:`BiLevel.value_at_init` is that controller's exact expected
+return on the flat model (propagating the distribution of flat states, never
+building the flat matrix).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import Executor, ThreadPoolExecutor
+from typing import Optional, Union
+
+import numpy as np
+
+from .. import ir
+from ..errors import Diagnostic, MdpdslError
+from ..lower import Lowering
+from ..model import CompiledModel
+from .highlevel import HighLevel, Transitions
+from .lowlevel import LowLevel, solve_low_level
+from .structure import FINISH, Decomposition, derive_structure
+
+__all__ = ["BiLevel", "derive", "FIDELITIES"]
+
+FIDELITIES = ("exact", "optimistic", "declared")
+
+
+def derive(model: Union[CompiledModel, ir.ModelIR], fidelity: str = "exact", **options) -> "BiLevel":
+    """Derive the bi-level decomposition of a model (flat model or its IR).
+
+    Parameters
+    ----------
+    model:
+        A compiled model (its IR is used; the flat matrices are not needed) or a ``ModelIR``.
+    fidelity:
+        ``"exact"``, ``"optimistic"`` or ``"declared"``.
+    **options:
+        ``backend`` (low-level solver, default ``"backward"``), ``max_iter``,
+        ``executor`` (a ``concurrent.futures.Executor`` for the low-level solves).
+    """
+    mir = model.ir if isinstance(model, CompiledModel) else model
+    if mir is None:
+        raise MdpdslError(Diagnostic("E703", "this model was loaded from .npz and carries no IR; compile it from its .mdp file"))
+    return BiLevel(mir, fidelity=fidelity, flat_model=model if isinstance(model, CompiledModel) else None, **options)
+
+
+class BiLevel:
+    """The decomposition of one model, solved once and queried many times.
+
+    Attributes
+    ----------
+    structure:
+        The :class:`~mdpdsl.bilevel.structure.Decomposition` derived from the tags.
+    lows:
+        Solved low levels (after :meth:`solve`): the targets in set order, then ``finish``.
+    high:
+        The high level (:class:`~mdpdsl.bilevel.highlevel.HighLevel`).
+    stats:
+        Counters and timings (``low_level_solves``, ``low_level_seconds``, ...).
+    """
+
+    def __init__(self, model_ir: ir.ModelIR, fidelity: str = "exact", flat_model: Optional[CompiledModel] = None,
+                 backend: str = "backward", max_iter: Optional[int] = None, executor: Optional[Executor] = None):
+        if fidelity not in FIDELITIES:
+            from ..errors import suggest
+
+            raise MdpdslError(Diagnostic("E703", f"unknown fidelity '{fidelity}'", hint=suggest(fidelity, FIDELITIES),
+                                         notes=(f"fidelities: {', '.join(FIDELITIES)}",)))
+        self.ir = model_ir
+        self.fidelity = fidelity
+        self.flat_model = flat_model
+        self.backend = backend
+        self.max_iter = max_iter
+        self.executor = executor
+        self.structure: Decomposition = derive_structure(model_ir)
+        self._check_fidelity()
+        self.flat = Lowering(model_ir)
+        self.codec = self.flat.codec
+        self.lows: list[LowLevel] = []
+        self.high: Optional[HighLevel] = None
+        self.stats: dict = {"low_level_solves": 0}
+        self.option_labels = [t.label for t in self.structure.targets] + [FINISH]
+        self._roots: Optional[np.ndarray] = None
+
+    def _check_fidelity(self):
+        m = self.ir
+        if m.clock is None:
+            raise MdpdslError(Diagnostic("E703", "the bi-level split needs a clock component (options are solved over clock layers)",
+                                         m.spans.get("model"), m.path, hint="mark the time component 'clock'"), {m.path: m.text})
+        if self.fidelity == "declared":
+            h = m.heuristic
+            missing = [t.label for t in self.structure.targets if h is None or t.value not in h.legs]
+            if missing:
+                raise MdpdslError(Diagnostic(
+                    "E703", "fidelity 'declared' needs the model's heuristic legs, but "
+                            + ("the model declares none" if h is None or not h.legs else f"targets {', '.join(missing)} have none"),
+                    m.spans.get("model"), m.path,
+                    hint=f"declare 'heuristic leg[k in {self.structure.target_set}] : x' = ..., t' = ...' "
+                         "(and optionally 'heuristic reward', 'heuristic finish', 'heuristic discount per_leg'), "
+                         "or use --fidelity exact"), {m.path: m.text})
+
+    # ---------------------------------------------------------------- sizes
+    @property
+    def targets(self) -> list[str]:
+        return [t.label for t in self.structure.targets]
+
+    @property
+    def n_options(self) -> int:
+        return len(self.option_labels)
+
+    def describe(self) -> dict:
+        """Sizes of the levels (the flat size is computed, never built)."""
+        dec = self.structure
+        m = self.ir
+        ll = []
+        for k in list(range(len(dec.targets))) + [None]:
+            comps = dec.low_level_components(k)
+            states = int(np.prod([m.components[c].size for c in comps]))
+            ll.append({"target": FINISH if k is None else dec.targets[k].label, "states": states,
+                       "actions": len(dec.low_level_actions(k)), "components": [m.components[c].name for c in comps]})
+        out = {
+            "targets": self.targets,
+            "target_set": dec.target_set,
+            "fidelity": self.fidelity,
+            "flat_states": int(self.flat.n_codes),
+            "low_level": ll,
+            "telemetry": [m.components[c].name for c in dec.telemetry],
+            "tracking": {t.label: [m.components[c].name for c in t.tracking] for t in dec.targets},
+        }
+        if self.high is not None:
+            out["high_level"] = {"states": int(self.high.codes.size), "actions": self.n_options}
+        else:
+            out["high_level"] = {"states": None, "actions": self.n_options}
+        biggest = max(x["states"] for x in ll)
+        out["reduction"] = float(self.flat.n_codes) / float(max(biggest, 1))
+        return out
+
+    # ---------------------------------------------------------------- solving
+    def solve(self, executor: Optional[Executor] = None) -> dict:
+        """Solve every low level once (in parallel), then the high level from the initial states.
+
+        Returns timings: ``low_level_seconds``, ``high_level_seconds``, ``solve_seconds``.
+        """
+        t0 = time.perf_counter()
+        ks = list(range(len(self.structure.targets))) + [None]
+        ex = executor or self.executor
+        own = ex is None
+        if own:
+            ex = ThreadPoolExecutor(max_workers=max(1, min(len(ks), os.cpu_count() or 1)))
+        try:
+            lows = list(ex.map(self._solve_one, ks))
+        finally:
+            if own:
+                ex.shutdown()
+        self.lows = lows
+        self.stats["low_level_solves"] += len(lows)
+        t1 = time.perf_counter()
+        self._build_fidelity_tables()
+        self.high = HighLevel(self._expand, self._clock_of, self.n_options, self.option_labels)
+        self.high.ensure(self.roots())
+        t2 = time.perf_counter()
+        self.stats.update(low_level_seconds=t1 - t0, high_level_seconds=t2 - t1, solve_seconds=t2 - t0)
+        return {k: self.stats[k] for k in ("low_level_seconds", "high_level_seconds", "solve_seconds")}
+
+    def _solve_one(self, k):
+        return solve_low_level(self.structure, k, backend=self.backend, max_iter=self.max_iter)
+
+    def roots(self) -> np.ndarray:
+        """Flat codes of the initial distribution's support."""
+        if self._roots is None:
+            self._roots = self.flat.initial_codes()
+        return self._roots
+
+    def _require_solved(self):
+        if self.high is None:
+            raise MdpdslError(Diagnostic("E802", "the bi-level model is not solved yet; call solve() first"))
+
+    @property
+    def finish(self) -> LowLevel:
+        return self.lows[-1]
+
+    def _clock_of(self, codes):
+        clock = self.ir.clock
+        return (np.asarray(codes, dtype=np.int64) // int(self.codec.strides[clock.cid])) % clock.size
+
+    def _flat_terminal(self, digits):
+        return self.finish.flat_terminal[self.finish.project(digits)]
+
+    # ---------------------------------------------------------------- fidelity-specific option models
+    def _build_fidelity_tables(self):
+        if self.fidelity == "optimistic":
+            from .optimistic import optimistic_option
+
+            self._optimistic = [optimistic_option(low) for low in self.lows[:-1]]
+
+    def _expand(self, codes: np.ndarray) -> Transitions:
+        codes = np.asarray(codes, dtype=np.int64)
+        n, O = codes.size, self.n_options
+        digits = self.codec.digits(codes)
+        terminal = self._flat_terminal(digits)
+        offered = np.zeros((n, O), dtype=bool)
+        reward = np.zeros((n, O))
+        duration = np.zeros((n, O))
+        rows, succ, weight = [], [], []
+        if self.fidelity == "declared":
+            return self._expand_declared(codes, digits, terminal)
+        for k, low in enumerate(self.lows[:-1]):
+            p = low.project(digits)
+            if self.fidelity == "exact":
+                opt = low.option
+                ok = ~opt.stops[p] & ~terminal
+            else:
+                opt = self._optimistic[k]
+                ok = opt.reachable[p] & ~low.option.stops[p] & ~terminal
+            offered[:, k] = ok
+            reward[ok, k] = opt.reward[p[ok]]
+            duration[ok, k] = opt.duration[p[ok]]
+            i = np.flatnonzero(ok)
+            if i.size == 0:
+                continue
+            if opt.end_state is not None:
+                e = opt.end_state[p[i]]
+                w = opt.end_weight[p[i]]
+                src = i
+            else:
+                E = opt.end
+                lo, hi = E.indptr[p[i]], E.indptr[p[i] + 1]
+                from .highlevel import _ranges
+
+                idx = _ranges(lo, hi)
+                src = np.repeat(i, hi - lo)
+                e = E.indices[idx].astype(np.int64)
+                w = E.data[idx]
+            live = ~low.flat_terminal[e]
+            src, e, w = src[live], e[live], w[live]
+            nxt = low.lift(codes[src], digits[src], e)
+            rows.append(src * O + k)
+            succ.append(nxt)
+            weight.append(w)
+        f = self.finish
+        pf = f.project(digits)
+        ok = ~terminal
+        offered[:, -1] = ok
+        if self.fidelity == "exact":
+            reward[ok, -1] = f.option.reward[pf[ok]]
+        duration[ok, -1] = f.option.duration[pf[ok]]
+        return _transitions(n, O, offered, reward, duration, rows, succ, weight, terminal)
+
+    def _expand_declared(self, codes, digits, terminal):
+        from .declared import expand_declared
+
+        return expand_declared(self, codes, digits, terminal)
+
+    # ---------------------------------------------------------------- queries
+    def hl_value_at_init(self) -> float:
+        """The high level's own estimate of the value under the initial distribution."""
+        self._require_solved()
+        roots = self.roots()
+        return float(np.mean(self.high.value_of(roots)))
+
+    def controller(self, flat_model: Optional[CompiledModel] = None):
+        """A :class:`~mdpdsl.simulate.Controller` running this decomposition on the flat model."""
+        self._require_solved()
+        from .control import BiLevelController
+
+        return BiLevelController(self, flat_model or self.flat_model)
+
+    def value_at_init(self) -> float:
+        """Exact expected discounted return of the bi-level controller on the flat model (not a sample)."""
+        self._require_solved()
+        from .control import evaluate_controller
+
+        return evaluate_controller(self)
+
+    def plan(self, state, **options):
+        """A contingency plan from any flat state (see :mod:`mdpdsl.bilevel.plan`)."""
+        self._require_solved()
+        from .plan import make_plan
+
+        return make_plan(self, state, **options)
+
+    @property
+    def graph(self):
+        """The high-level decision graph (networkx ``MultiDiGraph``): states, option edges with weights."""
+        self._require_solved()
+        from .graph import decision_graph
+
+        return decision_graph(self)
+
+    # ---------------------------------------------------------------- SubsetOf / UpdateHLState
+    def state_code(self, state) -> int:
+        """Flat code of a state given as a valuation dict, ``"x=1,..."`` text, or a code."""
+        if isinstance(state, (int, np.integer)):
+            return int(state)
+        if isinstance(state, str):
+            state = self.codec.parse(state)
+        defaults = {}
+        roots = self.roots()
+        d = self.codec.digits(roots)
+        for i, c in enumerate(self.codec.components):
+            if np.all(d[:, i] == d[0, i]):
+                defaults[c.name] = int(d[0, i])
+        return int(self.codec.index(state, defaults))
+
+    def subset_of(self, state, target: str) -> dict:
+        """The paper's ``SubsetOf``: the low-level state of ``target`` (or ``finish``) for a flat state."""
+        low = self._low(target)
+        code = self.state_code(state)
+        p = int(low.project(self.codec.digits(np.array([code])))[0])
+        return low.model.codec.state(p)
+
+    def update_hl_state(self, state, target: str, low_state) -> dict:
+        """The paper's ``UpdateHLState``: the flat state after ``target``'s low level reached ``low_state``."""
+        low = self._low(target)
+        code = self.state_code(state)
+        if isinstance(low_state, (int, np.integer)):
+            p = int(low_state)
+        else:
+            p = low.model.codec.index(low_state)
+        d = self.codec.digits(np.array([code]))
+        new = int(low.lift(np.array([code]), d, np.array([p]))[0])
+        return self.codec.state(new)
+
+    def _low(self, target: str) -> LowLevel:
+        self._require_solved()
+        label = str(target)
+        if label not in self.option_labels:
+            from ..errors import suggest
+
+            raise MdpdslError(Diagnostic("E802", f"unknown target '{label}'", hint=suggest(label, self.option_labels)))
+        return self.lows[self.option_labels.index(label)]
+
+
+def _transitions(n, O, offered, reward, duration, rows, succ, weight, terminal) -> Transitions:
+    if rows:
+        r = np.concatenate(rows)
+        s = np.concatenate(succ)
+        w = np.concatenate(weight)
+        order = np.argsort(r, kind="stable")
+        r, s, w = r[order], s[order], w[order]
+    else:
+        r = np.zeros(0, dtype=np.int64)
+        s = np.zeros(0, dtype=np.int64)
+        w = np.zeros(0)
+    counts = np.bincount(r, minlength=n * O)
+    indptr = np.zeros(n * O + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    return Transitions(offered, reward, duration, indptr, s.astype(np.int64), w, terminal)

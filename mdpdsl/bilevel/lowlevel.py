@@ -1,0 +1,234 @@
+"""Low-level models: compile, solve once, and summarise each as an *option*.
+
+An option runs the cached low-level policy of one target until the target's
+goal holds, the flat model terminates, or the goal can no longer be reached
+(then the high level re-plans).  For every low-level state the option model
+gives the distribution of end states weighted by ``gamma^tau`` (``tau`` the
+steps taken), the expected discounted reward collected on the way, and the
+expected duration — computed in one backward pass over the clock layers.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import MdpdslError
+from ..evaluate import Evaluator
+from ..lower import Lowering, compile_ir
+from ..model import CompiledModel
+from ..policy import Policy
+from ..solvers.base import solve
+from .structure import FINISH, Decomposition, LowLevelIR, low_level_ir
+
+__all__ = ["LowLevel", "solve_low_level", "OptionModel"]
+
+
+@dataclass
+class OptionModel:
+    """What running a low-level policy to its end does, from every low-level state.
+
+    ``end`` is an ``(S, S)`` CSR matrix: row ``s`` holds the end states reached
+    from ``s`` with weights ``P(end) * gamma^tau``; for deterministic options
+    ``end_state``/``end_weight`` give the single end directly.  ``reward`` is
+    the expected discounted reward until the end, ``duration`` the expected
+    number of steps.  ``stops[s]`` says the option cannot run from ``s`` (it has
+    already ended there).
+    """
+
+    end: sp.csr_array
+    reward: np.ndarray
+    duration: np.ndarray
+    stops: np.ndarray
+    deterministic: bool
+    end_state: Optional[np.ndarray] = None
+    end_weight: Optional[np.ndarray] = None
+
+
+@dataclass
+class LowLevel:
+    """One solved low level (a target, or the finish option)."""
+
+    label: str
+    spec: LowLevelIR
+    model: CompiledModel
+    policy: Policy
+    goal: np.ndarray  # (S,) goal holds
+    flat_terminal: np.ndarray  # (S,) the flat model is over
+    reach: np.ndarray  # (S,) the goal can still be reached (any policy); all True for finish
+    option: OptionModel
+    flat_actions: np.ndarray  # low-level action index -> flat action index
+    compile_seconds: float = 0.0
+    solve_seconds: float = 0.0
+    option_seconds: float = 0.0
+    flat_strides: np.ndarray = field(default=None, repr=False)  # flat strides of the low level's components
+
+    @property
+    def target(self) -> Optional[int]:
+        return self.spec.target
+
+    @property
+    def n_states(self) -> int:
+        return self.model.n_states
+
+    def project(self, flat_digits: np.ndarray) -> np.ndarray:
+        """Low-level state indices from flat digit rows (``SubsetOf``)."""
+        d = flat_digits[:, self.spec.components]
+        return d @ self.model.codec.strides
+
+    def lift(self, flat_codes: np.ndarray, flat_digits: np.ndarray, ll_states: np.ndarray) -> np.ndarray:
+        """Flat codes: the low level's components from ``ll_states``, the rest from ``flat_codes`` (``UpdateHLState``)."""
+        ll_digits = self.model.codec.digits(ll_states)
+        old = flat_digits[:, self.spec.components]
+        return flat_codes + (ll_digits - old) @ self.flat_strides
+
+
+def _mask_of(low: Lowering, node, n: int) -> np.ndarray:
+    if node is None:
+        return np.zeros(n, dtype=bool)
+    out = np.empty(n, dtype=bool)
+    for lo, hi in low.block_ranges():
+        block = low.grid_block(lo, hi)
+        with np.errstate(all="ignore"):
+            out[block.base[0]:block.base[-1] + 1] = block.flat(block.ev.value(node), np.bool_)
+    return out
+
+
+def _reach(model: CompiledModel, goal: np.ndarray) -> np.ndarray:
+    """States from which some policy reaches a goal state with positive probability."""
+    S, A = model.n_states, model.n_actions
+    reach = goal.copy()
+    P = model.P
+    src = np.repeat(np.arange(S * A) // A, np.diff(P.indptr))
+    dst = P.indices
+    live = ~model.terminal[src]
+    src, dst = src[live], dst[live]
+    # Reverse-graph breadth-first search from the goal states.
+    order = np.argsort(dst, kind="stable")
+    src_by_dst, dst_sorted = src[order], dst[order]
+    starts = np.searchsorted(dst_sorted, np.arange(S + 1))
+    frontier = np.flatnonzero(goal)
+    while frontier.size:
+        lo, hi = starts[frontier], starts[frontier + 1]
+        if not np.any(hi > lo):
+            break
+        idx = np.concatenate([np.arange(a, b) for a, b in zip(lo, hi)]) if frontier.size < 64 else _ranges(lo, hi)
+        preds = np.unique(src_by_dst[idx])
+        new = preds[~reach[preds]]
+        reach[new] = True
+        frontier = new
+    return reach
+
+
+def _ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    lens = hi - lo
+    total = int(lens.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    starts = np.repeat(lo - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens)
+    return starts + np.arange(total)
+
+
+def option_model(model: CompiledModel, actions: np.ndarray, stops: np.ndarray) -> OptionModel:
+    """End distribution, discounted reward and duration of following ``actions`` until a stop state."""
+    S, A, gamma = model.n_states, model.n_actions, model.discount
+    P = model.P
+    act = np.where(stops, 0, np.maximum(actions.astype(np.int64), 0))
+    rows = np.arange(S, dtype=np.int64) * A + act
+    counts = np.diff(P.indptr)[rows]
+    r_pi = np.where(stops, 0.0, model.R[np.arange(S), act])
+    reward = np.zeros(S)
+    duration = np.zeros(S)
+    if model.layers is None:
+        raise MdpdslError_no_clock()
+    layers = model.layers
+    if np.all(counts[~stops] == 1):
+        succ = np.zeros(S, dtype=np.int64)
+        succ[~stops] = P.indices[P.indptr[rows[~stops]]]
+        end_state = np.arange(S, dtype=np.int64)
+        end_weight = np.ones(S)
+        for i in range(layers.size - 2, -1, -1):
+            lo, hi = int(layers[i]), int(layers[i + 1])
+            run = ~stops[lo:hi]
+            s = np.arange(lo, hi)[run]
+            nxt = succ[s]
+            stop_next = stops[nxt]
+            end_state[s] = np.where(stop_next, nxt, end_state[nxt])
+            end_weight[s] = gamma * np.where(stop_next, 1.0, end_weight[nxt])
+            reward[s] = r_pi[s] + gamma * np.where(stop_next, 0.0, reward[nxt])
+            duration[s] = 1.0 + np.where(stop_next, 0.0, duration[nxt])
+        run = ~stops
+        rows_i = np.flatnonzero(run)
+        end = sp.csr_array((end_weight[run], (rows_i, end_state[run])), shape=(S, S))
+        return OptionModel(end, reward, duration, stops, True, np.where(run, end_state, -1), np.where(run, end_weight, 0.0))
+    # Stochastic: the end rows of a layer combine the end rows of the later states it reaches.
+    Ppi = sp.csr_array(P[rows])
+    Ppi = sp.csr_array(sp.diags((~stops).astype(float)) @ Ppi)
+    blocks: dict[int, sp.csr_array] = {}
+    for i in range(layers.size - 2, -1, -1):
+        lo, hi = int(layers[i]), int(layers[i + 1])
+        if hi <= lo:
+            continue
+        Pl = Ppi[lo:hi]
+        cols = np.unique(Pl.indices)
+        if cols.size == 0:
+            blocks[i] = sp.csr_array((hi - lo, S))
+            continue
+        col_layer = np.searchsorted(layers, cols, side="right") - 1
+        parts = []
+        for j in np.unique(col_layer):
+            sel = cols[col_layer == j]
+            if j in blocks:
+                parts.append(blocks[j][sel - int(layers[j])])
+            else:
+                parts.append(sp.csr_array((sel.size, S)))
+        Mrun = sp.csr_array(sp.vstack(parts, format="csr"))
+        stop_c = stops[cols]
+        Mstop = sp.csr_array((np.ones(int(stop_c.sum())), (np.flatnonzero(stop_c), cols[stop_c])), shape=(cols.size, S))
+        Ploc = sp.csr_array(Pl[:, cols])
+        blocks[i] = sp.csr_array(gamma * (Ploc @ (Mrun + Mstop)))
+        run = ~stops[lo:hi]
+        r_next = Ploc @ np.where(stop_c, 0.0, reward[cols])
+        d_next = Ploc @ np.where(stop_c, 0.0, duration[cols])
+        reward[lo:hi] = np.where(run, r_pi[lo:hi] + gamma * r_next, 0.0)
+        duration[lo:hi] = np.where(run, 1.0 + d_next, 0.0)
+    pieces = [blocks.get(i, sp.csr_array((int(layers[i + 1] - layers[i]), S))) for i in range(layers.size - 1)]
+    end = sp.csr_array(sp.vstack(pieces, format="csr")) if pieces else sp.csr_array((S, S))
+    end.eliminate_zeros()
+    return OptionModel(end, reward, duration, stops, False)
+
+
+def MdpdslError_no_clock():  # pragma: no cover - derive() checks for a clock first
+    from ..errors import Diagnostic
+
+    return MdpdslError(Diagnostic("E703", "option models need a clock component"))
+
+
+def solve_low_level(dec: Decomposition, k: Optional[int], backend: str = "backward", max_iter=None, tol=None) -> LowLevel:
+    """Compile low level ``k`` (``None``: finish) from the IR, solve it, and build its option model."""
+    t0 = time.perf_counter()
+    spec = low_level_ir(dec, k)
+    model = compile_ir(spec.ir, max_states=None)
+    t1 = time.perf_counter()
+    policy = solve(model, backend, max_iter=max_iter, tol=tol)
+    t2 = time.perf_counter()
+    low = Lowering(spec.ir)
+    S = model.n_states
+    flat_terminal = _mask_of(low, spec.flat_terminal, S)
+    if k is None:
+        goal = np.zeros(S, dtype=bool)
+        reach = np.ones(S, dtype=bool)
+        stops = model.terminal.copy()
+    else:
+        goal = _mask_of(low, spec.goal, S) & ~flat_terminal
+        reach = _reach(model, goal)
+        stops = model.terminal | ~reach
+    opt = option_model(model, policy.actions, stops)
+    t3 = time.perf_counter()
+    flat_codec_strides = dec.codec.strides[spec.components]
+    return LowLevel(FINISH if k is None else dec.targets[k].label, spec, model, policy, goal, flat_terminal, reach, opt,
+                    np.asarray(spec.actions, dtype=np.int64), t1 - t0, t2 - t1, t3 - t2, flat_codec_strides)
