@@ -529,7 +529,7 @@ def _compile_full(low: Lowering, progress) -> CompiledModel:
     if codes.size == 0:
         low.fail("E408", "the initial distribution is empty: no state satisfies every init",
                  mir.spans.get("init") or mir.spans.get("model"), hint="check the components' init values against the init condition")
-    parts = RewardParts([t.name for t in mir.rewards], [t.tag for t in mir.rewards], S, A, grid_shape=low.shape)
+    parts = RewardParts([t.name for t in mir.rewards], [t.tag for t in mir.rewards], S, A, grid_shape=low.shape, mask=mask)
     for name, per_action in parts_acc.items():
         for a, arrs in enumerate(per_action):
             present = [x for x in arrs if x is not None]

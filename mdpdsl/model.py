@@ -291,12 +291,13 @@ class RewardParts:
     """
 
     def __init__(self, names: Sequence[str], tags: Sequence[Optional[str]], n_states: int, n_actions: int,
-                 grid_shape: Optional[tuple] = None):
+                 grid_shape: Optional[tuple] = None, mask: Optional[np.ndarray] = None):
         self.names = list(names)
         self.tags = dict(zip(names, tags))
         self.n_states = n_states
         self.n_actions = n_actions
         self.grid_shape = grid_shape
+        self.mask = mask  # (S, A) availability; compact arrays are not masked, __getitem__ is
         self._parts: dict[str, list] = {n: [None] * n_actions for n in names}
 
     def set(self, name: str, action: int, array) -> None:
@@ -324,6 +325,8 @@ class RewardParts:
                 out[:, a] = np.broadcast_to(arr, self.grid_shape).reshape(-1)
             else:
                 out[:, a] = arr
+        if self.mask is not None:
+            out[~self.mask] = 0.0
         return out
 
     def by_tag(self, tag: str) -> list[str]:
