@@ -102,6 +102,23 @@ def test_forest_equals_mdptoolbox(params):
     assert m.discount == 0.96
 
 
+def test_forest_cli_params_and_saved_model(tmp_path):
+    """The same check through the command line: -p overrides, -o model.npz, mdpdsl.load."""
+    import subprocess
+    import sys
+
+    example = pytest.importorskip("mdptoolbox.example")
+    out = tmp_path / "forest.npz"
+    run = subprocess.run([sys.executable, "-m", "mdpdsl.cli", "compile", FOREST, "-p", "S=10", "-p", "p=0.05",
+                          "-p", "r1=7", "-o", str(out)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+    m = mdpdsl.load(out)
+    P, R = example.forest(S=10, p=0.05, r1=7)
+    for a in range(2):
+        np.testing.assert_array_equal(m.transition(a).toarray(), P[a])
+    np.testing.assert_array_equal(m.R, R)
+
+
 def test_forest_values_match_mdptoolbox_value_iteration():
     mdp = pytest.importorskip("mdptoolbox.mdp")
     example = pytest.importorskip("mdptoolbox.example")
