@@ -231,3 +231,24 @@ def test_compile_text_with_data_files_via_base_dir(tmp_path, monkeypatch):
     s = other.state_index({"x": 1, "y": 1, "t": 1})
     assert other.R[s, 0] == 7
     assert from_file.R[from_file.state_index({"x": 1, "y": 1, "t": 1}), 0] == 0
+
+
+def test_discount_one_needs_finite_runs():
+    # Accepted with a clock (every run ends by t = T + 1) ...
+    text = open(os.path.join(EXAMPLES, "rover_measure_drill.mdp")).read().replace("discount 0.95", "discount 1")
+    assert "discount 1\n" in text
+    m = mdpdsl.compile(text, params={"N": 4, "T": 5, "EX": 4, "EY": 4})
+    assert m.discount == 1.0
+    # ... but without a clock only if no run can cycle: Puterman's a21 keeps s2 forever.
+    with pytest.raises(mdpdsl.MdpdslError) as exc:
+        mdpdsl.compile_file(path("puterman.mdp"), params={"GAMMA": 1})
+    assert exc.value.diagnostics[0].code == "E409"
+    acyclic = open(path("puterman.mdp")).read().replace("action a21 when s == s2 : s' = s2", "terminal when s == s2")
+    assert "terminal when s == s2" in acyclic
+    # With s2 terminal, a11 (s1 -> s1 w.p. 1/2) still cycles; without a11 every run ends.
+    with pytest.raises(mdpdsl.MdpdslError):
+        mdpdsl.compile(acyclic.replace("reward r21 : -1 on a21", ""), params={"GAMMA": 1})
+    no_loop = acyclic.replace("action a11 when s == s1 : 0.5 : s' = s1 | 0.5 : s' = s2", "").replace(
+        "reward r11 : 5 on a11", "").replace("reward r21 : -1 on a21", "")
+    m = mdpdsl.compile(no_loop, params={"GAMMA": 1})
+    assert m.discount == 1.0 and m.action_names == ["a12"]
