@@ -97,6 +97,9 @@ class BiLevel:
         self.high: Optional[HighLevel] = None
         self.stats: dict = {"low_level_solves": 0}
         self.option_labels = [t.label for t in self.structure.targets] + [FINISH]
+        if fidelity == "exact":
+            # One-step options: the action that completes a target, chosen by the high level.
+            self.option_labels += [f"complete:{a.name}" for a in model_ir.actions]
         self._roots: Optional[np.ndarray] = None
 
     def _check_fidelity(self):
@@ -194,7 +197,16 @@ class BiLevel:
 
     @property
     def finish(self) -> LowLevel:
-        return self.lows[-1]
+        return self.lows[len(self.structure.targets)]
+
+    @property
+    def n_targets(self) -> int:
+        return len(self.structure.targets)
+
+    def option_stops(self, k: int) -> np.ndarray:
+        """Where option ``k`` hands control back to the high level (per low-level state)."""
+        low = self.lows[k]
+        return low.option.stops if self.fidelity == "exact" else low.stops0
 
     def _clock_of(self, codes):
         clock = self.ir.clock
@@ -208,7 +220,7 @@ class BiLevel:
         if self.fidelity == "optimistic":
             from .optimistic import optimistic_option
 
-            self._optimistic = [optimistic_option(low) for low in self.lows[:-1]]
+            self._optimistic = [optimistic_option(low) for low in self.lows[:self.n_targets]]
 
     def _expand(self, codes: np.ndarray) -> Transitions:
         codes = np.asarray(codes, dtype=np.int64)
@@ -221,47 +233,72 @@ class BiLevel:
         rows, succ, weight = [], [], []
         if self.fidelity == "declared":
             return self._expand_declared(codes, digits, terminal)
-        for k, low in enumerate(self.lows[:-1]):
+        K = self.n_targets
+        from .highlevel import _ranges
+
+        for k, low in enumerate(self.lows[:K]):
             p = low.project(digits)
             if self.fidelity == "exact":
                 opt = low.option
                 ok = ~opt.stops[p] & ~terminal
             else:
                 opt = self._optimistic[k]
-                ok = opt.reachable[p] & ~low.option.stops[p] & ~terminal
+                ok = opt.reachable[p] & ~low.stops0[p] & ~terminal
             offered[:, k] = ok
             reward[ok, k] = opt.reward[p[ok]]
             duration[ok, k] = opt.duration[p[ok]]
             i = np.flatnonzero(ok)
-            if i.size == 0:
-                continue
-            if opt.end_state is not None:
-                e = opt.end_state[p[i]]
-                w = opt.end_weight[p[i]]
-                src = i
-            else:
-                E = opt.end
-                lo, hi = E.indptr[p[i]], E.indptr[p[i] + 1]
-                from .highlevel import _ranges
-
-                idx = _ranges(lo, hi)
-                src = np.repeat(i, hi - lo)
-                e = E.indices[idx].astype(np.int64)
-                w = E.data[idx]
-            live = ~low.flat_terminal[e]
-            src, e, w = src[live], e[live], w[live]
-            nxt = low.lift(codes[src], digits[src], e)
-            rows.append(src * O + k)
-            succ.append(nxt)
-            weight.append(w)
+            if i.size:
+                if opt.end_state is not None:
+                    e = opt.end_state[p[i]]
+                    w = opt.end_weight[p[i]]
+                    src = i
+                else:
+                    E = opt.end
+                    lo, hi = E.indptr[p[i]], E.indptr[p[i] + 1]
+                    idx = _ranges(lo, hi)
+                    src = np.repeat(i, hi - lo)
+                    e = E.indices[idx].astype(np.int64)
+                    w = E.data[idx]
+                self._add_successors(low, codes, digits, src, e, w, k, rows, succ, weight)
+            if self.fidelity == "exact":
+                # Completion options where this target's goal is one step away.
+                pre = low.pre_goal[p] & ~terminal
+                for la in range(low.model.n_actions):
+                    j = np.flatnonzero(pre & low.completing[p, la])
+                    o = K + 1 + int(low.flat_actions[la])
+                    j = j[~offered[j, o]]
+                    if j.size == 0:
+                        continue
+                    offered[j, o] = True
+                    reward[j, o] = low.model.R[p[j], la]
+                    duration[j, o] = 1.0
+                    P = low.model.P
+                    r = p[j] * low.model.n_actions + la
+                    lo, hi = P.indptr[r], P.indptr[r + 1]
+                    idx = _ranges(lo, hi)
+                    src = np.repeat(j, hi - lo)
+                    e = P.indices[idx].astype(np.int64)
+                    w = P.data[idx] * self.ir.discount
+                    self._add_successors(low, codes, digits, src, e, w, o, rows, succ, weight)
         f = self.finish
         pf = f.project(digits)
         ok = ~terminal
-        offered[:, -1] = ok
+        offered[:, K] = ok
         if self.fidelity == "exact":
-            reward[ok, -1] = f.option.reward[pf[ok]]
-        duration[ok, -1] = f.option.duration[pf[ok]]
+            reward[ok, K] = f.option.reward[pf[ok]]
+        duration[ok, K] = f.option.duration[pf[ok]]
         return _transitions(n, O, offered, reward, duration, rows, succ, weight, terminal)
+
+    def _add_successors(self, low, codes, digits, src, e, w, o, rows, succ, weight):
+        live = ~low.flat_terminal[e]
+        src, e, w = src[live], e[live], w[live]
+        if src.size == 0:
+            return
+        nxt = low.lift(codes[src], digits[src], e)
+        rows.append(src * self.n_options + o)
+        succ.append(nxt)
+        weight.append(w)
 
     def _expand_declared(self, codes, digits, terminal):
         from .declared import expand_declared
@@ -341,11 +378,12 @@ class BiLevel:
     def _low(self, target: str) -> LowLevel:
         self._require_solved()
         label = str(target)
-        if label not in self.option_labels:
+        labels = self.option_labels[:self.n_targets + 1]
+        if label not in labels:
             from ..errors import suggest
 
-            raise MdpdslError(Diagnostic("E802", f"unknown target '{label}'", hint=suggest(label, self.option_labels)))
-        return self.lows[self.option_labels.index(label)]
+            raise MdpdslError(Diagnostic("E802", f"unknown target '{label}'", hint=suggest(label, labels)))
+        return self.lows[labels.index(label)]
 
 
 def _transitions(n, O, offered, reward, duration, rows, succ, weight, terminal) -> Transitions:

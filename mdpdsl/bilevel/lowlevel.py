@@ -66,6 +66,9 @@ class LowLevel:
     solve_seconds: float = 0.0
     option_seconds: float = 0.0
     flat_strides: np.ndarray = field(default=None, repr=False)  # flat strides of the low level's components
+    stops0: np.ndarray = field(default=None, repr=False)  # terminal, goal reached or unreachable
+    pre_goal: np.ndarray = field(default=None, repr=False)  # the next step surely completes the goal
+    completing: np.ndarray = field(default=None, repr=False)  # (S, A): optimal actions that complete it
 
     @property
     def target(self) -> Optional[int]:
@@ -219,16 +222,46 @@ def solve_low_level(dec: Decomposition, k: Optional[int], backend: str = "backwa
     low = Lowering(spec.ir)
     S = model.n_states
     flat_terminal = _mask_of(low, spec.flat_terminal, S)
+    A = model.n_actions
     if k is None:
         goal = np.zeros(S, dtype=bool)
         reach = np.ones(S, dtype=bool)
-        stops = model.terminal.copy()
+        stops0 = model.terminal.copy()
+        pre_goal = np.zeros(S, dtype=bool)
+        completing = np.zeros((S, A), dtype=bool)
     else:
-        goal = _mask_of(low, spec.goal, S) & ~flat_terminal
+        goal = _mask_of(low, spec.goal, S)
         reach = _reach(model, goal)
-        stops = model.terminal | ~reach
-    opt = option_model(model, policy.actions, stops)
+        stops0 = model.terminal | ~reach
+        pre_goal, completing = _pre_goal(model, policy, goal, stops0)
+    opt = option_model(model, policy.actions, stops0 | pre_goal)
     t3 = time.perf_counter()
     flat_codec_strides = dec.codec.strides[spec.components]
     return LowLevel(FINISH if k is None else dec.targets[k].label, spec, model, policy, goal, flat_terminal, reach, opt,
-                    np.asarray(spec.actions, dtype=np.int64), t1 - t0, t2 - t1, t3 - t2, flat_codec_strides)
+                    np.asarray(spec.actions, dtype=np.int64), t1 - t0, t2 - t1, t3 - t2, flat_codec_strides,
+                    stops0=stops0, pre_goal=pre_goal, completing=completing)
+
+
+def _pre_goal(model: CompiledModel, policy: Policy, goal: np.ndarray, stops0: np.ndarray):
+    """States where every low-level-optimal action surely completes the goal, and those actions.
+
+    There the low level is indifferent between its completing actions, but
+    the high level is not (they end the leg in different places), so the
+    option hands the choice back to the high level.
+    """
+    S, A = model.n_states, model.n_actions
+    P = model.P
+    V = policy.values
+    Q = model.R + model.discount * (P @ V).reshape(S, A)
+    tol = 1e-9 * (1.0 + np.abs(V))
+    optimal = model.mask & (Q >= (V - tol)[:, None])
+    counts = np.diff(P.indptr)
+    misses = np.zeros(S * A)
+    if P.nnz:
+        row = np.repeat(np.arange(S * A), counts)
+        np.add.at(misses, row, (~goal[P.indices]).astype(float))
+    completes = (counts > 0) & (misses == 0)
+    completing = optimal & completes.reshape(S, A)
+    pre = ~stops0 & optimal.any(axis=1) & ~(optimal & ~completing).any(axis=1)
+    completing &= pre[:, None]
+    return pre, completing
