@@ -465,6 +465,16 @@ class CompiledModel:
 
         return derive(self, fidelity=fidelity, **options)
 
+    def to_env(self, **options):
+        """A Gymnasium environment simulating this model (needs the ``gym`` extra).
+
+        ``options`` go to :class:`mdpdsl.gym_env.MdpEnv` (``max_episode_steps``,
+        ``invalid_action``, ``invalid_reward``, ``render_mode``).
+        """
+        from .gym_env import MdpEnv
+
+        return MdpEnv(self, **options)
+
     # ---------------------------------------------------------------- persistence
     def save(self, path: str | os.PathLike) -> Path:
         """Write the model to an ``.npz`` file atomically (no pickle)."""
