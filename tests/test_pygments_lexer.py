@@ -1,0 +1,48 @@
+"""The Pygments lexer: registered for *.mdp and consistent with the grammar's keywords."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from pygments.lexers import get_lexer_by_name, get_lexer_for_filename
+from pygments.token import Comment, Error, Keyword, Name, Number, Operator
+
+from mdpdsl.parse import KEYWORDS
+from mdpdsl.pygments_lexer import MdpLexer
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def test_registered_through_the_entry_point():
+    # Needs the package installed (pip install -e .), which is how tests run.
+    assert isinstance(get_lexer_for_filename("rover.mdp"), MdpLexer)
+    assert isinstance(get_lexer_by_name("mdp"), MdpLexer)
+
+
+@pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.mdp")), ids=lambda p: p.name)
+def test_examples_lex_without_errors_and_round_trip(path):
+    text = path.read_text()
+    toks = list(MdpLexer().get_tokens(text))
+    assert not [v for t, v in toks if t is Error]
+    expected = text if text.endswith("\n") else text + "\n"  # pygments ends the stream with a newline
+    assert "".join(v for _, v in toks) == expected
+
+
+def test_token_classes():
+    text = "state x : 1..N telemetry init 1 // c\naction up when x < 3 : x' = min(x + 1, N)\nreward tgts r : 2.5 when not b\n"
+    toks = [(t, v) for t, v in MdpLexer().get_tokens(text) if v.strip()]
+    kinds = dict((v, t) for t, v in toks)
+    assert kinds["state"] in Keyword and kinds["action"] in Keyword and kinds["reward"] in Keyword
+    assert kinds["telemetry"] in Keyword and kinds["tgts"] in Keyword
+    assert kinds["// c"] in Comment
+    assert kinds["min"] in Name.Builtin
+    assert kinds["2.5"] in Number.Float and kinds["1"] in Number.Integer
+    assert kinds["'"] in Operator and kinds[".."] in Operator and kinds["not"] in Operator.Word
+    assert kinds["x"] in Name
+
+
+def test_every_grammar_keyword_is_highlighted_as_a_keyword():
+    for kw in sorted(KEYWORDS):
+        tok = [t for t, v in MdpLexer().get_tokens(kw) if v == kw]
+        assert tok and (tok[0] in Keyword or tok[0] in Name.Builtin or tok[0] in Operator.Word), kw
