@@ -305,4 +305,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    # Dispatch through the imported module: command modules register there, not in __main__.
+    from mdpdsl.cli import main as _main
+
+    sys.exit(_main())
