@@ -5,11 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from pygments.lexers import get_lexer_by_name, get_lexer_for_filename
-from pygments.token import Comment, Error, Keyword, Name, Number, Operator
 
-from mdpdsl.parse import KEYWORDS
-from mdpdsl.pygments_lexer import MdpLexer
+pytest.importorskip("pygments", reason="pygments is not installed (pip install 'mdpdsl[docs]')")
+
+from pygments.lexers import get_lexer_by_name, get_lexer_for_filename  # noqa: E402
+from pygments.token import Comment, Error, Keyword, Name, Number, Operator  # noqa: E402
+
+from mdpdsl.parse import KEYWORDS  # noqa: E402
+from mdpdsl.pygments_lexer import MdpLexer  # noqa: E402
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
