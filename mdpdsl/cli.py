@@ -272,7 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Modules that add subcommands: each has ``register(subparsers)`` and
 #: decorates its command functions with :func:`command`.
-COMMAND_MODULES: tuple[str, ...] = ("mdpdsl.cli_solve",)
+COMMAND_MODULES: tuple[str, ...] = ("mdpdsl.cli_solve", "mdpdsl.cli_ecosystem")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -302,4 +302,3 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         sys.stderr.write(f"mdpdsl: internal error: {type(exc).__name__}: {exc}\n"
                          "This is a bug in mdpdsl. Set MDPDSL_DEBUG=1 to see the traceback, and please report it.\n")
         return EXIT_INTERNAL
-
