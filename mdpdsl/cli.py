@@ -302,3 +302,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         sys.stderr.write(f"mdpdsl: internal error: {type(exc).__name__}: {exc}\n"
                          "This is a bug in mdpdsl. Set MDPDSL_DEBUG=1 to see the traceback, and please report it.\n")
         return EXIT_INTERNAL
+
+
+if __name__ == "__main__":  # pragma: no cover - `python -m mdpdsl.cli`
+    # Dispatch through the imported module: command modules register there, not in __main__.
+    from mdpdsl.cli import main as _main
+
+    sys.exit(_main())
