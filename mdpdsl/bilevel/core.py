@@ -341,6 +341,33 @@ class BiLevel:
 
         return decision_graph(self)
 
+    # ---------------------------------------------------------------- persistence
+    def save(self, path):
+        """Write the solved decomposition to a mission ``.npz`` (see :mod:`mdpdsl.bilevel.io`)."""
+        from .io import save_mission
+
+        return save_mission(self, path)
+
+    def load(self, path) -> "BiLevel":
+        """Fill this (unsolved) decomposition from a mission file; no solving happens."""
+        from .io import load_mission
+
+        load_mission(self, path)
+        return self
+
+    def export(self, directory):
+        """Write each level as a compiled model plus a JSON manifest."""
+        from .io import export_levels
+
+        return export_levels(self, directory)
+
+    def high_level_model(self) -> CompiledModel:
+        """The high level as a :class:`~mdpdsl.model.CompiledModel` (options as actions)."""
+        from .io import high_level_model
+
+        self._require_solved()
+        return high_level_model(self)
+
     # ---------------------------------------------------------------- SubsetOf / UpdateHLState
     def state_code(self, state) -> int:
         """Flat code of a state given as a valuation dict, ``"x=1,..."`` text, or a code."""

@@ -1,0 +1,178 @@
+"""Offline/online split: save a solved decomposition, load it to plan without re-solving.
+
+A mission file (``.npz``, no pickle) holds each low level's matrices, policy
+and option model, and the high level's decision points, values and options,
+plus a fingerprint of the model text and parameters: loading it against a
+different model is refused.  :func:`export_levels` writes every level as a
+standalone compiled model (``.npz``) with a JSON manifest, for other planners.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import Diagnostic, MdpdslError
+from ..lower import Lowering
+from ..model import CompiledModel, RewardParts, StateCodec, atomic_write
+from ..policy import Policy
+from .highlevel import HighLevel, Transitions
+from .lowlevel import LowLevel, OptionModel
+from .structure import low_level_ir
+
+__all__ = ["fingerprint", "save_mission", "load_mission", "export_levels"]
+
+FORMAT = 1
+
+
+def fingerprint(model_ir) -> str:
+    h = hashlib.sha256()
+    h.update(model_ir.text.encode())
+    h.update(json.dumps({k: (v if not hasattr(v, "item") else v.item()) for k, v in sorted(model_ir.params.items())},
+                        sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def save_mission(bl, path) -> Path:
+    """Write everything :meth:`BiLevel.plan` needs (atomically)."""
+    bl._require_solved()
+    arrays = {}
+    meta = {"kind": "mdpdsl.Mission", "format": FORMAT, "fidelity": bl.fidelity, "fingerprint": fingerprint(bl.ir),
+            "model": bl.ir.name, "options": bl.option_labels, "lows": [], "stats": {k: v for k, v in bl.stats.items()
+                                                                                    if isinstance(v, (int, float))}}
+    for i, low in enumerate(bl.lows):
+        m, o = low.model, low.option
+        pre = f"ll{i}_"
+        arrays.update({
+            pre + "P_indptr": m.P.indptr, pre + "P_indices": m.P.indices, pre + "P_data": m.P.data,
+            pre + "R": m.R, pre + "mask": m.mask, pre + "terminal": m.terminal,
+            pre + "values": low.policy.values, pre + "actions": low.policy.actions,
+            pre + "goal": low.goal, pre + "flat_terminal": low.flat_terminal, pre + "reach": low.reach,
+            pre + "stops0": low.stops0, pre + "pre_goal": low.pre_goal, pre + "completing": low.completing,
+            pre + "stops": o.stops, pre + "reward": o.reward, pre + "duration": o.duration,
+            pre + "E_indptr": o.end.indptr, pre + "E_indices": o.end.indices, pre + "E_data": o.end.data,
+        })
+        if o.deterministic:
+            arrays[pre + "end_state"] = o.end_state
+            arrays[pre + "end_weight"] = o.end_weight
+        meta["lows"].append({"label": low.label, "target": low.target, "deterministic": o.deterministic,
+                             "backend": low.policy.backend})
+    codes, tr = bl.high.arrays()
+    arrays.update({"hl_codes": codes, "hl_values": bl.high.values, "hl_best": bl.high.best, "hl_offered": tr.offered,
+                   "hl_reward": tr.reward, "hl_duration": tr.duration, "hl_indptr": tr.indptr, "hl_succ": tr.succ,
+                   "hl_weight": tr.weight, "hl_terminal": tr.terminal})
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
+
+
+def load_mission(bl, path) -> None:
+    """Fill an unsolved :class:`BiLevel` from a mission file written by :func:`save_mission`."""
+    path = Path(path)
+    if not path.is_file():
+        raise MdpdslError(Diagnostic("E803", f"no such file: {path}"))
+    try:
+        z = np.load(path, allow_pickle=False)
+        meta = json.loads(bytes(z["meta"]).decode())
+    except (OSError, ValueError, KeyError) as exc:
+        raise MdpdslError(Diagnostic("E803", f"cannot read {path}: {exc}")) from None
+    if meta.get("kind") != "mdpdsl.Mission":
+        raise MdpdslError(Diagnostic("E803", f"{path} is not a bi-level mission file (it holds {meta.get('kind')})",
+                                     hint="write one with 'mdpdsl solve FILE --bilevel -o mission.npz'"))
+    if meta["fingerprint"] != fingerprint(bl.ir):
+        raise MdpdslError(Diagnostic("E803", f"{path} was solved for a different model or different parameters",
+                                     hint=f"it belongs to model '{meta['model']}'; pass the same file and -p values, or re-solve"))
+    if meta["fidelity"] != bl.fidelity:
+        raise MdpdslError(Diagnostic("E803", f"{path} holds a '{meta['fidelity']}' solution, not '{bl.fidelity}'",
+                                     hint=f"pass --fidelity {meta['fidelity']}"))
+    dec = bl.structure
+    lows = []
+    for i, info in enumerate(meta["lows"]):
+        pre = f"ll{i}_"
+        spec = low_level_ir(dec, info["target"])
+        lw = Lowering(spec.ir)
+        S, A = z[pre + "R"].shape
+        P = sp.csr_array((z[pre + "P_data"], z[pre + "P_indices"], z[pre + "P_indptr"]), shape=(S * A, S))
+        layers = np.arange(0, S + 1, lw.layer_size, dtype=np.int64) if spec.ir.clock is not None else None
+        model = CompiledModel(spec.ir.name, spec.ir.discount, [a.name for a in spec.ir.actions], P, z[pre + "R"],
+                              z[pre + "mask"], z[pre + "terminal"], np.zeros(0, dtype=np.int64), np.zeros(0), lw.codec,
+                              RewardParts([], [], S, A), layers, spec.ir.clock.name if spec.ir.clock else None, ir=spec.ir)
+        policy = Policy(z[pre + "values"], z[pre + "actions"], info["backend"], 0, 0.0, True, "loaded", None, 0.0,
+                        lw.codec, model.action_names, model.discount)
+        E = sp.csr_array((z[pre + "E_data"], z[pre + "E_indices"], z[pre + "E_indptr"]), shape=(S, S))
+        opt = OptionModel(E, z[pre + "reward"], z[pre + "duration"], z[pre + "stops"], info["deterministic"],
+                          z[pre + "end_state"] if info["deterministic"] else None,
+                          z[pre + "end_weight"] if info["deterministic"] else None)
+        lows.append(LowLevel(info["label"], spec, model, policy, z[pre + "goal"], z[pre + "flat_terminal"], z[pre + "reach"],
+                             opt, np.asarray(spec.actions, dtype=np.int64), flat_strides=bl.codec.strides[spec.components],
+                             stops0=z[pre + "stops0"], pre_goal=z[pre + "pre_goal"], completing=z[pre + "completing"]))
+    bl.lows = lows
+    bl._build_fidelity_tables()
+    high = HighLevel(bl._expand, bl._clock_of, bl.n_options, bl.option_labels)
+    codes = z["hl_codes"]
+    tr = Transitions(z["hl_offered"], z["hl_reward"], z["hl_duration"], z["hl_indptr"], z["hl_succ"], z["hl_weight"],
+                     z["hl_terminal"])
+    high._merge(codes, z["hl_values"], z["hl_best"], tr)
+    bl.high = high
+    bl.stats.update(meta.get("stats", {}))
+    bl.stats["loaded_from"] = str(path)
+
+
+def export_levels(bl, directory) -> Path:
+    """Write each level as a compiled model (``.npz``) plus ``manifest.json`` into ``directory``."""
+    bl._require_solved()
+    d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise MdpdslError(Diagnostic("E803", f"{d} exists and is not a directory"))
+    d.mkdir(parents=True, exist_ok=True)
+    manifest = {"model": bl.ir.name, "fidelity": bl.fidelity, "discount": bl.ir.discount, "targets": bl.targets,
+                "fingerprint": fingerprint(bl.ir), "low_level": [], "high_level": None}
+    for i, low in enumerate(bl.lows):
+        name = f"low_{i:02d}_{_safe(low.label)}.npz"
+        low.model.save(d / name)
+        manifest["low_level"].append({
+            "target": low.label, "file": name, "states": low.model.n_states, "actions": low.model.n_actions,
+            "components": [bl.ir.components[c].name for c in low.spec.components],
+            "flat_actions": [bl.ir.actions[int(a)].name for a in low.flat_actions],
+        })
+    hl = high_level_model(bl)
+    hl.save(d / "high.npz")
+    manifest["high_level"] = {"file": "high.npz", "states": hl.n_states, "actions": hl.n_actions,
+                              "options": bl.option_labels,
+                              "note": "P holds probability x gamma^(tau-1): Q = R + gamma * P V gives the option values"}
+    atomic_write(d / "manifest.json", lambda f: f.write(json.dumps(manifest, indent=2).encode()))
+    return d
+
+
+def _safe(label: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in label)
+
+
+def high_level_model(bl) -> CompiledModel:
+    """The high level as a :class:`CompiledModel` over the discovered decision points.
+
+    Its rows hold ``weight / gamma`` so that the usual backup ``R + gamma * P V``
+    is the semi-MDP backup ``R + sum weight * V``.
+    """
+    codes, tr = bl.high.arrays()
+    n, O = tr.offered.shape
+    gamma = bl.ir.discount
+    pos = bl.high.find(tr.succ)
+    P = sp.csr_array((tr.weight / gamma, pos, tr.indptr), shape=(n * O, n))
+    codec = StateCodec(bl.codec.components, bl.codec.order, codes)
+    roots = np.unique(bl.roots())
+    init = codec.index_of_code(roots)
+    clock = bl.ir.clock
+    t = bl._clock_of(codes)
+    layers = np.searchsorted(t, np.arange(clock.size + 1), side="left").astype(np.int64)
+    R = np.where(tr.offered, tr.reward, 0.0)
+    parts = RewardParts(["option_reward"], [None], n, O)
+    for o in range(O):
+        parts.set("option_reward", o, R[:, o])
+    return CompiledModel(f"{bl.ir.name}.high", gamma, list(bl.option_labels), P, R, tr.offered.copy(),
+                         ~tr.offered.any(axis=1), init, np.full(init.size, 1.0 / init.size), codec, parts, layers,
+                         clock.name, reachable_only=True)

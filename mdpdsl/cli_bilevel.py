@@ -1,0 +1,164 @@
+"""The bi-level parts of the CLI: ``compile/solve/simulate --bilevel`` and ``mdpdsl plan``."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from .cli import EXIT_OK, Progress, command, emit_json, parse_params, peak_memory_mb
+
+
+def register(sub) -> None:
+    from .cli import _add_model_args
+
+    p = sub.add_parser("plan", help="plan from any state with a solved bi-level mission",
+                       description="Load a mission written by 'mdpdsl solve FILE --bilevel -o mission.npz' and print the "
+                                   "nominal plan (legs and low-level actions) with its contingency branches.")
+    _add_model_args(p)
+    p.add_argument("--policy", required=True, metavar="MISSION.npz", help="the solved mission")
+    p.add_argument("--from", dest="start", required=True, metavar="STATE",
+                   help="the state to plan from, e.g. x=3,y=4,t=7,visited[1]=true (components with a single init value may be left out)")
+    p.add_argument("--fidelity", default=None, help="the mission's fidelity (default: as saved)")
+    p.add_argument("--branch-threshold", type=float, default=0.05, help="show outcomes at least this likely (default 0.05)")
+    p.add_argument("--branch-depth", type=int, default=1, help="levels of contingency plans (default 1)")
+    p.add_argument("--json", action="store_true", help="print the plan as JSON")
+
+
+def _derive(args, mir, backend=None):
+    from .bilevel import derive
+
+    return derive(mir, fidelity=args.fidelity or "exact", backend=backend or "backward",
+                  max_iter=getattr(args, "max_iter", None))
+
+
+def compile_bilevel(args, mir) -> int:
+    bl = _derive(args, mir)
+    bar = Progress("solving the low levels")
+    try:
+        timings = bl.solve()
+    finally:
+        bar.close()
+    info = {"model": mir.name, "bilevel": bl.describe(), **{k: round(v, 6) for k, v in timings.items()}}
+    if args.output:
+        info["output"] = str(bl.export(args.output))
+    if args.graph:
+        from .bilevel.graph import draw_decision_graph
+
+        info["graph"] = str(draw_decision_graph(bl, args.graph))
+    if args.json:
+        emit_json(info)
+        return EXIT_OK
+    d = info["bilevel"]
+    print(f"{mir.name}: {len(d['targets'])} targets ({', '.join(d['targets'])}) over the set '{d['target_set']}'")
+    print(f"  flat model: {d['flat_states']:,} states (not built)")
+    print(f"  telemetry: {', '.join(d['telemetry'])}")
+    for ll in d["low_level"]:
+        print(f"  low level {ll['target']:<8} {ll['states']:>12,} states, {ll['actions']} actions  ({', '.join(ll['components'])})")
+    print(f"  high level ({d['fidelity']}): {d['high_level']['states']:,} decision points, {d['high_level']['actions']} options")
+    print(f"  reduction: flat / largest level = {d['reduction']:.3g}x; solved in {timings['solve_seconds']:.3f} s")
+    for key in ("output", "graph"):
+        if key in info:
+            print(f"wrote {info[key]}")
+    return EXIT_OK
+
+
+def solve_bilevel(args, mir) -> int:
+    backend = None if args.backend == "auto" else args.backend
+    bl = _derive(args, mir, backend)
+    bar = Progress("solving the low levels")
+    try:
+        timings = bl.solve()
+    finally:
+        bar.close()
+    t0 = time.perf_counter()
+    value = bl.value_at_init()
+    eval_seconds = time.perf_counter() - t0
+    info = {
+        "model": mir.name, "backend": f"bilevel-{bl.fidelity}", "fidelity": bl.fidelity,
+        "value_at_init": value, "hl_value_at_init": bl.hl_value_at_init(),
+        **{k: round(v, 6) for k, v in timings.items()}, "evaluation_seconds": round(eval_seconds, 6),
+        "low_level_solves": bl.stats["low_level_solves"], "high_level_states": int(bl.high.codes.size),
+        "flat_states": int(bl.flat.n_codes), "peak_memory_mb": round(peak_memory_mb(), 1),
+    }
+    if args.at:
+        plan = bl.plan(args.at)
+        info.update(state=bl.codec.state(plan.start_code), value=plan.value,
+                    action=plan.legs[0].actions[0] if plan.legs and plan.legs[0].actions else None,
+                    option=plan.legs[0].option if plan.legs else None)
+    if args.output:
+        info["output"] = str(bl.save(args.output))
+    if args.json:
+        emit_json(info)
+        return EXIT_OK
+    print(f"{mir.name}: bi-level ({bl.fidelity}) solved in {timings['solve_seconds']:.3f} s "
+          f"(low levels {timings['low_level_seconds']:.3f} s, high level {timings['high_level_seconds']:.3f} s)")
+    print(f"value at the initial distribution: {value:.10g} (exact, the controller on the flat model)")
+    print(f"high-level estimate: {info['hl_value_at_init']:.10g}; {info['high_level_states']:,} decision points; "
+          f"flat model {info['flat_states']:,} states (not built)")
+    if args.at:
+        print(f"at {args.at}: value {info['value']:.10g}, option {info['option']}, action {info['action']}")
+    if "output" in info:
+        print(f"wrote {info['output']}")
+    return EXIT_OK
+
+
+def simulate_bilevel(args, mir, model) -> int:
+    from .simulate import simulate
+
+    bl = _derive(args, mir)
+    bl.solve()
+    bar = Progress("simulating")
+    try:
+        res = simulate(model, bl.controller(model), n=args.n, seed=args.seed, max_steps=args.max_steps, progress=bar)
+    finally:
+        bar.close()
+    out = {"model": mir.name, "backend": f"bilevel-{bl.fidelity}", **res.summary()}
+    if args.json:
+        emit_json(out)
+    else:
+        print(f"{mir.name}: {res.n} episodes with the bi-level controller ({bl.fidelity}, seed {res.seed}): "
+              f"mean {res.mean:.6g}, std {res.std:.6g}, stderr {res.stderr:.3g}")
+    return EXIT_OK
+
+
+@command("plan")
+def cmd_plan(args) -> int:
+    import json
+
+    from .bilevel import derive
+    from .compiler import check_file
+
+    mir = check_file(args.file, parse_params(args.param))
+    fidelity = args.fidelity
+    if fidelity is None:
+        fidelity = _saved_fidelity(args.policy)
+    bl = derive(mir, fidelity=fidelity).load(args.policy)
+    t0 = time.perf_counter()
+    plan = bl.plan(args.start, branch_threshold=args.branch_threshold, branch_depth=args.branch_depth)
+    seconds = time.perf_counter() - t0
+    if args.json:
+        out = plan.to_json()
+        out["plan_seconds"] = seconds
+        sys.stdout.write(json.dumps(out, indent=2, default=lambda o: o.item() if hasattr(o, "item") else str(o)) + "\n")
+    else:
+        print(plan.to_text())
+        print(f"(planned in {seconds * 1000:.1f} ms)")
+    return EXIT_OK
+
+
+def _saved_fidelity(path) -> str:
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from .errors import Diagnostic, MdpdslError
+
+    p = Path(path)
+    if not p.is_file():
+        raise MdpdslError(Diagnostic("E803", f"no such file: {p}"))
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            return json.loads(bytes(z["meta"]).decode()).get("fidelity", "exact")
+    except Exception as exc:
+        raise MdpdslError(Diagnostic("E803", f"cannot read {p}: {exc}")) from None
