@@ -81,8 +81,8 @@ class BiLevel:
         if fidelity not in FIDELITIES:
             from ..errors import suggest
 
-            raise MdpdslError(Diagnostic("E703", f"unknown fidelity '{fidelity}'", hint=suggest(fidelity, FIDELITIES),
-                                         notes=(f"fidelities: {', '.join(FIDELITIES)}",)))
+            raise MdpdslError(Diagnostic("E703", f"unknown fidelity '{fidelity}'",
+                                         hint=suggest(fidelity, FIDELITIES) or f"use one of: {', '.join(FIDELITIES)}"))
         self.ir = model_ir
         self.fidelity = fidelity
         self.flat_model = flat_model

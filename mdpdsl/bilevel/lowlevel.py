@@ -231,6 +231,14 @@ def solve_low_level(dec: Decomposition, k: Optional[int], backend: str = "backwa
         completing = np.zeros((S, A), dtype=bool)
     else:
         goal = _mask_of(low, spec.goal, S)
+        if not goal.any():
+            from ..errors import Diagnostic
+
+            m = dec.ir
+            raise MdpdslError(Diagnostic("E702", f"goal[{dec.targets[k].label}] can never hold: no state satisfies it",
+                                         m.spans.get("goal") or m.spans.get("model"), m.path,
+                                         hint="check the goal declaration (or, without one, that the target's bool "
+                                              "tracking components can all become true)"), {m.path: m.text})
         reach = _reach(model, goal)
         stops0 = model.terminal | ~reach
         pre_goal, completing = _pre_goal(model, policy, goal, stops0)

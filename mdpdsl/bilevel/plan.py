@@ -148,7 +148,7 @@ def _plan(bl, code, threshold, depth, max_branches, max_legs) -> Plan:
         else:
             leg, outs = _complete(bl, cur, o - K - 1, threshold)
         prev = legs[-1] if legs else None
-        if o > K and prev is not None and prev.target is not None and prev.end_code == cur:
+        if o > K and prev is not None and prev.option == prev.target and prev.target == leg.target and prev.end_code == cur:
             # The completing step belongs to the target's leg: merge it.
             weight = prev_weight
             n0 = len(prev.codes)
@@ -162,7 +162,8 @@ def _plan(bl, code, threshold, depth, max_branches, max_legs) -> Plan:
             for step, prob, alt in outs:
                 pending.append((len(legs) - 1, n0 + step, prob, alt))
         else:
-            leg.option, leg.target = label, (label if o < K else None)
+            leg.option = label
+            leg.target = label if o < K else (leg.target if o > K else None)
             leg.start_time, leg.expected_arrival, leg.expected_reward = t0, exp_arrival, exp_reward
             legs.append(leg)
             for step, prob, alt in outs:
@@ -248,7 +249,7 @@ def _complete(bl, code: int, flat_action: int, threshold: float):
             end_code = None if low.flat_terminal[ends[j]] else end
             branch = [(0, float(w[i]), int(lifted[i])) for i in range(ends.size)
                       if i != j and w[i] >= threshold and not low.flat_terminal[ends[i]]]
-            leg = Leg("", None, code, 0, 0.0, 0.0, [int(code)], [bl.ir.actions[flat_action].name], [float(m.R[p, la])],
+            leg = Leg("", low.label, code, 0, 0.0, 0.0, [int(code)], [bl.ir.actions[flat_action].name], [float(m.R[p, la])],
                       [float(w[j])], end_code)
             return leg, branch
     raise RuntimeError("completion option without a completing target")  # pragma: no cover
