@@ -256,6 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bilevel", action="store_true", help="show the bi-level decomposition instead")
     p.add_argument("--graph", metavar="PNG", help="with --bilevel: draw the high-level decision graph")
     p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
+    p.add_argument("--executor", default="local", choices=["local", "threads", "processes"],
+                   help="with --bilevel: where the low-level solves run (default local: a thread pool)")
 
     p = sub.add_parser("fmt", help="pretty-print a model", description="Print a model in canonical form (comments kept).")
     p.add_argument("file", help="the .mdp model file")

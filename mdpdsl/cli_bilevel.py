@@ -26,9 +26,12 @@ def register(sub) -> None:
 
 def _derive(args, mir, backend=None):
     from .bilevel import derive
+    from .executors import make_executor
 
+    kind = getattr(args, "executor", "local") or "local"
+    executor = None if kind == "local" else make_executor(kind)
     return derive(mir, fidelity=args.fidelity or "exact", backend=backend or "backward",
-                  max_iter=getattr(args, "max_iter", None))
+                  max_iter=getattr(args, "max_iter", None), executor=executor)
 
 
 def compile_bilevel(args, mir) -> int:

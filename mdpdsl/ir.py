@@ -143,7 +143,17 @@ def _node(cls):
             object.__setattr__(self, "_h", h)
             return h
 
+    def getstate(self):
+        # The cached hash depends on this process's string hashing: never ship it.
+        return {k: v for k, v in self.__dict__.items() if k != "_h"}
+
+    def setstate(self, state):
+        for k, v in state.items():
+            object.__setattr__(self, k, v)
+
     cls.__hash__ = cached_hash
+    cls.__getstate__ = getstate
+    cls.__setstate__ = setstate
     return cls
 
 

@@ -25,6 +25,8 @@ from __future__ import annotations
 import os
 import time
 from concurrent.futures import Executor, ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Optional, Union
 
 import numpy as np
@@ -37,7 +39,7 @@ from .highlevel import HighLevel, Transitions
 from .lowlevel import LowLevel, solve_low_level
 from .structure import FINISH, Decomposition, derive_structure
 
-__all__ = ["BiLevel", "derive", "FIDELITIES"]
+__all__ = ["BiLevel", "derive", "FIDELITIES", "LowLevelJob", "run_low_level_job"]
 
 FIDELITIES = ("exact", "optimistic", "declared")
 
@@ -159,7 +161,18 @@ class BiLevel:
     def solve(self, executor: Optional[Executor] = None) -> dict:
         """Solve every low level once (in parallel), then the high level from the initial states.
 
-        Returns timings: ``low_level_seconds``, ``high_level_seconds``, ``solve_seconds``.
+        Parameters
+        ----------
+        executor:
+            Where the low-level solves run: any ``concurrent.futures.Executor``
+            (default: a thread pool on this machine).  Executors other than a
+            thread pool receive :class:`LowLevelJob` s — the model text and
+            parameters, not matrices — and compile and solve on the worker.
+
+        Returns
+        -------
+        dict
+            ``low_level_seconds``, ``high_level_seconds``, ``solve_seconds``.
         """
         t0 = time.perf_counter()
         ks = list(range(len(self.structure.targets))) + [None]
@@ -168,7 +181,12 @@ class BiLevel:
         if own:
             ex = ThreadPoolExecutor(max_workers=max(1, min(len(ks), os.cpu_count() or 1)))
         try:
-            lows = list(ex.map(self._solve_one, ks))
+            if isinstance(ex, ThreadPoolExecutor):
+                lows = list(ex.map(self._solve_one, ks))
+            else:
+                jobs = [LowLevelJob(self.ir.text, self.ir.path, dict(self.ir.params), self.base_dir, k,
+                                    self.backend, self.max_iter) for k in ks]
+                lows = [self._adopt(low) for low in ex.map(run_low_level_job, jobs)]
         finally:
             if own:
                 ex.shutdown()
@@ -181,6 +199,19 @@ class BiLevel:
         t2 = time.perf_counter()
         self.stats.update(low_level_seconds=t1 - t0, high_level_seconds=t2 - t1, solve_seconds=t2 - t0)
         return {k: self.stats[k] for k in ("low_level_seconds", "high_level_seconds", "solve_seconds")}
+
+    @property
+    def base_dir(self) -> str:
+        path = self.ir.path
+        return str(Path(path).resolve().parent) if path not in ("", "<string>") else os.getcwd()
+
+    def _adopt(self, low: LowLevel) -> LowLevel:
+        """Attach a low level solved elsewhere to this decomposition's IR."""
+        from .structure import low_level_ir
+
+        low.spec = low_level_ir(self.structure, low.spec.target)
+        low.model.ir = low.spec.ir
+        return low
 
     def _solve_one(self, k):
         return solve_low_level(self.structure, k, backend=self.backend, max_iter=self.max_iter)
@@ -411,6 +442,28 @@ class BiLevel:
 
             raise MdpdslError(Diagnostic("E802", f"unknown target '{label}'", hint=suggest(label, labels)))
         return self.lows[labels.index(label)]
+
+
+@dataclass
+class LowLevelJob:
+    """A low-level solve to run elsewhere: the model text and parameters, not matrices."""
+
+    text: str
+    path: str
+    params: dict
+    base_dir: str
+    target: Optional[int]  # index into the targets; None = finish
+    backend: str = "backward"
+    max_iter: Optional[int] = None
+
+
+def run_low_level_job(job: LowLevelJob) -> LowLevel:
+    """Compile and solve one low level from its job (runs on a worker)."""
+    from ..compiler import check
+
+    mir = check(job.text, path=job.path, params=job.params, base_dir=job.base_dir)
+    dec = derive_structure(mir)
+    return solve_low_level(dec, job.target, backend=job.backend, max_iter=job.max_iter)
 
 
 def _transitions(n, O, offered, reward, duration, rows, succ, weight, terminal) -> Transitions:
