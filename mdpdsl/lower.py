@@ -401,13 +401,41 @@ class Lowering:
         return mask
 
     def initial_codes(self) -> np.ndarray:
-        """Sorted codes of the initial support (uniform distribution over them)."""
+        """Sorted codes of the initial support (uniform distribution over them).
+
+        Enumerates only the product of the components' init sets (then filters
+        it by the ``init when`` predicate), never the whole state space.
+        """
+        mir = self.ir
+        allowed = []
+        for c in mir.components:
+            if c.init is not None:
+                allowed.append(np.asarray(c.init, dtype=np.int64))
+            elif mir.init_predicate is None:
+                allowed.append(np.zeros(1, dtype=np.int64))
+            else:
+                allowed.append(np.arange(c.size, dtype=np.int64))
+        total = int(np.prod([a.size for a in allowed], dtype=np.float64))
+        chunk = 1 << 22
         out = []
-        for lo, hi in self.block_ranges():
-            block = self.grid_block(lo, hi)
-            m = block.flat(self.initial_support(block))
-            out.append(block.base[m])
-        codes = np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
+        # Mixed-radix enumeration of the product, in chunks, innermost component fastest.
+        sizes = np.array([a.size for a in allowed], dtype=np.int64)
+        order = list(self.order)
+        for start in range(0, total, chunk):
+            idx = np.arange(start, min(total, start + chunk), dtype=np.int64)
+            codes = np.zeros(idx.size, dtype=np.int64)
+            rem = idx
+            for cid in reversed(order):
+                d = allowed[cid][rem % sizes[cid]]
+                rem = rem // sizes[cid]
+                codes += d * int(self.strides[cid])
+            if mir.init_predicate is not None:
+                block = self.batch_block(codes)
+                self.check_fault(block, block.ev, mir.init_predicate, True, "the init condition")
+                keep = block.flat(block.ev.value(mir.init_predicate), np.bool_)
+                codes = codes[keep]
+            out.append(codes)
+        codes = np.sort(np.concatenate(out)) if out else np.zeros(0, dtype=np.int64)
         if codes.size == 0:
             self.fail("E408", "the initial distribution is empty: no state satisfies every init", self.ir.spans.get("init") or self.ir.spans.get("model"),
                       hint="check the components' init values against the init condition")

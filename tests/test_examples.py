@@ -34,7 +34,14 @@ EXPECTED = {
     # successors (t <= 23: 3 each, t = 24: 2, t = 25: 1) = 4,608 per target;
     # drill[k]: 1 cell * 4 settings * 72 = 288 per target.
     "rover_measure_drill.mdp": (41_600, 8, 158_400 + 2 * 4_608 + 2 * 288),
+    # Its default (50x50, T=100, 10 targets: 2.6e8 states) is for streaming and the
+    # bi-level split; compiled here with 3 targets on 12x12, T=24: 12*12*25*2^3,
+    # non-terminal 12*12*24*8 states x 4 moves.
+    "rover_targets.mdp": (28_800, 4, 110_592),
 }
+
+# Examples whose defaults are too large to compile whole in a test.
+PARAMS = {"rover_targets.mdp": {"N": 12, "TARGETS": 3}}
 
 
 def example_files():
@@ -47,7 +54,7 @@ def test_every_example_has_expected_counts():
 
 @pytest.mark.parametrize("name", example_files())
 def test_example_compiles(name):
-    m = mdpdsl.compile_file(os.path.join(EXAMPLES, name))
+    m = mdpdsl.compile_file(os.path.join(EXAMPLES, name), params=PARAMS.get(name))
     states, actions, transitions = EXPECTED[name]
     assert (m.n_states, m.n_actions, m.n_transitions) == (states, actions, transitions)
     assert m.P.shape == (states * actions, states)
@@ -61,7 +68,8 @@ def test_example_compiles(name):
 
 @pytest.mark.parametrize("name", example_files())
 def test_example_check_command(name):
-    out = subprocess.run([sys.executable, "-m", "mdpdsl.cli", "check", os.path.join(EXAMPLES, name)],
+    params = [f"-p{k}={v}" for k, v in PARAMS.get(name, {}).items()]
+    out = subprocess.run([sys.executable, "-m", "mdpdsl.cli", "check", os.path.join(EXAMPLES, name), *params],
                          capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "ok" in out.stdout

@@ -82,28 +82,44 @@ class HighLevel:
 
     # ---------------------------------------------------------------- discovery and solve
     def ensure(self, roots) -> int:
-        """Discover and solve every decision point reachable from ``roots`` not known yet; returns how many."""
+        """Discover and solve every decision point reachable from ``roots`` not known yet; returns how many.
+
+        Every option advances the clock, so discovery proceeds clock value by
+        clock value: all states of one clock value are known before any is
+        expanded, each is expanded once, and the result comes out sorted by
+        code (the clock is the outermost digit).
+        """
         roots = np.unique(np.asarray(roots, dtype=np.int64))
         new = roots[self.find(roots) < 0]
         if new.size == 0:
             return 0
+        buckets: dict[int, list] = {}
+
+        def push(codes):
+            if codes.size == 0:
+                return
+            t = self.clock_of(codes)
+            order = np.argsort(t, kind="stable")
+            codes, t = codes[order], t[order]
+            cuts = np.flatnonzero(np.diff(t)) + 1
+            for part, tv in zip(np.split(codes, cuts), t[np.r_[0, cuts]]):
+                buckets.setdefault(int(tv), []).append(part)
+
+        push(new)
         found_codes, found_tr = [], []
-        frontier = new
-        seen = new
-        while frontier.size:
+        while buckets:
+            t = min(buckets)
+            frontier = np.unique(np.concatenate(buckets.pop(t)))
+            frontier = frontier[self.find(frontier) < 0]
+            if frontier.size == 0:
+                continue
             tr = self.expand(frontier)
             self.stats["expansions"] += 1
             found_codes.append(frontier)
             found_tr.append(tr)
-            nxt = np.unique(tr.succ)
-            nxt = nxt[self.find(nxt) < 0]
-            nxt = nxt[~np.isin(nxt, seen, assume_unique=True)]
-            seen = np.union1d(seen, nxt)
-            frontier = nxt
+            push(tr.succ)
         codes = np.concatenate(found_codes)
-        order = np.argsort(codes, kind="stable")
-        codes = codes[order]
-        tr = _concat_transitions(found_tr, order, self.n_options)
+        tr = _concat_transitions(found_tr, None, self.n_options)
         values, best = self._solve(codes, tr)
         self._merge(codes, values, best, tr)
         return int(codes.size)
@@ -226,7 +242,16 @@ def _ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.repeat(lo - offs, lens) + np.arange(total)
 
 
-def _concat_transitions(trs: list[Transitions], order: np.ndarray, O: int) -> Transitions:
+def _concat_transitions(trs: list[Transitions], order, O: int) -> Transitions:
+    if order is None:
+        if len(trs) == 1:
+            return trs[0]
+        offsets = np.cumsum([0] + [t.succ.size for t in trs[:-1]])
+        indptr = np.concatenate([trs[0].indptr[:1]] + [t.indptr[1:] + off for t, off in zip(trs, offsets)])
+        return Transitions(np.concatenate([t.offered for t in trs]), np.concatenate([t.reward for t in trs]),
+                           np.concatenate([t.duration for t in trs]), indptr,
+                           np.concatenate([t.succ for t in trs]), np.concatenate([t.weight for t in trs]),
+                           np.concatenate([t.terminal for t in trs]))
     offered = np.concatenate([t.offered for t in trs])[order]
     reward = np.concatenate([t.reward for t in trs])[order]
     duration = np.concatenate([t.duration for t in trs])[order]

@@ -104,27 +104,25 @@ def _mask_of(low: Lowering, node, n: int) -> np.ndarray:
 def _reach(model: CompiledModel, goal: np.ndarray) -> np.ndarray:
     """States from which some policy reaches a goal state with positive probability."""
     S, A = model.n_states, model.n_actions
-    reach = goal.copy()
     P = model.P
-    src = np.repeat(np.arange(S * A) // A, np.diff(P.indptr))
-    dst = P.indices
-    live = ~model.terminal[src]
-    src, dst = src[live], dst[live]
-    # Reverse-graph breadth-first search from the goal states.
-    order = np.argsort(dst, kind="stable")
-    src_by_dst, dst_sorted = src[order], dst[order]
-    starts = np.searchsorted(dst_sorted, np.arange(S + 1))
-    frontier = np.flatnonzero(goal)
-    while frontier.size:
-        lo, hi = starts[frontier], starts[frontier + 1]
-        if not np.any(hi > lo):
-            break
-        idx = np.concatenate([np.arange(a, b) for a, b in zip(lo, hi)]) if frontier.size < 64 else _ranges(lo, hi)
-        preds = np.unique(src_by_dst[idx])
-        new = preds[~reach[preds]]
-        reach[new] = True
-        frontier = new
-    return reach
+    reach = goal.copy()
+    live = ~model.terminal
+    if model.layers is not None:
+        # One backward pass: successors lie in later clock layers.
+        L = model.layers
+        for i in range(L.size - 2, -1, -1):
+            lo, hi = int(L[i]), int(L[i + 1])
+            if hi <= lo:
+                continue
+            hit = (P[lo * A: hi * A] @ reach.astype(np.float64)).reshape(hi - lo, A) > 0
+            reach[lo:hi] |= live[lo:hi] & (hit & model.mask[lo:hi]).any(axis=1)
+        return reach
+    while True:  # fixed point for models without a clock
+        hit = (P @ reach.astype(np.float64)).reshape(S, A) > 0
+        new = reach | (live & (hit & model.mask).any(axis=1))
+        if np.array_equal(new, reach):
+            return reach
+        reach = new
 
 
 def _ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -264,11 +262,10 @@ def _pre_goal(model: CompiledModel, policy: Policy, goal: np.ndarray, stops0: np
     tol = 1e-9 * (1.0 + np.abs(V))
     optimal = model.mask & (Q >= (V - tol)[:, None])
     counts = np.diff(P.indptr)
-    misses = np.zeros(S * A)
-    if P.nnz:
-        row = np.repeat(np.arange(S * A), counts)
-        np.add.at(misses, row, (~goal[P.indices]).astype(float))
-    completes = (counts > 0) & (misses == 0)
+    # A row completes the goal when every successor satisfies it.
+    hits = P @ goal.astype(np.float64)
+    mass = P @ np.ones(S)
+    completes = (counts > 0) & (np.abs(hits - mass) <= 1e-12 * np.maximum(mass, 1.0))
     completing = optimal & completes.reshape(S, A)
     pre = ~stops0 & optimal.any(axis=1) & ~(optimal & ~completing).any(axis=1)
     completing &= pre[:, None]

@@ -11,8 +11,14 @@ a process pays the JIT cost once per machine, not once per run.
 
 from __future__ import annotations
 
-import numpy as np
-from numba import njit, prange
+import os
+
+# Idle OpenMP threads should sleep, not spin: several solves may run at once
+# (bi-level low levels in a thread pool) and other programs share the cores.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+from numba import njit, prange  # noqa: E402
 
 __all__ = [
     "bellman_sweep",
@@ -231,14 +237,49 @@ def td_learn(indptr, indices, data, R, mask, terminal, gamma, init_index, init_c
     return steps
 
 
-@njit(cache=True, parallel=True, nogil=True)
+#: Blocks with fewer (state, action) pairs than this are backed up on one thread:
+#: starting a parallel region costs more than it saves, and it oversubscribes
+#: the cores when several solves run at once.
+PARALLEL_MIN = 1 << 17
+
+
 def backup_block(indptr, indices, data, R, mask, gamma, V, V_out, pol_out):
     """Bellman backup of a block of states whose successors all lie outside it.
 
     ``R``, ``mask``, ``V_out`` and ``pol_out`` are the block's own rows;
     ``indptr`` holds the block's ``n*A + 1`` row pointers (absolute offsets into
     ``indices``/``data`` are fine); ``V`` is read at the successors' indices.
+    Runs in parallel for large blocks, on one thread for small ones.
     """
+    kernel = _backup_block_parallel if R.size >= PARALLEL_MIN else _backup_block_serial
+    kernel(indptr, indices, data, R, mask, gamma, V, V_out, pol_out)
+
+
+@njit(cache=True, nogil=True)
+def _backup_block_serial(indptr, indices, data, R, mask, gamma, V, V_out, pol_out):
+    n, A = R.shape
+    for i in range(n):
+        best = -np.inf
+        arg = -1
+        for a in range(A):
+            if not mask[i, a]:
+                continue
+            row = i * A + a
+            acc = 0.0
+            for j in range(indptr[row], indptr[row + 1]):
+                acc += data[j] * V[indices[j]]
+            q = R[i, a] + gamma * acc
+            if q > best:
+                best = q
+                arg = a
+        if arg < 0:
+            best = 0.0
+        V_out[i] = best
+        pol_out[i] = arg
+
+
+@njit(cache=True, parallel=True, nogil=True)
+def _backup_block_parallel(indptr, indices, data, R, mask, gamma, V, V_out, pol_out):
     n, A = R.shape
     for i in prange(n):
         best = -np.inf
