@@ -380,6 +380,33 @@ class Lowering:
         start = lo * self.layer_size
         return Layer(start, start + block.n, P, R, avail, term, parts)
 
+    def clock_successors(self, t: int) -> np.ndarray:
+        """Clock digits that states of clock layer ``t`` can move to (from the IR, no matrices built)."""
+        mir = self.ir
+        clock = mir.clock
+        block = self.grid_block(t, t + 1)
+        ev = block.ev
+        term = ev.value(mir.terminal) if mir.terminal is not None else np.asarray(False)
+        out = set()
+        with np.errstate(all="ignore"):
+            for a in mir.actions:
+                avail = (ev.value(a.guard) & ~term) if a.guard is not None else ~term
+                if not np.any(avail):
+                    continue
+                for o in a.outcomes:
+                    p = np.asarray(ev.value(o.prob), dtype=np.float64)
+                    rel = np.asarray(avail & (p > 0))
+                    if not rel.any():
+                        continue
+                    node = o.updates.get(clock.cid)
+                    if node is None:
+                        out.add(t)
+                        continue
+                    # Broadcast only over the axes the two compact arrays read, not the whole layer.
+                    v, rel = np.broadcast_arrays(np.asarray(ev.value(node)), rel)
+                    out.update(int(x) - clock.lo for x in np.unique(v[rel]))
+        return np.array(sorted(out), dtype=np.int64)
+
     # ---------------------------------------------------------------- initial distribution
     def initial_support(self, block: _Block) -> np.ndarray:
         """Boolean mask (block shape, compact) of the initial support."""

@@ -189,39 +189,12 @@ class BackwardInduction(Backend):
                                          model_ir.spans.get("model"), model_ir.path,
                                          hint="try --backend vi, or mark a strictly increasing component 'clock'"),
                               {model_ir.path: model_ir.text})
-        t0 = time.perf_counter()
-        low = Lowering(model_ir)
-        low.check_size(opts.extra.get("max_states"))
-        S, gamma = low.n_codes, model_ir.discount
-        V = np.zeros(S)
-        dtype = np.int8 if low.n_actions < 127 else np.int16
-        pol = np.full(S, -1, dtype=dtype)
-        n_layers = low.shape[0]
-        A, L = low.n_actions, low.layer_size
-        done = 0
-        # Build blocks of consecutive layers (bounded memory), solve their layers last-first.
-        for lo_t, hi_t in reversed(list(low.block_ranges())):
-            block = low.layer(lo_t, hi_t)
-            P = block.P
-            for t in range(hi_t - 1, lo_t - 1, -1):
-                a, b = (t - lo_t) * L, (t - lo_t + 1) * L
-                g0 = block.start + a
-                out_pol = np.empty(b - a, dtype=np.int64)
-                kernels.backup_block(P.indptr[a * A: b * A + 1], P.indices, P.data, block.R[a:b], block.mask[a:b],
-                                     gamma, V, V[g0:g0 + (b - a)], out_pol)
-                pol[g0:g0 + (b - a)] = out_pol
-                done += 1
-                if opts.progress is not None:
-                    opts.progress(done, n_layers)
-            del block, P
-        init = low.initial_codes()
-        from ..policy import Policy
+        from .streaming import solve_streamed
 
-        return Policy(values=V, actions=pol, backend=self.name, iterations=n_layers, residual=0.0, converged=True,
-                      guarantee="exact (backward induction over clock layers, streamed)", error_bound=0.0,
-                      seconds=time.perf_counter() - t0, codec=low.codec, action_names=[a.name for a in model_ir.actions],
-                      discount=gamma, model_name=model_ir.name, init_index=init, init_prob=np.full(init.size, 1.0 / init.size),
-                      init_defaults=_init_defaults(low.codec, init), info={"streamed": True})
+        low = Lowering(model_ir)
+        return solve_streamed(low, model_ir, keep=opts.extra.get("keep_values", "auto"),
+                              keep_layers=opts.extra.get("keep_layers", ()), actions_dir=opts.extra.get("actions_dir"),
+                              progress=opts.progress, backend_name=self.name)
 
 
 def _init_defaults(codec, init_index):

@@ -1,0 +1,149 @@
+"""Exact backward induction that never holds the whole model: one clock layer at a time.
+
+Layers are built from the IR last-first (in blocks of consecutive layers when
+they are small), backed up with the numba kernel, and dropped.  The values of
+a layer are kept only while some layer still to be processed can reach it
+(found from the clock updates before the pass), so memory is one layer wide
+plus the layers it can reach — plus what the result needs: the values of the
+layers asked for (by default the initial ones) and the actions of every state
+(``int8``), optionally written to disk layer by layer instead.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from ..errors import Diagnostic, MdpdslError
+from ..policy import Policy
+
+__all__ = ["LayerValues", "solve_streamed"]
+
+
+class LayerValues:
+    """State values stored for some clock layers only; indexing another layer is an error."""
+
+    def __init__(self, n_states: int, layer_size: int, layers: dict):
+        self.shape = (int(n_states),)
+        self.layer_size = int(layer_size)
+        self.layers = layers  # layer index -> (layer_size,) array
+        self.dtype = np.dtype(np.float64)
+
+    def __len__(self):
+        return self.shape[0]
+
+    def __getitem__(self, idx):
+        idx = np.asarray(idx, dtype=np.int64)
+        lay = idx // self.layer_size
+        missing = sorted(set(np.unique(lay).tolist()) - set(self.layers))
+        if missing:
+            raise MdpdslError(Diagnostic("E802", f"the values of clock layer(s) {missing[:5]} were not kept by the streamed solve",
+                                         hint="re-solve with --keep-values all (needs memory for every state's value) "
+                                              "or ask for those states with --at"))
+        out = np.empty(idx.shape)
+        for u in np.unique(lay):
+            sel = lay == u
+            out[sel] = self.layers[int(u)][idx[sel] - int(u) * self.layer_size]
+        return out
+
+    def __array__(self, dtype=None, copy=None):
+        full = np.full(self.shape, np.nan)
+        for u, v in self.layers.items():
+            full[u * self.layer_size:(u + 1) * self.layer_size] = v
+        return full if dtype is None else full.astype(dtype)
+
+
+def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions_dir: Optional[str] = None,
+                   progress=None, backend_name: str = "backward") -> Policy:
+    """Backward induction over the clock layers of ``low`` (a :class:`~mdpdsl.lower.Lowering`)."""
+    from . import kernels
+
+    t0 = time.perf_counter()
+    S, A, L = low.n_codes, low.n_actions, low.layer_size
+    gamma = model_ir.discount
+    n_layers = low.shape[0]
+    init = low.initial_codes()
+    init_layers = set(int(u) for u in np.unique(init // L))
+    if keep == "auto":
+        keep = "all" if S <= 50_000_000 else "initial"
+    if keep not in ("all", "initial"):
+        raise MdpdslError(Diagnostic("E804", f"--keep-values must be 'all' or 'initial', not '{keep}'"))
+    wanted = set(range(n_layers)) if keep == "all" else (init_layers | set(int(u) for u in keep_layers))
+    # Which layers does each layer reach?  Values are dropped after their last reader.
+    reaches = {t: low.clock_successors(t) for t in range(n_layers)}
+    last_reader = {}
+    for t in range(n_layers):
+        for u in reaches[t]:
+            if u != t:
+                last_reader[int(u)] = min(last_reader.get(int(u), n_layers), t)
+    dtype = np.int8 if A < 127 else np.int16
+    out_dir = None
+    if actions_dir is not None:
+        out_dir = Path(actions_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        actions = None
+    else:
+        actions = np.full(S, -1, dtype=dtype)
+    live: dict[int, np.ndarray] = {}
+    kept: dict[int, np.ndarray] = {}
+    done = 0
+    peak_live = 0
+    for lo_t, hi_t in reversed(list(low.block_ranges())):
+        block = low.layer(lo_t, hi_t)
+        P = block.P
+        for t in range(hi_t - 1, lo_t - 1, -1):
+            a, b = (t - lo_t) * L, (t - lo_t + 1) * L
+            rows = P.indptr[a * A: b * A + 1]
+            lo_e, hi_e = int(rows[0]), int(rows[-1])
+            cols = P.indices[lo_e:hi_e]
+            # Gather the live successor layers into one buffer and re-index into it.
+            succ = [int(u) for u in reaches[t] if u != t]
+            missing = [u for u in succ if u not in live]
+            for u in missing:  # a layer never written (e.g. unreachable): its values are 0 only if terminal
+                live[u] = np.zeros(L)
+            buf = np.concatenate([live[u] for u in succ]) if succ else np.zeros(1)
+            base = np.full(n_layers, -1, dtype=np.int64)
+            for i, u in enumerate(succ):
+                base[u] = i * L
+            if cols.size and np.any((np.bincount(cols // L, minlength=n_layers) > 0) & (base < 0)):
+                raise MdpdslError(Diagnostic("E404", "a transition reaches a clock layer the clock updates do not allow",
+                                             model_ir.spans.get("model"), model_ir.path))
+            V_t = np.empty(L)
+            pol_t = np.empty(L, dtype=np.int64)
+            kernels.backup_block_layered(rows, P.indices, P.data, block.R[a:b], block.mask[a:b], gamma, buf, base, L,
+                                         V_t, pol_t)
+            live[t] = V_t
+            if t in wanted:
+                kept[t] = V_t
+            if actions is not None:
+                actions[t * L:(t + 1) * L] = pol_t
+            else:
+                np.save(out_dir / f"actions_{t:05d}.npy", pol_t.astype(dtype))
+            for u in list(live):
+                if u != t and last_reader.get(u, -1) >= t and u not in kept:
+                    del live[u]
+            peak_live = max(peak_live, len(live))
+            done += 1
+            if progress is not None:
+                progress(done, n_layers)
+        del block, P
+    values = LayerValues(S, L, kept)
+    if keep == "all":
+        full = np.zeros(S)
+        for u, v in kept.items():
+            full[u * L:(u + 1) * L] = v
+        values = full
+    info = {"streamed": True, "keep_values": keep, "peak_live_layers": peak_live}
+    if out_dir is not None:
+        info["actions_dir"] = str(out_dir)
+        actions = np.zeros(0, dtype=dtype)
+    d = low.codec.digits(init)
+    defaults = {c.name: int(d[0, i]) for i, c in enumerate(low.codec.components) if np.all(d[:, i] == d[0, i])}
+    return Policy(values=values, actions=actions, backend=backend_name, iterations=n_layers, residual=0.0,
+                  converged=True, guarantee="exact (backward induction over clock layers, streamed)", error_bound=0.0,
+                  seconds=time.perf_counter() - t0, codec=low.codec, action_names=[a.name for a in model_ir.actions],
+                  discount=gamma, model_name=model_ir.name, init_index=init, init_prob=np.full(init.size, 1.0 / init.size),
+                  init_defaults=defaults, info=info)
