@@ -8,7 +8,9 @@ converted into :class:`~mdpdsl.errors.MdpdslError` with a caret and a hint.
 
 from __future__ import annotations
 
+import difflib
 import functools
+import re
 from importlib import resources
 from pathlib import Path
 
@@ -330,43 +332,186 @@ _TERMINAL_NAMES = {
     "AGGREGATE": "an aggregate (sum, exists, forall, count)",
     "MINMAX": "'min' or 'max'",
     "__ANON_0": "'..'",
-    "$END": "end of file",
+    "_INIT_WHEN": "'init when'",
+    "$END": "the end of the file",
 }
 
 _DECL_STARTS = ["param", "set", "const", "formula", "state", "init", "action", "terminal", "reward", "goal", "heuristic", "discount"]
+# Terminals that can start an expression, and the binary operators.
+_EXPR_STARTS = {"INT", "FLOAT", "NAME", "LPAR", "MINUS", "TRUE", "FALSE", "IF", "NOT", "AGGREGATE", "MINMAX", "ACTION"}
+_OPERATORS = {"ADD_OP", "MUL_OP", "CIRCUMFLEX", "COMPARE", "AND", "OR", "IN"}
+_DECL_TERMINALS = {d.upper() for d in _DECL_STARTS} | {"_INIT_WHEN"}
+_DECLARATION = "a declaration (param, set, const, formula, state, action, reward, terminal, ...)"
+
+
+def _expected_groups(expected: set[str]) -> tuple[list[str], set[str]]:
+    """Summarise an expected-terminal set as phrases ("an expression", "an operator", ...).
+
+    Returns the phrases and the terminals they do not cover.
+    """
+    exp = {e.upper() if e != "$END" else e for e in expected}
+    groups = []
+    if "INT" in exp and "NAME" in exp and "LPAR" in exp:
+        if "BOOL" in exp:
+            groups.append("a domain (bool, lo..hi, {a, b, ...} or a set's name)")
+            exp -= {"BOOL", "LBRACE"}
+        elif "SKIP" in exp or "FOR" in exp:
+            groups.append("a probability or an update (x' = ..., for ..., skip)")
+            exp -= {"SKIP", "FOR"}
+        elif "LBRACE" in exp:
+            groups.append("a value or a set")
+            exp -= {"LBRACE"}
+        else:
+            groups.append("an expression")
+        exp -= _EXPR_STARTS
+    if len(exp & _OPERATORS) >= 2:
+        groups.append("an operator")
+        exp -= _OPERATORS
+    if len(exp & _DECL_TERMINALS) >= 3:
+        groups.append(_DECLARATION)
+        exp -= _DECL_TERMINALS
+    return groups, exp
 
 
 def _describe_expected(expected: set[str]) -> list[str]:
+    """Friendly, ordered descriptions of what the parser would have accepted."""
+    groups, rest = _expected_groups(expected)
     out = []
-    for name in sorted(expected):
-        if name in _TERMINAL_NAMES:
+    if "CLOCK" in rest:  # after a state's domain: a bare name is a tag
+        out.append("'init'")
+    for name in sorted(rest):
+        if name == "$END":
+            continue
+        if name == "NAME" and "CLOCK" in rest:
+            out.append("a tag (telemetry or tracking)")
+        elif name in _TERMINAL_NAMES:
             out.append(_TERMINAL_NAMES[name])
         elif name.isupper():
-            kw = name.lower()
-            out.append(f"'{kw}'")
+            # Keyword terminals in lark are named after their text, upper-cased.
+            out.append(f"'{name.lower()}'")
         else:
             out.append(name)
-    # Keyword terminals in lark are named after their text, upper-cased.
-    return sorted(set(out))
+    out = sorted(set(out))
+    # Punctuation and keywords first, then the broad groups, then the end of the file.
+    out += groups
+    if "$END" in rest:
+        out.append(_TERMINAL_NAMES["$END"])
+    return out
 
 
-def _hint_for(token: Token | None, expected: set[str], text_before: str) -> str | None:
-    exp = {e.upper() for e in expected}
+def _join_or(names: list[str]) -> str:
+    return ", ".join(names[:-1]) + " or " + names[-1] if len(names) > 1 else names[0]
+
+
+def _code_chars(text: str):
+    """(position, char) of the characters outside comments and strings."""
+    i, n = 0, len(text)
+    while i < n:
+        ch = text[i]
+        if ch == "#" or text.startswith("//", i):
+            j = text.find("\n", i)
+            i = n if j < 0 else j
+            continue
+        if ch == '"':
+            j = text.find('"', i + 1)
+            nl = text.find("\n", i + 1)
+            if j < 0 or (0 <= nl < j):
+                i = n if nl < 0 else nl
+            else:
+                i = j + 1
+            continue
+        yield i, ch
+        i += 1
+
+
+def _unclosed_bracket(text: str) -> int | None:
+    """Position of the innermost bracket left open at the end of ``text``."""
+    pairs = {")": "(", "]": "[", "}": "{"}
+    stack = []
+    for pos, ch in _code_chars(text):
+        if ch in "([{":
+            stack.append((pos, ch))
+        elif ch in pairs:
+            if stack and stack[-1][1] == pairs[ch]:
+                stack.pop()
+            else:
+                return None  # unbalanced the other way: no clear story to tell
+    return stack[-1][0] if stack else None
+
+
+def _line_col(text: str, pos: int) -> tuple[int, int]:
+    line = text.count("\n", 0, pos) + 1
+    return line, pos - (text.rfind("\n", 0, pos) + 1) + 1
+
+
+_COLON_HINTS = {
+    "state": "write ':' after the component name, as in 'state x : 1..10'",
+    "action": "write ':' between the action's name (or guard) and its outcomes, as in 'action go when x < 9 : x' = x + 1'",
+    "reward": "write ':' between the reward's name and its value, as in 'reward tgts bonus : 5 when done'",
+    "goal": "write ':' before the goal condition, as in 'goal[k in targets] : done[k]'",
+    "heuristic": "write ':' after the heuristic's head, as in 'heuristic reward : ...'",
+}
+
+
+def _current_keyword(text_before: str) -> str | None:
+    """The keyword of the declaration being parsed (the last one starting a line)."""
+    found = None
+    for mo in re.finditer(r"(?m)^[ \t]*(" + "|".join(_DECL_STARTS) + r")\b", text_before):
+        found = mo.group(1)
+    return found
+
+
+def _misspelled_keyword(token: Token, text_before: str) -> str | None:
+    """A hint when the declaration's first word is a near-miss of a keyword (``actoin``)."""
+    line_start = text_before.rfind("\n") + 1
+    if token.type == "NAME" and text_before[line_start:].strip() == "":
+        word = str(token)
+    else:
+        mo = re.match(r"[ \t]*([A-Za-z_][A-Za-z0-9_]*)\b", text_before[line_start:])
+        if mo is None:
+            return None
+        word = mo.group(1)
+    if word in KEYWORDS:
+        return None
+    close = difflib.get_close_matches(word, _DECL_STARTS, n=1, cutoff=0.75)
+    if not close:
+        return None
+    return f"'{word}' is not a keyword; did you mean '{close[0]}'?"
+
+
+def _hint_for(token: Token | None, expected: set[str], text_before: str, text: str = "") -> str | None:
+    exp = {e.upper() if e != "$END" else e for e in expected}
     tok = str(token) if token is not None else ""
-    if "COLON" in exp and token is not None and token.type in ("NAME",):
-        if text_before.rstrip().split()[:1] == ["state"] or "STATE" in exp:
-            pass
-    if "COLON" in exp and len(exp) <= 4:
-        return "expected ':' here (after the name of a state component, action or reward)"
+    at_end = token is not None and token.type == "$END"
+    groups, _rest = _expected_groups(exp)
+    open_pos = _unclosed_bracket(text_before)
+    if open_pos is not None and (at_end or (token is not None and token.type in _DECL_TERMINALS)):
+        line, col = _line_col(text_before, open_pos)
+        return f"the '{text_before[open_pos]}' on line {line}, column {col} is never closed"
+    if token is not None and not at_end:
+        miss = _misspelled_keyword(token, text_before)
+        if miss:
+            return miss
     if "QUOTE" in exp:
         return "updates name the next value with a prime: write x' = ..."
     if tok == "=" and "COMPARE" in exp:
         return "use '==' to compare; '=' only appears in declarations and updates"
+    if token is not None and token.type == "NAME" and "COMMA" in exp and text[token.end_pos: token.end_pos + 1] == "'":
+        return "separate the updates of an outcome with ',' (and outcomes with '|')"
+    if token is not None and token.type == "NAME" and "COLON" in exp and "IN" in exp and text[token.end_pos: token.end_pos + 1] == "'":
+        return "write ':' between an outcome's probability and its updates, as in 0.5 : x' = 1"
+    if "COLON" in exp and len(exp) <= 4:
+        kw = _current_keyword(text_before)
+        return _COLON_HINTS.get(kw, "expected ':' here")
+    if "MDP" in exp:
+        return "a model starts with its header, e.g. 'mdp rover'"
     if tok in ("&&", "&"):
         return "write 'and'"
     if tok in ("||",):
         return "write 'or'"
-    if token is not None and token.type == "$END":
+    if at_end:
+        if "an expression" in groups or "an operator" in groups or exp & {"THEN", "ELSE"}:
+            return "the file ended in the middle of an expression"
         return "the file ended in the middle of a declaration"
     return None
 
@@ -419,24 +564,40 @@ def _end_span(text: str) -> Span:
     return Span(len(lines), len(lines[-1]) + 1, len(lines), len(lines[-1]) + 2)
 
 
+def _acceptable(exc, fallback) -> set[str]:
+    """The terminals the parser would really accept at the error.
+
+    ``exc.expected`` of an LALR parser also lists look-aheads of reductions that
+    fail later; replaying the parser state (``accepts``) gives the exact set.
+    """
+    ip = getattr(exc, "interactive_parser", None)
+    if ip is not None:
+        try:
+            got = set(ip.accepts())
+        except Exception:  # pragma: no cover - best effort; fall back to lark's own list
+            got = set()
+        if got:
+            return got
+    return set(fallback or ())
+
+
 def _token_error(exc: lark.exceptions.UnexpectedToken, text: str, path: str) -> MdpdslError:
     token = exc.token
-    expected = set(exc.expected or ())
+    expected = _acceptable(exc, exc.expected)
     if token.type == "$END":
         span = _end_span(text)
         msg = "unexpected end of file"
         code = "E101"
+        text_before = text
     else:
         span = _tok_span(token)
         msg = f"unexpected {_describe_token(token)}"
         code = "E100"
+        text_before = text[: token.start_pos] if token.start_pos is not None else ""
     names = _describe_expected(expected)
-    if names and len(names) <= 8:
-        msg += "; expected " + (", ".join(names[:-1]) + " or " + names[-1] if len(names) > 1 else names[0])
-    elif names:
-        if any(e.lower() in _DECL_STARTS for e in expected):
-            msg += "; expected a declaration (param, set, const, formula, state, action, reward, terminal, ...)"
-    hint = _hint_for(token, expected, text[: token.start_pos] if token.start_pos is not None else "")
+    if names:
+        msg += "; expected " + _join_or(names)
+    hint = _hint_for(token, expected, text_before, text)
     return MdpdslError(Diagnostic(code, msg, span, path, hint=hint), {path: text})
 
 
@@ -446,6 +607,8 @@ def _describe_token(token: Token) -> str:
         return f"name '{value}'"
     if token.type in ("INT", "FLOAT"):
         return f"number {value}"
+    if value == "'":
+        return "prime \"'\""
     if token.type == "STRING":
         return f"string {value}"
     if value.lower() in KEYWORDS:
@@ -460,14 +623,15 @@ def _char_error(exc: lark.exceptions.UnexpectedCharacters, text: str, path: str)
     if nxt in ("&&", "||"):
         span = Span(exc.line, exc.column, exc.line, exc.column + 2)
     hint = _friendly_char(ch)
-    allowed = set(getattr(exc, "allowed", None) or ())
+    allowed = _acceptable(exc, getattr(exc, "allowed", None))
     if ch == '"':
         msg = "unterminated string"
+        hint = "a string (a data-file path) must be closed with '\"' on the same line"
     elif ch == "'" or (allowed and ch not in "&|!;"):
         msg = f"unexpected character {ch!r}"
         names = _describe_expected(allowed)
-        if names and len(names) <= 8:
-            msg += "; expected " + (", ".join(names[:-1]) + " or " + names[-1] if len(names) > 1 else names[0])
+        if names:
+            msg += "; expected " + _join_or(names)
     else:
         msg = f"invalid character {ch!r}"
     return MdpdslError(Diagnostic("E102", msg, span, path, hint=hint), {path: text})
