@@ -30,6 +30,8 @@ _BUILTINS = {"min", "max", "abs", "sqrt", "floor", "ceil", "round", "real"}
 _TAGS = ("telemetry", "tracking")
 _REWARD_TAGS = ("tgts", "obst")
 _UNROLL_LIMIT = 2_000_000
+_INT_MAX = 2**63 - 1
+_RANGE_LIMIT = 10_000_000  # elements of one range (each is materialised)
 
 
 class _Abort(Exception):
@@ -44,7 +46,7 @@ def parse_param_value(text, ty: Ty):
         raise ValueError
     if isinstance(text, (int, float)) and not isinstance(text, bool):
         if ty.kind == "int":
-            if float(text).is_integer():
+            if float(text).is_integer() and abs(int(text)) <= _INT_MAX:
                 return int(text)
             raise ValueError
         if ty.kind == "real":
@@ -59,7 +61,7 @@ def parse_param_value(text, ty: Ty):
             return False
         raise ValueError
     if ty.kind == "int":
-        if re.fullmatch(r"[-+]?\d+", s):
+        if re.fullmatch(r"[-+]?\d+", s) and abs(int(s)) <= _INT_MAX:
             return int(s)
         raise ValueError
     if ty.kind == "real":
@@ -106,6 +108,7 @@ class Resolver:
         self.names: dict[str, tuple] = {}
         self.decl_spans: dict[str, Span] = {}
         self.later: dict[str, Span] = {}  # every declared name, for "declared later" hints
+        self.broken: set[str] = set()  # declarations that failed (already reported): no follow-on errors
         self.params: dict[str, object] = {}
         self.param_types: dict[str, Ty] = {}
         self.sets: dict[str, ir.FiniteSet] = {}
@@ -121,12 +124,16 @@ class Resolver:
 
     # ---------------------------------------------------------------- diagnostics
     def error(self, code, message, span=None, hint=None, notes=()):
+        if span is not None and any(d.code == code and d.span == span for d in self.diags):
+            return  # the same problem seen again (e.g. once per member of a family)
         self.diags.append(Diagnostic(code, message, span, self.path, hint=hint, notes=tuple(notes)))
 
     def bad(self, span=None) -> ir.Node:
         return ir.Lit(0, ERROR, span)
 
     def unknown(self, name: str, span: Span, kinds: Optional[tuple] = None):
+        if name in self.broken:
+            return
         if name in self.later:
             line = self.later[name].line
             self.error("E200", f"'{name}' is used before its declaration (line {line})", span,
@@ -278,6 +285,7 @@ class Resolver:
             return
         if node.ty.kind not in ("int", "real", "bool"):
             self.error("E300", f"parameter '{item.name}' must be an int, real or bool, not {node.ty}", item.expr.span)
+            self.broken.add(item.name)
             return
         value, ty = node.value, node.ty
         if item.name in self.overrides:
@@ -318,8 +326,12 @@ class Resolver:
             return
         fs = self.set_expr(value, _EMPTY, what=f"set '{item.name}'")
         if fs is None:
+            self.broken.add(item.name)
             return
+        elem_ty = getattr(fs, "elem_ty", None)
         fs = ir.FiniteSet(item.name, fs.kind, fs.elements, fs.lo, span=item.span)
+        if elem_ty is not None:
+            fs.elem_ty = elem_ty  # type: ignore[attr-defined]
         if self.declare(item.name, "set", fs, item.name_span):
             self.sets[item.name] = fs
 
@@ -342,6 +354,7 @@ class Resolver:
             if isinstance(item.value, (ast.Mapping, ast.ArrayLit, ast.Load)):
                 self.error("E503", f"constant '{item.name}' has a table value but no index domain", item.span,
                            hint=f"declare its index sets, e.g. const {item.name}[targets] = ...")
+                self.broken.add(item.name)
                 return
             node = self.const_expr(item.value, _EMPTY, f"constant '{item.name}'")
             if node.ty is ERROR:
@@ -353,9 +366,11 @@ class Resolver:
         for var, dom in item.domains:
             fs = self.set_expr(dom, _EMPTY, what=f"an index domain of '{item.name}'")
             if fs is None:
+                self.broken.add(item.name)
                 return
             if fs.kind == "values":
                 self.error("E204", "table index domains must be named sets or integer ranges", dom.span)
+                self.broken.add(item.name)
                 return
             domains.append(fs)
             binders.append(var)
@@ -627,7 +642,9 @@ class Resolver:
             node = self.const_expr(e, scope, what)
             if node.ty is ERROR:
                 return None
-            return ir.FiniteSet("", "values", [node.value], span=s.span)
+            single = ir.FiniteSet("", "values", [node.value], span=s.span)
+            single.elem_ty = node.ty  # type: ignore[attr-defined]
+            return single
         if isinstance(s, ast.SetRange):
             lo = self.const_expr(s.lo, scope, "the lower end of a range")
             hi = self.const_expr(s.hi, scope, "the upper end of a range")
@@ -640,8 +657,8 @@ class Resolver:
             if b < a:
                 self.error("E411", f"empty range {a}..{b}", s.span, hint="the upper end must be at least the lower end")
                 return None
-            if b - a + 1 > 10**9:
-                self.error("E600", f"range {a}..{b} is too large", s.span)
+            if b - a + 1 > _RANGE_LIMIT:
+                self.error("E600", f"range {a}..{b} is too large ({b - a + 1:,} elements; at most {_RANGE_LIMIT:,})", s.span)
                 return None
             return ir.FiniteSet("", "range", list(range(a, b + 1)), lo=a, span=s.span)
         items = []
@@ -663,6 +680,9 @@ class Resolver:
         """[(label, IR literal)] for the elements a binder ranges over."""
         fs = self.set_expr(binder.domain, scope, what=f"the domain of '{binder.var}'")
         if fs is None:
+            return None, None
+        if fs.size > _UNROLL_LIMIT:
+            self.error("E600", f"'{binder.var}' ranges over {fs.size:,} elements; families, 'for' and aggregates are expanded, so at most {_UNROLL_LIMIT:,}", binder.domain.span)
             return None, None
         return fs, self.set_members(fs, binder.span)
 
@@ -698,6 +718,7 @@ class Resolver:
         if item.binder is not None:
             fs, members = self.binder_elements(item.binder, _EMPTY)
             if fs is None:
+                self.broken.add(item.name)
                 return
             if item.clock is not None:
                 self.error("E206", "a state family cannot be the clock", item.clock)
@@ -708,11 +729,16 @@ class Resolver:
                 c = self.make_component(item, f"{item.name}[{label}]", (label,), (lit.value,), index_set, tag, scope)
                 if c is not None:
                     cids.append(c.cid)
+            if len(cids) != len(members):  # a member failed (reported): the family is unusable
+                self.broken.add(item.name)
+                return
             if self.declare(item.name, "family", (cids, fs, lit.ty if members else INT), item.name_span):
                 self.families[item.name] = cids
                 self.family_sets[item.name] = index_set
             return
         c = self.make_component(item, item.name, (), (), None, tag, _EMPTY)
+        if c is None:
+            self.broken.add(item.name)
         if c is not None and self.declare(item.name, "state", c.cid, item.name_span):
             self.families[item.name] = [c.cid]
             self.family_sets[item.name] = None
@@ -897,6 +923,8 @@ class Resolver:
     def update_target(self, u: ast.Assign, scope) -> Optional[int]:
         entry = self.names.get(u.target)
         if entry is None or entry[0] not in ("state", "family"):
+            if entry is None and u.target in self.broken:
+                return None
             if entry is None:
                 pool = [n for n, (k, _) in self.names.items() if k in ("state", "family")]
                 self.error("E200", f"unknown state component '{u.target}'", u.target_span, hint=suggest(u.target, pool))
@@ -1126,6 +1154,9 @@ class Resolver:
         self._count()
         t = type(e)
         if t is ast.IntLit:
+            if e.value > _INT_MAX:
+                self.error("E407", f"integer {e.value} is too large (integers are 64-bit: at most {_INT_MAX})", e.span)
+                return self.bad(e.span)
             return ir.Lit(e.value, INT, e.span)
         if t is ast.RealLit:
             return ir.Lit(e.value, REAL, e.span)
