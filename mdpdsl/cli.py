@@ -272,7 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Modules that add subcommands: each has ``register(subparsers)`` and
 #: decorates its command functions with :func:`command`.
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("mdpdsl.cli_solve",)
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -303,6 +303,3 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                          "This is a bug in mdpdsl. Set MDPDSL_DEBUG=1 to see the traceback, and please report it.\n")
         return EXIT_INTERNAL
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
