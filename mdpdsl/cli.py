@@ -303,3 +303,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                          "This is a bug in mdpdsl. Set MDPDSL_DEBUG=1 to see the traceback, and please report it.\n")
         return EXIT_INTERNAL
 
+
+
+if __name__ == "__main__":  # pragma: no cover - python -m mdpdsl.cli (python -m mdpdsl is the usual way)
+    sys.exit(main())
