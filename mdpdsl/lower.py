@@ -306,7 +306,10 @@ class Lowering:
         if np.any(stuck):
             ex = block.example(stuck)
             span = mir.spans.get("terminal") or (mir.actions[0].span if mir.actions else None)
+            guarded = [f"'{a.name}' (line {(a.guard_span or a.span).line})" for a in mir.actions]
+            more = f" and {len(guarded) - 5} more" if len(guarded) > 5 else ""
             self.fail("E403", "a non-terminal state has no available action", span, ex,
+                      notes=(f"the guard of every action is false here: {', '.join(guarded[:5])}{more}",),
                       hint="make the state terminal (terminal when ...) or give it an action whose guard holds")
         # Rewards.
         R = np.zeros((n, A), dtype=np.float64)
