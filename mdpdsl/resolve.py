@@ -499,8 +499,12 @@ class Resolver:
         rel = re.sub(r"\{([A-Za-z_][A-Za-z0-9_]*)\}", interp, raw)
         path = (self.base_dir / rel) if not Path(rel).is_absolute() else Path(rel)
         if not path.is_file():
-            self.error("E502", f"data file not found: {rel}", load.span,
-                       notes=[f"looked for {path}"], hint="paths are relative to the .mdp file")
+            notes = [f"the path is '{raw}' with its parameters filled in"] if rel != raw else []
+            if _shown_path(path) != rel:
+                notes.append(f"looked for {_shown_path(path)}")
+            what = "is a directory, not a data file" if path.is_dir() else "not found"
+            self.error("E502", f"data file {what}: {rel}", load.span,
+                       notes=notes, hint="paths are relative to the directory of the .mdp file")
             return None, None
         try:
             if path.suffix.lower() == ".npy":
@@ -515,8 +519,8 @@ class Resolver:
             else:
                 self.error("E503", f"unsupported data file type '{path.suffix}' (use .csv or .npy)", load.span)
                 return None, None
-        except (OSError, ValueError) as exc:
-            self.error("E503", f"cannot read {rel}: {exc}", load.span)
+        except (OSError, ValueError, EOFError) as exc:  # EOFError: a truncated or empty .npy file
+            self.error("E503", f"cannot read {rel}: {exc or type(exc).__name__}", load.span)
             return None, None
         if load.rows is not None:
             fs = self.set_expr(load.rows, _EMPTY, what="the rows to load")
@@ -544,6 +548,12 @@ class Resolver:
             return None, None
         if len(shape) == 1 and array.ndim == 2 and 1 in array.shape:
             array = array.reshape(-1)
+        if len(shape) == 1 and array.ndim == 1 and array.shape[0] != shape[0]:
+            n, want = array.shape[0], shape[0]
+            self.error("E503", f"{rel} gives {n} value(s), but '{item.name}' needs {want}, one per element of its index set",
+                       load.span, hint=f"take the first {want} rows with 'rows 1..{want}'" if n > want
+                       else "add rows to the file, or make the index set smaller")
+            return None, None
         if tuple(array.shape) != tuple(shape):
             self.error("E503", f"{rel} has shape {tuple(array.shape)}; the index domains of '{item.name}' give {tuple(shape)}",
                        load.span, hint="one row per element of the first index set, one column per element of the second")
@@ -929,7 +939,7 @@ class Resolver:
                 pool = [n for n, (k, _) in self.names.items() if k in ("state", "family")]
                 self.error("E200", f"unknown state component '{u.target}'", u.target_span, hint=suggest(u.target, pool))
             else:
-                self.error("E206", f"'{u.target}' is a {entry[0]}, not a state component; only state can be updated", u.target_span)
+                self.error("E206", f"'{u.target}' is a {_kind_name(entry[0])}, not a state component; only state can be updated", u.target_span)
             return None
         kind, payload = entry
         if kind == "state":
@@ -1560,6 +1570,14 @@ class Resolver:
 def _kind_name(kind: str) -> str:
     return {"param": "parameter", "scalar": "constant", "table": "table", "set": "set", "element": "set element",
             "state": "state component", "family": "state family", "formula": "formula"}.get(kind, kind)
+
+
+def _shown_path(path: Path) -> str:
+    """``path`` relative to the working directory when it lies below it (shorter, and stable across checkouts)."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except (ValueError, OSError):
+        return str(path)
 
 
 def _src(text: str, span: Span) -> str:
