@@ -200,6 +200,44 @@ _GROUPS = {
 }
 
 
+def _place_inner_comments(item, body: str, inner: list, lines: list) -> str:
+    """Put the comments found inside ``item``'s source lines into its formatted ``body``.
+
+    A multi-outcome action keeps each comment with its outcome (own-line
+    comments go on a line of their own before the outcome that follows them,
+    end-of-line comments at the end of the outcome's line).  Any other item is
+    printed on one line: its own-line comments go before it (appended to
+    ``lines``), its end-of-line comments at its end.
+    """
+    body_lines = body.split("\n")
+    outcome_lines = None
+    if isinstance(item, ast.ActionDecl) and len(body_lines) == len(item.outcomes) + 1:
+        outcome_lines = [o.span.line for o in item.outcomes]
+    before: dict[int, list[str]] = {}
+    after: dict[int, list[str]] = {}
+    for line, own, text in inner:
+        if outcome_lines is None:
+            target = len(body_lines) - 1
+            if own:
+                lines.append(text)
+                continue
+        else:
+            # body line 0 is the head, body line j + 1 is outcome j
+            started = [j for j, first in enumerate(outcome_lines) if first <= line]
+            target = started[-1] + 1 if started else 0
+            if own:
+                later = [j for j, first in enumerate(outcome_lines) if first > line]
+                if later:
+                    before.setdefault(later[0] + 1, []).append("    " + text)
+                    continue
+        after.setdefault(target, []).append(text)
+    out = []
+    for i, text in enumerate(body_lines):
+        out.extend(before.get(i, []))
+        out.append(text + "".join("  " + c for c in after.get(i, [])))
+    return "\n".join(out)
+
+
 def format_model(model: ast.Model) -> str:
     """Canonical text of a parsed model (declaration order is kept)."""
     comments = find_comments(model.text)
@@ -230,14 +268,12 @@ def format_model(model: ast.Model) -> str:
         for _line, _own, text in leading:
             lines.append(text)
         body = format_item(item)
-        trailing = []
+        inner = []
         while ci < len(comments) and comments[ci][0] <= end:
-            trailing.append(comments[ci][2])
+            inner.append(comments[ci])
             ci += 1
-        if trailing:
-            body_lines = body.split("\n")
-            body_lines[-1] += "  " + "  ".join(trailing)
-            body = "\n".join(body_lines)
+        if inner:
+            body = _place_inner_comments(item, body, inner, lines)
         lines.append(body)
         prev_group, prev_end = group, end
     while ci < len(comments):
