@@ -217,7 +217,14 @@ def cmd_fmt(args) -> int:
         return EXIT_OK
     if args.write:
         if out != text:
-            atomic_write(args.file, lambda f: f.write(out.encode("utf-8")))
+            target = os.path.realpath(args.file)  # through a symlink, not over it
+            mode = os.stat(target).st_mode & 0o7777
+
+            def write(f):
+                f.write(out.encode("utf-8"))
+                os.fchmod(f.fileno(), mode)  # the temporary file is 0600; keep the original's mode
+
+            atomic_write(target, write)
         return EXIT_OK
     sys.stdout.write(out)
     return EXIT_OK
