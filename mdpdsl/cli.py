@@ -224,7 +224,10 @@ def cmd_fmt(args) -> int:
                 f.write(out.encode("utf-8"))
                 os.fchmod(f.fileno(), mode)  # the temporary file is 0600; keep the original's mode
 
-            atomic_write(target, write)
+            try:
+                atomic_write(target, write)
+            except OSError as exc:  # a read-only directory, a full disk: the user's to fix, not a bug
+                raise MdpdslError(Diagnostic("E803", f"cannot write {args.file}: {exc.strerror or exc}")) from None
         return EXIT_OK
     sys.stdout.write(out)
     return EXIT_OK
