@@ -891,8 +891,8 @@ class Resolver:
             if len(consts) == len(outcomes) and outcomes:
                 total = sum(float(p.value) for p in consts)
                 if abs(total - 1.0) > 1e-9:
-                    self.error("E401", f"the probabilities of action '{a.name}' sum to {total:g}, not 1", item.outcomes[0].span.merge(item.outcomes[-1].span),
-                               hint="the outcome probabilities of an action must add up to 1")
+                    self.error("E401", f"the probabilities of action '{a.name}' sum to {total:.12g}, not 1", item.outcomes[0].span.merge(item.outcomes[-1].span),
+                               hint="the outcome probabilities of an action must add up to 1 (tolerance 1e-09)")
 
     def updates(self, items, scope, owner) -> dict:
         out: dict[int, ir.Node] = {}

@@ -199,3 +199,11 @@ def test_cli_reports_fuzz_regressions_without_traceback(tmp_path):
 def test_comment_markers_inside_paths_are_not_comments():
     m = parse(HEAD + 'const v[1..2] = load "data/#1//x.csv"  // real comment\n', "m.mdp")
     assert m.items[1].value.path == "data/#1//x.csv"
+
+
+def test_probability_sum_message_shows_enough_digits():
+    d = only(HEAD + "state x : 0..3\naction a : 0.5 + 1e-8 : skip | 0.5 : x' = 0\n")
+    assert d.code == "E401"
+    assert d.message == "the probabilities of action 'a' sum to 1.00000001, not 1"  # was "sum to 1, not 1"
+    # within the tolerance (1e-9) it is accepted
+    mdpdsl.compile(HEAD + "state x : 0..3\naction a : 0.5 + 1e-10 : skip | 0.5 : x' = 0\n")
