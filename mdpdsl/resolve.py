@@ -758,8 +758,10 @@ class Resolver:
         labels, enum_set = None, None
         if isinstance(dom, ast.BoolDomain):
             kind, lo, size, ty = "bool", 0, 2, BOOL
-        elif isinstance(dom, ast.SetLiteral) and dom.items and all(
-            isinstance(e, ast.Name) and e.ident not in self.names for e in dom.items
+        elif isinstance(dom, ast.SetLiteral) and dom.items and all(isinstance(e, ast.Name) for e in dom.items) and (
+            all(e.ident not in self.names for e in dom.items)
+            # the next member of a family with an inline enumeration: its set exists already
+            or (item.name in self.sets and [e.ident for e in dom.items] == self.sets[item.name].elements)
         ):
             labels = [e.ident for e in dom.items]
             set_name = item.name
@@ -770,6 +772,16 @@ class Resolver:
                     self.declare(e.ident, "element", (set_name, i), e.span)
             kind, lo, size, enum_set, ty = "enum", 0, len(labels), set_name, ir.enum_ty(set_name)
         else:
+            taken = [e for e in getattr(dom, "items", None) or [] if isinstance(e, ast.Name)
+                     and self.names.get(e.ident, ("",))[0] == "element"]
+            if isinstance(dom, ast.SetLiteral) and taken and len(taken) == len(dom.items):
+                owner = self.names[taken[0].ident][1][0]
+                self.error("E201", f"'{taken[0].ident}' is already an element of '{owner}'; an inline {{...}} domain declares new elements",
+                           taken[0].span, hint=f"use the set: 'state {item.name} : {owner}'"
+                           if self.names.get(owner, ("",))[0] == "set"
+                           else f"declare the set once, e.g. 'set modes = {_src(self.m.text, dom.span)}', and write "
+                                f"'state {owner} : modes' and 'state {item.name} : modes'")
+                return None
             fs = self.set_expr(dom, scope, what=f"the domain of '{name}'")
             if fs is None:
                 return None

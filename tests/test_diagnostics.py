@@ -207,3 +207,18 @@ def test_probability_sum_message_shows_enough_digits():
     assert d.message == "the probabilities of action 'a' sum to 1.00000001, not 1"  # was "sum to 1, not 1"
     # within the tolerance (1e-9) it is accepted
     mdpdsl.compile(HEAD + "state x : 0..3\naction a : 0.5 + 1e-10 : skip | 0.5 : x' = 0\n")
+
+
+def test_family_with_an_inline_enumeration():
+    # The second member used to be rejected: its elements were already declared by the first.
+    m = mdpdsl.compile(HEAD + "state m[k in 1..2] : {on, off}\naction flip : (for k in 1..2: m[k]' = if m[k] == on then off else on)\n")
+    assert [c.domain_text() for c in m.ir.components] == ["{on, off}", "{on, off}"] and m.n_states == 4
+
+
+def test_reusing_inline_enumeration_elements_explains_why():
+    d = only(HEAD + "state a : {idle, busy}\nstate b : {idle, busy}\naction x : skip\n")
+    assert d.code == "E201"
+    assert d.message == "'idle' is already an element of 'a'; an inline {...} domain declares new elements"
+    assert d.hint == "declare the set once, e.g. 'set modes = {idle, busy}', and write 'state a : modes' and 'state b : modes'"
+    d = only(HEAD + "set modes = {idle, busy}\nstate b : {idle, busy}\naction x : skip\n")
+    assert d.hint == "use the set: 'state b : modes'"
