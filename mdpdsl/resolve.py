@@ -895,7 +895,8 @@ class Resolver:
                     elif isinstance(prob, ir.Lit) and prob.ty is not ERROR:
                         p = float(prob.value)
                         if not (0.0 <= p <= 1.0):
-                            self.error("E402", f"probability {_fmt(prob.value)} of action '{a.name}' is outside [0, 1]", oc.prob.span)
+                            self.error("E402", f"probability {_fmt(prob.value)} of action '{a.name}' is outside [0, 1]", oc.prob.span,
+                                       notes=[f"it is a constant: the same in every state where '{a.name}' is available"])
                 updates = self.updates(oc.updates, scope, f"action '{a.name}'")
                 outcomes.append(ir.OutcomeIR(prob, updates, oc.span))
             a.outcomes = outcomes
@@ -904,6 +905,7 @@ class Resolver:
                 total = sum(float(p.value) for p in consts)
                 if abs(total - 1.0) > 1e-9:
                     self.error("E401", f"the probabilities of action '{a.name}' sum to {total:.12g}, not 1", item.outcomes[0].span.merge(item.outcomes[-1].span),
+                               notes=[f"they are constants: the same in every state where '{a.name}' is available"],
                                hint="the outcome probabilities of an action must add up to 1 (tolerance 1e-09)")
 
     def updates(self, items, scope, owner) -> dict:

@@ -222,3 +222,18 @@ def test_reusing_inline_enumeration_elements_explains_why():
     assert d.hint == "declare the set once, e.g. 'set modes = {idle, busy}', and write 'state a : modes' and 'state b : modes'"
     d = only(HEAD + "set modes = {idle, busy}\nstate b : {idle, busy}\naction x : skip\n")
     assert d.hint == "use the set: 'state b : modes'"
+
+
+def test_check_json_carries_location_and_example_state(capsys):
+    from mdpdsl.cli import main as cli_main
+    golden = Path(__file__).resolve().parent / "golden"
+    assert cli_main(["check", "--json", str(golden / "update_out_of_domain.mdp")]) == 1
+    out, err = capsys.readouterr()
+    assert err == ""
+    import json
+    report = json.loads(out)
+    assert report["ok"] is False
+    (d,) = report["diagnostics"]
+    assert (d["code"], d["line"], d["column"], d["end_column"]) == ("E400", 6, 21, 26)
+    assert d["example_state"] == {"x": 10, "charged": False}
+    assert d["hint"].startswith("clip the update")
