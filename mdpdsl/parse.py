@@ -541,6 +541,8 @@ def parse(text: str, path: str = "<string>") -> ast.Model:
     MdpdslError
         With code ``E100``/``E101``/``E102`` on syntax errors.
     """
+    if text.startswith("\ufeff"):  # a UTF-8 byte-order mark, as some editors write
+        text = text[1:]
     try:
         tree = _parser().parse(text)
     except lark.exceptions.UnexpectedToken as exc:
@@ -623,6 +625,8 @@ def _char_error(exc: lark.exceptions.UnexpectedCharacters, text: str, path: str)
     if nxt in ("&&", "||"):
         span = Span(exc.line, exc.column, exc.line, exc.column + 2)
     hint = _friendly_char(ch)
+    if hint is None and ch.isalpha() and not ch.isascii():
+        hint = "names use ASCII letters, digits and '_' only"
     allowed = _acceptable(exc, getattr(exc, "allowed", None))
     if ch == '"':
         msg = "unterminated string"

@@ -237,3 +237,9 @@ def test_check_json_carries_location_and_example_state(capsys):
     assert (d["code"], d["line"], d["column"], d["end_column"]) == ("E400", 6, 21, 26)
     assert d["example_state"] == {"x": 10, "charged": False}
     assert d["hint"].startswith("clip the update")
+
+
+def test_byte_order_mark_and_non_ascii_names():
+    mdpdsl.compile("\ufeff" + HEAD + "state x : 0..1\naction a : skip\n")  # was E102 at 1:1
+    d = only(HEAD + "state café : 0..1\naction a : skip\n")
+    assert d.code == "E102" and d.hint == "names use ASCII letters, digits and '_' only"
