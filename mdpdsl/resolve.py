@@ -1168,14 +1168,15 @@ class Resolver:
             return ir.Lit(value, node.ty, node.span)
         return node
 
-    def _count(self):
+    def _count(self, span=None):
         self.unrolled += 1
         if self.unrolled > _UNROLL_LIMIT:
-            self.error("E600", "expressions are too large after expanding aggregates and formulas")
+            self.error("E600", f"expressions are too large after expanding aggregates and formulas (more than {_UNROLL_LIMIT:,} nodes)",
+                       span, hint="nested aggregates and formulas multiply; compute parts once in a const table")
             raise _Abort
 
     def _expr(self, e, scope: _Scope) -> ir.Node:
-        self._count()
+        self._count(getattr(e, "span", None))
         t = type(e)
         if t is ast.IntLit:
             if e.value > _INT_MAX:
@@ -1241,7 +1242,7 @@ class Resolver:
             return a
         if a.numeric and b.numeric:
             return REAL
-        self.error("E300", f"mismatched types {a} and {b}", span)
+        self.error("E300", f"mismatched types {a} and {b} (both must be numbers, or of the same type)", span)
         return ERROR
 
     def name(self, e: ast.Name, scope) -> ir.Node:
