@@ -266,6 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bilevel", action="store_true", help="show the bi-level decomposition instead")
     p.add_argument("--graph", metavar="PNG", help="with --bilevel: draw the high-level decision graph")
     p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
+    p.add_argument("--executor", default="local", choices=["local", "threads", "processes"],
+                   help="with --bilevel: where the low-level solves run (default local: a thread pool)")
 
     p = sub.add_parser("fmt", help="pretty-print a model", description="Print a model in canonical form (comments kept).")
     p.add_argument("file", help="the .mdp model file")
@@ -282,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Modules that add subcommands: each has ``register(subparsers)`` and
 #: decorates its command functions with :func:`command`.
-COMMAND_MODULES: tuple[str, ...] = ("mdpdsl.cli_solve",)
+COMMAND_MODULES: tuple[str, ...] = ("mdpdsl.cli_solve", "mdpdsl.cli_bilevel", "mdpdsl.cli_ecosystem")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -314,6 +316,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return EXIT_INTERNAL
 
 
+if __name__ == "__main__":  # pragma: no cover - `python -m mdpdsl.cli`
+    # Dispatch through the imported module: command modules register there, not in __main__.
+    from mdpdsl.cli import main as _main
 
-if __name__ == "__main__":  # pragma: no cover - python -m mdpdsl.cli (python -m mdpdsl is the usual way)
-    sys.exit(main())
+    sys.exit(_main())

@@ -25,6 +25,8 @@ from __future__ import annotations
 import os
 import time
 from concurrent.futures import Executor, ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Optional, Union
 
 import numpy as np
@@ -37,7 +39,7 @@ from .highlevel import HighLevel, Transitions
 from .lowlevel import LowLevel, solve_low_level
 from .structure import FINISH, Decomposition, derive_structure
 
-__all__ = ["BiLevel", "derive", "FIDELITIES"]
+__all__ = ["BiLevel", "derive", "FIDELITIES", "LowLevelJob", "run_low_level_job"]
 
 FIDELITIES = ("exact", "optimistic", "declared")
 
@@ -81,8 +83,8 @@ class BiLevel:
         if fidelity not in FIDELITIES:
             from ..errors import suggest
 
-            raise MdpdslError(Diagnostic("E703", f"unknown fidelity '{fidelity}'", hint=suggest(fidelity, FIDELITIES),
-                                         notes=(f"fidelities: {', '.join(FIDELITIES)}",)))
+            raise MdpdslError(Diagnostic("E703", f"unknown fidelity '{fidelity}'",
+                                         hint=suggest(fidelity, FIDELITIES) or f"use one of: {', '.join(FIDELITIES)}"))
         self.ir = model_ir
         self.fidelity = fidelity
         self.flat_model = flat_model
@@ -97,6 +99,9 @@ class BiLevel:
         self.high: Optional[HighLevel] = None
         self.stats: dict = {"low_level_solves": 0}
         self.option_labels = [t.label for t in self.structure.targets] + [FINISH]
+        if fidelity == "exact":
+            # One-step options: the action that completes a target, chosen by the high level.
+            self.option_labels += [f"complete:{a.name}" for a in model_ir.actions]
         self._roots: Optional[np.ndarray] = None
 
     def _check_fidelity(self):
@@ -156,7 +161,18 @@ class BiLevel:
     def solve(self, executor: Optional[Executor] = None) -> dict:
         """Solve every low level once (in parallel), then the high level from the initial states.
 
-        Returns timings: ``low_level_seconds``, ``high_level_seconds``, ``solve_seconds``.
+        Parameters
+        ----------
+        executor:
+            Where the low-level solves run: any ``concurrent.futures.Executor``
+            (default: a thread pool on this machine).  Executors other than a
+            thread pool receive :class:`LowLevelJob` s — the model text and
+            parameters, not matrices — and compile and solve on the worker.
+
+        Returns
+        -------
+        dict
+            ``low_level_seconds``, ``high_level_seconds``, ``solve_seconds``.
         """
         t0 = time.perf_counter()
         ks = list(range(len(self.structure.targets))) + [None]
@@ -165,7 +181,12 @@ class BiLevel:
         if own:
             ex = ThreadPoolExecutor(max_workers=max(1, min(len(ks), os.cpu_count() or 1)))
         try:
-            lows = list(ex.map(self._solve_one, ks))
+            if isinstance(ex, ThreadPoolExecutor):
+                lows = list(ex.map(self._solve_one, ks))
+            else:
+                jobs = [LowLevelJob(self.ir.text, self.ir.path, dict(self.ir.params), self.base_dir, k,
+                                    self.backend, self.max_iter) for k in ks]
+                lows = [self._adopt(low) for low in ex.map(run_low_level_job, jobs)]
         finally:
             if own:
                 ex.shutdown()
@@ -178,6 +199,19 @@ class BiLevel:
         t2 = time.perf_counter()
         self.stats.update(low_level_seconds=t1 - t0, high_level_seconds=t2 - t1, solve_seconds=t2 - t0)
         return {k: self.stats[k] for k in ("low_level_seconds", "high_level_seconds", "solve_seconds")}
+
+    @property
+    def base_dir(self) -> str:
+        path = self.ir.path
+        return str(Path(path).resolve().parent) if path not in ("", "<string>") else os.getcwd()
+
+    def _adopt(self, low: LowLevel) -> LowLevel:
+        """Attach a low level solved elsewhere to this decomposition's IR."""
+        from .structure import low_level_ir
+
+        low.spec = low_level_ir(self.structure, low.spec.target)
+        low.model.ir = low.spec.ir
+        return low
 
     def _solve_one(self, k):
         return solve_low_level(self.structure, k, backend=self.backend, max_iter=self.max_iter)
@@ -194,7 +228,16 @@ class BiLevel:
 
     @property
     def finish(self) -> LowLevel:
-        return self.lows[-1]
+        return self.lows[len(self.structure.targets)]
+
+    @property
+    def n_targets(self) -> int:
+        return len(self.structure.targets)
+
+    def option_stops(self, k: int) -> np.ndarray:
+        """Where option ``k`` hands control back to the high level (per low-level state)."""
+        low = self.lows[k]
+        return low.option.stops if self.fidelity == "exact" else low.stops0
 
     def _clock_of(self, codes):
         clock = self.ir.clock
@@ -208,7 +251,7 @@ class BiLevel:
         if self.fidelity == "optimistic":
             from .optimistic import optimistic_option
 
-            self._optimistic = [optimistic_option(low) for low in self.lows[:-1]]
+            self._optimistic = [optimistic_option(low) for low in self.lows[:self.n_targets]]
 
     def _expand(self, codes: np.ndarray) -> Transitions:
         codes = np.asarray(codes, dtype=np.int64)
@@ -221,47 +264,72 @@ class BiLevel:
         rows, succ, weight = [], [], []
         if self.fidelity == "declared":
             return self._expand_declared(codes, digits, terminal)
-        for k, low in enumerate(self.lows[:-1]):
+        K = self.n_targets
+        from .highlevel import _ranges
+
+        for k, low in enumerate(self.lows[:K]):
             p = low.project(digits)
             if self.fidelity == "exact":
                 opt = low.option
                 ok = ~opt.stops[p] & ~terminal
             else:
                 opt = self._optimistic[k]
-                ok = opt.reachable[p] & ~low.option.stops[p] & ~terminal
+                ok = opt.reachable[p] & ~low.stops0[p] & ~terminal
             offered[:, k] = ok
             reward[ok, k] = opt.reward[p[ok]]
             duration[ok, k] = opt.duration[p[ok]]
             i = np.flatnonzero(ok)
-            if i.size == 0:
-                continue
-            if opt.end_state is not None:
-                e = opt.end_state[p[i]]
-                w = opt.end_weight[p[i]]
-                src = i
-            else:
-                E = opt.end
-                lo, hi = E.indptr[p[i]], E.indptr[p[i] + 1]
-                from .highlevel import _ranges
-
-                idx = _ranges(lo, hi)
-                src = np.repeat(i, hi - lo)
-                e = E.indices[idx].astype(np.int64)
-                w = E.data[idx]
-            live = ~low.flat_terminal[e]
-            src, e, w = src[live], e[live], w[live]
-            nxt = low.lift(codes[src], digits[src], e)
-            rows.append(src * O + k)
-            succ.append(nxt)
-            weight.append(w)
+            if i.size:
+                if opt.end_state is not None:
+                    e = opt.end_state[p[i]]
+                    w = opt.end_weight[p[i]]
+                    src = i
+                else:
+                    E = opt.end
+                    lo, hi = E.indptr[p[i]], E.indptr[p[i] + 1]
+                    idx = _ranges(lo, hi)
+                    src = np.repeat(i, hi - lo)
+                    e = E.indices[idx].astype(np.int64)
+                    w = E.data[idx]
+                self._add_successors(low, codes, digits, src, e, w, k, rows, succ, weight)
+            if self.fidelity == "exact":
+                # Completion options where this target's goal is one step away.
+                pre = low.pre_goal[p] & ~terminal
+                for la in range(low.model.n_actions):
+                    j = np.flatnonzero(pre & low.completing[p, la])
+                    o = K + 1 + int(low.flat_actions[la])
+                    j = j[~offered[j, o]]
+                    if j.size == 0:
+                        continue
+                    offered[j, o] = True
+                    reward[j, o] = low.model.R[p[j], la]
+                    duration[j, o] = 1.0
+                    P = low.model.P
+                    r = p[j] * low.model.n_actions + la
+                    lo, hi = P.indptr[r], P.indptr[r + 1]
+                    idx = _ranges(lo, hi)
+                    src = np.repeat(j, hi - lo)
+                    e = P.indices[idx].astype(np.int64)
+                    w = P.data[idx] * self.ir.discount
+                    self._add_successors(low, codes, digits, src, e, w, o, rows, succ, weight)
         f = self.finish
         pf = f.project(digits)
         ok = ~terminal
-        offered[:, -1] = ok
+        offered[:, K] = ok
         if self.fidelity == "exact":
-            reward[ok, -1] = f.option.reward[pf[ok]]
-        duration[ok, -1] = f.option.duration[pf[ok]]
+            reward[ok, K] = f.option.reward[pf[ok]]
+        duration[ok, K] = f.option.duration[pf[ok]]
         return _transitions(n, O, offered, reward, duration, rows, succ, weight, terminal)
+
+    def _add_successors(self, low, codes, digits, src, e, w, o, rows, succ, weight):
+        live = ~low.flat_terminal[e]
+        src, e, w = src[live], e[live], w[live]
+        if src.size == 0:
+            return
+        nxt = low.lift(codes[src], digits[src], e)
+        rows.append(src * self.n_options + o)
+        succ.append(nxt)
+        weight.append(w)
 
     def _expand_declared(self, codes, digits, terminal):
         from .declared import expand_declared
@@ -304,6 +372,33 @@ class BiLevel:
 
         return decision_graph(self)
 
+    # ---------------------------------------------------------------- persistence
+    def save(self, path):
+        """Write the solved decomposition to a mission ``.npz`` (see :mod:`mdpdsl.bilevel.io`)."""
+        from .io import save_mission
+
+        return save_mission(self, path)
+
+    def load(self, path) -> "BiLevel":
+        """Fill this (unsolved) decomposition from a mission file; no solving happens."""
+        from .io import load_mission
+
+        load_mission(self, path)
+        return self
+
+    def export(self, directory):
+        """Write each level as a compiled model plus a JSON manifest."""
+        from .io import export_levels
+
+        return export_levels(self, directory)
+
+    def high_level_model(self) -> CompiledModel:
+        """The high level as a :class:`~mdpdsl.model.CompiledModel` (options as actions)."""
+        from .io import high_level_model
+
+        self._require_solved()
+        return high_level_model(self)
+
     # ---------------------------------------------------------------- SubsetOf / UpdateHLState
     def state_code(self, state) -> int:
         """Flat code of a state given as a valuation dict, ``"x=1,..."`` text, or a code."""
@@ -341,11 +436,34 @@ class BiLevel:
     def _low(self, target: str) -> LowLevel:
         self._require_solved()
         label = str(target)
-        if label not in self.option_labels:
+        labels = self.option_labels[:self.n_targets + 1]
+        if label not in labels:
             from ..errors import suggest
 
-            raise MdpdslError(Diagnostic("E802", f"unknown target '{label}'", hint=suggest(label, self.option_labels)))
-        return self.lows[self.option_labels.index(label)]
+            raise MdpdslError(Diagnostic("E802", f"unknown target '{label}'", hint=suggest(label, labels)))
+        return self.lows[labels.index(label)]
+
+
+@dataclass
+class LowLevelJob:
+    """A low-level solve to run elsewhere: the model text and parameters, not matrices."""
+
+    text: str
+    path: str
+    params: dict
+    base_dir: str
+    target: Optional[int]  # index into the targets; None = finish
+    backend: str = "backward"
+    max_iter: Optional[int] = None
+
+
+def run_low_level_job(job: LowLevelJob) -> LowLevel:
+    """Compile and solve one low level from its job (runs on a worker)."""
+    from ..compiler import check
+
+    mir = check(job.text, path=job.path, params=job.params, base_dir=job.base_dir)
+    dec = derive_structure(mir)
+    return solve_low_level(dec, job.target, backend=job.backend, max_iter=job.max_iter)
 
 
 def _transitions(n, O, offered, reward, duration, rows, succ, weight, terminal) -> Transitions:
