@@ -11,7 +11,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mdpdsl import MdpdslError
 from mdpdsl.cli import main as cli_main
 from mdpdsl.errors import Span
 from mdpdsl.fmt import find_comments, format_model
