@@ -217,7 +217,17 @@ def cmd_fmt(args) -> int:
         return EXIT_OK
     if args.write:
         if out != text:
-            atomic_write(args.file, lambda f: f.write(out.encode("utf-8")))
+            target = os.path.realpath(args.file)  # through a symlink, not over it
+            mode = os.stat(target).st_mode & 0o7777
+
+            def write(f):
+                f.write(out.encode("utf-8"))
+                os.fchmod(f.fileno(), mode)  # the temporary file is 0600; keep the original's mode
+
+            try:
+                atomic_write(target, write)
+            except OSError as exc:  # a read-only directory, a full disk: the user's to fix, not a bug
+                raise MdpdslError(Diagnostic("E803", f"cannot write {args.file}: {exc.strerror or exc}")) from None
         return EXIT_OK
     sys.stdout.write(out)
     return EXIT_OK

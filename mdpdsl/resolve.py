@@ -30,6 +30,8 @@ _BUILTINS = {"min", "max", "abs", "sqrt", "floor", "ceil", "round", "real"}
 _TAGS = ("telemetry", "tracking")
 _REWARD_TAGS = ("tgts", "obst")
 _UNROLL_LIMIT = 2_000_000
+_INT_MAX = 2**63 - 1
+_RANGE_LIMIT = 10_000_000  # elements of one range (each is materialised)
 
 
 class _Abort(Exception):
@@ -44,7 +46,7 @@ def parse_param_value(text, ty: Ty):
         raise ValueError
     if isinstance(text, (int, float)) and not isinstance(text, bool):
         if ty.kind == "int":
-            if float(text).is_integer():
+            if float(text).is_integer() and abs(int(text)) <= _INT_MAX:
                 return int(text)
             raise ValueError
         if ty.kind == "real":
@@ -59,7 +61,7 @@ def parse_param_value(text, ty: Ty):
             return False
         raise ValueError
     if ty.kind == "int":
-        if re.fullmatch(r"[-+]?\d+", s):
+        if re.fullmatch(r"[-+]?\d+", s) and abs(int(s)) <= _INT_MAX:
             return int(s)
         raise ValueError
     if ty.kind == "real":
@@ -106,6 +108,7 @@ class Resolver:
         self.names: dict[str, tuple] = {}
         self.decl_spans: dict[str, Span] = {}
         self.later: dict[str, Span] = {}  # every declared name, for "declared later" hints
+        self.broken: set[str] = set()  # declarations that failed (already reported): no follow-on errors
         self.params: dict[str, object] = {}
         self.param_types: dict[str, Ty] = {}
         self.sets: dict[str, ir.FiniteSet] = {}
@@ -121,12 +124,16 @@ class Resolver:
 
     # ---------------------------------------------------------------- diagnostics
     def error(self, code, message, span=None, hint=None, notes=()):
+        if span is not None and any(d.code == code and d.span == span for d in self.diags):
+            return  # the same problem seen again (e.g. once per member of a family)
         self.diags.append(Diagnostic(code, message, span, self.path, hint=hint, notes=tuple(notes)))
 
     def bad(self, span=None) -> ir.Node:
         return ir.Lit(0, ERROR, span)
 
     def unknown(self, name: str, span: Span, kinds: Optional[tuple] = None):
+        if name in self.broken:
+            return
         if name in self.later:
             line = self.later[name].line
             self.error("E200", f"'{name}' is used before its declaration (line {line})", span,
@@ -278,6 +285,7 @@ class Resolver:
             return
         if node.ty.kind not in ("int", "real", "bool"):
             self.error("E300", f"parameter '{item.name}' must be an int, real or bool, not {node.ty}", item.expr.span)
+            self.broken.add(item.name)
             return
         value, ty = node.value, node.ty
         if item.name in self.overrides:
@@ -318,8 +326,12 @@ class Resolver:
             return
         fs = self.set_expr(value, _EMPTY, what=f"set '{item.name}'")
         if fs is None:
+            self.broken.add(item.name)
             return
+        elem_ty = getattr(fs, "elem_ty", None)
         fs = ir.FiniteSet(item.name, fs.kind, fs.elements, fs.lo, span=item.span)
+        if elem_ty is not None:
+            fs.elem_ty = elem_ty  # type: ignore[attr-defined]
         if self.declare(item.name, "set", fs, item.name_span):
             self.sets[item.name] = fs
 
@@ -342,6 +354,7 @@ class Resolver:
             if isinstance(item.value, (ast.Mapping, ast.ArrayLit, ast.Load)):
                 self.error("E503", f"constant '{item.name}' has a table value but no index domain", item.span,
                            hint=f"declare its index sets, e.g. const {item.name}[targets] = ...")
+                self.broken.add(item.name)
                 return
             node = self.const_expr(item.value, _EMPTY, f"constant '{item.name}'")
             if node.ty is ERROR:
@@ -353,9 +366,11 @@ class Resolver:
         for var, dom in item.domains:
             fs = self.set_expr(dom, _EMPTY, what=f"an index domain of '{item.name}'")
             if fs is None:
+                self.broken.add(item.name)
                 return
             if fs.kind == "values":
                 self.error("E204", "table index domains must be named sets or integer ranges", dom.span)
+                self.broken.add(item.name)
                 return
             domains.append(fs)
             binders.append(var)
@@ -484,8 +499,12 @@ class Resolver:
         rel = re.sub(r"\{([A-Za-z_][A-Za-z0-9_]*)\}", interp, raw)
         path = (self.base_dir / rel) if not Path(rel).is_absolute() else Path(rel)
         if not path.is_file():
-            self.error("E502", f"data file not found: {rel}", load.span,
-                       notes=[f"looked for {path}"], hint="paths are relative to the .mdp file")
+            notes = [f"the path is '{raw}' with its parameters filled in"] if rel != raw else []
+            if _shown_path(path) != rel:
+                notes.append(f"looked for {_shown_path(path)}")
+            what = "is a directory, not a data file" if path.is_dir() else "not found"
+            self.error("E502", f"data file {what}: {rel}", load.span,
+                       notes=notes, hint="paths are relative to the directory of the .mdp file")
             return None, None
         try:
             if path.suffix.lower() == ".npy":
@@ -500,8 +519,8 @@ class Resolver:
             else:
                 self.error("E503", f"unsupported data file type '{path.suffix}' (use .csv or .npy)", load.span)
                 return None, None
-        except (OSError, ValueError) as exc:
-            self.error("E503", f"cannot read {rel}: {exc}", load.span)
+        except (OSError, ValueError, EOFError) as exc:  # EOFError: a truncated or empty .npy file
+            self.error("E503", f"cannot read {rel}: {exc or type(exc).__name__}", load.span)
             return None, None
         if load.rows is not None:
             fs = self.set_expr(load.rows, _EMPTY, what="the rows to load")
@@ -529,6 +548,12 @@ class Resolver:
             return None, None
         if len(shape) == 1 and array.ndim == 2 and 1 in array.shape:
             array = array.reshape(-1)
+        if len(shape) == 1 and array.ndim == 1 and array.shape[0] != shape[0]:
+            n, want = array.shape[0], shape[0]
+            self.error("E503", f"{rel} gives {n} value(s), but '{item.name}' needs {want}, one per element of its index set",
+                       load.span, hint=f"take the first {want} rows with 'rows 1..{want}'" if n > want
+                       else "add rows to the file, or make the index set smaller")
+            return None, None
         if tuple(array.shape) != tuple(shape):
             self.error("E503", f"{rel} has shape {tuple(array.shape)}; the index domains of '{item.name}' give {tuple(shape)}",
                        load.span, hint="one row per element of the first index set, one column per element of the second")
@@ -642,8 +667,8 @@ class Resolver:
             if b < a:
                 self.error("E411", f"empty range {a}..{b}", s.span, hint="the upper end must be at least the lower end")
                 return None
-            if b - a + 1 > 10**9:
-                self.error("E600", f"range {a}..{b} is too large", s.span)
+            if b - a + 1 > _RANGE_LIMIT:
+                self.error("E600", f"range {a}..{b} is too large ({b - a + 1:,} elements; at most {_RANGE_LIMIT:,})", s.span)
                 return None
             return ir.FiniteSet("", "range", list(range(a, b + 1)), lo=a, span=s.span)
         items = []
@@ -665,6 +690,9 @@ class Resolver:
         """[(label, IR literal)] for the elements a binder ranges over."""
         fs = self.set_expr(binder.domain, scope, what=f"the domain of '{binder.var}'")
         if fs is None:
+            return None, None
+        if fs.size > _UNROLL_LIMIT:
+            self.error("E600", f"'{binder.var}' ranges over {fs.size:,} elements; families, 'for' and aggregates are expanded, so at most {_UNROLL_LIMIT:,}", binder.domain.span)
             return None, None
         return fs, self.set_members(fs, binder.span)
 
@@ -700,6 +728,7 @@ class Resolver:
         if item.binder is not None:
             fs, members = self.binder_elements(item.binder, _EMPTY)
             if fs is None:
+                self.broken.add(item.name)
                 return
             if item.clock is not None:
                 self.error("E206", "a state family cannot be the clock", item.clock)
@@ -710,11 +739,16 @@ class Resolver:
                 c = self.make_component(item, f"{item.name}[{label}]", (label,), (lit.value,), index_set, tag, scope)
                 if c is not None:
                     cids.append(c.cid)
+            if len(cids) != len(members):  # a member failed (reported): the family is unusable
+                self.broken.add(item.name)
+                return
             if self.declare(item.name, "family", (cids, fs, lit.ty if members else INT), item.name_span):
                 self.families[item.name] = cids
                 self.family_sets[item.name] = index_set
             return
         c = self.make_component(item, item.name, (), (), None, tag, _EMPTY)
+        if c is None:
+            self.broken.add(item.name)
         if c is not None and self.declare(item.name, "state", c.cid, item.name_span):
             self.families[item.name] = [c.cid]
             self.family_sets[item.name] = None
@@ -724,8 +758,10 @@ class Resolver:
         labels, enum_set = None, None
         if isinstance(dom, ast.BoolDomain):
             kind, lo, size, ty = "bool", 0, 2, BOOL
-        elif isinstance(dom, ast.SetLiteral) and dom.items and all(
-            isinstance(e, ast.Name) and e.ident not in self.names for e in dom.items
+        elif isinstance(dom, ast.SetLiteral) and dom.items and all(isinstance(e, ast.Name) for e in dom.items) and (
+            all(e.ident not in self.names for e in dom.items)
+            # the next member of a family with an inline enumeration: its set exists already
+            or (item.name in self.sets and [e.ident for e in dom.items] == self.sets[item.name].elements)
         ):
             labels = [e.ident for e in dom.items]
             set_name = item.name
@@ -736,6 +772,16 @@ class Resolver:
                     self.declare(e.ident, "element", (set_name, i), e.span)
             kind, lo, size, enum_set, ty = "enum", 0, len(labels), set_name, ir.enum_ty(set_name)
         else:
+            taken = [e for e in getattr(dom, "items", None) or [] if isinstance(e, ast.Name)
+                     and self.names.get(e.ident, ("",))[0] == "element"]
+            if isinstance(dom, ast.SetLiteral) and taken and len(taken) == len(dom.items):
+                owner = self.names[taken[0].ident][1][0]
+                self.error("E201", f"'{taken[0].ident}' is already an element of '{owner}'; an inline {{...}} domain declares new elements",
+                           taken[0].span, hint=f"use the set: 'state {item.name} : {owner}'"
+                           if self.names.get(owner, ("",))[0] == "set"
+                           else f"declare the set once, e.g. 'set modes = {_src(self.m.text, dom.span)}', and write "
+                                f"'state {owner} : modes' and 'state {item.name} : modes'")
+                return None
             fs = self.set_expr(dom, scope, what=f"the domain of '{name}'")
             if fs is None:
                 return None
@@ -849,7 +895,8 @@ class Resolver:
                     elif isinstance(prob, ir.Lit) and prob.ty is not ERROR:
                         p = float(prob.value)
                         if not (0.0 <= p <= 1.0):
-                            self.error("E402", f"probability {_fmt(prob.value)} of action '{a.name}' is outside [0, 1]", oc.prob.span)
+                            self.error("E402", f"probability {_fmt(prob.value)} of action '{a.name}' is outside [0, 1]", oc.prob.span,
+                                       notes=[f"it is a constant: the same in every state where '{a.name}' is available"])
                 updates = self.updates(oc.updates, scope, f"action '{a.name}'")
                 outcomes.append(ir.OutcomeIR(prob, updates, oc.span))
             a.outcomes = outcomes
@@ -857,8 +904,9 @@ class Resolver:
             if len(consts) == len(outcomes) and outcomes:
                 total = sum(float(p.value) for p in consts)
                 if abs(total - 1.0) > 1e-9:
-                    self.error("E401", f"the probabilities of action '{a.name}' sum to {total:g}, not 1", item.outcomes[0].span.merge(item.outcomes[-1].span),
-                               hint="the outcome probabilities of an action must add up to 1")
+                    self.error("E401", f"the probabilities of action '{a.name}' sum to {total:.12g}, not 1", item.outcomes[0].span.merge(item.outcomes[-1].span),
+                               notes=[f"they are constants: the same in every state where '{a.name}' is available"],
+                               hint="the outcome probabilities of an action must add up to 1 (tolerance 1e-09)")
 
     def updates(self, items, scope, owner) -> dict:
         out: dict[int, ir.Node] = {}
@@ -899,11 +947,13 @@ class Resolver:
     def update_target(self, u: ast.Assign, scope) -> Optional[int]:
         entry = self.names.get(u.target)
         if entry is None or entry[0] not in ("state", "family"):
+            if entry is None and u.target in self.broken:
+                return None
             if entry is None:
                 pool = [n for n, (k, _) in self.names.items() if k in ("state", "family")]
                 self.error("E200", f"unknown state component '{u.target}'", u.target_span, hint=suggest(u.target, pool))
             else:
-                self.error("E206", f"'{u.target}' is a {entry[0]}, not a state component; only state can be updated", u.target_span)
+                self.error("E206", f"'{u.target}' is a {_kind_name(entry[0])}, not a state component; only state can be updated", u.target_span)
             return None
         kind, payload = entry
         if kind == "state":
@@ -1118,16 +1168,20 @@ class Resolver:
             return ir.Lit(value, node.ty, node.span)
         return node
 
-    def _count(self):
+    def _count(self, span=None):
         self.unrolled += 1
         if self.unrolled > _UNROLL_LIMIT:
-            self.error("E600", "expressions are too large after expanding aggregates and formulas")
+            self.error("E600", f"expressions are too large after expanding aggregates and formulas (more than {_UNROLL_LIMIT:,} nodes)",
+                       span, hint="nested aggregates and formulas multiply; compute parts once in a const table")
             raise _Abort
 
     def _expr(self, e, scope: _Scope) -> ir.Node:
-        self._count()
+        self._count(getattr(e, "span", None))
         t = type(e)
         if t is ast.IntLit:
+            if e.value > _INT_MAX:
+                self.error("E407", f"integer {e.value} is too large (integers are 64-bit: at most {_INT_MAX})", e.span)
+                return self.bad(e.span)
             return ir.Lit(e.value, INT, e.span)
         if t is ast.RealLit:
             return ir.Lit(e.value, REAL, e.span)
@@ -1188,7 +1242,7 @@ class Resolver:
             return a
         if a.numeric and b.numeric:
             return REAL
-        self.error("E300", f"mismatched types {a} and {b}", span)
+        self.error("E300", f"mismatched types {a} and {b} (both must be numbers, or of the same type)", span)
         return ERROR
 
     def name(self, e: ast.Name, scope) -> ir.Node:
@@ -1531,6 +1585,14 @@ class Resolver:
 def _kind_name(kind: str) -> str:
     return {"param": "parameter", "scalar": "constant", "table": "table", "set": "set", "element": "set element",
             "state": "state component", "family": "state family", "formula": "formula"}.get(kind, kind)
+
+
+def _shown_path(path: Path) -> str:
+    """``path`` relative to the working directory when it lies below it (shorter, and stable across checkouts)."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except (ValueError, OSError):
+        return str(path)
 
 
 def _src(text: str, span: Span) -> str:
