@@ -65,7 +65,8 @@ def format_expr(e, prec: int = _LOWEST) -> str:
             s = format_expr(e.left, _ATOM) + "^" + format_expr(e.right, _NEG)
             return _wrap(s, _POW, prec)
         own = _BINARY_PREC[e.op]
-        s = f"{format_expr(e.left, own)} {e.op} {format_expr(e.right, own + 1)}"
+        op = "div" if e.op == "//" else e.op
+        s = f"{format_expr(e.left, own)} {op} {format_expr(e.right, own + 1)}"
         return _wrap(s, own, prec)
     if t is ast.Compare:
         s = f"{format_expr(e.left, _SUM)} {e.op} {format_expr(e.right, _SUM)}"

@@ -25,7 +25,7 @@ __all__ = ["parse", "grammar_text", "KEYWORDS"]
 KEYWORDS = frozenset(
     """mdp discount param set const load column formula state bool clock init when action
     terminal reward on goal heuristic leg finish arrive if then else and or not in for skip
-    true false sum exists forall count min max rows""".split()
+    true false sum exists forall count min max rows div""".split()
 )
 
 
@@ -104,7 +104,8 @@ class _ToAst(Transformer):
 
     def binary(self, meta, children):
         left, op, right = children
-        return ast.Binary(str(op), left, right, _span_of(meta))
+        op = "//" if str(op) == "div" else str(op)  # integer (floored) division
+        return ast.Binary(op, left, right, _span_of(meta))
 
     def and_(self, meta, children):
         return ast.Binary("and", children[0], children[1], _span_of(meta))

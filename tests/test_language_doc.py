@@ -220,6 +220,7 @@ def test_expression_error_claims(text, code):
     assert info.value.diagnostics[0].code == code
 
 
-def test_integer_division_is_a_comment():
-    ir = mdpdsl.check("mdp e\ndiscount 0.9\nparam X = 7 // 2\nstate s : 0..1\naction a : skip\n")
-    assert ir.params["X"] == 7
+def test_integer_division_is_div_because_slashes_start_comments():
+    ir = mdpdsl.check("mdp e\ndiscount 0.9\nparam X = 7 // 2\nparam Y = 7 div 2\nparam Z = -7 div 2\n"
+                      "state s : 0..1\naction a : skip\n")
+    assert (ir.params["X"], ir.params["Y"], ir.params["Z"]) == (7, 3, -4)
