@@ -340,7 +340,7 @@ _TERMINAL_NAMES = {
 _DECL_STARTS = ["param", "set", "const", "formula", "state", "init", "action", "terminal", "reward", "goal", "heuristic", "discount"]
 # Terminals that can start an expression, and the binary operators.
 _EXPR_STARTS = {"INT", "FLOAT", "NAME", "LPAR", "MINUS", "TRUE", "FALSE", "IF", "NOT", "AGGREGATE", "MINMAX", "ACTION"}
-_OPERATORS = {"ADD_OP", "MUL_OP", "CIRCUMFLEX", "COMPARE", "AND", "OR", "IN"}
+_OPERATORS = {"ADD_OP", "MUL_OP", "DIV", "CIRCUMFLEX", "COMPARE", "AND", "OR", "IN"}
 _DECL_TERMINALS = {d.upper() for d in _DECL_STARTS} | {"_INIT_WHEN"}
 _DECLARATION = "a declaration (param, set, const, formula, state, action, reward, terminal, ...)"
 
