@@ -66,6 +66,9 @@ def compile_bilevel(args, mir) -> int:
 
 
 def solve_bilevel(args, mir) -> int:
+    from .cli_solve import check_solve_memory
+
+    check_solve_memory(mir, "bilevel", False, getattr(args, "max_memory", None))
     backend = None if args.backend == "auto" else args.backend
     bl = _derive(args, mir, backend)
     bar = Progress("solving the low levels")

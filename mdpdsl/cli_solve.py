@@ -10,6 +10,15 @@ from .cli import (EXIT_NOT_CONVERGED, EXIT_OK, Progress, _add_model_args, _max_s
 from .errors import Diagnostic, MdpdslError
 
 
+def _memory_size(text: str) -> int:
+    from .memory import parse_size
+
+    try:
+        return parse_size(text)
+    except Exception:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a memory size (e.g. 8G, 512M)") from None
+
+
 def register(sub) -> None:
     p = sub.add_parser("solve", help="solve a model (exact or model-free)",
                        description="Solve a model and report the value under its initial distribution. "
@@ -24,6 +33,13 @@ def register(sub) -> None:
     p.add_argument("--reachable", action="store_true", help="build only the reachable states")
     p.add_argument("--max-states", type=_max_states, default=50_000_000, metavar="N",
                    help="refuse full builds with more states (default 50,000,000)")
+    p.add_argument("--max-memory", type=_memory_size, default=None, metavar="SIZE",
+                   help="refuse when the estimated peak memory exceeds SIZE (e.g. 8G; default 80%% of RAM)")
+    p.add_argument("--keep-values", default="auto", choices=["auto", "all", "initial"],
+                   help="streamed backward: keep every state's value, or only the initial layer's "
+                        "(auto: all up to 50M states)")
+    p.add_argument("--actions-dir", metavar="DIR", help="streamed backward: write each layer's actions to DIR "
+                                                         "(actions_TTTTT.npy) instead of keeping them in memory")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("-o", "--output", metavar="POLICY.npz", help="write the policy (.npz)")
     p.add_argument("--csv", metavar="FILE.csv", help="write the policy as CSV of named states")
@@ -51,6 +67,27 @@ def register(sub) -> None:
     sub.add_parser("backends", help="list the solver backends", description="List the registered solver backends.")
 
 
+def check_solve_memory(mir, backend: str, streamed: bool, limit) -> None:
+    """Refuse (E601) before allocating when the estimated peak memory exceeds ``limit``."""
+    from .memory import check_memory, estimate, physical_memory
+
+    limit = int(0.8 * physical_memory()) if limit is None else limit
+    kind = "backward-streamed" if streamed else ("bilevel" if backend == "bilevel" else backend)
+    est = estimate(mir, kind)
+    if est.bytes <= limit:
+        return
+    alternatives = []
+    if kind != "backward-streamed" and mir.clock is not None:
+        alternatives.append(f"--backend backward (streams clock layers: ~{estimate(mir, 'backward-streamed').text().split(' (')[0]})")
+    if kind != "bilevel":
+        try:
+            alternatives.append(f"--bilevel (~{estimate(mir, 'bilevel').text().split(' (')[0]})")
+        except Exception:
+            pass
+    alternatives.append("fewer targets or a smaller grid")
+    check_memory(est, limit, "try " + ", or ".join(alternatives))
+
+
 def _at(policy, text: str):
     idx = policy.index(text)
     return idx, float(policy.values[idx]), policy.action(idx)
@@ -69,12 +106,23 @@ def cmd_solve(args) -> int:
         return cli_bilevel.solve_bilevel(args, mir)
     name = choose_backend(mir) if args.backend == "auto" else args.backend
     backend = get_backend(name)
+    streamed = backend.streaming and not args.reachable
+    check_solve_memory(mir, name, streamed, args.max_memory)
     build_seconds = 0.0
     bar = Progress(f"solving ({name})")
     try:
-        if backend.streaming and not args.reachable:
+        if streamed:
+            keep_layers = ()
+            if args.at:
+                from .lower import Lowering
+
+                low = Lowering(mir)
+                init = low.initial_codes()
+                d = low.codec.digits(init)
+                defaults = {c.name: int(d[0, i]) for i, c in enumerate(low.codec.components) if (d[:, i] == d[0, i]).all()}
+                keep_layers = (low.codec.index(args.at, defaults) // low.layer_size,)
             policy = solve(mir, name, tol=args.tol, max_iter=args.max_iter, seed=args.seed, progress=bar,
-                           max_states=args.max_states)
+                           keep_values=args.keep_values, keep_layers=keep_layers, actions_dir=args.actions_dir)
         else:
             cbar = Progress("compiling")
             try:

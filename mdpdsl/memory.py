@@ -106,9 +106,10 @@ def estimate(m: ModelIR, backend: str, reachable: bool = False) -> Estimate:
         parts["build buffers"] = block
         return Estimate("bilevel", int(sum(parts.values())), parts)
     if backend == "backward-streamed":
-        L = S // max(n_layers, 1)
+        L = max(S // max(n_layers, 1), 1)
+        per_block = L * max(1, _BLOCK_ENTRIES // max(L * A * O, 1))  # block_ranges() joins small layers
         parts = {
-            "layer build": min(S, max(L, 1)) * (A * O * (idx + 8 + 1) + A * (8 + 1) + (A + 1) * idx) * 2,
+            "layer build": min(S, per_block) * (A * O * (idx + 8 + 1) + A * (8 + 1) + (A + 1) * idx) * 2,
             "live values": 3 * L * 8,
             "actions": S * 1,
             "kept values": L * 8,

@@ -126,11 +126,17 @@ class Policy:
             "init_defaults": self.init_defaults,
             "info": _jsonable(self.info),
         }
-        arrays = {
-            "meta": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
-            "values": self.values,
-            "actions": self.actions,
-        }
+        arrays = {"meta": None, "actions": self.actions}
+        layered = getattr(self.values, "layers", None)
+        if layered is not None:  # a streamed solve kept only some layers' values
+            meta["layer_size"] = self.values.layer_size
+            meta["n_states"] = self.values.shape[0]
+            meta["value_layers"] = sorted(int(u) for u in layered)
+            for u in meta["value_layers"]:
+                arrays[f"values_layer_{u}"] = layered[u]
+        else:
+            arrays["values"] = np.asarray(self.values)
+        arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
         if self.codec.codes is not None:
             arrays["codes"] = self.codec.codes
         if self.init_index is not None:
@@ -193,8 +199,15 @@ def load_policy(path: str | os.PathLike) -> Policy:
                                              hint="bi-level missions are loaded with 'mdpdsl plan --policy'"))
             codec = StateCodec([ComponentSpec.from_json(c) for c in meta["codec"]["components"]],
                                meta["codec"]["order"], z["codes"] if "codes" in z else None)
+            if "value_layers" in meta:
+                from .solvers.streaming import LayerValues
+
+                values = LayerValues(meta["n_states"], meta["layer_size"],
+                                     {u: z[f"values_layer_{u}"] for u in meta["value_layers"]})
+            else:
+                values = z["values"]
             return Policy(
-                values=z["values"], actions=z["actions"], backend=meta["backend"], iterations=meta["iterations"],
+                values=values, actions=z["actions"], backend=meta["backend"], iterations=meta["iterations"],
                 residual=meta["residual"], converged=meta["converged"], guarantee=meta["guarantee"],
                 error_bound=meta["error_bound"], seconds=meta["seconds"], codec=codec,
                 action_names=meta["action_names"], discount=meta["discount"], model_name=meta.get("model_name", ""),
