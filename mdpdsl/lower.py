@@ -61,6 +61,21 @@ class Layer:
     parts: dict  # term name -> list over actions of compact arrays (or None)
 
 
+@dataclass
+class DenseLayer:
+    """Fixed-width rows of a block of states: successor codes ``cols (n, A, O)``,
+    ``probs`` (``None`` when every outcome has probability 1), valid ``entries``."""
+
+    start: int
+    stop: int
+    cols: np.ndarray
+    probs: Optional[np.ndarray]
+    entries: np.ndarray
+    R: np.ndarray
+    mask: np.ndarray
+    terminal: np.ndarray
+
+
 class _Block:
     """Evaluation context for a set of states (a grid block or an explicit batch)."""
 
@@ -382,6 +397,18 @@ class Lowering:
         P = self.csr_rows(cols, probs, entries, self.n_codes)
         start = lo * self.layer_size
         return Layer(start, start + block.n, P, R, avail, term, parts)
+
+    def dense_layer(self, lo: int, hi: Optional[int] = None) -> "DenseLayer":
+        """Like :meth:`layer`, but fixed-width: ``(n, A, O)`` successor codes, no CSR assembly.
+
+        For deterministic models (``probs is None``) each available action has
+        exactly one successor, so the arrays are all a kernel needs.
+        """
+        hi = lo + 1 if hi is None else hi
+        block = self.grid_block(lo, hi)
+        term, avail, cols, probs, entries, R, _parts = self.evaluate(block, want_parts=False)
+        start = lo * self.layer_size
+        return DenseLayer(start, start + block.n, cols, probs, entries, R, avail, term)
 
     def clock_successors(self, t: int) -> np.ndarray:
         """Clock digits that states of clock layer ``t`` can move to (from the IR, no matrices built)."""

@@ -329,3 +329,39 @@ def backup_block_layered(indptr, indices, data, R, mask, gamma, buf, base, L, V_
             best = 0.0
         V_out[i] = best
         pol_out[i] = arg
+
+
+@njit(cache=True, parallel=True, nogil=True)
+def backup_dense_layered(cols, probs, entries, R, mask, gamma, buf, base, L, unit, V_out, pol_out, bad):
+    """Backup over fixed-width rows ``cols (n, A, O)`` reading successors from a layer buffer.
+
+    With ``unit`` every entry has probability 1 (``probs`` is ignored).  A
+    successor in a layer missing from the buffer sets ``bad[i]``.
+    """
+    n, A = R.shape
+    O = cols.shape[2]
+    for i in prange(n):
+        best = -np.inf
+        arg = -1
+        for a in range(A):
+            if not mask[i, a]:
+                continue
+            acc = 0.0
+            for o in range(O):
+                if not entries[i, a, o]:
+                    continue
+                g = cols[i, a, o]
+                u = g // L
+                if base[u] < 0:
+                    bad[i] = True
+                    continue
+                v = buf[base[u] + g - u * L]
+                acc += v if unit else probs[i, a, o] * v
+            q = R[i, a] + gamma * acc
+            if q > best:
+                best = q
+                arg = a
+        if arg < 0:
+            best = 0.0
+        V_out[i] = best
+        pol_out[i] = arg

@@ -92,29 +92,30 @@ def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions
     done = 0
     peak_live = 0
     for lo_t, hi_t in reversed(list(low.block_ranges())):
-        block = low.layer(lo_t, hi_t)
-        P = block.P
+        block = low.dense_layer(lo_t, hi_t)
+        unit = block.probs is None
+        probs = block.probs if not unit else np.zeros((1, 1, 1))
         for t in range(hi_t - 1, lo_t - 1, -1):
             a, b = (t - lo_t) * L, (t - lo_t + 1) * L
-            rows = P.indptr[a * A: b * A + 1]
-            lo_e, hi_e = int(rows[0]), int(rows[-1])
-            cols = P.indices[lo_e:hi_e]
-            # Gather the live successor layers into one buffer and re-index into it.
+            cols = block.cols[a:b]
+            # Gather the live successor layers into one buffer; successors are re-indexed into it.
             succ = [int(u) for u in reaches[t] if u != t]
-            missing = [u for u in succ if u not in live]
-            for u in missing:  # a layer never written (e.g. unreachable): its values are 0 only if terminal
-                live[u] = np.zeros(L)
+            for u in succ:
+                if u not in live:  # never written (nothing reaches it from later layers): a fresh layer of zeros
+                    live[u] = np.zeros(L)
             buf = np.concatenate([live[u] for u in succ]) if succ else np.zeros(1)
             base = np.full(n_layers, -1, dtype=np.int64)
             for i, u in enumerate(succ):
                 base[u] = i * L
-            if cols.size and np.any((np.bincount(cols // L, minlength=n_layers) > 0) & (base < 0)):
-                raise MdpdslError(Diagnostic("E404", "a transition reaches a clock layer the clock updates do not allow",
-                                             model_ir.spans.get("model"), model_ir.path))
+            ent = block.entries[a:b]
             V_t = np.empty(L)
             pol_t = np.empty(L, dtype=np.int64)
-            kernels.backup_block_layered(rows, P.indices, P.data, block.R[a:b], block.mask[a:b], gamma, buf, base, L,
-                                         V_t, pol_t)
+            bad = np.zeros(L, dtype=np.bool_)
+            kernels.backup_dense_layered(cols, probs if unit else probs[a:b], ent, block.R[a:b], block.mask[a:b],
+                                         gamma, buf, base, L, unit, V_t, pol_t, bad)
+            if bad.any():  # pragma: no cover - the clock analysis over-approximates the successors
+                raise MdpdslError(Diagnostic("E404", "a transition reaches a clock layer the clock updates do not allow",
+                                             model_ir.spans.get("model"), model_ir.path))
             live[t] = V_t
             if t in wanted:
                 kept[t] = V_t
@@ -129,7 +130,7 @@ def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions
             done += 1
             if progress is not None:
                 progress(done, n_layers)
-        del block, P
+        del block
     values = LayerValues(S, L, kept)
     if keep == "all":
         full = np.zeros(S)
