@@ -15,7 +15,10 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/mdpdsl compile examples/rover_visit.mdp
+	@mkdir -p out
+	$(BIN)/mdpdsl solve examples/rover_visit.mdp --at x=6,y=7
+	$(BIN)/mdpdsl solve examples/rover_visit.mdp --bilevel -o out/mission.npz
+	$(BIN)/mdpdsl plan examples/rover_visit.mdp --policy out/mission.npz --from x=2,y=9,t=5,visited[2]=true
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

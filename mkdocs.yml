@@ -14,9 +14,12 @@ nav:
   - Language reference: language.md
   - CLI reference: cli.md
   - Python API: api.md
+  - Solving and scaling: solvers.md
   - Model checkers, Gymnasium and editors: ecosystem.md
   - Bi-level guide: bilevel.md
   - Results: results.md
+  - Performance: performance.md
+  - State counts: state_counts.md
 markdown_extensions:
   - admonition
   - tables
