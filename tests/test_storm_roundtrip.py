@@ -5,10 +5,9 @@ Property checked (documented in :mod:`mdpdsl.export`)::
     R{"reward"}max=? [ Cdiscount=γ ]
 
 i.e. max over policies of E[Σ_k γ^k R(s_k, a_k)], with Storm's min-max solver
-precision set to 1e-12.  Our side is the independent backward induction /
-value iteration of ``ecosystem_helpers.optimal_values``.  (Switch it to
-``mdpdsl.solvers.solve(model, backend="backward").values`` once the solvers
-land, keeping this helper as the independent cross-check.)
+precision set to 1e-12.  Our side is mdpdsl's own solver (``backward`` with a
+clock, ``pi`` without), itself checked against the independent backward
+induction / value iteration of ``ecosystem_helpers.optimal_values``.
 """
 
 from __future__ import annotations
@@ -106,7 +105,12 @@ def instance(name):
         else:
             file, params = INSTANCES[name]
             m = mdpdsl.compile_file(EXAMPLES / file, params)
-        _cache[name] = (m, optimal_values(m))
+        from mdpdsl.solvers import solve
+
+        ours = solve(m, "backward" if m.layers is not None else "pi").values
+        independent = optimal_values(m)
+        assert np.max(np.abs(ours - independent)) <= 1e-9
+        _cache[name] = (m, ours)
     return _cache[name]
 
 
