@@ -241,3 +241,23 @@ def test_cli_solve_json_and_exit_codes(cli, tmp_path):
     assert set(sim) >= {"mean", "std", "stderr", "n"} and sim["n"] == 50
     r = cli("solve", EXAMPLES / "rover_visit.mdp", "--at", "x=6")
     assert r.returncode == 1 and "'y'" in r.stderr
+
+
+@pytest.mark.parametrize("example,params", [
+    ("puterman.mdp", {}),
+    ("forest.mdp", {}),
+    ("forest.mdp", {"S": 10}),
+    ("slippery_grid.mdp", {}),
+    ("rover_visit.mdp", {}),
+    ("rover_measure.mdp", {}),
+    ("rover_measure_drill.mdp", {}),
+    ("rover_targets.mdp", {"N": 12, "TARGETS": 3}),
+])
+def test_all_exact_backends_agree_on_every_example(example, params):
+    m = mdpdsl.compile_file(EXAMPLES / example, params)
+    names = EXACT + (["backward"] if m.layers is not None else [])
+    pols = {b: solve(m, b, **exact_options(b)) for b in names}
+    ref = pols["backward" if m.layers is not None else "pi"]
+    for b, pol in pols.items():
+        assert np.max(np.abs(pol.values - ref.values)) <= 1e-8, b
+        assert pol.converged, b
