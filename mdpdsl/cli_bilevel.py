@@ -153,18 +153,8 @@ def cmd_plan(args) -> int:
 
 
 def _saved_fidelity(path) -> str:
-    import json
-    from pathlib import Path
+    from .model import open_npz
 
-    import numpy as np
-
-    from .errors import Diagnostic, MdpdslError
-
-    p = Path(path)
-    if not p.is_file():
-        raise MdpdslError(Diagnostic("E803", f"no such file: {p}"))
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            return json.loads(bytes(z["meta"]).decode()).get("fidelity", "exact")
-    except Exception as exc:
-        raise MdpdslError(Diagnostic("E803", f"cannot read {p}: {exc}")) from None
+    with open_npz(path, "mdpdsl.Mission", "a bi-level mission file",
+                  hint="write one with 'mdpdsl solve FILE --bilevel -o mission.npz'") as (_z, meta):
+        return meta.get("fidelity", "exact")

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping, Optional, Sequence
@@ -535,33 +536,51 @@ def atomic_write(path: str | os.PathLike, writer, mode: str = "wb") -> Path:
     return path
 
 
-def load(path: str | os.PathLike) -> CompiledModel:
-    """Load a model written by :meth:`CompiledModel.save` (no pickle)."""
+@contextmanager
+def open_npz(path: str | os.PathLike, kind: str, what: str, hint: Optional[str] = None):
+    """Open an mdpdsl ``.npz`` file of ``kind`` (no pickle); yields ``(arrays, meta)``.
+
+    Missing files, other kinds of file and damaged contents become ``MdpdslError`` (``E803``).
+    """
     path = Path(path)
     if not path.is_file():
         raise MdpdslError(Diagnostic("E803", f"no such file: {path}"))
     try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(bytes(z["meta"]).decode())
-            if meta.get("kind") != "mdpdsl.CompiledModel":
-                raise MdpdslError(Diagnostic("E803", f"{path} is not an mdpdsl model (it holds {meta.get('kind')})"))
-            P = sp.csr_array((z["P_data"], z["P_indices"], z["P_indptr"]), shape=tuple(z["P_shape"]))
-            codec = StateCodec([ComponentSpec.from_json(c) for c in meta["codec"]["components"]],
-                               meta["codec"]["order"], z["codes"] if "codes" in z else None)
-            R = z["R"]
-            parts = RewardParts(meta["reward_parts"], meta["reward_tags"], R.shape[0], R.shape[1])
-            for i, n in enumerate(meta["reward_parts"]):
-                arr = z[f"part_{i}"]
-                for a in range(R.shape[1]):
-                    parts.set(n, a, arr[:, a])
-            return CompiledModel(
-                name=meta["name"], discount=meta["discount"], action_names=meta["action_names"], P=P, R=R,
-                mask=z["mask"], terminal=z["terminal"], init_index=z["init_index"], init_prob=z["init_prob"],
-                codec=codec, reward_parts=parts, layers=z["layers"] if "layers" in z else None,
-                clock=meta.get("clock"), params=meta.get("params", {}), source_path=meta.get("source_path"),
-                reachable_only=meta.get("reachable_only", False),
-            )
-    except MdpdslError:
-        raise
-    except (OSError, ValueError, KeyError) as exc:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
         raise MdpdslError(Diagnostic("E803", f"cannot read {path}: {exc}")) from None
+    with z:
+        try:
+            meta = json.loads(bytes(z["meta"]).decode())
+        except (KeyError, ValueError, UnicodeDecodeError):
+            raise MdpdslError(Diagnostic("E803", f"{path} is not a file written by mdpdsl")) from None
+        if meta.get("kind") != kind:
+            raise MdpdslError(Diagnostic("E803", f"{path} is not {what} (it holds {meta.get('kind')})", hint=hint))
+        try:
+            yield z, meta
+        except (KeyError, ValueError, OSError) as exc:
+            raise MdpdslError(Diagnostic("E803", f"cannot read {path}: {exc}")) from None
+
+
+def codec_from_json(d: dict, codes=None) -> StateCodec:
+    return StateCodec([ComponentSpec.from_json(c) for c in d["components"]], d["order"], codes)
+
+
+def load(path: str | os.PathLike) -> CompiledModel:
+    """Load a model written by :meth:`CompiledModel.save` (no pickle)."""
+    with open_npz(path, "mdpdsl.CompiledModel", "an mdpdsl model") as (z, meta):
+        P = sp.csr_array((z["P_data"], z["P_indices"], z["P_indptr"]), shape=tuple(z["P_shape"]))
+        codec = codec_from_json(meta["codec"], z["codes"] if "codes" in z else None)
+        R = z["R"]
+        parts = RewardParts(meta["reward_parts"], meta["reward_tags"], R.shape[0], R.shape[1])
+        for i, n in enumerate(meta["reward_parts"]):
+            arr = z[f"part_{i}"]
+            for a in range(R.shape[1]):
+                parts.set(n, a, arr[:, a])
+        return CompiledModel(
+            name=meta["name"], discount=meta["discount"], action_names=meta["action_names"], P=P, R=R,
+            mask=z["mask"], terminal=z["terminal"], init_index=z["init_index"], init_prob=z["init_prob"],
+            codec=codec, reward_parts=parts, layers=z["layers"] if "layers" in z else None,
+            clock=meta.get("clock"), params=meta.get("params", {}), source_path=meta.get("source_path"),
+            reachable_only=meta.get("reachable_only", False),
+        )

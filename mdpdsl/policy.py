@@ -16,7 +16,7 @@ from typing import Mapping, Optional
 import numpy as np
 
 from .errors import Diagnostic, MdpdslError
-from .model import ComponentSpec, StateCodec, atomic_write
+from .model import StateCodec, atomic_write, codec_from_json, open_npz
 
 __all__ = ["Policy", "load_policy"]
 
@@ -188,34 +188,22 @@ def _jsonable(obj):
 
 def load_policy(path: str | os.PathLike) -> Policy:
     """Read a policy written by :meth:`Policy.save`."""
-    path = Path(path)
-    if not path.is_file():
-        raise MdpdslError(Diagnostic("E803", f"no such file: {path}"))
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(bytes(z["meta"]).decode())
-            if meta.get("kind") != "mdpdsl.Policy":
-                raise MdpdslError(Diagnostic("E803", f"{path} is not an mdpdsl policy (it holds {meta.get('kind')})",
-                                             hint="bi-level missions are loaded with 'mdpdsl plan --policy'"))
-            codec = StateCodec([ComponentSpec.from_json(c) for c in meta["codec"]["components"]],
-                               meta["codec"]["order"], z["codes"] if "codes" in z else None)
-            if "value_layers" in meta:
-                from .solvers.streaming import LayerValues
+    with open_npz(path, "mdpdsl.Policy", "an mdpdsl policy",
+                  hint="bi-level missions are loaded with 'mdpdsl plan --policy'") as (z, meta):
+        codec = codec_from_json(meta["codec"], z["codes"] if "codes" in z else None)
+        if "value_layers" in meta:
+            from .solvers.streaming import LayerValues
 
-                values = LayerValues(meta["n_states"], meta["layer_size"],
-                                     {u: z[f"values_layer_{u}"] for u in meta["value_layers"]})
-            else:
-                values = z["values"]
-            return Policy(
-                values=values, actions=z["actions"], backend=meta["backend"], iterations=meta["iterations"],
-                residual=meta["residual"], converged=meta["converged"], guarantee=meta["guarantee"],
-                error_bound=meta["error_bound"], seconds=meta["seconds"], codec=codec,
-                action_names=meta["action_names"], discount=meta["discount"], model_name=meta.get("model_name", ""),
-                init_index=z["init_index"] if "init_index" in z else None,
-                init_prob=z["init_prob"] if "init_prob" in z else None,
-                init_defaults=meta.get("init_defaults", {}), info=meta.get("info", {}),
-            )
-    except MdpdslError:
-        raise
-    except (OSError, ValueError, KeyError) as exc:
-        raise MdpdslError(Diagnostic("E803", f"cannot read {path}: {exc}")) from None
+            values = LayerValues(meta["n_states"], meta["layer_size"],
+                                 {u: z[f"values_layer_{u}"] for u in meta["value_layers"]})
+        else:
+            values = z["values"]
+        return Policy(
+            values=values, actions=z["actions"], backend=meta["backend"], iterations=meta["iterations"],
+            residual=meta["residual"], converged=meta["converged"], guarantee=meta["guarantee"],
+            error_bound=meta["error_bound"], seconds=meta["seconds"], codec=codec,
+            action_names=meta["action_names"], discount=meta["discount"], model_name=meta.get("model_name", ""),
+            init_index=z["init_index"] if "init_index" in z else None,
+            init_prob=z["init_prob"] if "init_prob" in z else None,
+            init_defaults=meta.get("init_defaults", {}), info=meta.get("info", {}),
+        )

@@ -19,7 +19,7 @@ import scipy.sparse as sp
 
 from ..errors import Diagnostic, MdpdslError
 from ..lower import Lowering
-from ..model import CompiledModel, RewardParts, StateCodec, atomic_write
+from ..model import CompiledModel, RewardParts, StateCodec, atomic_write, open_npz
 from ..policy import Policy
 from .highlevel import HighLevel, Transitions
 from .lowlevel import LowLevel, OptionModel
@@ -72,17 +72,12 @@ def save_mission(bl, path) -> Path:
 
 def load_mission(bl, path) -> None:
     """Fill an unsolved :class:`BiLevel` from a mission file written by :func:`save_mission`."""
-    path = Path(path)
-    if not path.is_file():
-        raise MdpdslError(Diagnostic("E803", f"no such file: {path}"))
-    try:
-        z = np.load(path, allow_pickle=False)
-        meta = json.loads(bytes(z["meta"]).decode())
-    except (OSError, ValueError, KeyError) as exc:
-        raise MdpdslError(Diagnostic("E803", f"cannot read {path}: {exc}")) from None
-    if meta.get("kind") != "mdpdsl.Mission":
-        raise MdpdslError(Diagnostic("E803", f"{path} is not a bi-level mission file (it holds {meta.get('kind')})",
-                                     hint="write one with 'mdpdsl solve FILE --bilevel -o mission.npz'"))
+    with open_npz(path, "mdpdsl.Mission", "a bi-level mission file",
+                  hint="write one with 'mdpdsl solve FILE --bilevel -o mission.npz'") as (z, meta):
+        _load_into(bl, Path(path), z, meta)
+
+
+def _load_into(bl, path, z, meta) -> None:
     if meta["fingerprint"] != fingerprint(bl.ir):
         raise MdpdslError(Diagnostic("E803", f"{path} was solved for a different model or different parameters",
                                      hint=f"it belongs to model '{meta['model']}'; pass the same file and -p values, or re-solve"))

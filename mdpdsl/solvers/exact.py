@@ -50,6 +50,20 @@ def _vi_guarantee(gamma, residual, converged, tol, rule="bound"):
     return txt, b
 
 
+def _iterate(sweep, gamma: float, tol: float, max_iter: int, progress):
+    """Run ``sweep() -> residual`` until the error bound (or, for discount 1, the residual) is within ``tol``."""
+    residual, it, converged = np.inf, 0, False
+    for it in range(1, max_iter + 1):
+        residual = sweep()
+        if progress is not None:
+            progress(it, max_iter)
+        b = _bound(gamma, residual)
+        if residual == 0.0 or (b is not None and b <= tol) or (b is None and residual <= tol):
+            converged = True
+            break
+    return it, residual, converged
+
+
 class ValueIteration(Backend):
     name = "vi"
     summary = "synchronous value iteration on scipy sparse matrices (Jacobi); stops on an error bound"
@@ -62,22 +76,20 @@ class ValueIteration(Backend):
         P, R, mask = model.P, model.R, model.mask
         no_action = ~mask.any(axis=1)
         Rm = np.where(mask, R, -np.inf)
-        V = np.zeros(S)
-        pol = np.full(S, -1, dtype=np.int64)
-        residual, it, converged = np.inf, 0, False
-        for it in range(1, max_iter + 1):
-            Q = Rm + gamma * (P @ V).reshape(S, A)
+        state = {"V": np.zeros(S), "pol": np.full(S, -1, dtype=np.int64)}
+        rows = np.arange(S)
+
+        def sweep():
+            Q = Rm + gamma * (P @ state["V"]).reshape(S, A)
             pol = np.argmax(Q, axis=1)
-            Vn = Q[np.arange(S), pol]
+            Vn = Q[rows, pol]
             Vn[no_action] = 0.0
-            residual = float(np.max(np.abs(Vn - V))) if S else 0.0
-            V = Vn
-            if opts.progress is not None:
-                opts.progress(it, max_iter)
-            b = _bound(gamma, residual)
-            if residual == 0.0 or (b is not None and b <= tol) or (b is None and residual <= tol):
-                converged = True
-                break
+            res = float(np.max(np.abs(Vn - state["V"]))) if S else 0.0
+            state.update(V=Vn, pol=pol)
+            return res
+
+        it, residual, converged = _iterate(sweep, gamma, tol, max_iter, opts.progress)
+        V, pol = state["V"], state["pol"]
         pol = np.where(no_action, -1, pol)
         guarantee, bound = _vi_guarantee(gamma, residual, converged, tol)
         return make_policy(model, V, pol, backend=self.name, iterations=it, residual=residual, converged=converged,
@@ -130,19 +142,16 @@ class NumbaVI(Backend):
         max_iter = 100_000 if opts.max_iter is None else opts.max_iter
         S, gamma = model.n_states, model.discount
         P = model.P
-        V = np.zeros(S)
-        W = np.zeros(S)
+        buf = [np.zeros(S), np.zeros(S)]
         pol = np.full(S, -1, dtype=np.int64)
-        residual, it, converged = np.inf, 0, False
-        for it in range(1, max_iter + 1):
-            residual = kernels.bellman_sweep(P.indptr, P.indices, P.data, model.R, model.mask, gamma, V, W, pol, 0, S)
-            V, W = W, V
-            if opts.progress is not None:
-                opts.progress(it, max_iter)
-            b = _bound(gamma, residual)
-            if residual == 0.0 or (b is not None and b <= tol) or (b is None and residual <= tol):
-                converged = True
-                break
+
+        def sweep():
+            res = kernels.bellman_sweep(P.indptr, P.indices, P.data, model.R, model.mask, gamma, buf[0], buf[1], pol, 0, S)
+            buf.reverse()
+            return res
+
+        it, residual, converged = _iterate(sweep, gamma, tol, max_iter, opts.progress)
+        V = buf[0]
         guarantee, bound = _vi_guarantee(gamma, residual, converged, tol)
         return make_policy(model, V, pol, backend=self.name, iterations=it, residual=residual, converged=converged,
                            guarantee=guarantee, error_bound=bound, seconds=time.perf_counter() - t0)

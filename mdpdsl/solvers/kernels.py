@@ -259,46 +259,14 @@ def backup_block(indptr, indices, data, R, mask, gamma, V, V_out, pol_out):
 def _backup_block_serial(indptr, indices, data, R, mask, gamma, V, V_out, pol_out):
     n, A = R.shape
     for i in range(n):
-        best = -np.inf
-        arg = -1
-        for a in range(A):
-            if not mask[i, a]:
-                continue
-            row = i * A + a
-            acc = 0.0
-            for j in range(indptr[row], indptr[row + 1]):
-                acc += data[j] * V[indices[j]]
-            q = R[i, a] + gamma * acc
-            if q > best:
-                best = q
-                arg = a
-        if arg < 0:
-            best = 0.0
-        V_out[i] = best
-        pol_out[i] = arg
+        V_out[i], pol_out[i] = _backup(i, A, indptr, indices, data, R, mask, gamma, V)
 
 
 @njit(cache=True, parallel=True, nogil=True)
 def _backup_block_parallel(indptr, indices, data, R, mask, gamma, V, V_out, pol_out):
     n, A = R.shape
     for i in prange(n):
-        best = -np.inf
-        arg = -1
-        for a in range(A):
-            if not mask[i, a]:
-                continue
-            row = i * A + a
-            acc = 0.0
-            for j in range(indptr[row], indptr[row + 1]):
-                acc += data[j] * V[indices[j]]
-            q = R[i, a] + gamma * acc
-            if q > best:
-                best = q
-                arg = a
-        if arg < 0:
-            best = 0.0
-        V_out[i] = best
-        pol_out[i] = arg
+        V_out[i], pol_out[i] = _backup(i, A, indptr, indices, data, R, mask, gamma, V)
 
 
 @njit(cache=True, parallel=True, nogil=True)
