@@ -117,9 +117,7 @@ def cmd_solve(args) -> int:
                 from .lower import Lowering
 
                 low = Lowering(mir)
-                init = low.initial_codes()
-                d = low.codec.digits(init)
-                defaults = {c.name: int(d[0, i]) for i, c in enumerate(low.codec.components) if (d[:, i] == d[0, i]).all()}
+                defaults = low.codec.constant_digits(low.initial_codes())
                 keep_layers = (low.codec.index(args.at, defaults) // low.layer_size,)
             policy = solve(mir, name, tol=args.tol, max_iter=args.max_iter, seed=args.seed, progress=bar,
                            keep_values=args.keep_values, keep_layers=keep_layers, actions_dir=args.actions_dir)

@@ -242,6 +242,18 @@ class StateCodec:
         d = self.digits(idx)
         return [{c.name: c.value(row[i]) for i, c in enumerate(self.components)} for row in d]
 
+    def constant_digits(self, indices) -> dict:
+        """Component name -> digit, for the components that take one value over ``indices``.
+
+        Used as defaults when a state is given with those components left out
+        (e.g. the clock and flags of the initial states).
+        """
+        idx = np.atleast_1d(np.asarray(indices, dtype=np.int64))
+        if idx.size == 0:
+            return {}
+        d = self.digits(idx)
+        return {c.name: int(d[0, i]) for i, c in enumerate(self.components) if np.all(d[:, i] == d[0, i])}
+
     def format(self, index: int) -> str:
         return ",".join(f"{k}={_fmt(v)}" for k, v in self.state(index).items())
 
@@ -435,15 +447,7 @@ class CompiledModel:
 
     def init_defaults(self) -> dict:
         """Digits of components whose initial value is unique (they may be left out of ``--at``)."""
-        if self.init_index.size == 0:
-            return {}
-        d = self.codec.digits(self.init_index)
-        out = {}
-        for i, c in enumerate(self.codec.components):
-            col = d[:, i]
-            if np.all(col == col[0]):
-                out[c.name] = int(col[0])
-        return out
+        return self.codec.constant_digits(self.init_index)
 
     def layer_of(self, index) -> np.ndarray:
         if self.layers is None:

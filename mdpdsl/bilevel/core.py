@@ -406,12 +406,7 @@ class BiLevel:
             return int(state)
         if isinstance(state, str):
             state = self.codec.parse(state)
-        defaults = {}
-        roots = self.roots()
-        d = self.codec.digits(roots)
-        for i, c in enumerate(self.codec.components):
-            if np.all(d[:, i] == d[0, i]):
-                defaults[c.name] = int(d[0, i])
+        defaults = self.codec.constant_digits(self.roots())
         return int(self.codec.index(state, defaults))
 
     def subset_of(self, state, target: str) -> dict:

@@ -133,8 +133,6 @@ class HighLevel:
         # group by clock value (descending): successors of a group lie in known states or earlier groups
         bounds = np.flatnonzero(np.diff(clock[order])) + 1
         groups = np.split(order, bounds)
-        counts = np.diff(tr.indptr)
-        row_of = np.repeat(np.arange(n * O), counts)
         for g in groups:
             rows = (g[:, None] * O + np.arange(O)[None, :]).reshape(-1)
             lo, hi = tr.indptr[rows], tr.indptr[rows + 1]

@@ -125,15 +125,6 @@ def _reach(model: CompiledModel, goal: np.ndarray) -> np.ndarray:
         reach = new
 
 
-def _ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    lens = hi - lo
-    total = int(lens.sum())
-    if total == 0:
-        return np.zeros(0, dtype=np.int64)
-    starts = np.repeat(lo - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens)
-    return starts + np.arange(total)
-
-
 def option_model(model: CompiledModel, actions: np.ndarray, stops: np.ndarray) -> OptionModel:
     """End distribution, discounted reward and duration of following ``actions`` until a stop state."""
     S, A, gamma = model.n_states, model.n_actions, model.discount

@@ -302,6 +302,4 @@ class ReferenceBiLevel:
 
 
 def _defaults(ref):
-    roots = ref.flat.initial_codes()
-    d = ref.codec.digits(roots)
-    return {c.name: int(d[0, i]) for i, c in enumerate(ref.codec.components) if np.all(d[:, i] == d[0, i])}
+    return ref.codec.constant_digits(ref.flat.initial_codes())

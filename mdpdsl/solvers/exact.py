@@ -206,15 +206,6 @@ class BackwardInduction(Backend):
                               progress=opts.progress, backend_name=self.name)
 
 
-def _init_defaults(codec, init_index):
-    d = codec.digits(init_index)
-    out = {}
-    for i, c in enumerate(codec.components):
-        if np.all(d[:, i] == d[0, i]):
-            out[c.name] = int(d[0, i])
-    return out
-
-
 class PolicyIteration(Backend):
     name = "pi"
     summary = "policy iteration with sparse LU solves of (I - gamma P_pi) V = R_pi; exact when the policy is stable"

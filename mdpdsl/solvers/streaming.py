@@ -141,8 +141,7 @@ def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions
     if out_dir is not None:
         info["actions_dir"] = str(out_dir)
         actions = np.zeros(0, dtype=dtype)
-    d = low.codec.digits(init)
-    defaults = {c.name: int(d[0, i]) for i, c in enumerate(low.codec.components) if np.all(d[:, i] == d[0, i])}
+    defaults = low.codec.constant_digits(init)
     return Policy(values=values, actions=actions, backend=backend_name, iterations=n_layers, residual=0.0,
                   converged=True, guarantee="exact (backward induction over clock layers, streamed)", error_bound=0.0,
                   seconds=time.perf_counter() - t0, codec=low.codec, action_names=[a.name for a in model_ir.actions],
