@@ -578,38 +578,45 @@ def compile_ir(model_ir: ir.ModelIR, *, reachable: bool = False, max_states: Opt
 def _compile_full(low: Lowering, progress) -> CompiledModel:
     mir = low.ir
     S, A = low.n_codes, low.n_actions
-    R = np.empty((S, A), dtype=np.float64)
-    mask = np.empty((S, A), dtype=np.bool_)
-    terminal = np.empty(S, dtype=np.bool_)
-    indptrs, indices, datas = [], [], []
     parts_acc: dict[str, list] = {t.name: [[] for _ in range(A)] for t in mir.rewards}
     ranges = list(low.block_ranges())
-    nnz = 0
+    pieces = []
     init_codes = []
     for i, (lo, hi) in enumerate(ranges):
         block = low.grid_block(lo, hi)
         term, avail, cols, probs, entries, Rb, parts = low.evaluate(block)
         rows = low.csr_rows(cols, probs, entries, S)
         del cols, probs, entries
-        start, stop = block.base[0], block.base[-1] + 1
-        R[start:stop] = Rb
-        mask[start:stop] = avail
-        terminal[start:stop] = term
-        indptrs.append(rows.indptr[1:].astype(np.int64) + nnz)
-        nnz += rows.nnz
-        indices.append(rows.indices)
-        datas.append(rows.data)
+        pieces.append((rows, Rb, avail, term))
         init_codes.append(block.base[block.flat(low.initial_support(block))])
         for name, per_action in parts.items():
             for a, arr in enumerate(per_action):
                 parts_acc[name][a].append(arr)
         if progress is not None:
             progress(i + 1, len(ranges))
-    idx_dtype = low.index_dtype if nnz < 2**31 - 1 else np.int64
-    indptr = np.concatenate([np.zeros(1, dtype=np.int64)] + indptrs).astype(idx_dtype, copy=False)
-    P = sp.csr_array((np.concatenate(datas) if datas else np.zeros(0),
-                      (np.concatenate(indices) if indices else np.zeros(0, dtype=idx_dtype)).astype(idx_dtype, copy=False),
-                      indptr), shape=(S * A, S))
+    if len(pieces) == 1:
+        # One block is the whole model: its arrays are the result (no copies).
+        P, R, mask, terminal = pieces[0]
+    else:
+        nnz = sum(p[0].nnz for p in pieces)
+        idx_dtype = low.index_dtype if nnz < 2**31 - 1 else np.int64
+        indptr = np.empty(S * A + 1, dtype=idx_dtype)
+        indptr[0] = 0
+        indices = np.empty(nnz, dtype=idx_dtype)
+        data = np.empty(nnz)
+        R = np.empty((S, A))
+        mask = np.empty((S, A), dtype=np.bool_)
+        terminal = np.empty(S, dtype=np.bool_)
+        row = e = s0 = 0
+        while pieces:
+            rows, Rb, avail, term = pieces.pop(0)
+            n = Rb.shape[0]
+            indptr[row + 1: row + n * A + 1] = rows.indptr[1:] + e
+            indices[e:e + rows.nnz] = rows.indices
+            data[e:e + rows.nnz] = rows.data
+            R[s0:s0 + n], mask[s0:s0 + n], terminal[s0:s0 + n] = Rb, avail, term
+            row, e, s0 = row + n * A, e + rows.nnz, s0 + n
+        P = sp.csr_array((data, indices, indptr), shape=(S * A, S))
     codes = np.concatenate(init_codes) if init_codes else np.zeros(0, dtype=np.int64)
     if codes.size == 0:
         low.fail("E408", "the initial distribution is empty: no state satisfies every init",
