@@ -60,6 +60,8 @@ def register(sub) -> None:
     p.add_argument("--tol", type=float, default=None)
     p.add_argument("--max-steps", type=int, default=None, help="episode length cap (default: until the run ends)")
     p.add_argument("--reachable", action="store_true", help="build only the reachable states")
+    p.add_argument("--max-memory", type=_memory_size, default=None, metavar="SIZE",
+                   help="refuse when the estimated peak memory exceeds SIZE (default 80%% of RAM)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--bilevel", action="store_true", help="score the bi-level controller")
     p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
@@ -168,6 +170,7 @@ def cmd_simulate(args) -> int:
     from .solvers.base import solve
 
     mir = check_file(args.file, parse_params(args.param))
+    check_solve_memory(mir, args.backend or "backward", False, args.max_memory)
     model = compile_ir(mir, reachable=args.reachable)
     if args.bilevel:
         from . import cli_bilevel
