@@ -69,7 +69,7 @@ def register(sub) -> None:
     sub.add_parser("backends", help="list the solver backends", description="List the registered solver backends.")
 
 
-def check_solve_memory(mir, backend: str, streamed: bool, limit) -> None:
+def check_solve_memory(mir, backend: str, streamed: bool, limit, can_stream: bool = True) -> None:
     """Refuse (E601) before allocating when the estimated peak memory exceeds ``limit``."""
     from .memory import check_memory, estimate, physical_memory
 
@@ -79,7 +79,7 @@ def check_solve_memory(mir, backend: str, streamed: bool, limit) -> None:
     if est.bytes <= limit:
         return
     alternatives = []
-    if kind != "backward-streamed" and mir.clock is not None:
+    if can_stream and kind != "backward-streamed" and mir.clock is not None:
         alternatives.append(f"--backend backward (streams clock layers: ~{estimate(mir, 'backward-streamed').text().split(' (')[0]})")
     if kind != "bilevel":
         try:
@@ -170,7 +170,7 @@ def cmd_simulate(args) -> int:
     from .solvers.base import solve
 
     mir = check_file(args.file, parse_params(args.param))
-    check_solve_memory(mir, args.backend or "backward", False, args.max_memory)
+    check_solve_memory(mir, args.backend or "backward", False, args.max_memory, can_stream=False)
     model = compile_ir(mir, reachable=args.reachable)
     if args.bilevel:
         from . import cli_bilevel
