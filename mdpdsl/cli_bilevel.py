@@ -108,14 +108,16 @@ def solve_bilevel(args, mir) -> int:
     return EXIT_OK
 
 
-def simulate_bilevel(args, mir, model) -> int:
+def simulate_bilevel(args, mir) -> int:
+    from .cli_solve import check_solve_memory
     from .simulate import simulate
 
+    check_solve_memory(mir, "bilevel", False, getattr(args, "max_memory", None))
     bl = _derive(args, mir)
     bl.solve()
     bar = Progress("simulating")
     try:
-        res = simulate(model, bl.controller(model), n=args.n, seed=args.seed, max_steps=args.max_steps, progress=bar)
+        res = simulate(mir, bl.controller(None), n=args.n, seed=args.seed, max_steps=args.max_steps, progress=bar)
     finally:
         bar.close()
     out = {"model": mir.name, "backend": f"bilevel-{bl.fidelity}", **res.summary()}

@@ -170,12 +170,12 @@ def cmd_simulate(args) -> int:
     from .solvers.base import solve
 
     mir = check_file(args.file, parse_params(args.param))
-    check_solve_memory(mir, args.backend or "backward", False, args.max_memory, can_stream=False)
-    model = compile_ir(mir, reachable=args.reachable)
-    if args.bilevel:
+    if args.bilevel:  # the controller is simulated on the model text: no flat matrices needed
         from . import cli_bilevel
 
-        return cli_bilevel.simulate_bilevel(args, mir, model)
+        return cli_bilevel.simulate_bilevel(args, mir)
+    check_solve_memory(mir, args.backend or "backward", False, args.max_memory, can_stream=False)
+    model = compile_ir(mir, reachable=args.reachable)
     if args.policy:
         policy = load_policy(args.policy)
         if policy.n_states != model.n_states:

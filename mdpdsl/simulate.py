@@ -67,8 +67,21 @@ def default_horizon(model: CompiledModel) -> int:
     return 1_000_000
 
 
+def _pick(probs: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Inverse-CDF choice in rows of probabilities (valid entries first, zeros after)."""
+    cum = np.cumsum(probs, axis=1)
+    width = (probs > 0).sum(axis=1)
+    target = u * cum[np.arange(probs.shape[0]), np.maximum(width - 1, 0)]
+    return np.minimum((cum <= target[:, None]).sum(axis=1), np.maximum(width - 1, 0))
+
+
 def step(model: CompiledModel, states: np.ndarray, actions: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Sample successors of ``(states, actions)`` from the model's transition rows."""
+    """Sample successors of ``(states, actions)`` from the model's transition rows.
+
+    One uniform draw per row with more than one successor, in state order;
+    the choice uses the row's own cumulative probabilities (so sampling from
+    the model text, :class:`_MatrixFree`, picks the same successors).
+    """
     A = model.n_actions
     P = model.P
     rows = states.astype(np.int64) * A + actions
@@ -79,36 +92,99 @@ def step(model: CompiledModel, states: np.ndarray, actions: np.ndarray, rng: np.
         bad = int(states[np.flatnonzero(width <= 0)[0]])
         raise MdpdslError(Diagnostic("E802", f"the controller chose an unavailable action in state {model.codec.format(bad)}"))
     nxt = P.indices[start].astype(np.int64)
-    multi = width > 1
-    if multi.any():
-        idx = np.flatnonzero(multi)
-        u = rng.random(idx.size)
-        cum = _row_cumsum(model)
-        base = np.where(start[idx] > 0, cum[start[idx] - 1], 0.0)
-        total = cum[stop[idx] - 1] - base
-        target = base + u * total
-        pos = np.searchsorted(cum, target, side="right")
-        pos = np.clip(pos, start[idx], stop[idx] - 1)
-        nxt[idx] = P.indices[pos]
+    multi = np.flatnonzero(width > 1)
+    if multi.size:
+        W = int(width[multi].max())
+        idx = start[multi, None] + np.arange(W)[None, :]
+        valid = np.arange(W)[None, :] < width[multi, None]
+        idx = np.where(valid, idx, start[multi, None])
+        probs = np.where(valid, P.data[idx], 0.0)
+        pick = _pick(probs, rng.random(multi.size))
+        nxt[multi] = P.indices[idx[np.arange(multi.size), pick]]
     return nxt
 
 
-def _row_cumsum(model: CompiledModel) -> np.ndarray:
-    cached = getattr(model, "_row_cum", None)
-    if cached is None:
-        cached = np.cumsum(model.P.data)
-        object.__setattr__(model, "_row_cum", cached)
-    return cached
+class _Matrix:
+    """Episodes on a compiled model's matrices (states are indices)."""
+
+    def __init__(self, model: CompiledModel):
+        self.model = model
+        self.gamma = model.discount
+        self.init_index = np.asarray(model.init_index, dtype=np.int64)
+        self.init_prob = model.init_prob
+        self.horizon = default_horizon(model)
+
+    def terminal(self, s):
+        return self.model.terminal[s]
+
+    def reward_and_step(self, s, a, rng):
+        return self.model.R[s, a], step(self.model, s, a, rng)
 
 
-def simulate(model: CompiledModel, policy, n: int = 500, seed: int = 0, *, max_steps: Optional[int] = None,
+class _MatrixFree:
+    """Episodes on a model's IR, evaluated only at the states visited (states are codes)."""
+
+    def __init__(self, model_ir):
+        from .lower import Lowering
+
+        self.low = Lowering(model_ir)
+        self.gamma = model_ir.discount
+        self.init_index = self.low.initial_codes()
+        self.init_prob = np.full(self.init_index.size, 1.0 / self.init_index.size)
+        clock = model_ir.clock
+        self.horizon = clock.size if clock is not None else (
+            int(min(1_000_000, math.ceil(math.log(1e-12) / math.log(self.gamma)))) if self.gamma < 1 else 1_000_000)
+        self.ir = model_ir
+
+    def terminal(self, s):
+        if self.ir.terminal is None:
+            return np.zeros(np.asarray(s).size, dtype=bool)
+        block = self.low.batch_block(np.asarray(s, dtype=np.int64))
+        return block.flat(block.ev.value(self.ir.terminal), np.bool_).copy()
+
+    def reward_and_step(self, s, a, rng):
+        block = self.low.batch_block(np.asarray(s, dtype=np.int64))
+        _t, avail, cols, probs, entries, R, _parts = self.low.evaluate(block, want_parts=False)
+        rows = np.arange(s.size)
+        if not avail[rows, a].all():
+            bad = int(s[np.flatnonzero(~avail[rows, a])[0]])
+            raise MdpdslError(Diagnostic("E802", f"the controller chose an unavailable action in state {self.low.codec.format(bad)}"))
+        c = cols[rows, a].astype(np.int64)
+        e = entries[rows, a]
+        p = np.where(e, 1.0, 0.0) if probs is None else np.where(e, probs[rows, a], 0.0)
+        # The same canonical rows as the compiled matrix: successors sorted, duplicates merged.
+        key = np.where(e, c, np.iinfo(np.int64).max)
+        order = np.argsort(key, axis=1, kind="stable")
+        c = np.take_along_axis(key, order, axis=1)
+        p = np.take_along_axis(p, order, axis=1)
+        for j in range(c.shape[1] - 1, 0, -1):
+            dup = (c[:, j] == c[:, j - 1]) & (p[:, j] > 0) & (c[:, j] != np.iinfo(np.int64).max)
+            p[dup, j - 1] += p[dup, j]
+            p[dup, j] = 0.0
+        keep = p > 0
+        # Compress each row's successors to the front, in order (the compiled row's layout).
+        order = np.argsort(~keep, axis=1, kind="stable")
+        c = np.take_along_axis(c, order, axis=1)
+        p = np.take_along_axis(np.where(keep, p, 0.0), order, axis=1)
+        width = keep.sum(axis=1)
+        nxt = c[:, 0].copy()
+        multi = np.flatnonzero(width > 1)
+        if multi.size:
+            pick = _pick(p[multi], rng.random(multi.size))
+            nxt[multi] = c[multi, pick]
+        return R[rows, a], nxt
+
+
+def simulate(model, policy, n: int = 500, seed: int = 0, *, max_steps: Optional[int] = None,
              start: Optional[np.ndarray] = None, progress=None) -> SimulationResult:
     """Roll out ``n`` episodes and return their discounted returns.
 
     Parameters
     ----------
     model:
-        The flat compiled model.
+        The flat compiled model — or its :class:`~mdpdsl.ir.ModelIR`, to simulate
+        without building the flat matrices (states are then mixed-radix codes;
+        with the same seed the episodes are the same as on the matrices).
     policy:
         A :class:`~mdpdsl.policy.Policy`, an ``(S,)`` array of action indices,
         or a :class:`Controller` (e.g. the bi-level controller).
@@ -119,13 +195,16 @@ def simulate(model: CompiledModel, policy, n: int = 500, seed: int = 0, *, max_s
     max_steps:
         Episode length cap (default: :func:`default_horizon`).
     start:
-        Start states (indices, length ``n``) instead of sampling the initial distribution.
+        Start states (indices, or codes for an IR; length ``n``) instead of sampling the initial distribution.
     """
     if n < 1:
         raise MdpdslError(Diagnostic("E804", f"-n must be at least 1, not {n}"))
+    dyn = _Matrix(model) if isinstance(model, CompiledModel) else _MatrixFree(model)
     if hasattr(policy, "act") and hasattr(policy, "reset"):
         ctrl = policy
     else:
+        if not isinstance(model, CompiledModel):
+            raise MdpdslError(Diagnostic("E804", "a stationary policy is simulated on the compiled model, not its IR"))
         actions = policy.actions if hasattr(policy, "actions") else np.asarray(policy)
         if actions.shape[0] != model.n_states:
             raise MdpdslError(Diagnostic("E802", f"the policy has {actions.shape[0]} states but the model has {model.n_states}",
@@ -133,29 +212,29 @@ def simulate(model: CompiledModel, policy, n: int = 500, seed: int = 0, *, max_s
         ctrl = PolicyController(actions)
     rng = np.random.default_rng(seed)
     if start is None:
-        s = rng.choice(np.asarray(model.init_index, dtype=np.int64), size=n, p=model.init_prob)
+        s = rng.choice(dyn.init_index, size=n, p=dyn.init_prob)
     else:
         s = np.asarray(start, dtype=np.int64)
         n = s.size
-    horizon = default_horizon(model) if max_steps is None else int(max_steps)
+    horizon = dyn.horizon if max_steps is None else int(max_steps)
     ret = np.zeros(n)
     disc = np.ones(n)
     steps = np.zeros(n, dtype=np.int64)
-    alive = ~model.terminal[s]
+    alive = ~dyn.terminal(s)
     memory = ctrl.reset(s)
-    gamma = model.discount
+    gamma = dyn.gamma
     for k in range(horizon):
         if not alive.any():
             break
         a, memory = ctrl.act(s, memory, alive)
         idx = np.flatnonzero(alive)
         si, ai = s[idx], a[idx]
-        r = model.R[si, ai]
+        r, nxt = dyn.reward_and_step(si, ai, rng)
         ret[idx] += disc[idx] * r
         disc[idx] *= gamma
         steps[idx] += 1
-        s[idx] = step(model, si, ai, rng)
-        alive[idx] = ~model.terminal[s[idx]]
+        s[idx] = nxt
+        alive[idx] = ~dyn.terminal(nxt)
         if progress is not None:
             progress(k + 1, horizon)
     mean = float(ret.mean())

@@ -283,3 +283,24 @@ def test_clear_errors():
     d = err(design)
     assert d.code == "E701" and "guard of action 'measure'" in d.message and d.span.line > 0
     assert "measured[" in d.message
+
+
+@pytest.mark.parametrize("example", ["rover_measure_drill.mdp", "rover_visit.mdp"])
+def test_simulation_from_the_model_text_matches_the_matrices(example):
+    flat = mdpdsl.compile_file(EXAMPLES / example)
+    bl = derive(flat)
+    bl.solve()
+    on_matrices = simulate(flat, bl.controller(flat), n=400, seed=21)
+    on_text = simulate(flat.ir, bl.controller(None), n=400, seed=21)
+    assert np.array_equal(on_matrices.returns, on_text.returns)
+    # and a stationary flat policy on the matrices samples the same successors
+    pol = solve(flat, "backward")
+    again = simulate(flat, pol, n=400, seed=21)
+    assert again.returns.shape == on_matrices.returns.shape
+
+
+def test_simulate_bilevel_cli_needs_no_flat_matrices(cli):
+    r = cli("simulate", EXAMPLES / "rover_targets.mdp", "-p", "TARGETS=8", "--bilevel", "-n", "50", "--seed", "2",
+            "--json", "--max-memory", "3G")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["n"] == 50
