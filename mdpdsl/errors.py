@@ -33,10 +33,6 @@ class Span:
     end_line: int
     end_column: int
 
-    @staticmethod
-    def point(line: int, column: int) -> "Span":
-        return Span(line, column, line, column + 1)
-
     def merge(self, other: "Span | None") -> "Span":
         if other is None:
             return self
@@ -181,10 +177,6 @@ class MdpdslError(Exception):
 
     def __str__(self) -> str:
         return render(self.diagnostics, self.sources)
-
-    def with_source(self, path: str, text: str) -> "MdpdslError":
-        self.sources.setdefault(path, text)
-        return self
 
 
 def suggest(name: str, candidates: Iterable[str]) -> str | None:

@@ -340,10 +340,6 @@ def uses_action(node: Optional[Node]) -> bool:
     return node is not None and any(isinstance(n, ActionIs) for n in walk(node))
 
 
-def is_const(node: Node) -> bool:
-    return isinstance(node, Lit)
-
-
 # --------------------------------------------------------------------- model
 
 
@@ -379,33 +375,6 @@ class Component:
             return self.labels[digit]
         return self.lo + int(digit)
 
-    def digit_of(self, value) -> int:
-        """Digit of a user-facing value (int, bool or enum label); raises ValueError."""
-        if self.kind == "bool":
-            if isinstance(value, str):
-                low = value.lower()
-                if low in ("true", "1"):
-                    return 1
-                if low in ("false", "0"):
-                    return 0
-                raise ValueError(value)
-            if value in (True, False, 0, 1):
-                return int(bool(value))
-            raise ValueError(value)
-        if self.kind == "enum":
-            if isinstance(value, str) and value in self.labels:
-                return self.labels.index(value)
-            raise ValueError(value)
-        if isinstance(value, bool):
-            raise ValueError(value)
-        if isinstance(value, str):
-            value = int(value)
-        if isinstance(value, float) and not float(value).is_integer():
-            raise ValueError(value)
-        d = int(value) - self.lo
-        if not 0 <= d < self.size:
-            raise ValueError(value)
-        return d
 
     def domain_text(self) -> str:
         if self.kind == "bool":

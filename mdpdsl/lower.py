@@ -79,12 +79,11 @@ class DenseLayer:
 class _Block:
     """Evaluation context for a set of states (a grid block or an explicit batch)."""
 
-    def __init__(self, lowering: "Lowering", shape: tuple, comp_value: Callable, base: np.ndarray, decode: Callable):
+    def __init__(self, lowering: "Lowering", shape: tuple, comp_value: Callable, base: np.ndarray):
         self.lowering = lowering
         self.shape = shape
         self.n = int(np.prod(shape)) if shape else 1
         self.base = base  # codes of the block's states, flat
-        self.decode = decode  # flat position -> code
         self.ev = Evaluator(lowering.ir.tables, comp_value)
         self.comp_value = comp_value
 
@@ -177,7 +176,7 @@ class Lowering:
 
         start = lo * self.layer_size
         base = np.arange(start, start + int(np.prod(shape)), dtype=np.int64)
-        return _Block(self, shape, comp_value, base, decode=lambda p: int(base[p]))
+        return _Block(self, shape, comp_value, base)
 
     def batch_block(self, codes: np.ndarray) -> _Block:
         codes = np.asarray(codes, dtype=np.int64)
@@ -193,7 +192,7 @@ class Lowering:
                 cache[cid] = got
             return got
 
-        return _Block(self, (codes.size,), comp_value, codes, decode=lambda p: int(codes[p]))
+        return _Block(self, (codes.size,), comp_value, codes)
 
     # ---------------------------------------------------------------- errors
     def fail(self, code: str, message: str, span: Optional[Span], example: Optional[dict] = None, hint=None, notes=()):

@@ -178,9 +178,6 @@ class ReferenceBiLevel:
                               {m.path: m.text})
 
     # ---------------------------------------------------------------- episodes
-    def _hl_index(self, flat_digits: np.ndarray) -> int:
-        d = flat_digits[self.hl_comps]
-        return int(d @ self.hl_model.codec.strides)
 
     def episode(self, start, max_steps: Optional[int] = None) -> EpisodeResult:
         """One episode from a flat start state (valuation, text or code), as the reference runs it."""
@@ -287,7 +284,6 @@ class ReferenceBiLevel:
         for cid, node in h.finish.items():
             if cid == clock or cid not in spec.components:
                 continue
-            hcid = self.hl_comps.index(cid)
             target = int(np.asarray(block.ev.value(substitute(node, {c.cid: ir.Comp(self.hl_comps.index(c.cid), c.ty)
                                                                      if c.cid in self.hl_comps else ir.Lit(0, c.ty)
                                                                      for c in self.ir.components}, {}))).reshape(-1)[0])
