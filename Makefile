@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[test,gym,lsp,docs,storm]'
+	$(BIN)/python -m pip install -q -e '.[test,gym,lsp,docs,storm,dask,mpi]'
 	touch $(STAMP)
 
 setup: $(STAMP)

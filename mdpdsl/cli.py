@@ -256,8 +256,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bilevel", action="store_true", help="show the bi-level decomposition instead")
     p.add_argument("--graph", metavar="PNG", help="with --bilevel: draw the high-level decision graph")
     p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
-    p.add_argument("--executor", default="local", choices=["local", "threads", "processes"],
-                   help="with --bilevel: where the low-level solves run (default local: a thread pool)")
+    p.add_argument("--executor", default="local", choices=["local", "threads", "processes", "dask"],
+                   help="with --bilevel: where the low-level solves run (default local: a thread pool; "
+                        "processes: spawned processes; dask: a Dask cluster, see --scheduler)")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
+                   help="with --executor dask: the Dask scheduler (default: start a local cluster on 127.0.0.1)")
 
     p = sub.add_parser("fmt", help="pretty-print a model", description="Print a model in canonical form (comments kept).")
     p.add_argument("file", help="the .mdp model file")
@@ -274,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Modules that add subcommands: each has ``register(subparsers)`` and
 #: decorates its command functions with :func:`command`.
-COMMAND_MODULES: tuple[str, ...] = ("mdpdsl.cli_solve", "mdpdsl.cli_bilevel", "mdpdsl.cli_ecosystem")
+COMMAND_MODULES: tuple[str, ...] = ("mdpdsl.cli_solve", "mdpdsl.cli_bilevel", "mdpdsl.cli_ecosystem", "mdpdsl.cli_study")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

@@ -29,16 +29,35 @@ def _derive(args, mir, backend=None):
     from .executors import make_executor
 
     kind = getattr(args, "executor", "local") or "local"
-    executor = None if kind == "local" else make_executor(kind)
-    return derive(mir, fidelity=args.fidelity or "exact", backend=backend or "backward",
-                  max_iter=getattr(args, "max_iter", None), executor=executor)
+    scheduler = getattr(args, "scheduler", None)
+    executor = None if kind == "local" and scheduler is None else make_executor(kind, scheduler=scheduler)
+    try:
+        bl = derive(mir, fidelity=args.fidelity or "exact", backend=backend or "backward",
+                    max_iter=getattr(args, "max_iter", None), executor=executor)
+    except BaseException:
+        if executor is not None:
+            executor.shutdown(wait=False, cancel_futures=True)
+        raise
+    bl._cli_executor = executor
+    return bl
+
+
+def _solve(bl) -> dict:
+    """Solve the low and high levels; close the executor the command line created."""
+    try:
+        return bl.solve()
+    finally:
+        ex = getattr(bl, "_cli_executor", None)
+        if ex is not None:
+            ex.shutdown(wait=False, cancel_futures=True)
+            bl.executor = bl._cli_executor = None
 
 
 def compile_bilevel(args, mir) -> int:
     bl = _derive(args, mir)
     bar = Progress("solving the low levels")
     try:
-        timings = bl.solve()
+        timings = _solve(bl)
     finally:
         bar.close()
     info = {"model": mir.name, "bilevel": bl.describe(), **{k: round(v, 6) for k, v in timings.items()}}
@@ -70,7 +89,7 @@ def solve_bilevel(args, mir) -> int:
     bl = _derive(args, mir, backend)
     bar = Progress("solving the low levels")
     try:
-        timings = bl.solve()
+        timings = _solve(bl)
     finally:
         bar.close()
     t0 = time.perf_counter()
@@ -109,7 +128,7 @@ def simulate_bilevel(args, mir, model) -> int:
     from .simulate import simulate
 
     bl = _derive(args, mir)
-    bl.solve()
+    _solve(bl)
     bar = Progress("simulating")
     try:
         res = simulate(model, bl.controller(model), n=args.n, seed=args.seed, max_steps=args.max_steps, progress=bar)

@@ -88,6 +88,7 @@ CODES: dict[str, str] = {
     "E802": "invalid state",
     "E803": "file error",
     "E804": "invalid option",
+    "E805": "distributed run failed",
 }
 
 
@@ -181,6 +182,11 @@ class MdpdslError(Exception):
 
     def __str__(self) -> str:
         return render(self.diagnostics, self.sources)
+
+    def __reduce__(self):
+        # Pickle by diagnostics (Exception's default would rebuild from the message
+        # string), so errors raised on a process-pool or Dask worker arrive intact.
+        return (type(self), (self.diagnostics, self.sources))
 
     def with_source(self, path: str, text: str) -> "MdpdslError":
         self.sources.setdefault(path, text)

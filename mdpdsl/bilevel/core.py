@@ -176,7 +176,9 @@ class BiLevel:
         """
         t0 = time.perf_counter()
         ks = list(range(len(self.structure.targets))) + [None]
-        ex = executor or self.executor
+        from ..executors import as_executor
+
+        ex = as_executor(executor or self.executor)
         own = ex is None
         if own:
             ex = ThreadPoolExecutor(max_workers=max(1, min(len(ks), os.cpu_count() or 1)))
@@ -184,9 +186,13 @@ class BiLevel:
             if isinstance(ex, ThreadPoolExecutor):
                 lows = list(ex.map(self._solve_one, ks))
             else:
-                jobs = [LowLevelJob(self.ir.text, self.ir.path, dict(self.ir.params), self.base_dir, k,
-                                    self.backend, self.max_iter) for k in ks]
-                lows = [self._adopt(low) for low in ex.map(run_low_level_job, jobs)]
+                from ..executors import map_jobs, model_source
+
+                src = model_source(self.ir)
+                jobs = [LowLevelJob(src.text, src.path, src.params, src.base_dir, k, self.backend, self.max_iter,
+                                    src.files) for k in ks]
+                labels = [f"the low-level solve of {self.option_labels[i]}" for i in range(len(ks))]
+                lows = [self._adopt(low) for low in map_jobs(run_low_level_job, jobs, ex, labels=labels)]
         finally:
             if own:
                 ex.shutdown()
@@ -455,15 +461,30 @@ class LowLevelJob:
     target: Optional[int]  # index into the targets; None = finish
     backend: str = "backward"
     max_iter: Optional[int] = None
+    files: dict = None  # data files the model loads: path as written -> bytes (no shared file system needed)
 
 
 def run_low_level_job(job: LowLevelJob) -> LowLevel:
-    """Compile and solve one low level from its job (runs on a worker)."""
-    from ..compiler import check
+    """Compile and solve one low level from its job (runs on a worker).
 
-    mir = check(job.text, path=job.path, params=job.params, base_dir=job.base_dir)
+    The IR objects of the result are dropped before it travels back: the
+    caller re-attaches its own (:meth:`BiLevel._adopt`).
+    """
+    from ..executors import ModelSource
+
+    mir = ModelSource(job.text, job.path, job.params, job.base_dir, job.files or {}).check()
     dec = derive_structure(mir)
-    return solve_low_level(dec, job.target, backend=job.backend, max_iter=job.max_iter)
+    low = solve_low_level(dec, job.target, backend=job.backend, max_iter=job.max_iter)
+    low.spec = _Target(job.target)
+    low.model.ir = None
+    return low
+
+
+@dataclass
+class _Target:
+    """What stays of a low level's spec in transit: the caller rebuilds the rest from its own IR."""
+
+    target: Optional[int]
 
 
 def _transitions(n, O, offered, reward, duration, rows, succ, weight, terminal) -> Transitions:

@@ -1,0 +1,86 @@
+"""``mdpdsl study``: one model solved at many parameter points, on any executor."""
+
+from __future__ import annotations
+
+from .cli import EXIT_NOT_CONVERGED, EXIT_OK, Progress, _max_states, command, emit_json, parse_params
+from .errors import Diagnostic, MdpdslError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("study", help="solve a model at many parameter points (locally, in processes or on Dask)",
+                       description="Solve a model at every point of the cartesian product of --vary lists and print "
+                                   "one row per point. Workers receive the model text, its data files and the point's "
+                                   "parameters, compile and solve, and send back only the summary row. Exit 3 if a "
+                                   "point stops at its iteration cap.")
+    p.add_argument("file", help="the .mdp model file")
+    p.add_argument("--vary", action="append", metavar="NAME=V1,V2,...", default=[], required=True,
+                   help="a parameter and its values (repeatable: the points are the cartesian product), e.g. --vary N=10,20,30")
+    p.add_argument("-p", "--param", action="append", metavar="NAME=VALUE", default=[],
+                   help="a parameter fixed for every point (repeatable)")
+    p.add_argument("--backend", default="auto", help="solver backend for every point (default: backward with a clock, else vi)")
+    p.add_argument("--tol", type=float, default=None, help="stopping tolerance (meaning per backend)")
+    p.add_argument("--max-iter", type=int, default=None, help="iteration cap")
+    p.add_argument("--seed", type=int, default=0, help="seed for model-free backends")
+    p.add_argument("--reachable", action="store_true", help="build only the reachable states")
+    p.add_argument("--max-states", type=_max_states, default=50_000_000, metavar="N",
+                   help="refuse full builds with more states (default 50,000,000)")
+    p.add_argument("--executor", default="local", choices=["local", "threads", "processes", "dask"],
+                   help="where the points run (default local: a thread pool; processes: spawned processes; dask: a Dask cluster)")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
+                   help="with --executor dask: the Dask scheduler (default: start a local cluster on 127.0.0.1)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="pool size for local/processes, or local Dask workers without --scheduler (default: the number of cores)")
+    p.add_argument("--timeout", type=float, default=None, metavar="SECONDS", help="give up if the points are not done by then")
+    p.add_argument("--json", action="store_true", help="print the rows as JSON")
+    p.add_argument("-o", "--output", metavar="FILE", help="write the rows to .json or .csv (atomically)")
+
+
+def parse_vary(items) -> dict:
+    out: dict = {}
+    for item in items:
+        if "=" not in item:
+            raise MdpdslError(Diagnostic("E804", f"--vary {item}: expected NAME=V1,V2,...", hint="for example --vary N=10,20,30"))
+        name, values = item.split("=", 1)
+        name = name.strip()
+        vals = [v.strip() for v in values.split(",") if v.strip()]
+        if not name or not vals:
+            raise MdpdslError(Diagnostic("E804", f"--vary {item}: expected NAME=V1,V2,...", hint="for example --vary N=10,20,30"))
+        if name in out:
+            raise MdpdslError(Diagnostic("E804", f"--vary {name} is given twice", hint=f"list every value once: --vary {name}=..."))
+        out[name] = vals
+    return out
+
+
+@command("study")
+def cmd_study(args) -> int:
+    from .executors import make_executor
+    from .study import study, write_results
+
+    vary = parse_vary(args.vary)
+    fixed = parse_params(args.param)
+    executor = make_executor(args.executor, workers=args.workers, scheduler=args.scheduler)
+    bar = Progress("study")
+    try:
+        rows = study(args.file, vary, params=fixed, backend=args.backend, executor=executor, tol=args.tol,
+                     max_iter=args.max_iter, seed=args.seed, max_states=args.max_states, reachable=args.reachable,
+                     timeout=args.timeout, progress=bar)
+    finally:
+        bar.close()
+        executor.shutdown(wait=False, cancel_futures=True)
+    out = None
+    if args.output:
+        out = write_results(rows, args.output)
+    if args.json:
+        emit_json({"points": rows, **({"output": str(out)} if out else {})})
+    else:
+        names = list(vary)
+        head = "  ".join(f"{n:>8}" for n in names) + f"  {'states':>12}  {'value at init':>16}  {'iters':>6}  {'seconds':>8}"
+        print(head)
+        for r in rows:
+            cells = "  ".join(f"{str(r['params'][n]):>8}" for n in names)
+            flag = "" if r["converged"] else "  (iteration cap)"
+            print(f"{cells}  {r['states']:>12,}  {r.get('value_at_init', float('nan')):>16.10g}  {r['iterations']:>6}  "
+                  f"{r['job_seconds']:>8.3f}{flag}")
+        if out:
+            print(f"wrote {out}")
+    return EXIT_OK if all(r["converged"] for r in rows) else EXIT_NOT_CONVERGED
