@@ -65,6 +65,10 @@ def cmd_solve(args) -> int:
     from .lower import compile_ir
     from .solvers.base import choose_backend, get_backend, solve
 
+    if not args.bilevel and str(args.backend).startswith("mpi"):
+        from . import cli_mpi
+
+        return cli_mpi.solve_mpi(args, report_solve)
     mir = check_file(args.file, parse_params(args.param))
     if args.bilevel:
         from . import cli_bilevel
@@ -88,8 +92,15 @@ def cmd_solve(args) -> int:
             policy = solve(model, name, tol=args.tol, max_iter=args.max_iter, seed=args.seed, progress=bar)
     finally:
         bar.close()
+    return report_solve(args, mir, policy, backend, build_seconds)
+
+
+def report_solve(args, mir, policy, backend, build_seconds: float) -> int:
+    """Print (and write) what ``mdpdsl solve`` reports about a solved policy; returns the exit code."""
     info = {"model": mir.name, "states": policy.n_states, "actions": len(policy.action_names), **policy.summary(),
             "build_seconds": round(build_seconds, 6), "peak_memory_mb": round(peak_memory_mb(), 1)}
+    if "mpi" in policy.info:
+        info["mpi"] = policy.info["mpi"]
     if args.at:
         idx, value, action = _at(policy, args.at)
         info.update(state=policy.codec.state(idx), value=value, action=action)

@@ -1,0 +1,23 @@
+"""Run under mpiexec by the MPI tests: rank 1 fails in its progress callback (raise, or SIGKILL itself)."""
+
+import os
+import signal
+import sys
+
+import mdpdsl
+from mdpdsl.solvers import solve
+from mdpdsl.solvers.mpi import world
+
+comm = world()
+how, backend, path = sys.argv[1], sys.argv[2], sys.argv[3]
+
+
+def progress(done, total):
+    if comm.Get_rank() == 1 and done == 2:
+        if how == "raise":
+            raise RuntimeError("boom in a progress callback")
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+policy = solve(mdpdsl.check_file(path, {"N": "8"}), backend, progress=progress)
+print("rank", comm.Get_rank(), "finished")
