@@ -16,6 +16,7 @@ nav:
   - Python API: api.md
   - Model checkers, Gymnasium and editors: ecosystem.md
   - Bi-level guide: bilevel.md
+  - Distributed runs: distributed.md
   - Results: results.md
 markdown_extensions:
   - admonition

@@ -65,7 +65,7 @@ def cmd_solve(args) -> int:
     from .lower import compile_ir
     from .solvers.base import choose_backend, get_backend, solve
 
-    if not args.bilevel and str(args.backend).startswith("mpi"):
+    if not args.bilevel and args.backend in ("mpi", "mpi-vi", "mpi-backward"):
         from . import cli_mpi
 
         return cli_mpi.solve_mpi(args, report_solve)

@@ -1,4 +1,5 @@
-"""Run under mpiexec by the MPI tests: rank 1 fails in its progress callback (raise, or SIGKILL itself)."""
+"""Run under mpiexec by the MPI tests: rank 1 fails in its progress callback (raise, or SIGKILL itself),
+or every rank asks for the whole policy (gather)."""
 
 import os
 import signal
@@ -19,5 +20,9 @@ def progress(done, total):
         os.kill(os.getpid(), signal.SIGKILL)
 
 
+if how == "gather":  # every rank gets the whole policy
+    policy = solve(mdpdsl.check_file(path, {"N": "8"}), backend, gather="all")
+    print("rank", comm.Get_rank(), "value", repr(policy.value_at_init()), policy.n_states, flush=True)
+    sys.exit(0)
 policy = solve(mdpdsl.check_file(path, {"N": "8"}), backend, progress=progress)
 print("rank", comm.Get_rank(), "finished")

@@ -137,6 +137,15 @@ def test_a_failing_rank_aborts_every_rank_instead_of_hanging(how, backend):
         assert "signal 9" in r.stderr or "Killed" in r.stderr
 
 
+@pytest.mark.parametrize("backend", ["mpi-backward", "mpi-vi"])
+def test_gather_all_gives_every_rank_the_policy(backend):
+    r = mpirun(2, "gather", backend, EXAMPLES / "rover_visit.mdp", script=Path(__file__).parent / "mpi_callback.py")
+    assert r.returncode == 0, r.stderr
+    lines = sorted(line for line in r.stdout.splitlines() if line.startswith("rank"))
+    ref = solve(mdpdsl.check_file(EXAMPLES / "rover_visit.mdp", {"N": 8}), "backward")
+    assert lines == [f"rank {k} value {ref.value_at_init()!r} {ref.n_states}" for k in (0, 1)]
+
+
 def test_without_mpiexec_the_backend_runs_on_one_rank(tmp_path, cli):
     r = cli("solve", EXAMPLES / "rover_visit.mdp", "-p", "N=5", "--backend", "mpi", "--json")
     assert r.returncode == 0, r.stderr

@@ -170,20 +170,20 @@ def _units(shape) -> list[int]:
     return out
 
 
-def range_block(low, a: int, b: int, k: int):
-    """The evaluation block of codes ``a..b-1``: explicit prefixes over axes ``< k`` times the full box over axes ``>= k``.
+def range_block(low, prefixes: np.ndarray, k: int):
+    """The evaluation block of explicit prefixes over axes ``< k`` times the full box over axes ``>= k``.
 
-    ``a`` and ``b`` must be multiples of the box size.  The block evaluates with
-    the same broadcasting as the compiler's layer blocks, so its rows are the
-    full build's rows, entry for entry.
+    Prefix ``p`` stands for the codes ``p*box .. p*box + box - 1`` (``box`` = the
+    number of codes of the axes ``>= k``).  The block evaluates with the same
+    broadcasting as the compiler's layer blocks, so its rows are the full
+    build's rows, entry for entry.
     """
     from ..lower import _Block, _digits_to_values
 
     shape = tuple(low.shape)
     U = _units(shape)
     box = U[k]
-    assert a % box == 0 and b % box == 0 and b >= a
-    prefixes = np.arange(a // box, b // box, dtype=np.int64)
+    prefixes = np.asarray(prefixes, dtype=np.int64)
     bshape = (prefixes.size,) + shape[k:]
     ndim = len(bshape)
     comps = low.ir.components
@@ -206,8 +206,18 @@ def range_block(low, a: int, b: int, k: int):
         cache[cid] = got
         return got
 
-    base = np.arange(a, b, dtype=np.int64)
+    base = (prefixes[:, None] * box + np.arange(box, dtype=np.int64)[None, :]).reshape(-1)
     return _Block(low, bshape, comp_value, base, decode=lambda p: int(base[p]))
+
+
+def _box_axis(low, a: int, b: int, lo_axis: int = 0) -> int:
+    """The coarsest axis ``k >= lo_axis`` whose boxes tile ``a..b-1`` and fit in one block."""
+    A, O = max(low.n_actions, 1), max(low.max_outcomes, 1)
+    U = _units(low.shape)
+    k = lo_axis
+    while k < len(low.shape) and (a % U[k] or b % U[k] or U[k] * A * O > _BLOCK_ENTRIES):
+        k += 1
+    return k
 
 
 def build_rows(low, a: int, b: int):
@@ -217,19 +227,20 @@ def build_rows(low, a: int, b: int):
     global codes.  Built in blocks of at most ~4M entries; every model check
     of the compiler runs on these states (errors carry an example state).
     """
+    k = _box_axis(low, a, b)
+    box = _units(low.shape)[k]
+    return prefix_rows(low, np.arange(a // box, b // box, dtype=np.int64), k)
+
+
+def prefix_rows(low, prefixes: np.ndarray, k: int):
+    """The rows of the codes of ``prefixes`` (boxes over the axes ``>= k``), in order."""
     A, O = max(low.n_actions, 1), max(low.max_outcomes, 1)
-    U = _units(low.shape)
-    ndim = len(low.shape)
-    k = 0
-    while k < ndim and (a % U[k] or b % U[k] or U[k] * A * O > _BLOCK_ENTRIES):
-        k += 1
-    box = U[k]
-    step = max(1, _BLOCK_ENTRIES // (box * A * O)) * box
+    box = _units(low.shape)[k]
+    step = max(1, _BLOCK_ENTRIES // (box * A * O))
     indptrs, indices, datas, Rs, masks = [np.zeros(1, dtype=np.int64)], [], [], [], []
     nnz = 0
-    for s in range(a, b, step):
-        e = min(b, s + step)
-        block = range_block(low, s, e, k)
+    for s in range(0, prefixes.size, step):
+        block = range_block(low, prefixes[s:s + step], k)
         _term, avail, cols, probs, entries, R, _parts = low.evaluate(block, want_parts=False)
         rows = low.csr_rows(cols, probs, entries, low.n_codes)
         indptrs.append(rows.indptr[1:].astype(np.int64) + nnz)
@@ -242,6 +253,14 @@ def build_rows(low, a: int, b: int):
     return (np.concatenate(indptrs), cat(indices, np.int64), cat(datas, np.float64),
             np.concatenate(Rs) if Rs else np.zeros((0, low.n_actions)),
             np.concatenate(masks) if masks else np.zeros((0, low.n_actions), dtype=bool))
+
+
+def _sub_rows(rows, i: int, m: int, A: int):
+    """Rows of states ``i*m .. (i+1)*m - 1`` of a row set (``indptr`` rebased to 0)."""
+    indptr, indices, data, R, mask = rows
+    lo, hi = int(indptr[i * m * A]), int(indptr[(i + 1) * m * A])
+    return (indptr[i * m * A:(i + 1) * m * A + 1] - lo, indices[lo:hi], data[lo:hi], R[i * m:(i + 1) * m],
+            mask[i * m:(i + 1) * m])
 
 
 def _split(n_items: int, size: int, unit: int) -> np.ndarray:
@@ -285,6 +304,23 @@ class _IRRows:
     def init(self):
         return self.low.initial_codes()
 
+    def layer_chunks(self, PB):
+        """Runs of consecutive layers whose slices are built together (bounded entries per rank)."""
+        n_layers = PB.shape[0]
+        widest = int((PB[:, 1:] - PB[:, :-1]).max()) if n_layers else 0
+        per_layer = max(widest * max(self.n_actions, 1) * max(self.low.max_outcomes, 1), 1)
+        step = max(1, _BLOCK_ENTRIES // per_layer)
+        return [(t, min(n_layers, t + step)) for t in range(0, n_layers, step)]
+
+    def slice_rows(self, t0, t1, lo, hi):
+        """Rows of the same slice (in-layer offsets ``lo..hi-1``) of layers ``t0..t1-1``, layer after layer."""
+        L = self.low.layer_size
+        k = _box_axis(self.low, lo, hi, 1) if hi > lo else len(self.low.shape)
+        box = self.U[k]
+        inner = np.arange(lo // box, hi // box, dtype=np.int64)
+        prefixes = (np.arange(t0, t1, dtype=np.int64)[:, None] * (L // box) + inner[None, :]).reshape(-1)
+        return prefix_rows(self.low, prefixes, k)
+
 
 class _ModelRows:
     """Rows sliced from a compiled model every rank already holds (e.g. ``--reachable``)."""
@@ -312,6 +348,12 @@ class _ModelRows:
 
     def init(self):
         return np.asarray(self.m.init_index)
+
+    def layer_chunks(self, PB):
+        return [(t, t + 1) for t in range(PB.shape[0])]
+
+    def slice_rows(self, t0, t1, lo, hi):  # one layer at a time; lo/hi are in-layer offsets
+        return self.rows(int(self.layers[t0]) + lo, int(self.layers[t0]) + hi)
 
 
 # ---------------------------------------------------------------- the solvers
@@ -386,8 +428,9 @@ def _vi(comm, src, opts: SolveOptions, gamma: float, name: str):
     t_solve = time.perf_counter() - t0 - t_build
     stats = {"ranks": size, "method": "vi", "owned_states": n_own, "ghost_values_per_sweep": int(n_ghost),
              "exchanged_bytes": int(n_ghost) * 8 * it, "build_seconds": t_build, "solve_seconds": t_solve}
-    values = _gatherv(comm, np.ascontiguousarray(V[:n_own]), bounds, MPI.DOUBLE)
-    actions = _gatherv(comm, pol, bounds, MPI.INT64_T)
+    everywhere = opts.extra.get("gather") == "all"
+    values = _gatherv(comm, np.ascontiguousarray(V[:n_own]), bounds, MPI.DOUBLE, everywhere)
+    actions = _gatherv(comm, pol, bounds, MPI.INT64_T, everywhere)
     stats = _reduce_stats(comm, stats)
     if rank != 0 and opts.extra.get("gather") != "all":
         return None
@@ -397,8 +440,6 @@ def _vi(comm, src, opts: SolveOptions, gamma: float, name: str):
 
 
 def _backward(comm, src, opts: SolveOptions, gamma: float, name: str):
-    from . import kernels
-
     rank, size = comm.Get_rank(), comm.Get_size()
     t0 = time.perf_counter()
     layers = src.layers
@@ -417,48 +458,36 @@ def _backward(comm, src, opts: SolveOptions, gamma: float, name: str):
         q = (c[:, None] >= PB[t, 1:size]).sum(axis=1) if size > 1 else np.zeros(c.size, dtype=np.int64)
         return t, q
 
-    for k, t in enumerate(range(n_layers - 1, -1, -1)):
-        a, b = int(PB[t, rank]), int(PB[t, rank + 1])
+    A = src.n_actions
+    done = 0
+    empty = np.zeros(0, dtype=np.int64)
+    for l0, l1 in reversed(src.layer_chunks(PB)):
         tb = time.perf_counter()
-        try:
-            indptr, indices, data, R, mask = src.rows(a, b)
-            cols = np.unique(indices)
-            ct, cq = owner_of(cols)
-            need = [cols[cq == q] for q in range(size)]
-            err = None
-        except Exception as exc:  # noqa: BLE001 - agreed on with the requests below
-            err = _capture(exc, rank, f"while building layer {t}")
-            need = [np.zeros(0, dtype=np.int64)] * size
+        try:  # this rank's slices of layers l0..l1-1, built together (same in-layer offsets for IR models)
+            lo_in, hi_in = int(PB[l0, rank] - layers[l0]), int(PB[l0, rank + 1] - layers[l0])
+            chunk, chunk_err = src.slice_rows(l0, l1, lo_in, hi_in), None
+        except Exception as exc:  # noqa: BLE001 - agreed on with the first requests below
+            chunk, chunk_err = None, _capture(exc, rank, f"while building layers {l0}..{l1 - 1}")
         t_build += time.perf_counter() - tb
-        empty = np.zeros(0, dtype=np.int64)
-        got = comm.alltoall([(err, need[q] if q != rank else empty) for q in range(size)])
-        _raise_first([g[0] for g in got], size)
-        # Answer the others' requests from our own slices of the later layers.
-        replies = []
-        for q in range(size):
-            req = got[q][1]
-            if req.size == 0:
-                replies.append(np.zeros(0))
-                continue
-            rt = np.searchsorted(layers, req, side="right") - 1
-            replies.append(V_own[offs[rt] + (req - PB[rt, rank])])
-        vals = comm.alltoall(replies)
-        Vloc = np.zeros(cols.size)
-        for q in range(size):
-            sel = cq == q
-            if q == rank:
-                Vloc[sel] = V_own[offs[ct[sel]] + (cols[sel] - PB[ct[sel], rank])]
+        for t in range(l1 - 1, l0 - 1, -1):
+            a, b = int(PB[t, rank]), int(PB[t, rank + 1])
+            err = chunk_err
+            if err is None:
+                indptr, indices, data, R, mask = _sub_rows(chunk, t - l0, b - a, A)
+                cols = np.unique(indices)
+                ct, cq = owner_of(cols)
+                need = [cols[cq == q] for q in range(size)]
             else:
-                Vloc[sel] = vals[q]
-                halo += int(vals[q].size)
-        if b > a:
-            local = np.searchsorted(cols, indices)
-            out_pol = np.empty(b - a, dtype=np.int64)
-            kernels.backup_block(indptr, local, data, np.ascontiguousarray(R), np.ascontiguousarray(mask), gamma,
-                                 Vloc, V_own[offs[t]:offs[t + 1]], out_pol)
-            pol_own[offs[t]:offs[t + 1]] = out_pol
-        if opts.progress is not None:
-            opts.progress(k + 1, n_layers)
+                cols = empty
+                ct = cq = empty
+                need = [empty] * size
+            done += 1
+            halo = _layer_step(comm, t, a, b, err, need, cols, ct, cq, layers, PB, offs, V_own, pol_own, gamma,
+                               indptr if err is None else None, indices if err is None else None,
+                               data if err is None else None, R if err is None else None,
+                               mask if err is None else None, halo, empty)
+            if opts.progress is not None:
+                opts.progress(done, n_layers)
     stats = {"ranks": size, "method": "backward", "owned_states": int(offs[-1]), "ghost_values": halo,
              "exchanged_bytes": halo * 16, "build_seconds": t_build, "solve_seconds": time.perf_counter() - t0 - t_build}
     # Gather: rank r's slices, layer by layer.
@@ -481,10 +510,49 @@ def _backward(comm, src, opts: SolveOptions, gamma: float, name: str):
                 seconds=time.perf_counter() - t0, init=init, stats=stats)
 
 
-def _gatherv(comm, local: np.ndarray, bounds: np.ndarray, mpitype):
+def _layer_step(comm, t, a, b, err, need, cols, ct, cq, layers, PB, offs, V_own, pol_own, gamma,
+                indptr, indices, data, R, mask, halo, empty):
+    """Fetch the later-layer values layer ``t``'s rows read, then back the slice up (collective: every rank calls it)."""
+    from . import kernels
+
+    rank, size = comm.Get_rank(), comm.Get_size()
+    got = comm.alltoall([(err, need[q] if q != rank else empty) for q in range(size)])
+    _raise_first([g[0] for g in got], size)
+    # Answer the others' requests from our own slices of the later layers.
+    replies = []
+    for q in range(size):
+        req = got[q][1]
+        if req.size == 0:
+            replies.append(np.zeros(0))
+            continue
+        rt = np.searchsorted(layers, req, side="right") - 1
+        replies.append(V_own[offs[rt] + (req - PB[rt, rank])])
+    vals = comm.alltoall(replies)
+    Vloc = np.zeros(cols.size)
+    for q in range(size):
+        sel = cq == q
+        if q == rank:
+            Vloc[sel] = V_own[offs[ct[sel]] + (cols[sel] - PB[ct[sel], rank])]
+        else:
+            Vloc[sel] = vals[q]
+            halo += int(vals[q].size)
+    if b > a:
+        local = np.searchsorted(cols, indices)
+        out_pol = np.empty(b - a, dtype=np.int64)
+        kernels.backup_block(indptr, local, data, np.ascontiguousarray(R), np.ascontiguousarray(mask), gamma,
+                             Vloc, V_own[offs[t]:offs[t + 1]], out_pol)
+        pol_own[offs[t]:offs[t + 1]] = out_pol
+    return halo
+
+
+def _gatherv(comm, local: np.ndarray, bounds: np.ndarray, mpitype, everywhere: bool = False):
     counts = np.diff(bounds).astype(np.int64)
     displ = bounds[:-1].astype(np.int64)
     rank = comm.Get_rank()
+    if everywhere:
+        out = np.empty(int(bounds[-1]), dtype=local.dtype)
+        comm.Allgatherv(local, [out, (counts, displ), mpitype])
+        return out
     out = np.empty(int(bounds[-1]), dtype=local.dtype) if rank == 0 else None
     comm.Gatherv(local, [out, (counts, displ), mpitype] if rank == 0 else None, root=0)
     return out
