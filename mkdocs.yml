@@ -17,6 +17,7 @@ nav:
   - Solving and scaling: solvers.md
   - Model checkers, Gymnasium and editors: ecosystem.md
   - Bi-level guide: bilevel.md
+  - Distributed runs: distributed.md
   - Results: results.md
   - Performance: performance.md
   - State counts: state_counts.md

@@ -45,8 +45,11 @@ def register(sub) -> None:
     p.add_argument("--csv", metavar="FILE.csv", help="write the policy as CSV of named states")
     p.add_argument("--bilevel", action="store_true", help="solve the bi-level decomposition instead of the flat model")
     p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
-    p.add_argument("--executor", default="local", choices=["local", "threads", "processes"],
-                   help="with --bilevel: where the low-level solves run (default local: a thread pool)")
+    p.add_argument("--executor", default="local", choices=["local", "threads", "processes", "dask"],
+                   help="with --bilevel: where the low-level solves run (default local: a thread pool; "
+                        "processes: spawned processes; dask: a Dask cluster, see --scheduler)")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
+                   help="with --executor dask: the Dask scheduler (default: start a local cluster on 127.0.0.1)")
 
     p = sub.add_parser("simulate", help="score a policy by Monte-Carlo rollouts on the flat model",
                        description="Roll out episodes from the initial distribution and report the discounted return.")
@@ -101,6 +104,10 @@ def cmd_solve(args) -> int:
     from .lower import compile_ir
     from .solvers.base import choose_backend, get_backend, solve
 
+    if not args.bilevel and args.backend in ("mpi", "mpi-vi", "mpi-backward"):
+        from . import cli_mpi
+
+        return cli_mpi.solve_mpi(args, report_solve)
     mir = check_file(args.file, parse_params(args.param))
     if args.bilevel:
         from . import cli_bilevel
@@ -133,8 +140,15 @@ def cmd_solve(args) -> int:
             policy = solve(model, name, tol=args.tol, max_iter=args.max_iter, seed=args.seed, progress=bar)
     finally:
         bar.close()
+    return report_solve(args, mir, policy, backend, build_seconds)
+
+
+def report_solve(args, mir, policy, backend, build_seconds: float) -> int:
+    """Print (and write) what ``mdpdsl solve`` reports about a solved policy; returns the exit code."""
     info = {"model": mir.name, "states": policy.n_states, "actions": len(policy.action_names), **policy.summary(),
             "build_seconds": round(build_seconds, 6), "peak_memory_mb": round(peak_memory_mb(), 1)}
+    if "mpi" in policy.info:
+        info["mpi"] = policy.info["mpi"]
     if args.at:
         idx, value, action = _at(policy, args.at)
         info.update(state=policy.codec.state(idx), value=value, action=action)

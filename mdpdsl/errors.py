@@ -84,6 +84,7 @@ CODES: dict[str, str] = {
     "E802": "invalid state",
     "E803": "file error",
     "E804": "invalid option",
+    "E805": "distributed run failed",
 }
 
 
@@ -177,6 +178,11 @@ class MdpdslError(Exception):
 
     def __str__(self) -> str:
         return render(self.diagnostics, self.sources)
+
+    def __reduce__(self):
+        # Pickle by diagnostics (Exception's default would rebuild from the message
+        # string), so errors raised on a process-pool or Dask worker arrive intact.
+        return (type(self), (self.diagnostics, self.sources))
 
 
 def suggest(name: str, candidates: Iterable[str]) -> str | None:
