@@ -207,7 +207,7 @@ def range_block(low, prefixes: np.ndarray, k: int):
         return got
 
     base = (prefixes[:, None] * box + np.arange(box, dtype=np.int64)[None, :]).reshape(-1)
-    return _Block(low, bshape, comp_value, base, decode=lambda p: int(base[p]))
+    return _Block(low, bshape, comp_value, base)
 
 
 def _box_axis(low, a: int, b: int, lo_axis: int = 0) -> int:
@@ -631,7 +631,6 @@ class MPIBackend(Backend):
         return guarded(comm, body), f"mpi-{method}"
 
     def solve_ir(self, model_ir: ModelIR, opts: SolveOptions):
-        from .exact import _init_defaults
 
         comm = world()
         src = guarded(comm, lambda: collective(comm, _IRRows, model_ir, opts.extra.get("max_states"),
@@ -641,7 +640,7 @@ class MPIBackend(Backend):
             return None
         init = res["init"] if res["init"] is not None else src.init()
         return _policy(res, src.low.codec, [a.name for a in model_ir.actions], model_ir.discount, model_ir.name,
-                       init, _init_defaults(src.low.codec, init), backend)
+                       init, src.low.codec.constant_digits(init), backend)
 
     def solve_model(self, model: CompiledModel, opts: SolveOptions):
         res, backend = self._run(_ModelRows(model), opts, model.discount, model.layers is not None)
