@@ -135,7 +135,7 @@ def simulate(model: CompiledModel, policy, n: int = 500, seed: int = 0, *, max_s
     if start is None:
         s = rng.choice(np.asarray(model.init_index, dtype=np.int64), size=n, p=model.init_prob)
     else:
-        s = np.asarray(start, dtype=np.int64)
+        s = np.array(start, dtype=np.int64)  # a copy: the rollout advances it in place
         n = s.size
     horizon = default_horizon(model) if max_steps is None else int(max_steps)
     ret = np.zeros(n)

@@ -241,3 +241,14 @@ def test_cli_solve_json_and_exit_codes(cli, tmp_path):
     assert set(sim) >= {"mean", "std", "stderr", "n"} and sim["n"] == 50
     r = cli("solve", EXAMPLES / "rover_visit.mdp", "--at", "x=6")
     assert r.returncode == 1 and "'y'" in r.stderr
+
+
+def test_simulate_does_not_modify_the_start_states_it_is_given():
+    # Experiments reuse one array of start states for every solver.
+    m = mdpdsl.compile_file(EXAMPLES / "rover_visit.mdp")
+    pol = solve(m, "backward")
+    start = np.random.default_rng(0).choice(np.asarray(m.init_index, dtype=np.int64), size=50)
+    before = start.copy()
+    first = simulate(m, pol, n=50, start=start)
+    assert np.array_equal(start, before)
+    assert np.array_equal(simulate(m, pol, n=50, start=start).returns, first.returns)
