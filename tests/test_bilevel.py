@@ -197,6 +197,21 @@ def test_reference_bookkeeping_reproduces_the_printed_case011_returns():
     assert round(res.returns[0], 4) == 50.5078
 
 
+def test_reference_bookkeeping_runs_every_case010_start_including_the_exit_leg():
+    # semantics.md 4: from (5,6) the reference's high level picks the exit after target 1 (the reference
+    # crashed there with a KeyError); the decision point at the exit then spawns one more one-step leg,
+    # which starts with the target's own tracking reset (the reference's LLState is (x, y, t) only).
+    mir = mdpdsl.check_file(EXAMPLES / "rover_visit.mdp")
+    ref = ReferenceBiLevel(mir, max_iters=50)
+    ref.solve()
+    ep = ref.episode("x=5,y=6")
+    assert [label for _s, label in ep.legs] == ["1", "finish", "1"]
+    assert [(s["x"], s["y"], s["t"]) for s, _a, r in ep.steps if r == 50.0] == [(9, 2, 11)]
+    flat = mdpdsl.compile_file(EXAMPLES / "rover_visit.mdp")
+    returns = ref.episodes(flat.codec.code_of_index(flat.init_index))
+    assert returns.shape == (100,) and np.all(np.isfinite(returns))
+
+
 # ---------------------------------------------------------------- plans, persistence, graph
 
 def test_plan_from_off_nominal_states_and_stochastic_branches(tmp_path):

@@ -11,8 +11,10 @@ declarations, nothing rover-specific:
 - the low level of target ``k`` ends one step after ``heuristic arrive[k]``
   first holds (``LLRoverWorld``/``MLLRoverWorld``: the arrival state's reward
   is still paid, then the leg ends — its clock jumps to its last value);
-  components the high level does not keep start every leg at their ``init``
-  (the reference resets ``measured``); solved with the same cap;
+  components the high level does not keep, and the target's own tracking,
+  start every leg at their ``init`` (the reference's low-level state is
+  ``(x, y, t)`` plus a ``measured`` flag reset every leg); solved with the
+  same cap;
 - an episode alternates high-level decisions and low-level rollouts of at
   most ``T`` steps; the return is ``sum gamma^n r_n`` with ``n`` counted from
   **1** over all low-level steps of all legs (``disc *= γ`` before each
@@ -207,10 +209,12 @@ class ReferenceBiLevel:
             label = self.dec.targets[k].label if k is not None else "finish"
             legs.append((hlc.state(hi), label))
             spec, model, pol, own = self.lows[k]
-            # The leg starts from the decision point; components it does not keep start at their init value.
+            # The leg starts from the decision point; components the high level does not keep, and the
+            # target's own tracking (the reference's low-level state has none), start at their init value.
+            own_tracking = set(self.dec.targets[k].tracking) if k is not None else set()
             ll_digits = np.zeros(len(spec.components), dtype=np.int64)
             for j, cid in enumerate(spec.components):
-                if cid in self.hl_comps:
+                if cid in self.hl_comps and cid not in own_tracking:
                     ll_digits[j] = hl_digits[self.hl_comps.index(cid)]
                 else:
                     init = comps[cid].init
@@ -245,6 +249,8 @@ class ReferenceBiLevel:
         d = model.codec.digits(last)[0]
         if k is not None:
             row = last * own.n_actions + last_a
+            if own.P.indptr[row + 1] == own.P.indptr[row]:
+                return None  # the goal already held where the leg's last step was taken: nothing achieved
             nxt = int(own.P.indices[own.P.indptr[row]])
             goal_after = self._goal_mask(k, own)[nxt]
             if not goal_after:
