@@ -274,7 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Modules that add subcommands: each has ``register(subparsers)`` and
 #: decorates its command functions with :func:`command`.
-COMMAND_MODULES: tuple[str, ...] = ("mdpdsl.cli_solve", "mdpdsl.cli_bilevel", "mdpdsl.cli_ecosystem")
+COMMAND_MODULES: tuple[str, ...] = ("mdpdsl.cli_solve", "mdpdsl.cli_bilevel", "mdpdsl.cli_ecosystem", "mdpdsl.cli_experiment")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

@@ -111,16 +111,24 @@ def cli_markdown(parser: Optional[argparse.ArgumentParser] = None) -> str:
     out += [f"| [`{name}`](#mdpdsl-{name}) | {_cell(_help_of(parser, name))} |" for name in subs]
     out.append("")
     for name, p in subs.items():
-        out += [f"## mdpdsl {name}", ""]
-        if p.description:
-            out += [p.description, ""]
-        out += ["```text", _usage(p), "```", ""]
-        rows = _option_rows(p)
-        if rows:
-            out += ["| argument | meaning |", "| --- | --- |"] + rows + [""]
-        if p.epilog:
-            out += [p.epilog, ""]
+        out += _section(f"mdpdsl {name}", p)
+        # Commands with their own subcommands (mdpdsl experiment tradeoff, ...): one section each.
+        for sub_name, q in subcommands(p).items():
+            out += _section(f"mdpdsl {name} {sub_name}", q)
     return "\n".join(out).rstrip() + "\n"
+
+
+def _section(title: str, p: argparse.ArgumentParser) -> list[str]:
+    out = [f"## {title}", ""]
+    if p.description:
+        out += [p.description, ""]
+    out += ["```text", _usage(p), "```", ""]
+    rows = _option_rows(p)
+    if rows:
+        out += ["| argument | meaning |", "| --- | --- |"] + rows + [""]
+    if p.epilog:
+        out += [p.epilog, ""]
+    return out
 
 
 def main(argv: Optional[list[str]] = None) -> int:

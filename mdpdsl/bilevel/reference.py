@@ -99,6 +99,7 @@ class ReferenceBiLevel:
         self.hl_policy = None
         self.lows: dict = {}
         self.solve_seconds = 0.0
+        self.timings: dict = {}
 
     # ---------------------------------------------------------------- the two levels as models
     def high_level_ir(self) -> tuple[ir.ModelIR, list[int]]:
@@ -152,19 +153,32 @@ class ReferenceBiLevel:
 
     # ---------------------------------------------------------------- solve
     def solve(self) -> float:
-        """Solve the high level and every low level once, with the cap; returns seconds."""
+        """Solve the high level and every low level once, with the cap; returns seconds.
+
+        ``self.timings`` then holds, per level (``"high"``, the target labels,
+        ``"finish"``), the seconds spent building it (``"build"``) and in value
+        iteration (``"solve"``, the ``Policy.seconds``).
+        """
         t0 = time.perf_counter()
+        self.timings = {}
         hir, self.hl_comps = self.high_level_ir()
         self.hl_model = compile_ir(hir, max_states=None)
         self._check_last_layer_terminal(hir)
+        t1 = time.perf_counter()
         self.hl_policy = solve(self.hl_model, "gs", max_iter=self.max_iters)
+        self.timings["high"] = {"build": t1 - t0, "solve": self.hl_policy.seconds}
         for k in list(range(len(self.dec.targets))) + [None]:
+            t1 = time.perf_counter()
             spec, lir = self.low_level_ir(k)
             model = compile_ir(lir, max_states=None)
+            t2 = time.perf_counter()
             pol = solve(model, "gs", max_iter=self.max_iters)
+            t3 = time.perf_counter()
             # the low level's own dynamics (without the arrival redirect), to judge success
             own = compile_ir(spec.ir, max_states=None) if k is not None else None
             self.lows[k] = (spec, model, pol, own)
+            label = self.dec.targets[k].label if k is not None else "finish"
+            self.timings[label] = {"build": (t2 - t1) + (time.perf_counter() - t3), "solve": pol.seconds}
         self.solve_seconds = time.perf_counter() - t0
         return self.solve_seconds
 
