@@ -144,6 +144,19 @@ def test_simulated_controller_matches_its_exact_value():
     assert np.array_equal(res.returns, again.returns)
 
 
+@pytest.mark.parametrize("example", ["rover_measure.mdp", "rover_visit.mdp"])
+@pytest.mark.parametrize("fidelity", ["exact", "declared"])
+def test_controller_exact_value_equals_its_simulation_from_every_start(example, fidelity):
+    # Deterministic models: simulating once from every initial state is exact.  The declared high level
+    # offers targets whose option has already ended (as the reference does); the controller must still
+    # take a real action there, the same one in simulate() and in value_at_init().
+    flat = mdpdsl.compile_file(EXAMPLES / example)
+    bl = derive(flat, fidelity=fidelity)
+    bl.solve()
+    res = simulate(flat, bl.controller(flat), start=flat.init_index)
+    assert res.mean == pytest.approx(bl.value_at_init(), abs=1e-9)
+
+
 # ---------------------------------------------------------------- the reference's high level and bookkeeping
 
 def hl_path(bl, start):

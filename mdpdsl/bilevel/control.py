@@ -40,6 +40,15 @@ def choose_actions(bl, codes: np.ndarray, option: np.ndarray):
     need = option < 0
     if need.any():
         option[need] = bl.high.best_of(codes[need])
+        # A declared high level offers every target in every state (as the reference does), also one
+        # whose option has already ended here (goal reached or out of reach), where its low level has no
+        # action; the reference then runs that target's low level, which heads for the exit: run the
+        # finish option instead.  (Exact and optimistic high levels never offer an ended option.)
+        for k in range(K):
+            sel = np.flatnonzero(need & (option == k))
+            if sel.size:
+                ended = bl.option_stops(k)[bl.lows[k].project(digits[sel])]
+                option[sel[ended]] = K
     actions = np.full(codes.size, -1, dtype=np.int64)
     for k, low in enumerate(bl.lows):
         sel = option == k
