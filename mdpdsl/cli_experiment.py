@@ -175,7 +175,7 @@ def _scaling(args) -> int:
 @command("render")
 def cmd_render(args) -> int:
     from .compiler import check_file
-    from .experiments.common import warm_up
+    from .experiments.common import single_threaded, warm_up
     from .experiments.render import bilevel_episode, flat_episode, render_episodes, render_field
     from .lower import compile_ir
 
@@ -190,10 +190,11 @@ def cmd_render(args) -> int:
     if args.times:
         raise MdpdslError(Diagnostic("E804", "--times goes with --field"))
     start = model.state_index(args.start)
-    warm_up()
-    episodes = [flat_episode(model, start, seed=args.seed)]
-    if args.bilevel:
-        episodes.append(bilevel_episode(model, start, fidelity=args.fidelity, seed=args.seed))
+    with single_threaded():  # single-core solve times in the titles, as in the experiments
+        warm_up()
+        episodes = [flat_episode(model, start, seed=args.seed)]
+        if args.bilevel:
+            episodes.append(bilevel_episode(model, start, fidelity=args.fidelity, seed=args.seed))
     png = render_episodes(model, episodes, args.output, xname=args.xname, yname=args.yname, title=args.title)
     rets = ", ".join(f"{e.title}: return {e.ret:.4f}" for e in episodes)
     print(f"{model.name} from {model.codec.format(start)}: {rets}; wrote {png}")

@@ -120,8 +120,14 @@ def single_threaded():
 
 
 def serial_executor() -> ThreadPoolExecutor:
-    """A one-thread executor: the bi-level levels are solved one after another (single-core timings)."""
-    return ThreadPoolExecutor(max_workers=1)
+    """A one-thread executor: the bi-level levels are solved one after another (single-core timings).
+
+    numba's thread count is per thread, so the worker gets the caller's (one, inside
+    :func:`single_threaded`).
+    """
+    import numba
+
+    return ThreadPoolExecutor(max_workers=1, initializer=numba.set_num_threads, initargs=(numba.get_num_threads(),))
 
 
 def bilevel_timing(bl) -> tuple[float, float]:

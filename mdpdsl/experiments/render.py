@@ -88,11 +88,17 @@ def flat_episode(model: CompiledModel, start: int, seed: int = 0) -> Episode:
 def bilevel_episode(model: CompiledModel, start: int, fidelity: str = "exact", seed: int = 0) -> Episode:
     """The bi-level controller at ``fidelity`` from ``start``."""
     from ..bilevel import derive
+    from .common import bilevel_timing, serial_executor
 
-    bl = derive(model, fidelity=fidelity)
-    t = bl.solve()
+    ex = serial_executor()
+    try:
+        bl = derive(model, fidelity=fidelity, executor=ex)
+        bl.solve()
+    finally:
+        ex.shutdown()
     states, actions, rewards, options = rollout(model, bl.controller(model), start, seed, option_labels=bl.option_labels)
-    return Episode(f"bi-level MDP ({fidelity})", states, actions, rewards, options, t["solve_seconds"], model.discount)
+    # Solve time without compiling the low levels, like the flat policy's (see mdpdsl.experiments.common).
+    return Episode(f"bi-level MDP ({fidelity})", states, actions, rewards, options, bilevel_timing(bl)[0], model.discount)
 
 
 # ---------------------------------------------------------------- the reward field
