@@ -32,9 +32,10 @@ run $T "$EX/rover_visit.mdp" --sims "$SIMS" --seed "$SEED" --repeat 5 -o "$OUT/e
 run $T "$EX/rover_visit.mdp" --solvers bl_vi_ref --reference-bookkeeping --reference-timing per-episode \
     --sims "$SIMS" --seed "$SEED" --repeat 5 -o "$OUT/exp1/reference-bookkeeping" --resume \
     --title "Experiment 1, the reference's algorithm and bookkeeping"
-run $T "$EX/rover_visit.mdp" --solvers bl_vi_ref --reference-bookkeeping --reference-timing per-episode \
-    --accumulation reversed --sims "$SIMS" --seed "$SEED" --repeat 5 -o "$OUT/exp1/reference-reversed" --resume \
-    --title "Experiment 1, the reference's bookkeeping with its old reversed fold"
+# The code state of the reference's Experiment 1 data: old heuristic (t + d) and reversed fold.
+run $T "$EX/rover_visit.mdp" -p LEG_EXTRA=0 --solvers bl_vi_ref --reference-bookkeeping --reference-timing per-episode \
+    --accumulation reversed --sims "$SIMS" --seed "$SEED" --repeat 5 -o "$OUT/exp1/reference-2023-10-03" --resume \
+    --title "Experiment 1, the reference's bookkeeping as of its data (t + d heuristic, reversed fold)"
 step "Figures 2 and 3: the reward field and an episode"
 run render "$EX/rover_visit.mdp" --field -o "$OUT/exp1/field.png"
 run render "$EX/rover_visit.mdp" --from x=6,y=7 --bilevel --fidelity declared -o "$OUT/exp1/episode-declared.png" \

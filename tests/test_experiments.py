@@ -213,3 +213,20 @@ def test_render_episode_and_field(tmp_path):
     assert is_png(field)
     rc, _, err = run("render", VISIT, "--field", "--times", "30", "-o", field)
     assert rc == 1 and "E804" in err
+
+
+def test_leg_extra_0_is_the_reference_heuristic_of_its_experiment1_data():
+    # semantics.md 6.1: the stale high-level stepthrough from (6,7,1) under the old t + d heuristic.
+    from mdpdsl.bilevel import derive
+
+    bl = derive(mdpdsl.check_file(VISIT, {"LEG_EXTRA": 0}), fidelity="declared")
+    bl.solve()
+    code = bl.state_code("x=6,y=7")
+    path = []
+    for _ in range(3):
+        b = int(bl.high.best_of([code])[0])
+        tr, row = bl.high.transitions_of(code)
+        code = int(tr.succ[tr.indptr[row * bl.n_options + b]])
+        st = bl.codec.state(code)
+        path.append((st["x"], st["y"], st["t"]))
+    assert path == [(9, 2, 9), (9, 8, 15), (10, 10, 18)]
