@@ -38,19 +38,19 @@ run $T "$EX/rover_visit.mdp" -p LEG_EXTRA=0 --solvers bl_vi_ref --reference-book
     --title "Experiment 1, the reference's bookkeeping as of its data (t + d heuristic, reversed fold)"
 step "Figures 2 and 3: the reward field and an episode"
 run render "$EX/rover_visit.mdp" --field -o "$OUT/exp1/field.png"
-run render "$EX/rover_visit.mdp" --from x=6,y=7 --bilevel --fidelity declared -o "$OUT/exp1/episode-declared.png" \
-    --title "Experiment 1 episode from (6,7): flat optimum vs the reference's bi-level heuristic"
-run render "$EX/rover_visit.mdp" --from x=6,y=7 --bilevel --fidelity exact -o "$OUT/exp1/episode-exact.png" \
-    --title "Experiment 1 episode from (6,7): flat optimum vs the exact bi-level"
+run render "$EX/rover_visit.mdp" --from x=6,y=7 --bilevel --fidelity declared -o "$OUT/exp1/episode-declared.png" --json \
+    --title "Experiment 1 episode from (6,7): flat optimum vs the reference's bi-level heuristic" > "$OUT/exp1/episode-declared.json"
+run render "$EX/rover_visit.mdp" --from x=6,y=7 --bilevel --fidelity exact -o "$OUT/exp1/episode-exact.png" --json \
+    --title "Experiment 1 episode from (6,7): flat optimum vs the exact bi-level" > "$OUT/exp1/episode-exact.json"
 
 # ---------------------------------------------------------------- Experiment 2
 step "Experiment 2 figure (case011 = examples/rover_measure.mdp): episodes"
-run render "$EX/rover_measure.mdp" --from x=1,y=4 --bilevel --fidelity declared -o "$OUT/exp2/episode-1-4.png" \
-    --title "Experiment 2 episode from (1,4) (the reference's seed 22): flat vs reference bi-level"
-run render "$EX/rover_measure.mdp" --from x=6,y=8 --bilevel --fidelity declared -o "$OUT/exp2/episode-6-8.png" \
-    --title "Experiment 2 episode from (6,8) (the reference's seed 11): flat vs reference bi-level"
-run render "$EX/rover_measure.mdp" --from x=6,y=8 --bilevel --fidelity exact -o "$OUT/exp2/episode-6-8-exact.png" \
-    --title "Experiment 2 episode from (6,8): flat vs exact bi-level"
+run render "$EX/rover_measure.mdp" --from x=1,y=4 --bilevel --fidelity declared -o "$OUT/exp2/episode-1-4.png" --json \
+    --title "Experiment 2 episode from (1,4) (the reference's seed 22): flat vs reference bi-level" > "$OUT/exp2/episode-1-4.json"
+run render "$EX/rover_measure.mdp" --from x=6,y=8 --bilevel --fidelity declared -o "$OUT/exp2/episode-6-8.png" --json \
+    --title "Experiment 2 episode from (6,8) (the reference's seed 11): flat vs reference bi-level" > "$OUT/exp2/episode-6-8.json"
+run render "$EX/rover_measure.mdp" --from x=6,y=8 --bilevel --fidelity exact -o "$OUT/exp2/episode-6-8-exact.png" --json \
+    --title "Experiment 2 episode from (6,8): flat vs exact bi-level" > "$OUT/exp2/episode-6-8-exact.json"
 step "Experiment 2 trade-off (case013 = rover_visit -p N=30 -p T=60), the reference's caps"
 CASE013=(-p N=30 -p T=60)
 CAPS013=(--caps vi=1,5,8,10,15,20,50,100,150,200,300,400,500

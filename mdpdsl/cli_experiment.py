@@ -96,6 +96,7 @@ def register(sub) -> None:
     r.add_argument("--x", dest="xname", default="x", help="the state component drawn horizontally (default x)")
     r.add_argument("--y", dest="yname", default="y", help="the state component drawn vertically (default y)")
     r.add_argument("--title", default=None, help="the figure's title")
+    r.add_argument("--json", action="store_true", help="print the episodes (returns, solve times, steps) as JSON")
     r.add_argument("-o", "--output", required=True, metavar="PNG", help="the image to write")
 
 
@@ -196,6 +197,16 @@ def cmd_render(args) -> int:
         if args.bilevel:
             episodes.append(bilevel_episode(model, start, fidelity=args.fidelity, seed=args.seed))
     png = render_episodes(model, episodes, args.output, xname=args.xname, yname=args.yname, title=args.title)
+    if args.json:
+        from .cli import emit_json
+
+        emit_json({"model": model.name, "start": model.codec.state(start), "output": str(png), "episodes": [
+            {"title": e.title, "return": e.ret, "solve_seconds": e.compute_seconds,
+             "steps": [{"state": st, "action": a, "reward": r, **({"option": o} if e.options else {})}
+                       for st, a, r, o in zip(model.codec.states(e.states[:-1]), e.actions, e.rewards,
+                                              e.options or [None] * len(e.actions))]}
+            for e in episodes]})
+        return EXIT_OK
     rets = ", ".join(f"{e.title}: return {e.ret:.4f}" for e in episodes)
     print(f"{model.name} from {model.codec.format(start)}: {rets}; wrote {png}")
     return EXIT_OK

@@ -150,12 +150,15 @@ def test_reference_bookkeeping_rows(tmp_path):
                      "--reference-timing", "per-episode", "--caps", "200", "--sims", 15, "--seed", 11, "-o", out)
     assert rc == 0, err
     (row,) = read_results(out / "results.csv")
-    assert row["scoring"] == "reference-current" and row["exact_value"] is None
+    assert row["scoring"] == "reference-current"
     m = mdpdsl.compile_file(MEASURE)
     ref = ReferenceBiLevel(m.ir, max_iters=200)
     ref.solve()
     codes = m.codec.code_of_index(start_states(m, 15, 11))
     assert row["mean"] == pytest.approx(float(np.mean([ref.episode(int(c)).reward for c in codes])), abs=1e-12)
+    # deterministic: the exact value is the mean over every initial state
+    every = m.codec.code_of_index(m.init_index)
+    assert row["exact_value"] == pytest.approx(float(np.mean([ref.episode(int(c)).reward for c in every])), abs=1e-12)
     assert row["compute_seconds"] > 0
     rc, _, err = run("experiment", "tradeoff", MEASURE, "--solvers", "bl_vi_ref", "--reference-timing", "per-episode",
                      "-o", tmp_path / "bad")

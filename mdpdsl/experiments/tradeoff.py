@@ -20,7 +20,8 @@ What the solvers are
     same flat simulator.  With ``reference_bookkeeping`` it is instead the
     reference's own algorithm and accounting
     (:class:`~mdpdsl.bilevel.reference.ReferenceBiLevel`: both levels capped,
-    returns from γ¹ with each leg's boundary step counted twice).
+    returns from γ¹ with each leg's boundary step counted twice; its exact
+    value, on deterministic models, is the mean over every initial state).
 ``qlearning``, ``sarsa``
     Tabular TD learning with the reference's settings, ``cap`` episodes.
 
@@ -207,6 +208,9 @@ class _Context:
         row.update(solver=solver, cap=cap)
         return row
 
+    def _deterministic(self) -> bool:
+        return bool(np.all(np.diff(self.model.P.indptr) <= 1))
+
     def _init_value(self, values) -> float:
         m = self.model
         return float(np.dot(m.init_prob, values[m.init_index]))
@@ -283,12 +287,25 @@ class _Context:
 
         ref, secs = timed(once, self.cfg.repeat)
         codes = self.model.codec.code_of_index(self.starts)
-        episodes = [ref.episode(int(c)) for c in codes]
+        memo: dict = {}
+
+        def episode(c):
+            if c not in memo:
+                memo[c] = ref.episode(c)
+            return memo[c]
+
+        episodes = [episode(int(c)) for c in codes]
         returns = np.array([e.reward for e in episodes])
+        exact = None
+        m = self.model
+        if self._deterministic() and m.init_index.size <= 10_000:
+            # Deterministic dynamics: one episode per initial state is the exact expectation.
+            init_codes = m.codec.code_of_index(m.init_index)
+            exact = float(np.dot(m.init_prob, [episode(int(c)).reward for c in init_codes]))
         if self.cfg.reference_timing == "per-episode":
             t = ref.timings
             per = [t["high"]["solve"] + sum(t[label]["solve"] for _s, label in e.legs) for e in episodes]
             secs = float(np.mean(per))
         return {"compute_seconds": secs, **summarize(returns), "iterations": int(ref.hl_policy.iterations),
-                "exact_value": None, "build_seconds": sum(t["build"] for t in ref.timings.values()),
+                "exact_value": exact, "build_seconds": sum(t["build"] for t in ref.timings.values()),
                 "scoring": f"reference-{self.cfg.accumulation}"}
