@@ -314,7 +314,9 @@ def render_episodes(model: CompiledModel, episodes: list, path, xname: str = "x"
                 ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, facecolor=plt.get_cmap("Greens")(shade), edgecolor="#00441b",
                                        lw=1.5, zorder=2))
                 until = f" ≤{tg['until']}" if tg["until"] else ""
-                ax.text(x, y + 0.62, f"{tg['target']}: {tg['value']:g}{until}", ha="center", va="bottom", fontsize=6.5,
+                top = y >= Y[-1]  # no room above the top row: label below the cell
+                ax.text(x, y - 0.62 if top else y + 0.62, f"{tg['target']}: {tg['value']:g}{until}", ha="center",
+                        va="top" if top else "bottom", fontsize=6.5,
                         color="#00441b", fontweight="bold", zorder=8,
                         bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
         ax.set_xticks(np.asarray(X)[:: max(1, X.size // 10)])
@@ -366,7 +368,7 @@ def render_episodes(model: CompiledModel, episodes: list, path, xname: str = "x"
             ax.annotate(f"start {clock}={int(pt[0])}", (px[0], py[0]), xytext=(7, 7), textcoords="offset points", fontsize=7,
                         zorder=9, bbox=_BOX)
             ax.plot(px[-1], py[-1], "s", ms=10, mfc="none", mec="k", mew=2, zorder=6)
-            ax.annotate(f"end {clock}={int(pt[-1])}", (px[-1], py[-1]), xytext=(-10, -16), textcoords="offset points",
+            ax.annotate(f"end {clock}={int(pt[-1])}", (px[-1], py[-1]), xytext=(-52, 6), textcoords="offset points",
                         fontsize=7, zorder=9, bbox=_BOX)
         if ep.options:
             prev = None
