@@ -57,8 +57,11 @@ CAPS013=(--caps vi=1,5,8,10,15,20,50,100,150,200,300,400,500
          --caps bl_vi=1,10,50,100,150,300,500,1000 --caps bl_vi_ref=1,10,50,100,150,300,500,1000
          --caps qlearning=50,500,5000,50000,60000,90000,100000,2000000
          --caps sarsa=50,500,5000,50000,60000,90000,100000,200000,2000000)
-run $T "$EX/rover_visit.mdp" "${CASE013[@]}" "${CAPS013[@]}" --sims "$SIMS" --seed "$SEED" -o "$OUT/exp2" --resume \
-    --title "Experiment 2: rover_visit -p N=30 -p T=60 (case013), 3 targets"
+# Value iteration: timings are medians of 3 runs; the TD learners (up to 35 s a run) are timed once.
+run $T "$EX/rover_visit.mdp" "${CASE013[@]}" "${CAPS013[@]}" --solvers vi,bl_vi,bl_vi_ref --repeat 3 \
+    --sims "$SIMS" --seed "$SEED" -o "$OUT/exp2" --resume --title "Experiment 2: rover_visit -p N=30 -p T=60 (case013), 3 targets"
+run $T "$EX/rover_visit.mdp" "${CASE013[@]}" "${CAPS013[@]}" --solvers vi,bl_vi,bl_vi_ref,qlearning,sarsa \
+    --sims "$SIMS" --seed "$SEED" -o "$OUT/exp2" --resume --title "Experiment 2: rover_visit -p N=30 -p T=60 (case013), 3 targets"
 run $T "$EX/rover_visit.mdp" "${CASE013[@]}" --solvers bl_vi_ref --caps bl_vi_ref=1,10,50,100,150,300,500,1000 \
     --reference-bookkeeping --reference-timing per-episode --sims "$SIMS" --seed "$SEED" \
     -o "$OUT/exp2/reference-bookkeeping" --resume --title "Experiment 2 (case013), the reference's algorithm and bookkeeping"
@@ -69,13 +72,13 @@ run $T "$EX/rover_measure_drill.mdp" --solvers vi,bl_vi,qlearning,sarsa --caps v
 
 # ---------------------------------------------------------------- Experiment 3: vary_grid_size
 step "Experiment 3 (vary_grid_size = rover_visit -p N=10..50, T=2N): scaling"
-run experiment scaling "$EX/rover_visit.mdp" --sizes 10,20,30,40,50 --sims "$SIMS" --seed "$SEED" \
+run experiment scaling "$EX/rover_visit.mdp" --sizes 10,20,30,40,50 --sims "$SIMS" --seed "$SEED" --repeat 3 \
     --label '{N}x{N}, T={T}' -o "$OUT/exp3" --resume --title "Experiment 3: rover_visit, 3 targets, N x N grid, T = 2N"
 run experiment scaling "$EX/rover_visit.mdp" --sizes 10,20,30,40,50 --solvers bl_vi_ref --reference-bookkeeping \
     --reference-timing per-episode --sims "$SIMS" --seed "$SEED" --label '{N}x{N}, T={T}' \
     -o "$OUT/exp3/reference-bookkeeping" --resume --title "Experiment 3, the reference's algorithm and bookkeeping"
 run experiment scaling "$EX/rover_visit.mdp" --sizes 10,20,30,40,50 --solvers backward,bl_backward --sims "$SIMS" \
-    --seed "$SEED" --label '{N}x{N}, T={T}' -o "$OUT/exp3/one-pass" --resume \
+    --seed "$SEED" --repeat 3 --label '{N}x{N}, T={T}' -o "$OUT/exp3/one-pass" --resume \
     --title "Experiment 3 with one exact backward pass per model (flat and each low level)"
 
 end=$(date +%s)

@@ -57,6 +57,14 @@ def r2(x) -> str:
     return "–" if x is None else f"{x:.2f}"
 
 
+def tspread(row) -> str:
+    """Median time and, when it was timed more than once, the range of the repeats."""
+    t = t3(row["compute_seconds"])
+    if (row.get("repeats") or 1) > 1 and row.get("compute_seconds_min") is not None:
+        t += f" ({t3(row['compute_seconds_min'])}–{t3(row['compute_seconds_max'])})"
+    return t
+
+
 def mse(row) -> str:
     return f"{row['mean']:.2f} ± {row['stderr']:.2f} ({row['std']:.1f})"
 
@@ -196,12 +204,12 @@ def t_exp3_time(res):
         lab = ours[(z, "vi")]["label"]
         out.append([lab, f"{ours[(z, 'vi')]['states']:,}", t3(ref["vi_time"][i]), t3(ref["bl_vi_time"][i]),
                     f"{ref['bl_vi_time'][i] / ref['vi_time'][i]:.0%}",
-                    t3(ours[(z, "vi")]["compute_seconds"]), t3(ours[(z, "bl_vi")]["compute_seconds"]),
+                    tspread(ours[(z, "vi")]), tspread(ours[(z, "bl_vi")]),
                     f"{ours[(z, 'bl_vi')]['compute_seconds'] / ours[(z, 'vi')]['compute_seconds']:.0%}",
                     t3(ours[(z, "bl_vi_ref")]["compute_seconds"]), t3(refb[(z, "bl_vi_ref")]["compute_seconds"]),
                     t3(one[(z, "backward")]["compute_seconds"]), t3(one[(z, "bl_backward")]["compute_seconds"])])
     return table(["grid", "our states", "reference vi (s)", "reference bl_vi (s)", "reference bl/vi",
-                  "our vi (s)", "our bl_vi (s)", "our bl_vi / vi", "our bl_vi_ref (s)",
+                  "our vi (s), median (range of 3)", "our bl_vi (s)", "our bl_vi / vi", "our bl_vi_ref (s)",
                   "our reference bookkeeping (s, per episode)", "our backward (s)", "our bl_backward (s)"], out)
 
 

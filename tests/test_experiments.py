@@ -117,6 +117,9 @@ def test_tradeoff_resume_skips_finished_rows_and_refuses_other_settings(tmp_path
     rows = read_results(out / "results.csv")
     assert json.loads((out / "summary.json").read_text())["rows_run"] == 1
     assert rows[:2] == first and [r["cap"] for r in rows] == [1, 30, 10]
+    config = json.loads((out / "config.json").read_text())
+    assert config["caps"] == {"vi": [1, 30]} and config["resumed"] == [
+        {k: v for k, v in config["resumed"][0].items()}] and config["resumed"][0]["caps"] == {"vi": [1, 10, 30]}
     rc, _, err = run("experiment", "tradeoff", VISIT, "--solvers", "vi", "--caps", "1,30", "--sims", 25, "-o", out,
                      "--resume")
     assert rc == 1 and "E804" in err and "sims" in err

@@ -88,15 +88,18 @@ terminal when t == 4
 """
 
 
-def timed(fn: Callable, repeat: int = 1):
+def timed(fn: Callable, repeat: int = 1, spread: Optional[list] = None):
     """Call ``fn()`` ``repeat`` times; returns ``(last result, median of its reported seconds)``.
 
     ``fn`` returns ``(result, seconds)`` where ``seconds`` is what the caller chose to time.
+    ``spread``, if given, receives the smallest and largest of the timings.
     """
     results, secs = None, []
     for _ in range(max(1, int(repeat))):
         results, s = fn()
         secs.append(float(s))
+    if spread is not None:
+        spread[:] = [min(secs), max(secs)]
     return results, float(statistics.median(secs))
 
 
@@ -177,7 +180,8 @@ class ResultsFile:
         if resume and self.path.exists():
             if self.config_path.exists():
                 old = json.loads(self.config_path.read_text())
-                diff = sorted(k for k in set(old) | set(config) if k not in _RESUME_FREE and old.get(k) != config.get(k))
+                diff = sorted(k for k in set(old) | set(config)
+                              if k not in _RESUME_FREE and k != "resumed" and old.get(k) != config.get(k))
                 if diff:
                     raise MdpdslError(Diagnostic(
                         "E804", f"--resume: {self.path.parent} holds a run with different settings ({', '.join(diff)})",
@@ -185,6 +189,11 @@ class ResultsFile:
             with open(self.path, newline="") as f:
                 for row in csv.DictReader(f):
                     self.rows.append(row)
+        if resume and self.config_path.exists() and self.rows:
+            # Keep the first run's settings; record what each resumption changed.
+            old = json.loads(self.config_path.read_text())
+            changed = {k: v for k, v in config.items() if k != "resumed" and old.get(k) != v}
+            config = {**old, "resumed": old.get("resumed", []) + [changed]}
         atomic_write(self.config_path, lambda f: f.write((json.dumps(config, indent=2) + "\n").encode()))
         self._write()
 

@@ -32,7 +32,7 @@ __all__ = ["ScalingConfig", "run_scaling", "SCALING_SOLVERS", "COLUMNS"]
 SCALING_SOLVERS = ("vi", "bl_vi", "bl_vi_ref", "backward", "bl_backward")
 
 COLUMNS = ["size", "label", "solver", "compute_seconds", "mean", "std", "stderr", "n", "exact_value", "optimum",
-           "iterations", "build_seconds", "states", "scoring"]
+           "iterations", "build_seconds", "states", "scoring", "compute_seconds_min", "compute_seconds_max", "repeats"]
 
 
 @dataclass

@@ -36,7 +36,9 @@ thread (single-core, like the flat solver).  Everything is solved once per cap; 
 reference re-solved its high level and every low level for every simulated
 episode, which ``reference_timing="per-episode"`` mimics (high-level solve
 plus the solves of the legs each episode used, averaged over episodes).
-Timings are the median of ``repeat`` runs, on one core (numba's parallel
+Timings are the median of ``repeat`` runs (``compute_seconds_min`` and
+``_max`` give the spread; with per-episode reference timing, the spread over
+episodes), on one core (numba's parallel
 kernels are limited to one thread); numba kernels are compiled, and every
 solver is run once at cap 1, before anything is timed.
 """
@@ -69,7 +71,7 @@ DEFAULT_CAPS = {
 }
 
 COLUMNS = ["solver", "cap", "compute_seconds", "mean", "std", "stderr", "n", "exact_value", "iterations",
-           "build_seconds", "scoring"]
+           "build_seconds", "scoring", "compute_seconds_min", "compute_seconds_max", "repeats"]
 
 
 def parse_caps(items, solvers) -> dict:
@@ -183,6 +185,7 @@ class _Context:
     def __init__(self, cfg: TradeoffConfig, mir, model, starts):
         self.cfg, self.mir, self.model, self.starts = cfg, mir, model, starts
         self._warmed: set = set()
+        self._spread: list = []
 
     def _score(self, controller) -> dict:
         from ..simulate import simulate
@@ -204,7 +207,10 @@ class _Context:
     def run(self, solver: str, cap: int) -> dict:
         fn = {"vi": self._vi, "bl_vi": self._bl, "bl_vi_ref": self._bl_ref, "qlearning": self._td,
               "sarsa": self._td, "backward": self._backward, "bl_backward": self._bl_backward}[solver]
+        self._spread = []
         row = fn(solver, cap)
+        lo, hi = self._spread if self._spread and "compute_seconds_min" not in row else (None, None)
+        row = {"compute_seconds_min": lo, "compute_seconds_max": hi, "repeats": self.cfg.repeat, **row}
         row.update(solver=solver, cap=cap)
         return row
 
@@ -222,7 +228,7 @@ class _Context:
             p = solve(self.model, "gs", max_iter=cap)
             return p, p.seconds
 
-        pol, secs = timed(once, self.cfg.repeat)
+        pol, secs = timed(once, self.cfg.repeat, self._spread)
         return {"compute_seconds": secs, **self._score(pol), "iterations": pol.iterations,
                 "exact_value": self._init_value(policy_value(self.model, pol.actions)),
                 "build_seconds": self.model.build_seconds, "scoring": "flat"}
@@ -234,7 +240,7 @@ class _Context:
             p = solve(self.model, "backward")
             return p, p.seconds
 
-        pol, secs = timed(once, self.cfg.repeat)
+        pol, secs = timed(once, self.cfg.repeat, self._spread)
         return {"compute_seconds": secs, **self._score(pol), "iterations": pol.iterations,
                 "exact_value": pol.value_at_init(), "build_seconds": self.model.build_seconds, "scoring": "flat"}
 
@@ -248,7 +254,7 @@ class _Context:
             p = solve(self.model, solver, max_iter=cap, seed=self.cfg.seed)
             return p, p.seconds
 
-        pol, secs = timed(once, self.cfg.repeat)
+        pol, secs = timed(once, self.cfg.repeat, self._spread)
         return {"compute_seconds": secs, **self._score(pol), "iterations": pol.iterations,
                 "exact_value": self._init_value(policy_value(self.model, pol.actions)),
                 "build_seconds": self.model.build_seconds, "scoring": "flat"}
@@ -267,7 +273,7 @@ class _Context:
             bl._timing = (s, b)
             return bl, s
 
-        return timed(once, self.cfg.repeat)
+        return timed(once, self.cfg.repeat, self._spread)
 
     def _bl(self, solver, cap, fidelity="exact", backend="gs"):
         bl, secs = self._derive(fidelity, cap, backend)
@@ -285,7 +291,7 @@ class _Context:
             ref.solve()
             return ref, sum(t["solve"] for t in ref.timings.values())
 
-        ref, secs = timed(once, self.cfg.repeat)
+        ref, secs = timed(once, self.cfg.repeat, self._spread)
         codes = self.model.codec.code_of_index(self.starts)
         memo: dict = {}
 
@@ -306,6 +312,7 @@ class _Context:
             t = ref.timings
             per = [t["high"]["solve"] + sum(t[label]["solve"] for _s, label in e.legs) for e in episodes]
             secs = float(np.mean(per))
+            self._spread = [float(np.min(per)), float(np.max(per))]  # over episodes, not repeats
         return {"compute_seconds": secs, **summarize(returns), "iterations": int(ref.hl_policy.iterations),
                 "exact_value": exact, "build_seconds": sum(t["build"] for t in ref.timings.values()),
                 "scoring": f"reference-{self.cfg.accumulation}"}
