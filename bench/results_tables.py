@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/results_tables.py [RESULTS]          # all tables (default RESULTS: docs/results)
     .venv/bin/python bench/results_tables.py [RESULTS] claims   # one table
+    .venv/bin/python bench/results_tables.py --update docs/results.md [RESULTS]   # rewrite the page's tables
 
 RESULTS is a folder written by bench/reproduce_paper.sh (docs/results holds the run the page reports,
 copied there by bench/publish_results.sh).  The reference's numbers come from
@@ -107,10 +108,10 @@ def t_exp1(res):
             else:
                 rt, rm = "", ""
             o = ours.get(c)
-            out.append([f"`{s}`", c, rt, rm, t3(o["compute_seconds"]) if o else "", mse(o) if o else "",
-                        r2(o["exact_value"]) if o else ""])
-    return table(["solver", "cap", "reference time (s)", "reference μ (σ)", "our time (s)", "our mean ± s.e. (σ)",
-                  "our exact value"], out)
+            out.append([f"`{s}`", c, rt, rm, t3(o["compute_seconds"]) if o else "", o["iterations"] if o else "",
+                        mse(o) if o else "", r2(o["exact_value"]) if o else ""])
+    return table(["solver", "cap", "reference time (s)", "reference μ (σ)", "our time (s)", "our sweeps / episodes",
+                  "our mean ± s.e. (σ)", "our exact value"], out)
 
 
 def t_ref_bookkeeping(res, sub_now, sub_old, ref_key, old_label):
@@ -178,10 +179,10 @@ def t_exp2(res):
                 else:
                     rm = f"{rs['mu'][i]:.2f} ({rs['sigma'][i]:.1f}), n={n}"
             o = ours.get(c)
-            out.append([f"`{s}`", c, rt, rm, t3(o["compute_seconds"]) if o else "", mse(o) if o else "",
-                        r2(o["exact_value"]) if o else ""])
-    return table(["solver", "cap", "reference time (s)", "reference μ (σ)", "our time (s)", "our mean ± s.e. (σ)",
-                  "our exact value"], out)
+            out.append([f"`{s}`", c, rt, rm, t3(o["compute_seconds"]) if o else "", o["iterations"] if o else "",
+                        mse(o) if o else "", r2(o["exact_value"]) if o else ""])
+    return table(["solver", "cap", "reference time (s)", "reference μ (σ)", "our time (s)", "our sweeps / episodes",
+                  "our mean ± s.e. (σ)", "our exact value"], out)
 
 
 def t_exp2_worded(res):
@@ -222,12 +223,12 @@ def t_exp3_return(res):
         v = ours[(z, "vi")]
         p = ref["bl_vi_mu_printed"][i]
         out.append([v["label"], f"{ref['vi_mu'][i]:.2f}", f"{ref['bl_vi_mu_stored'][i]:.2f}", f"{p:.2f}" if p is not None else "(not shown)",
-                    f"{ref['bl_vi_mu_stored'][i] / ref['vi_mu'][i]:.0%}",
+                    f"{ref['bl_vi_mu_stored'][i] / ref['vi_mu'][i]:.0%}" + (f" ({p / ref['vi_mu'][i]:.0%})" if p is not None else ""),
                     r2(v["exact_value"]), mse(v), mse(ours[(z, "bl_vi")]), mse(ours[(z, "bl_vi_ref")]),
                     f"{ours[(z, 'bl_vi_ref')]['exact_value'] / v['exact_value']:.0%}",
                     mse(refb[(z, "bl_vi_ref")]), r2(refb[(z, "bl_vi_ref")]["exact_value"]),
                     f"{refb[(z, 'bl_vi_ref')]['exact_value'] / v['exact_value']:.0%}"])
-    return table(["grid", "reference vi μ", "reference bl_vi μ stored", "reference bl_vi μ printed", "reference bl/vi (stored)",
+    return table(["grid", "reference vi μ", "reference bl_vi μ stored", "reference bl_vi μ printed", "reference bl/vi: stored (printed)",
                   "our optimum (exact)", "our vi", "our bl_vi", "our bl_vi_ref", "our bl_vi_ref / vi (exact)",
                   "our reference bookkeeping", "its exact value", "our ref. bookkeeping / vi (exact)"], out)
 
@@ -314,7 +315,31 @@ def generate(results: Path, name: str) -> str:
     return TABLES[name](results)
 
 
+def update(page: Path, results: Path) -> int:
+    """Replace every generated table (and the runtime block) of ``page`` in place; returns how many."""
+    import re
+
+    text = page.read_text(encoding="utf-8")
+    count = 0
+
+    def table_sub(m):
+        nonlocal count
+        count += 1
+        return m.group(1) + generate(results, m.group(2)) + "\n"
+
+    text = re.sub(r"(<!-- generated: bench/results_tables.py (\S+) -->\n)(?:\|.*\n?)+", table_sub, text)
+    text = re.sub(r"(<!-- generated: bench/results_tables.py runtime -->\n```text\n)(.*?)(```)",
+                  lambda m: m.group(1) + runtime(results) + "\n" + m.group(3), text, flags=re.S)
+    page.write_text(text, encoding="utf-8")
+    return count
+
+
 def main(argv) -> int:
+    if argv[:1] == ["--update"]:
+        page = Path(argv[1])
+        results = Path(argv[2]) if len(argv) > 2 else ROOT / "docs" / "results"
+        print(f"updated {update(page, results)} tables in {page}")
+        return 0
     results = Path(argv[0]) if argv else ROOT / "docs" / "results"
     names = argv[1:] or list(TABLES)
     for n in names:

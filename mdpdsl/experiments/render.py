@@ -225,7 +225,8 @@ def render_field(model: CompiledModel, path, times=None, xname: str = "x", yname
                 for j, y in enumerate(f.ys):
                     v = total[k, i, j]
                     if v != 0:
-                        ax.text(x, y, f"{v:g}", ha="center", va="center", fontsize=5.5, color="k")
+                        dark = v > 0.5 * hi or v < 0.5 * lo
+                        ax.text(x, y, f"{v:g}", ha="center", va="center", fontsize=5.5, color="w" if dark else "k")
     for ax in list(axes.flat)[len(times):]:
         ax.axis("off")
     for ax in axes[-1]:
@@ -235,7 +236,7 @@ def render_field(model: CompiledModel, path, times=None, xname: str = "x", yname
     cb = fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8, pad=0.02)
     cb.set_label("reward of a step from the cell (best target reward + worst obstacle)", fontsize=8)
     fig.suptitle(title or f"{model.name}: reward field over time (green: targets, red: obstacles and shadow)",
-                 fontsize=10, y=0.995)
+                 fontsize=10, y=0.93 if nrows > 1 else 1.0)
     return save_figure(fig, path)
 
 
