@@ -214,7 +214,7 @@ def simulate(model, policy, n: int = 500, seed: int = 0, *, max_steps: Optional[
     if start is None:
         s = rng.choice(dyn.init_index, size=n, p=dyn.init_prob)
     else:
-        s = np.asarray(start, dtype=np.int64)
+        s = np.array(start, dtype=np.int64)  # a copy: the rollout advances it in place
         n = s.size
     horizon = dyn.horizon if max_steps is None else int(max_steps)
     ret = np.zeros(n)

@@ -144,6 +144,19 @@ def test_simulated_controller_matches_its_exact_value():
     assert np.array_equal(res.returns, again.returns)
 
 
+@pytest.mark.parametrize("example", ["rover_measure.mdp", "rover_visit.mdp"])
+@pytest.mark.parametrize("fidelity", ["exact", "declared"])
+def test_controller_exact_value_equals_its_simulation_from_every_start(example, fidelity):
+    # Deterministic models: simulating once from every initial state is exact.  The declared high level
+    # offers targets whose option has already ended (as the reference does); the controller must still
+    # take a real action there, the same one in simulate() and in value_at_init().
+    flat = mdpdsl.compile_file(EXAMPLES / example)
+    bl = derive(flat, fidelity=fidelity)
+    bl.solve()
+    res = simulate(flat, bl.controller(flat), start=flat.init_index)
+    assert res.mean == pytest.approx(bl.value_at_init(), abs=1e-9)
+
+
 # ---------------------------------------------------------------- the reference's high level and bookkeeping
 
 def hl_path(bl, start):
@@ -195,6 +208,21 @@ def test_reference_bookkeeping_reproduces_the_printed_case011_returns():
     flat = mdpdsl.compile_file(EXAMPLES / "rover_measure.mdp")
     res = simulate(flat, solve(flat, "backward"), n=1, start=np.array([flat.state_index("x=1,y=4")]))
     assert round(res.returns[0], 4) == 50.5078
+
+
+def test_reference_bookkeeping_runs_every_case010_start_including_the_exit_leg():
+    # semantics.md 4: from (5,6) the reference's high level picks the exit after target 1 (the reference
+    # crashed there with a KeyError); the decision point at the exit then spawns one more one-step leg,
+    # which starts with the target's own tracking reset (the reference's LLState is (x, y, t) only).
+    mir = mdpdsl.check_file(EXAMPLES / "rover_visit.mdp")
+    ref = ReferenceBiLevel(mir, max_iters=50)
+    ref.solve()
+    ep = ref.episode("x=5,y=6")
+    assert [label for _s, label in ep.legs] == ["1", "finish", "1"]
+    assert [(s["x"], s["y"], s["t"]) for s, _a, r in ep.steps if r == 50.0] == [(9, 2, 11)]
+    flat = mdpdsl.compile_file(EXAMPLES / "rover_visit.mdp")
+    returns = ref.episodes(flat.codec.code_of_index(flat.init_index))
+    assert returns.shape == (100,) and np.all(np.isfinite(returns))
 
 
 # ---------------------------------------------------------------- plans, persistence, graph

@@ -261,3 +261,14 @@ def test_all_exact_backends_agree_on_every_example(example, params):
     for b, pol in pols.items():
         assert np.max(np.abs(pol.values - ref.values)) <= 1e-8, b
         assert pol.converged, b
+
+
+def test_simulate_does_not_modify_the_start_states_it_is_given():
+    # Experiments reuse one array of start states for every solver.
+    m = mdpdsl.compile_file(EXAMPLES / "rover_visit.mdp")
+    pol = solve(m, "backward")
+    start = np.random.default_rng(0).choice(np.asarray(m.init_index, dtype=np.int64), size=50)
+    before = start.copy()
+    first = simulate(m, pol, n=50, start=start)
+    assert np.array_equal(start, before)
+    assert np.array_equal(simulate(m, pol, n=50, start=start).returns, first.returns)

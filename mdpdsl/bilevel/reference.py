@@ -11,8 +11,10 @@ declarations, nothing rover-specific:
 - the low level of target ``k`` ends one step after ``heuristic arrive[k]``
   first holds (``LLRoverWorld``/``MLLRoverWorld``: the arrival state's reward
   is still paid, then the leg ends — its clock jumps to its last value);
-  components the high level does not keep start every leg at their ``init``
-  (the reference resets ``measured``); solved with the same cap;
+  components the high level does not keep, and the target's own tracking,
+  start every leg at their ``init`` (the reference's low-level state is
+  ``(x, y, t)`` plus a ``measured`` flag reset every leg); solved with the
+  same cap;
 - an episode alternates high-level decisions and low-level rollouts of at
   most ``T`` steps; the return is ``sum gamma^n r_n`` with ``n`` counted from
   **1** over all low-level steps of all legs (``disc *= γ`` before each
@@ -97,6 +99,7 @@ class ReferenceBiLevel:
         self.hl_policy = None
         self.lows: dict = {}
         self.solve_seconds = 0.0
+        self.timings: dict = {}
 
     # ---------------------------------------------------------------- the two levels as models
     def high_level_ir(self) -> tuple[ir.ModelIR, list[int]]:
@@ -150,19 +153,32 @@ class ReferenceBiLevel:
 
     # ---------------------------------------------------------------- solve
     def solve(self) -> float:
-        """Solve the high level and every low level once, with the cap; returns seconds."""
+        """Solve the high level and every low level once, with the cap; returns seconds.
+
+        ``self.timings`` then holds, per level (``"high"``, the target labels,
+        ``"finish"``), the seconds spent building it (``"build"``) and in value
+        iteration (``"solve"``, the ``Policy.seconds``).
+        """
         t0 = time.perf_counter()
+        self.timings = {}
         hir, self.hl_comps = self.high_level_ir()
         self.hl_model = compile_ir(hir, max_states=None)
         self._check_last_layer_terminal(hir)
+        t1 = time.perf_counter()
         self.hl_policy = solve(self.hl_model, "gs", max_iter=self.max_iters)
+        self.timings["high"] = {"build": t1 - t0, "solve": self.hl_policy.seconds}
         for k in list(range(len(self.dec.targets))) + [None]:
+            t1 = time.perf_counter()
             spec, lir = self.low_level_ir(k)
             model = compile_ir(lir, max_states=None)
+            t2 = time.perf_counter()
             pol = solve(model, "gs", max_iter=self.max_iters)
+            t3 = time.perf_counter()
             # the low level's own dynamics (without the arrival redirect), to judge success
             own = compile_ir(spec.ir, max_states=None) if k is not None else None
             self.lows[k] = (spec, model, pol, own)
+            label = self.dec.targets[k].label if k is not None else "finish"
+            self.timings[label] = {"build": (t2 - t1) + (time.perf_counter() - t3), "solve": pol.seconds}
         self.solve_seconds = time.perf_counter() - t0
         return self.solve_seconds
 
@@ -204,10 +220,12 @@ class ReferenceBiLevel:
             label = self.dec.targets[k].label if k is not None else "finish"
             legs.append((hlc.state(hi), label))
             spec, model, pol, own = self.lows[k]
-            # The leg starts from the decision point; components it does not keep start at their init value.
+            # The leg starts from the decision point; components the high level does not keep, and the
+            # target's own tracking (the reference's low-level state has none), start at their init value.
+            own_tracking = set(self.dec.targets[k].tracking) if k is not None else set()
             ll_digits = np.zeros(len(spec.components), dtype=np.int64)
             for j, cid in enumerate(spec.components):
-                if cid in self.hl_comps:
+                if cid in self.hl_comps and cid not in own_tracking:
                     ll_digits[j] = hl_digits[self.hl_comps.index(cid)]
                 else:
                     init = comps[cid].init
@@ -242,6 +260,8 @@ class ReferenceBiLevel:
         d = model.codec.digits(last)[0]
         if k is not None:
             row = last * own.n_actions + last_a
+            if own.P.indptr[row + 1] == own.P.indptr[row]:
+                return None  # the goal already held where the leg's last step was taken: nothing achieved
             nxt = int(own.P.indices[own.P.indptr[row]])
             goal_after = self._goal_mask(k, own)[nxt]
             if not goal_after:
