@@ -2,8 +2,8 @@
 
     python bench/compile_bench.py [--repeat 5]
 
-"cold" is the first build in a fresh process (fresh memory pages), "warm" the
-median of repeated builds in one process.  Target (issue #2): the 50x50 visit
+"cold" is the median over three fresh processes of their first build, "warm"
+the median of repeated builds in one process.  Target (issue #2): the 50x50 visit
 model (2 M states, 8 M transitions) in under 0.3 s.
 """
 
@@ -35,7 +35,8 @@ def main() -> None:
     rows = []
     for name, params in CASES:
         pargs = [x for k, v in params.items() for x in ("-p", f"{k}={v}")]
-        cold = cli_json("compile", EXAMPLES / name, *pargs, "--max-states", "none")
+        colds = [cli_json("compile", EXAMPLES / name, *pargs, "--max-states", "none") for _ in range(3)]
+        cold = sorted(colds, key=lambda r: r["build_seconds"])[1]
         mir = mdpdsl.check_file(EXAMPLES / name, params)
         times = []
         for _ in range(args.repeat):

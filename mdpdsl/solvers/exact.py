@@ -168,11 +168,14 @@ class BackwardInduction(Backend):
         return None
 
     def solve_model(self, model: CompiledModel, opts: SolveOptions):
-        from . import kernels
+        from . import layerops
 
         t0 = time.perf_counter()
         S, A, gamma = model.n_states, model.n_actions, model.discount
         P = model.P
+        small = layerops.use_numpy(P.nnz)
+        if not small:
+            from . import kernels
         V = np.zeros(S)
         pol = np.full(S, -1, dtype=np.int64)
         L = model.layers
@@ -180,8 +183,11 @@ class BackwardInduction(Backend):
         for k, i in enumerate(range(n_layers - 1, -1, -1)):
             lo, hi = int(L[i]), int(L[i + 1])
             if hi > lo:
-                kernels.backup_block(P.indptr[lo * A: hi * A + 1], P.indices, P.data, model.R[lo:hi], model.mask[lo:hi],
-                                     gamma, V, V[lo:hi], pol[lo:hi])
+                if small:
+                    V[lo:hi], pol[lo:hi] = layerops.backup_csr(P[lo * A: hi * A], model.R[lo:hi], model.mask[lo:hi], gamma, V)
+                else:
+                    kernels.backup_block(P.indptr[lo * A: hi * A + 1], P.indices, P.data, model.R[lo:hi],
+                                         model.mask[lo:hi], gamma, V, V[lo:hi], pol[lo:hi])
             if opts.progress is not None:
                 opts.progress(k + 1, n_layers)
         return make_policy(model, V, pol, backend=self.name, iterations=n_layers, residual=0.0, converged=True,

@@ -59,7 +59,11 @@ class LayerValues:
 def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions_dir: Optional[str] = None,
                    progress=None, backend_name: str = "backward") -> Policy:
     """Backward induction over the clock layers of ``low`` (a :class:`~mdpdsl.lower.Lowering`)."""
-    from . import kernels
+    from . import layerops
+
+    small = layerops.use_numpy(low.n_codes * low.n_actions * low.max_outcomes)
+    if not small:
+        from . import kernels
 
     t0 = time.perf_counter()
     S, A, L = low.n_codes, low.n_actions, low.layer_size
@@ -108,11 +112,26 @@ def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions
             for i, u in enumerate(succ):
                 base[u] = i * L
             ent = block.entries[a:b]
-            V_t = np.empty(L)
-            pol_t = np.empty(L, dtype=np.int64)
-            bad = np.zeros(L, dtype=np.bool_)
-            kernels.backup_dense_layered(cols, probs if unit else probs[a:b], ent, block.R[a:b], block.mask[a:b],
-                                         gamma, buf, base, L, unit, V_t, pol_t, bad)
+            if small:
+                bad = np.zeros(L, dtype=np.bool_)
+
+                def read(codes, valid):
+                    codes = np.where(valid, codes, 0)
+                    u = codes // L
+                    pos = base[u]
+                    miss = valid & (pos < 0)
+                    if miss.any():
+                        bad[miss.any(axis=1)] = True
+                    return buf[np.where(valid, np.maximum(pos, 0) + codes - u * L, 0)]
+
+                V_t, pol_t = layerops.backup_dense(cols, None if unit else block.probs[a:b], ent, block.R[a:b],
+                                                   block.mask[a:b], gamma, read)
+            else:
+                V_t = np.empty(L)
+                pol_t = np.empty(L, dtype=np.int64)
+                bad = np.zeros(L, dtype=np.bool_)
+                kernels.backup_dense_layered(cols, probs if unit else probs[a:b], ent, block.R[a:b], block.mask[a:b],
+                                             gamma, buf, base, L, unit, V_t, pol_t, bad)
             if bad.any():  # pragma: no cover - the clock analysis over-approximates the successors
                 raise MdpdslError(Diagnostic("E404", "a transition reaches a clock layer the clock updates do not allow",
                                              model_ir.spans.get("model"), model_ir.path))
