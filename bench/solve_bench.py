@@ -52,16 +52,23 @@ def sweep_bytes(m) -> int:
 
 def toolbox(m, iterations: int):
     import mdptoolbox.mdp
+    import mdptoolbox.util
+
+    # The toolbox's constructor is quadratic on sparse input (hours at 2 M states): its input
+    # validation and its bound on the number of iterations (max_iter is given here instead) are
+    # skipped; the matrices are valid by construction.  Only run() is timed.
+    mdptoolbox.mdp._util.check = lambda P, R: None
+    mdptoolbox.mdp.ValueIteration._boundIter = lambda self, epsilon: None
 
     S, A = m.n_states, m.n_actions
     mats = []
     for a in range(A):
-        Pa = m.transition(a).tolil()
-        empty = np.flatnonzero(np.diff(m.transition(a).indptr) == 0)
-        Pa[empty, empty] = 1.0  # the toolbox needs stochastic rows: terminal self-loops with reward 0
-        mats.append(sp.csr_matrix(Pa))
+        Pa = m.transition(a)
+        empty = (np.diff(Pa.indptr) == 0).astype(float)
+        # The toolbox needs stochastic rows: terminal states get self-loops with reward 0.
+        mats.append(sp.csr_matrix(Pa + sp.diags(empty, format="csr")))
     R = np.where(m.mask, m.R, np.where(m.terminal[:, None], 0.0, -1e9))
-    vi = mdptoolbox.mdp.ValueIteration(mats, R, m.discount, epsilon=1e-12, max_iter=iterations, skip_check=True)
+    vi = mdptoolbox.mdp.ValueIteration(mats, R, m.discount, epsilon=1e-12, max_iter=iterations)
     t0 = time.perf_counter()
     vi.run()
     return time.perf_counter() - t0, np.asarray(vi.V), vi.iter

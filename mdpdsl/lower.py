@@ -25,10 +25,12 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable, Iterator, Optional
+from typing import TYPE_CHECKING, Callable, Iterator, Optional
 
 import numpy as np
-import scipy.sparse as sp
+
+if TYPE_CHECKING:  # scipy is imported where matrices are built (it costs ~0.1 s of start-up)
+    import scipy.sparse as sp
 
 from . import ir
 from .errors import Diagnostic, MdpdslError, Span
@@ -349,6 +351,8 @@ class Lowering:
     # ---------------------------------------------------------------- assembly
     def csr_rows(self, cols, probs, entries, n_cols: int, remap: Optional[Callable] = None) -> sp.csr_array:
         """CSR rows (state-major) from ``(n, A, O)`` outcome arrays (``probs=None``: all 1)."""
+        import scipy.sparse as sp
+
         n, A, O = cols.shape
         if O > 1:
             key = np.where(entries, cols.astype(np.int64), np.iinfo(np.int64).max)
@@ -530,6 +534,7 @@ def _check_discount(low: Lowering, model: CompiledModel):
     # γ = 1 is only meaningful if every run ends: no cycle among non-terminal states.
     if low.ir.clock is not None:
         return
+    import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
     S, A = model.n_states, model.n_actions
@@ -575,6 +580,8 @@ def compile_ir(model_ir: ir.ModelIR, *, reachable: bool = False, max_states: Opt
 
 
 def _compile_full(low: Lowering, progress) -> CompiledModel:
+    import scipy.sparse as sp
+
     mir = low.ir
     S, A = low.n_codes, low.n_actions
     parts_acc: dict[str, list] = {t.name: [[] for _ in range(A)] for t in mir.rewards}
@@ -660,6 +667,8 @@ def _concat_compact(arrs: list, sizes: list[int], full_shape: tuple) -> np.ndarr
 
 
 def _compile_reachable(low: Lowering, max_states: Optional[int], progress) -> CompiledModel:
+    import scipy.sparse as sp
+
     mir = low.ir
     A = low.n_actions
     init = low.initial_codes()

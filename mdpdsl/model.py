@@ -21,10 +21,12 @@ import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Mapping, Optional, Sequence
+from typing import TYPE_CHECKING, Iterable, Mapping, Optional, Sequence
 
 import numpy as np
-import scipy.sparse as sp
+
+if TYPE_CHECKING:  # scipy is imported where matrices are built (it costs ~0.1 s of start-up)
+    import scipy.sparse as sp
 
 from .errors import Diagnostic, MdpdslError
 
@@ -419,6 +421,8 @@ class CompiledModel:
     def transition(self, action: int | str) -> sp.csr_array:
         """``P_a``: the ``(S, S)`` transition matrix of one action."""
         a = self.action_index(action)
+        import scipy.sparse as sp
+
         rows = np.arange(self.n_states, dtype=np.int64) * self.n_actions + a
         return sp.csr_array(self.P[rows])
 
@@ -572,6 +576,8 @@ def codec_from_json(d: dict, codes=None) -> StateCodec:
 
 def load(path: str | os.PathLike) -> CompiledModel:
     """Load a model written by :meth:`CompiledModel.save` (no pickle)."""
+    import scipy.sparse as sp
+
     with open_npz(path, "mdpdsl.CompiledModel", "an mdpdsl model") as (z, meta):
         P = sp.csr_array((z["P_data"], z["P_indices"], z["P_indptr"]), shape=tuple(z["P_shape"]))
         codec = codec_from_json(meta["codec"], z["codes"] if "codes" in z else None)

@@ -40,13 +40,13 @@ def grammar_text() -> str:
 
 @functools.lru_cache(maxsize=1)
 def _parser() -> lark.Lark:
-    return lark.Lark(
-        grammar_text(),
-        parser="lalr",
-        lexer="contextual",
-        propagate_positions=True,
-        maybe_placeholders=True,
-    )
+    options = dict(parser="lalr", lexer="contextual", propagate_positions=True, maybe_placeholders=True)
+    try:
+        # The LALR tables take ~0.2 s to build; lark caches them in the temp directory,
+        # keyed by the grammar's hash, so every later process starts faster.
+        return lark.Lark(grammar_text(), cache=True, **options)
+    except OSError:  # an unwritable temp directory: build the tables every time
+        return lark.Lark(grammar_text(), **options)
 
 
 def _span_of(meta) -> Span:
