@@ -567,6 +567,9 @@ def compile_ir(model_ir: ir.ModelIR, *, reachable: bool = False, max_states: Opt
     progress:
         Called as ``progress(done, total)`` after each block.
     """
+    # ``build_seconds`` measures the build, not loading scipy.sparse (~0.25 s once per process).
+    import scipy.sparse  # noqa: F401
+
     t0 = time.perf_counter()
     low = Lowering(model_ir)
     if reachable:
