@@ -18,6 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, __import__("os").path.dirname(__file__))
 from common import EXAMPLES, ROOT, cli_json, load_note, table  # noqa: E402
+from mdpdsl.model import atomic_write  # noqa: E402
 
 CASES = [("rover_visit.mdp", {"N": n}) for n in (10, 20, 30, 40, 50)] + [
     ("rover_measure.mdp", {}),
@@ -70,7 +71,7 @@ def main() -> None:
             text = text[:text.index(start)] + block + text[text.index(end) + len(end):]
         else:
             text = text.rstrip() + "\n\n" + block + "\n"
-        out.write_text(text)
+        atomic_write(out, lambda f: f.write(text), mode="w")
         print(f"\nwrote {out}")
 
 
