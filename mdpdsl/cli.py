@@ -112,6 +112,14 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
                    help="override a parameter (repeatable), e.g. -p N=50")
 
 
+def _add_executor_args(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--executor", default="local", choices=["local", "threads", "processes", "dask"],
+                   help=f"{what} (default local: a thread pool; "
+                        "processes: spawned processes; dask: a Dask cluster, see --scheduler)")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
+                   help="with --executor dask: the Dask scheduler (default: start a local cluster on 127.0.0.1)")
+
+
 def _max_states(value: str) -> Optional[int]:
     if value.lower() in ("none", "0", "inf", "unlimited"):
         return None
@@ -266,11 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bilevel", action="store_true", help="show the bi-level decomposition instead")
     p.add_argument("--graph", metavar="PNG", help="with --bilevel: draw the high-level decision graph")
     p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
-    p.add_argument("--executor", default="local", choices=["local", "threads", "processes", "dask"],
-                   help="with --bilevel: where the low-level solves run (default local: a thread pool; "
-                        "processes: spawned processes; dask: a Dask cluster, see --scheduler)")
-    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
-                   help="with --executor dask: the Dask scheduler (default: start a local cluster on 127.0.0.1)")
+    _add_executor_args(p, "with --bilevel: where the low-level solves run")
 
     p = sub.add_parser("fmt", help="pretty-print a model", description="Print a model in canonical form (comments kept).")
     p.add_argument("file", help="the .mdp model file")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .cli import (EXIT_NOT_CONVERGED, EXIT_OK, Progress, _add_model_args, _max_states, command, emit_json,
-                  parse_params, peak_memory_mb)
+from .cli import (EXIT_NOT_CONVERGED, EXIT_OK, Progress, _add_executor_args, _add_model_args, _max_states, command,
+                  emit_json, parse_params, peak_memory_mb)
 from .errors import Diagnostic, MdpdslError
 
 
@@ -45,11 +45,7 @@ def register(sub) -> None:
     p.add_argument("--csv", metavar="FILE.csv", help="write the policy as CSV of named states")
     p.add_argument("--bilevel", action="store_true", help="solve the bi-level decomposition instead of the flat model")
     p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
-    p.add_argument("--executor", default="local", choices=["local", "threads", "processes", "dask"],
-                   help="with --bilevel: where the low-level solves run (default local: a thread pool; "
-                        "processes: spawned processes; dask: a Dask cluster, see --scheduler)")
-    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
-                   help="with --executor dask: the Dask scheduler (default: start a local cluster on 127.0.0.1)")
+    _add_executor_args(p, "with --bilevel: where the low-level solves run")
 
     p = sub.add_parser("simulate", help="score a policy by Monte-Carlo rollouts on the flat model",
                        description="Roll out episodes from the initial distribution and report the discounted return.")

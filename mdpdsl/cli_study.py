@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from .cli import EXIT_NOT_CONVERGED, EXIT_OK, Progress, _max_states, command, emit_json, parse_params
+from .cli import (EXIT_NOT_CONVERGED, EXIT_OK, Progress, _add_executor_args, _max_states, command, emit_json,
+                  parse_params)
 from .errors import Diagnostic, MdpdslError
 
 
@@ -24,10 +25,7 @@ def register(sub) -> None:
     p.add_argument("--reachable", action="store_true", help="build only the reachable states")
     p.add_argument("--max-states", type=_max_states, default=50_000_000, metavar="N",
                    help="refuse full builds with more states (default 50,000,000)")
-    p.add_argument("--executor", default="local", choices=["local", "threads", "processes", "dask"],
-                   help="where the points run (default local: a thread pool; processes: spawned processes; dask: a Dask cluster)")
-    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
-                   help="with --executor dask: the Dask scheduler (default: start a local cluster on 127.0.0.1)")
+    _add_executor_args(p, "where the points run")
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="pool size for local/processes, or local Dask workers without --scheduler (default: the number of cores)")
     p.add_argument("--timeout", type=float, default=None, metavar="SECONDS", help="give up if the points are not done by then")

@@ -1132,25 +1132,17 @@ class Resolver:
         kids = node.children()
         if isinstance(node, (ir.Lit, ir.Comp, ir.ActionIs)):
             return node
-        if isinstance(node, ir.And):
-            items = [i for i in node.items if not (isinstance(i, ir.Lit) and i.value is True)]
-            if any(isinstance(i, ir.Lit) and i.value is False for i in items):
-                return ir.Lit(False, BOOL, node.span)
+        if isinstance(node, (ir.And, ir.Or)):
+            # True is And's identity and Or's absorbing element; False the other way round.
+            absorbing = isinstance(node, ir.Or)
+            items = [i for i in node.items if not (isinstance(i, ir.Lit) and i.value is (not absorbing))]
+            if any(isinstance(i, ir.Lit) and i.value is absorbing for i in items):
+                return ir.Lit(absorbing, BOOL, node.span)
             if not items:
-                return ir.Lit(True, BOOL, node.span)
+                return ir.Lit(not absorbing, BOOL, node.span)
             if len(items) == 1:
                 return items[0]
-            node = ir.And(tuple(items), span=node.span)
-            kids = node.items
-        elif isinstance(node, ir.Or):
-            items = [i for i in node.items if not (isinstance(i, ir.Lit) and i.value is False)]
-            if any(isinstance(i, ir.Lit) and i.value is True for i in items):
-                return ir.Lit(True, BOOL, node.span)
-            if not items:
-                return ir.Lit(False, BOOL, node.span)
-            if len(items) == 1:
-                return items[0]
-            node = ir.Or(tuple(items), span=node.span)
+            node = type(node)(tuple(items), span=node.span)
             kids = node.items
         elif isinstance(node, ir.If) and isinstance(node.test, ir.Lit):
             return node.then if node.test.value else node.orelse
