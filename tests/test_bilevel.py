@@ -332,3 +332,49 @@ def test_simulate_bilevel_cli_needs_no_flat_matrices(cli):
             "--json", "--max-memory", "3G")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["n"] == 50
+
+
+def _whole_matrix_reach_and_pre_goal(model, policy, goal):
+    """The definitions as whole-matrix products and a fixed point: slow and obviously right."""
+    S, A = model.n_states, model.n_actions
+    P = model.P
+    reach = goal.copy()
+    while True:
+        hit = (P @ reach.astype(float)).reshape(S, A) > 0
+        new = reach | (~model.terminal & (hit & model.mask).any(axis=1))
+        if (new == reach).all():
+            break
+        reach = new
+    stops0 = model.terminal | ~reach
+    V = policy.values
+    Q = model.R + model.discount * (P @ V).reshape(S, A)
+    optimal = model.mask & (Q >= (V - 1e-9 * (1 + np.abs(V)))[:, None])
+    positive = (P > 0).astype(float)
+    completes = ((positive @ np.ones(S)) > 0) & ((positive @ (~goal).astype(float)) == 0)
+    completes = completes.reshape(S, A)
+    pre = ~stops0 & optimal.any(axis=1) & ~(optimal & ~completes).any(axis=1)
+    return reach, stops0, pre, optimal & completes & pre[:, None]
+
+
+@pytest.mark.parametrize("example,params", [
+    ("rover_visit.mdp", {}),
+    ("rover_measure.mdp", {}),
+    ("rover_measure_drill.mdp", {}),
+])
+def test_reach_and_pre_goal_match_their_definitions(example, params):
+    from mdpdsl.bilevel.structure import low_level_ir
+    from mdpdsl.lower import Lowering, compile_ir
+
+    dec = derive(mdpdsl.check_file(EXAMPLES / example, params)).structure
+    found_pre = False
+    for k in range(len(dec.targets)):
+        spec = low_level_ir(dec, k)
+        model = compile_ir(spec.ir, max_states=None)
+        policy = solve(model, "backward")
+        goal = lowlevel._mask_of(Lowering(spec.ir), spec.goal, model.n_states)
+        reach, stops0, pre, completing = _whole_matrix_reach_and_pre_goal(model, policy, goal)
+        assert np.array_equal(lowlevel._reach(model, goal), reach)
+        got_pre, got_completing = lowlevel._pre_goal(model, policy, goal, stops0)
+        assert np.array_equal(got_pre, pre) and np.array_equal(got_completing, completing)
+        found_pre |= bool(pre.any())
+    assert found_pre  # the comparison is not vacuous

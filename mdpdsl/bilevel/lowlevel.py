@@ -101,12 +101,25 @@ def _mask_of(low: Lowering, node, n: int) -> np.ndarray:
     return out
 
 
+def _row_any(P: sp.csr_array, hit_nnz: np.ndarray, row_lo: int, row_hi: int) -> np.ndarray:
+    """For rows ``row_lo:row_hi`` of ``P``: does any stored entry have ``hit_nnz`` set?
+
+    ``hit_nnz`` covers exactly those rows' entries.  Counting through a cumulative
+    sum keeps empty rows right and avoids slicing the CSR matrix (a copy).
+    """
+    ptr = P.indptr[row_lo:row_hi + 1]
+    cs = np.zeros(hit_nnz.size + 1, dtype=np.int64)
+    np.cumsum(hit_nnz, out=cs[1:])
+    return cs[ptr[1:] - ptr[0]] > cs[ptr[:-1] - ptr[0]]
+
+
 def _reach(model: CompiledModel, goal: np.ndarray) -> np.ndarray:
     """States from which some policy reaches a goal state with positive probability."""
     S, A = model.n_states, model.n_actions
     P = model.P
     reach = goal.copy()
     live = ~model.terminal
+    positive = P.data > 0
     if model.layers is not None:
         # One backward pass: successors lie in later clock layers.
         L = model.layers
@@ -114,11 +127,12 @@ def _reach(model: CompiledModel, goal: np.ndarray) -> np.ndarray:
             lo, hi = int(L[i]), int(L[i + 1])
             if hi <= lo:
                 continue
-            hit = (P[lo * A: hi * A] @ reach.astype(np.float64)).reshape(hi - lo, A) > 0
+            a, b = int(P.indptr[lo * A]), int(P.indptr[hi * A])
+            hit = _row_any(P, reach[P.indices[a:b]] & positive[a:b], lo * A, hi * A).reshape(hi - lo, A)
             reach[lo:hi] |= live[lo:hi] & (hit & model.mask[lo:hi]).any(axis=1)
         return reach
     while True:  # fixed point for models without a clock
-        hit = (P @ reach.astype(np.float64)).reshape(S, A) > 0
+        hit = _row_any(P, reach[P.indices] & positive, 0, S * A).reshape(S, A)
         new = reach | (live & (hit & model.mask).any(axis=1))
         if np.array_equal(new, reach):
             return reach
@@ -247,17 +261,38 @@ def _pre_goal(model: CompiledModel, policy: Policy, goal: np.ndarray, stops0: np
     option hands the choice back to the high level.
     """
     S, A = model.n_states, model.n_actions
-    P = model.P
     V = policy.values
-    Q = model.R + model.discount * (P @ V).reshape(S, A)
-    tol = 1e-9 * (1.0 + np.abs(V))
-    optimal = model.mask & (Q >= (V - tol)[:, None])
-    counts = np.diff(P.indptr)
-    # A row completes the goal when every successor satisfies it.
-    hits = P @ goal.astype(np.float64)
-    mass = P @ np.ones(S)
-    completes = (counts > 0) & (np.abs(hits - mass) <= 1e-12 * np.maximum(mass, 1.0))
-    completing = optimal & completes.reshape(S, A)
-    pre = ~stops0 & optimal.any(axis=1) & ~(optimal & ~completing).any(axis=1)
-    completing &= pre[:, None]
+    pre = np.zeros(S, dtype=bool)
+    completing = np.zeros((S, A), dtype=bool)
+    # The policy's own action is optimal, so only states where it completes the goal can qualify:
+    # a few per layer, which keeps the Q evaluation off the whole (S*A) matrix.
+    acts = np.asarray(policy.actions, dtype=np.int64)
+    live = np.flatnonzero(~stops0 & (acts >= 0))
+    own_completes, _ = _rows_complete(model.P, live * A + acts[live], goal, V)
+    cand = live[own_completes]
+    if cand.size == 0:
+        return pre, completing
+    rows = (cand[:, None] * A + np.arange(A)).ravel()
+    completes, expect = _rows_complete(model.P, rows, goal, V)
+    Q = model.R[cand] + model.discount * expect.reshape(cand.size, A)
+    tol = 1e-9 * (1.0 + np.abs(V[cand]))
+    optimal = model.mask[cand] & (Q >= (V[cand] - tol)[:, None])
+    comp = optimal & completes.reshape(cand.size, A)
+    ok = optimal.any(axis=1) & ~(optimal & ~comp).any(axis=1)
+    pre[cand[ok]] = True
+    completing[cand[ok]] = comp[ok]
     return pre, completing
+
+
+def _rows_complete(P: sp.csr_array, rows: np.ndarray, goal: np.ndarray, V: np.ndarray):
+    """For the given rows of ``P``: does every successor of positive probability satisfy ``goal``
+    (an empty row does not), and the expectation of ``V`` over the row."""
+    starts = P.indptr[rows].astype(np.int64)
+    counts = P.indptr[rows + 1].astype(np.int64) - starts
+    owner = np.repeat(np.arange(rows.size), counts)
+    offsets = np.cumsum(counts) - counts
+    entry = np.repeat(starts - offsets, counts) + np.arange(int(counts.sum()))
+    cols, probs = P.indices[entry], P.data[entry]
+    misses = np.bincount(owner, weights=(~goal[cols] & (probs > 0)), minlength=rows.size)
+    expect = np.bincount(owner, weights=probs * V[cols], minlength=rows.size)
+    return (counts > 0) & (misses == 0), expect
