@@ -16,6 +16,16 @@ the convention of Gymnasium's masked sampling
 is ``R(s, a)`` of the state it is taken from, undiscounted; the model's γ is
 ``env.discount``.  An episode *terminates* on entering a terminal state and is
 *truncated* after ``max_episode_steps`` steps, if given.
+
+The environment is also registered with Gymnasium as ``mdpdsl/Mdp-v0``, built
+from a model file (or a compiled model) by :func:`make_env`::
+
+    env = gymnasium.make("mdpdsl.gym_env:mdpdsl/Mdp-v0", path="examples/rover_visit.mdp",
+                         params={"N": 20}, max_episode_steps=200)
+
+(the ``mdpdsl.gym_env:`` prefix makes Gymnasium import this module, which
+registers the id).  There ``max_episode_steps`` is Gymnasium's own
+``TimeLimit`` wrapper.
 """
 
 from __future__ import annotations
@@ -32,7 +42,9 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
 
 from .errors import Diagnostic, MdpdslError
 
-__all__ = ["MdpEnv"]
+__all__ = ["MdpEnv", "make_env", "ENV_ID"]
+
+ENV_ID = "mdpdsl/Mdp-v0"
 
 
 class MdpEnv(gym.Env):
@@ -206,3 +218,32 @@ def _row_cumsums(P) -> np.ndarray:
     out = cum - np.repeat(base, ends - starts)
     total = np.repeat(np.where(nonempty, out[np.maximum(ends - 1, 0)] if out.size else 0.0, 1.0), ends - starts)
     return out / total if out.size else out
+
+
+def make_env(model=None, *, path=None, params=None, reachable: bool = False, **options) -> MdpEnv:
+    """An :class:`MdpEnv` from a compiled model or from a model file (the ``mdpdsl/Mdp-v0`` entry point).
+
+    Parameters
+    ----------
+    model:
+        A :class:`~mdpdsl.model.CompiledModel`; or leave it out and give ``path``.
+    path:
+        A ``.mdp`` file to compile.
+    params:
+        Parameter overrides for ``path`` (``{"N": 20}``).
+    reachable:
+        Compile only the states reachable from the initial distribution.
+    options:
+        Passed to :class:`MdpEnv`.
+    """
+    if (model is None) == (path is None):
+        raise MdpdslError(Diagnostic("E804", "give either a compiled model or a model path, not both or neither"))
+    if model is None:
+        from .compiler import compile_file
+
+        model = compile_file(path, params=params, reachable=reachable)
+    return MdpEnv(model, **options)
+
+
+if ENV_ID not in gym.registry:
+    gym.register(id=ENV_ID, entry_point="mdpdsl.gym_env:make_env", disable_env_checker=False)

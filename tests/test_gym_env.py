@@ -42,8 +42,11 @@ def test_check_env_passes(which, rover, coins):
     model = rover if which == "rover" else coins
     # invalid_action="noop": the checker steps with unmasked random actions.
     env = model.to_env(invalid_action="noop", max_episode_steps=50, render_mode="ansi")
-    check_env(env, skip_render_check=False)
-    check_env(model.to_env(max_episode_steps=5) if which == "rover" else model.to_env(invalid_action="noop"))
+    check_env(env, skip_render_check=True)  # without a spec the checker cannot re-make it per render mode
+    made = gym.make("mdpdsl.gym_env:mdpdsl/Mdp-v0", model=model, invalid_action="noop", render_mode="ansi")
+    check_env(made.unwrapped, skip_render_check=False)
+    check_env(model.to_env(max_episode_steps=5) if which == "rover" else model.to_env(invalid_action="noop"),
+              skip_render_check=True)
 
 
 def test_spaces_reset_and_mask(rover):
@@ -145,3 +148,23 @@ def test_masked_random_rollouts_match_policy_evaluation(coins):
             done = term or trunc
         rets.append(g)
     assert abs(np.mean(rets) - exact) < 4 * np.std(rets) / np.sqrt(len(rets)) + 1e-9
+
+
+def test_registered_with_gymnasium_make():
+    env = gym.make("mdpdsl.gym_env:mdpdsl/Mdp-v0", path=str(EXAMPLES / "rover_visit.mdp"), params={"N": 6, "T": 12},
+                   max_episode_steps=7)
+    assert env.spec is not None and env.spec.id == "mdpdsl/Mdp-v0"
+    obs, info = env.reset(seed=3)
+    steps, truncated, terminated = 0, False, False
+    while not (terminated or truncated):
+        obs, reward, terminated, truncated, info = env.step(int(info["action_mask"].argmax()))
+        steps += 1
+    assert steps <= 7 and env.unwrapped.model.n_states == 6 * 6 * 13 * 8
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_make_env_needs_exactly_one_model_source():
+    from mdpdsl.gym_env import make_env
+
+    with pytest.raises(mdpdsl.MdpdslError, match="either a compiled model or a model path"):
+        make_env()
