@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Callable, Iterator, Optional
 
 import numpy as np
 
-if TYPE_CHECKING:  # scipy is imported where matrices are built (it costs ~0.1 s of start-up)
+if TYPE_CHECKING:  # scipy is imported where matrices are built (importing it costs ~0.25 s of start-up)
     import scipy.sparse as sp
 
 from . import ir
