@@ -4,18 +4,21 @@
 
 "cold" is the median over three fresh processes of their first build, "warm"
 the median of repeated builds in one process.  Target (issue #2): the 50x50 visit
-model (2 M states, 8 M transitions) in under 0.3 s.
+model (2 M states, 8 M transitions) in under 0.3 s.  It also times the CLI's
+start-up: a whole ``mdpdsl check`` process and a bare ``import mdpdsl.cli``
+(best of five fresh processes each).
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import subprocess
 import sys
 import time
 
 sys.path.insert(0, __import__("os").path.dirname(__file__))
-from common import EXAMPLES, cli_json, load_note, table  # noqa: E402
+from common import EXAMPLES, ROOT, cli_json, load_note, table  # noqa: E402
 
 import mdpdsl  # noqa: E402
 from mdpdsl.lower import compile_ir  # noqa: E402
@@ -25,6 +28,15 @@ CASES = [
     ("rover_measure.mdp", {"N": 30, "T": 60}),
     ("rover_measure.mdp", {"N": 50, "T": 100, "K": 3}),
 ]
+
+
+def _best_wall(cmd: list[str], n: int = 5) -> float:
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
+        times.append(time.perf_counter() - t0)
+    return min(times)
 
 
 def main() -> None:
@@ -60,6 +72,11 @@ def main() -> None:
                        ("transitions/s", "transitions/s"), ("peak MiB", "peak MiB")]))
     visit = rows[0]
     verdict = "meets" if visit["warm"] < 0.3 else "misses"
+    check = _best_wall([sys.executable, "-m", "mdpdsl", "check", str(EXAMPLES / "rover_visit.mdp")])
+    bare = _best_wall([sys.executable, "-c", "pass"])
+    imports = _best_wall([sys.executable, "-c", "import mdpdsl.cli"])
+    print(f"\nstart-up: 'mdpdsl check examples/rover_visit.mdp' {check:.3f} s as a whole process; "
+          f"'import mdpdsl.cli' {imports - bare:.3f} s above a bare interpreter ({bare:.3f} s)")
     print(f"\n50x50 visit model: warm {visit['warm']:.3f} s, cold {visit['cold']:.3f} s — {verdict} the 0.3 s target (warm)")
 
 
