@@ -37,7 +37,7 @@ def _bound(gamma: float, residual: float):
     return None
 
 
-def _vi_guarantee(gamma, residual, converged, tol, rule="bound"):
+def _vi_guarantee(gamma, residual, converged, tol):
     b = _bound(gamma, residual)
     if residual == 0.0:
         return "exact (fixed point reached)", 0.0
@@ -50,15 +50,19 @@ def _vi_guarantee(gamma, residual, converged, tol, rule="bound"):
     return txt, b
 
 
-def _iterate(sweep, gamma: float, tol: float, max_iter: int, progress):
-    """Run ``sweep() -> residual`` until the error bound (or, for discount 1, the residual) is within ``tol``."""
+def _iterate(sweep, gamma: float, tol: float, max_iter: int, progress, done=None):
+    """Run ``sweep() -> residual`` until ``done(residual)``; by default until the error bound
+    (or, for discount 1, the residual) is within ``tol``."""
+    if done is None:
+        def done(residual):
+            b = _bound(gamma, residual)
+            return residual == 0.0 or (b is not None and b <= tol) or (b is None and residual <= tol)
     residual, it, converged = np.inf, 0, False
     for it in range(1, max_iter + 1):
         residual = sweep()
         if progress is not None:
             progress(it, max_iter)
-        b = _bound(gamma, residual)
-        if residual == 0.0 or (b is not None and b <= tol) or (b is None and residual <= tol):
+        if done(residual):
             converged = True
             break
     return it, residual, converged
@@ -110,14 +114,13 @@ class GaussSeidel(Backend):
         V = np.zeros(S)
         pol = np.full(S, -1, dtype=np.int64)
         P = model.P
-        residual, it, converged = np.inf, 0, False
-        for it in range(1, max_iter + 1):
-            residual = kernels.gauss_seidel_sweep(P.indptr, P.indices, P.data, model.R, model.mask, model.discount, V, pol)
-            if opts.progress is not None:
-                opts.progress(it, max_iter)
-            if residual < tol:
-                converged = True
-                break
+
+        def sweep():
+            return kernels.gauss_seidel_sweep(P.indptr, P.indices, P.data, model.R, model.mask, model.discount, V, pol)
+
+        # The reference's rule: stop once a sweep changes no value by tol or more.
+        it, residual, converged = _iterate(sweep, model.discount, tol, max_iter, opts.progress,
+                                           done=lambda residual: residual < tol)
         if residual == 0.0:
             guarantee, bound = "exact (fixed point reached)", 0.0
         else:
