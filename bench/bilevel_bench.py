@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, __import__("os").path.dirname(__file__))
 from common import EXAMPLES, ROOT, cli_json, load_note, table  # noqa: E402
-from mdpdsl.model import atomic_write  # noqa: E402
+from mdpdsl.files import atomic_write  # noqa: E402
 
 VI_MAX_STATES = 3_000_000  # in-memory flat value iteration beyond this takes minutes
 CASES = [("rover_visit.mdp", {"N": n}) for n in (10, 20, 30, 40, 50)] + [

@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Iterable, Mapping, Optional, Sequence
@@ -29,6 +27,7 @@ if TYPE_CHECKING:  # scipy is imported where matrices are built (importing it co
     import scipy.sparse as sp
 
 from .errors import Diagnostic, MdpdslError
+from .files import atomic_write, open_npz  # also importable from here, as before they moved
 
 __all__ = ["ComponentSpec", "StateCodec", "RewardParts", "CompiledModel", "load", "atomic_write"]
 
@@ -523,51 +522,6 @@ class CompiledModel:
         for i, n in enumerate(self.reward_parts.names):
             arrays[f"part_{i}"] = self.reward_parts[n]
         return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
-
-
-def atomic_write(path: str | os.PathLike, writer, mode: str = "wb") -> Path:
-    """Write a file via a temporary file in the same directory and ``os.replace``."""
-    path = Path(path)
-    if path.parent and not path.parent.exists():
-        raise MdpdslError(Diagnostic("E803", f"cannot write {path}: directory {path.parent} does not exist"))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent or "."))
-    try:
-        with os.fdopen(fd, mode) as f:
-            writer(f)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
-
-
-@contextmanager
-def open_npz(path: str | os.PathLike, kind: str, what: str, hint: Optional[str] = None):
-    """Open an mdpdsl ``.npz`` file of ``kind`` (no pickle); yields ``(arrays, meta)``.
-
-    Missing files, other kinds of file and damaged contents become ``MdpdslError`` (``E803``).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise MdpdslError(Diagnostic("E803", f"no such file: {path}"))
-    try:
-        z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise MdpdslError(Diagnostic("E803", f"cannot read {path}: {exc}")) from None
-    with z:
-        try:
-            meta = json.loads(bytes(z["meta"]).decode())
-        except (KeyError, ValueError, UnicodeDecodeError):
-            raise MdpdslError(Diagnostic("E803", f"{path} is not a file written by mdpdsl")) from None
-        if meta.get("kind") != kind:
-            raise MdpdslError(Diagnostic("E803", f"{path} is not {what} (it holds {meta.get('kind')})", hint=hint))
-        try:
-            yield z, meta
-        except (KeyError, ValueError, OSError) as exc:
-            raise MdpdslError(Diagnostic("E803", f"cannot read {path}: {exc}")) from None
 
 
 def codec_from_json(d: dict, codes=None) -> StateCodec:

@@ -16,7 +16,8 @@ from typing import Mapping, Optional
 import numpy as np
 
 from .errors import Diagnostic, MdpdslError
-from .model import StateCodec, atomic_write, codec_from_json, open_npz
+from .files import atomic_write, open_npz
+from .model import StateCodec, codec_from_json
 
 __all__ = ["Policy", "load_policy"]
 

@@ -20,7 +20,6 @@ import dataclasses
 import hashlib
 import io
 import itertools
-import json
 import os
 import time
 from dataclasses import dataclass, field
@@ -31,6 +30,7 @@ import numpy as np
 
 from .errors import Diagnostic, MdpdslError
 from .executors import ModelSource, map_jobs, model_source
+from .files import atomic_write, dumps_json
 
 __all__ = ["StudyJob", "run_study_job", "study", "points", "write_results"]
 
@@ -147,12 +147,9 @@ COLUMNS = ("states", "value_at_init", "iterations", "converged", "backend", "sol
 
 def write_results(rows: list[dict], path: Union[str, os.PathLike]) -> Path:
     """Write study rows to ``.json`` (everything) or ``.csv`` (one column per parameter, then :data:`COLUMNS`), atomically."""
-    from .cli import _json_default
-    from .model import atomic_write
-
     path = Path(path)
     if path.suffix.lower() == ".json":
-        text = json.dumps(rows, indent=2, default=_json_default) + "\n"
+        text = dumps_json(rows) + "\n"
     elif path.suffix.lower() == ".csv":
         names = list(rows[0]["params"]) if rows else []
         buf = io.StringIO()

@@ -41,7 +41,7 @@ def draw_decision_graph(bl, path, max_nodes: int = 400):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..model import atomic_write
+    from ..files import atomic_write
 
     g = decision_graph(bl, best_only=True)
     keep = set()

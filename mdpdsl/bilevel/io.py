@@ -18,8 +18,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import Diagnostic, MdpdslError
+from ..files import atomic_write, open_npz
 from ..lower import Lowering
-from ..model import CompiledModel, RewardParts, StateCodec, atomic_write, open_npz
+from ..model import CompiledModel, RewardParts, StateCodec
 from ..policy import Policy
 from .highlevel import HighLevel, Transitions
 from .lowlevel import LowLevel, OptionModel

@@ -19,7 +19,8 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
-from ..model import CompiledModel, atomic_write
+from ..files import atomic_write
+from ..model import CompiledModel
 
 __all__ = ["start_states", "policy_value", "warm_up", "ResultsFile", "timed", "SOLVER_LABELS", "bilevel_timing",
            "serial_executor", "single_threaded"]

@@ -8,7 +8,7 @@ from typing import Optional
 import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
-from ..model import atomic_write
+from ..files import atomic_write
 from .common import SOLVER_LABELS
 
 __all__ = ["pyplot", "plot_tradeoff", "plot_scaling", "save_figure"]

@@ -23,7 +23,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
-from ..model import atomic_write
+from ..files import atomic_write
 from .common import ResultsFile, now_iso, single_threaded, start_states, warm_up
 from .tradeoff import TradeoffConfig, _Context
 

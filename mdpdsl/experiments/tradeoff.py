@@ -174,7 +174,7 @@ def run_tradeoff(cfg: TradeoffConfig, out_dir, resume: bool = False,
         "cpu_count": os.cpu_count(), "load_average_at_end": list(os.getloadavg()),
         "reference_bookkeeping": cfg.reference_bookkeeping,
     }
-    from ..model import atomic_write
+    from ..files import atomic_write
     import json
 
     atomic_write(out / "summary.json", lambda f: f.write((json.dumps(summary, indent=2) + "\n").encode()))
