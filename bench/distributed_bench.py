@@ -6,7 +6,7 @@
 
 Dask (``--executor dask``, a LocalCluster of spawned worker processes on 127.0.0.1):
 
-- a parameter study (``mdpdsl.study.study``) and the bi-level low-level solves,
+- a parameter study (``mdpdsl.parallel.study.study``) and the bi-level low-level solves,
   timed locally (thread pool, the default), with spawned processes and on Dask;
   the ratio is local time / engine time (> 1: faster than local);
 - the per-sweep overhead: a sweep of tiny points (each solves in ~1 ms), whose
@@ -70,8 +70,8 @@ def bench_dask(args):
     import mdpdsl
     from mdpdsl.bilevel import derive
     from mdpdsl.bilevel.core import LowLevelJob, run_low_level_job
-    from mdpdsl.executors import make_executor, model_source
-    from mdpdsl.study import StudyJob, run_study_job, study
+    from mdpdsl.parallel.executors import make_executor, model_source
+    from mdpdsl.parallel.study import StudyJob, run_study_job, study
 
     ok = True
     workers = args.workers

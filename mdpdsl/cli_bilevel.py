@@ -26,7 +26,7 @@ def register(sub) -> None:
 
 def _derive(args, mir, backend=None):
     from .bilevel import derive
-    from .executors import make_executor
+    from .parallel.executors import make_executor
 
     kind = getattr(args, "executor", "local") or "local"
     scheduler = getattr(args, "scheduler", None)

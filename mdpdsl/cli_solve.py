@@ -11,7 +11,7 @@ from .errors import Diagnostic, MdpdslError
 
 
 def _memory_size(text: str) -> int:
-    from .memory import parse_size
+    from .parallel.memory import parse_size
 
     try:
         return parse_size(text)
@@ -70,7 +70,7 @@ def register(sub) -> None:
 
 def check_solve_memory(mir, backend: str, streamed: bool, limit, can_stream: bool = True) -> None:
     """Refuse (E601) before allocating when the estimated peak memory exceeds ``limit``."""
-    from .memory import check_memory, estimate, physical_memory
+    from .parallel.memory import check_memory, estimate, physical_memory
 
     limit = int(0.8 * physical_memory()) if limit is None else limit
     kind = "backward-streamed" if streamed else ("bilevel" if backend == "bilevel" else backend)

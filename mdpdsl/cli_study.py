@@ -51,8 +51,8 @@ def parse_vary(items) -> dict:
 
 @command("study")
 def cmd_study(args) -> int:
-    from .executors import make_executor
-    from .study import study, write_results
+    from .parallel.executors import make_executor
+    from .parallel.study import study, write_results
 
     vary = parse_vary(args.vary)
     fixed = parse_params(args.param)

@@ -176,7 +176,7 @@ class BiLevel:
         """
         t0 = time.perf_counter()
         ks = list(range(len(self.structure.targets))) + [None]
-        from ..executors import as_executor
+        from ..parallel.executors import as_executor
 
         ex = as_executor(executor or self.executor)
         own = ex is None
@@ -186,7 +186,7 @@ class BiLevel:
             if isinstance(ex, ThreadPoolExecutor):
                 lows = list(ex.map(self._solve_one, ks))
             else:
-                from ..executors import map_jobs, model_source
+                from ..parallel.executors import map_jobs, model_source
 
                 src = model_source(self.ir)
                 jobs = [LowLevelJob(src.text, src.path, src.params, src.base_dir, k, self.backend, self.max_iter,
@@ -465,7 +465,7 @@ def run_low_level_job(job: LowLevelJob) -> LowLevel:
     The IR objects of the result are dropped before it travels back: the
     caller re-attaches its own (:meth:`BiLevel._adopt`).
     """
-    from ..executors import ModelSource
+    from ..parallel.executors import ModelSource
 
     mir = ModelSource(job.text, job.path, job.params, job.base_dir, job.files or {}).check()
     dec = derive_structure(mir)
