@@ -27,7 +27,7 @@ if TYPE_CHECKING:  # scipy is imported where matrices are built (importing it co
     import scipy.sparse as sp
 
 from .errors import Diagnostic, MdpdslError
-from .files import atomic_write, open_npz  # also importable from here, as before they moved
+from .files import atomic_write, open_npz  # they lived here; still importable from here
 
 __all__ = ["ComponentSpec", "StateCodec", "RewardParts", "CompiledModel", "load", "atomic_write"]
 

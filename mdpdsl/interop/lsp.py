@@ -1,0 +1,349 @@
+"""The ``.mdp`` language server (``mdpdsl lsp``), built on pygls.
+
+Needs the ``lsp`` extra (``pip install 'mdpdsl[lsp]'``).  Features:
+
+- **diagnostics** on open, change and save, from the real compiler: parsing,
+  name resolution and type checks (:func:`mdpdsl.compiler.check`), then the
+  model checks that evaluate every state (:func:`mdpdsl.lower.validate`:
+  domains, probabilities, dead ends, clock claims) for models of at most
+  :data:`VALIDATE_MAX_STATES` states;
+- **hover** on a name: its declaration, and for a state component its domain,
+  tags and initial values, plus the model's state count;
+- **go to definition** of parameters, sets, constants, formulas, state
+  components, actions and reward terms.
+
+The analysis (:class:`Analysis`) is plain Python and independent of pygls, so
+it is usable by other editor integrations too.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+from .. import ast
+from ..errors import Diagnostic, MdpdslError, Span, format_state
+
+__all__ = ["Analysis", "analyse", "build_server", "serve", "VALIDATE_MAX_STATES"]
+
+#: Models up to this many states also get the per-state model checks on every edit.
+VALIDATE_MAX_STATES = 2_000_000
+
+_IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+@dataclass
+class Definition:
+    """A declared name: what it is and where."""
+
+    name: str
+    kind: str  # param | set | const | formula | state | action | reward
+    span: Span  # the name itself
+    decl_span: Span  # the whole declaration
+
+
+@dataclass
+class Analysis:
+    """What the language server knows about one document.
+
+    Attributes
+    ----------
+    diagnostics:
+        Problems found (empty when the model is valid).
+    definitions:
+        Declared names, from the last text that parsed.
+    model_ir:
+        The resolved model, when the text resolved without errors.
+    text:
+        The analysed text.
+    """
+
+    text: str
+    path: str
+    diagnostics: list[Diagnostic] = field(default_factory=list)
+    definitions: dict[str, Definition] = field(default_factory=dict)
+    model_ir: object = None
+    validated: bool = False
+
+    @property
+    def n_states(self) -> Optional[int]:
+        """States of the full product, or ``None`` if the model did not resolve."""
+        if self.model_ir is None:
+            return None
+        return math.prod(c.size for c in self.model_ir.components)
+
+    # ---------------------------------------------------------------- queries
+    def word_at(self, line: int, character: int) -> Optional[tuple[str, int, int]]:
+        """The identifier at a 0-based position (``character`` in UTF-16 units): ``(word, start, end)`` in code points."""
+        lines = self.text.splitlines()
+        if not 0 <= line < len(lines):
+            return None
+        src = lines[line]
+        col = _utf16_to_index(src, character)
+        for m in _IDENT.finditer(src):
+            if m.start() <= col <= m.end():  # also just after the word, where editors put the cursor
+                return m.group(), m.start(), m.end()
+        return None
+
+    def definition(self, name: str) -> Optional[Definition]:
+        return self.definitions.get(name)
+
+    def hover(self, name: str) -> Optional[str]:
+        """Markdown hover text for ``name`` (``None`` if it names nothing)."""
+        d = self.definitions.get(name)
+        if d is None:
+            return None
+        lines = []
+        mir = self.model_ir
+        if d.kind == "state" and mir is not None:
+            comps = [c for c in mir.components if c.family == name]
+            if comps:
+                c = comps[0]
+                dom = c.domain_text()
+                head = f"state {name}" + (f"[{c.index_set}]" if c.index_set else "") + f" : {dom}"
+                lines.append(f"```mdp\n{head}\n```")
+                facts = [f"domain `{dom}` ({c.size} value{'s' if c.size != 1 else ''})"]
+                if len(comps) > 1 or c.index_set:
+                    facts.append(f"{len(comps)} component{'s' if len(comps) != 1 else ''}: " + ", ".join(x.name for x in comps[:6])
+                                 + (", ..." if len(comps) > 6 else ""))
+                if c.tag:
+                    facts.append(f"tag `{c.tag}`")
+                if c.is_clock:
+                    facts.append("clock (strictly increases on every step)")
+                if c.init is not None:
+                    vals = [str(c.value_of(int(v))).lower() if c.kind == "bool" else str(c.value_of(int(v))) for v in c.init]
+                    facts.append("init " + (", ".join(vals[:8]) + (", ..." if len(vals) > 8 else "")))
+                lines.append("\n".join(f"- {f}" for f in facts))
+        if not lines:
+            lines.append(f"```mdp\n{self._source(d.decl_span)}\n```")
+            if d.kind == "param" and mir is not None and name in mir.params:
+                lines.append(f"value `{_fmt_value(mir.params[name])}`")
+            if d.kind == "set" and mir is not None and name in mir.sets:
+                s = mir.sets[name]
+                lines.append(f"{s.size} element{'s' if s.size != 1 else ''}")
+        if self.n_states is not None:
+            lines.append(f"model `{mir.name}`: {self.n_states:,} states (full product), "
+                         f"{len(mir.actions)} action{'s' if len(mir.actions) != 1 else ''}")
+        return "\n\n".join(lines)
+
+    def _source(self, span: Span) -> str:
+        lines = self.text.splitlines()
+        if span.line == span.end_line:
+            return lines[span.line - 1][span.column - 1:span.end_column - 1]
+        first = lines[span.line - 1][span.column - 1:]
+        text = "\n".join([first] + lines[span.line:span.end_line - 1] + [lines[span.end_line - 1][:span.end_column - 1]])
+        return text if len(text) < 600 else text[:600] + " ..."
+
+
+def _fmt_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if hasattr(v, "item"):
+        v = v.item()
+    return str(v)
+
+
+def _definitions(model: ast.Model) -> dict[str, Definition]:
+    kinds = {ast.Param: "param", ast.SetDecl: "set", ast.ConstDecl: "const", ast.Formula: "formula",
+             ast.StateDecl: "state", ast.ActionDecl: "action", ast.RewardDecl: "reward"}
+    out: dict[str, Definition] = {}
+    for item in model.items:
+        kind = kinds.get(type(item))
+        if kind is None:
+            continue
+        out.setdefault(item.name, Definition(item.name, kind, item.name_span, item.span))
+    return out
+
+
+def analyse(text: str, path: str = "<string>", base_dir: Optional[str] = None,
+            validate_max_states: Optional[int] = VALIDATE_MAX_STATES, previous: Optional[Analysis] = None) -> Analysis:
+    """Check ``text`` with the compiler and index its declarations.
+
+    Parameters
+    ----------
+    text:
+        The document.
+    path:
+        Its path (used in diagnostics; data files resolve against ``base_dir``).
+    base_dir:
+        Directory of the document.
+    validate_max_states:
+        Run the per-state model checks only up to this many states (``None``:
+        always).
+    previous:
+        The last analysis of the document: its declarations are kept when the
+        new text does not parse, so hover and go-to-definition keep working
+        while the user types.
+
+    Returns
+    -------
+    Analysis
+    """
+    from ..compiler import check
+    from ..lower import validate
+    from ..parse import parse
+
+    an = Analysis(text=text, path=path)
+    try:
+        tree = parse(text, path)
+    except MdpdslError as exc:
+        an.diagnostics = list(exc.diagnostics)
+        if previous is not None:
+            an.definitions = previous.definitions
+            an.model_ir = previous.model_ir
+        return an
+    an.definitions = _definitions(tree)
+    try:
+        mir = check(text, path=path, base_dir=base_dir)
+    except MdpdslError as exc:
+        an.diagnostics = list(exc.diagnostics)
+        if previous is not None:
+            an.model_ir = previous.model_ir
+        return an
+    an.model_ir = mir
+    n = an.n_states
+    if validate_max_states is None or n <= validate_max_states:
+        try:
+            validate(mir, max_states=None)
+            an.validated = True
+        except MdpdslError as exc:
+            an.diagnostics = list(exc.diagnostics)
+    return an
+
+
+# ---------------------------------------------------------------- positions
+
+
+def _index_to_utf16(line: str, index: int) -> int:
+    return sum(2 if ord(ch) > 0xFFFF else 1 for ch in line[:index])
+
+
+def _utf16_to_index(line: str, units: int) -> int:
+    n = 0
+    for i, ch in enumerate(line):
+        if n >= units:
+            return i
+        n += 2 if ord(ch) > 0xFFFF else 1
+    return len(line)
+
+
+def _lsp_range(text_lines: list[str], span: Optional[Span]):
+    """0-based (line, UTF-16 character) start and end of a 1-based, end-exclusive span."""
+    if span is None:
+        return (0, 0), (0, 0)
+
+    def pos(line, col):
+        li = max(line - 1, 0)
+        src = text_lines[li] if li < len(text_lines) else ""
+        return li, _index_to_utf16(src, max(col - 1, 0))
+
+    return pos(span.line, span.column), pos(span.end_line, span.end_column)
+
+
+# ---------------------------------------------------------------- server
+
+
+def _lsp_diagnostic(types, d: Diagnostic, lines: list[str], path: str):
+    """One compiler diagnostic as an LSP diagnostic; one from another file (a data file) sits at the top."""
+    same_file = d.path in (None, path, "<string>")
+    (sl, sc), (el, ec) = _lsp_range(lines, d.span if same_file else None)
+    msg = d.message if same_file or d.path is None else f"{d.location()}: {d.message}"
+    extra = []
+    if d.example_state is not None:
+        extra.append(f"example state: {format_state(d.example_state)}")
+    extra += [f"note: {n}" for n in d.notes]
+    if d.hint:
+        extra.append(f"hint: {d.hint}")
+    return types.Diagnostic(
+        range=types.Range(start=types.Position(line=sl, character=sc), end=types.Position(line=el, character=ec)),
+        message="\n".join([msg] + extra),
+        severity=types.DiagnosticSeverity.Warning if d.severity == "warning" else types.DiagnosticSeverity.Error,
+        code=d.code, source="mdpdsl")
+
+
+def _lsp_hover(types, an: Analysis, hit: tuple, line: int):
+    """The hover of the word ``hit`` (``(name, start, end)``) on ``line``, or ``None``."""
+    text = an.hover(hit[0])
+    if text is None:
+        return None
+    src = an.text.splitlines()[line]
+    rng = types.Range(start=types.Position(line=line, character=_index_to_utf16(src, hit[1])),
+                      end=types.Position(line=line, character=_index_to_utf16(src, hit[2])))
+    return types.Hover(contents=types.MarkupContent(kind=types.MarkupKind.Markdown, value=text), range=rng)
+
+
+def _lsp_definition(types, an: Analysis, hit: tuple, uri: str):
+    """Where the word ``hit`` is declared, as an LSP location in the same document, or ``None``."""
+    d = an.definition(hit[0])
+    if d is None:
+        return None
+    (sl, sc), (el, ec) = _lsp_range(an.text.splitlines(), d.span)
+    return types.Location(uri=uri, range=types.Range(start=types.Position(line=sl, character=sc),
+                                                     end=types.Position(line=el, character=ec)))
+
+
+def build_server():
+    """The pygls :class:`~pygls.lsp.server.LanguageServer` with mdpdsl's features registered."""
+    from lsprotocol import types
+    from pygls.lsp.server import LanguageServer
+    from pygls.uris import to_fs_path
+
+    from .. import __version__
+
+    server = LanguageServer("mdpdsl", __version__)
+    analyses: dict[str, Analysis] = {}
+
+    def run(uri: str, version: Optional[int]) -> None:
+        doc = server.workspace.get_text_document(uri)
+        fs = to_fs_path(uri) if uri.startswith("file:") else None
+        path = fs or uri
+        base = str(Path(fs).parent) if fs else None
+        an = analyse(doc.source, path, base, previous=analyses.get(uri))
+        analyses[uri] = an
+        lines = doc.source.splitlines()
+        diags = [_lsp_diagnostic(types, d, lines, path) for d in an.diagnostics]
+        server.text_document_publish_diagnostics(types.PublishDiagnosticsParams(uri=uri, diagnostics=diags, version=version))
+
+    @server.feature(types.TEXT_DOCUMENT_DID_OPEN)
+    def did_open(ls, params: types.DidOpenTextDocumentParams):
+        run(params.text_document.uri, params.text_document.version)
+
+    @server.feature(types.TEXT_DOCUMENT_DID_CHANGE)
+    def did_change(ls, params: types.DidChangeTextDocumentParams):
+        run(params.text_document.uri, params.text_document.version)
+
+    @server.feature(types.TEXT_DOCUMENT_DID_SAVE)
+    def did_save(ls, params: types.DidSaveTextDocumentParams):
+        run(params.text_document.uri, None)
+
+    @server.feature(types.TEXT_DOCUMENT_DID_CLOSE)
+    def did_close(ls, params: types.DidCloseTextDocumentParams):
+        analyses.pop(params.text_document.uri, None)
+        server.text_document_publish_diagnostics(types.PublishDiagnosticsParams(uri=params.text_document.uri, diagnostics=[]))
+
+    def lookup(params):
+        an = analyses.get(params.text_document.uri)
+        if an is None:
+            return None, None
+        hit = an.word_at(params.position.line, params.position.character)
+        return an, hit
+
+    @server.feature(types.TEXT_DOCUMENT_HOVER)
+    def hover(ls, params: types.HoverParams):
+        an, hit = lookup(params)
+        return None if hit is None else _lsp_hover(types, an, hit, params.position.line)
+
+    @server.feature(types.TEXT_DOCUMENT_DEFINITION)
+    def definition(ls, params: types.DefinitionParams):
+        an, hit = lookup(params)
+        return None if hit is None else _lsp_definition(types, an, hit, params.text_document.uri)
+
+    return server
+
+
+def serve() -> None:
+    """Run the language server on stdin/stdout until the client exits."""
+    build_server().start_io()
