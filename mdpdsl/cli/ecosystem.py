@@ -5,13 +5,22 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .cli import EXIT_ERROR, EXIT_OK, Progress, _add_model_args, _max_states, command, emit_json, parse_params
-from .errors import Diagnostic, MdpdslError
+from ..errors import Diagnostic, MdpdslError
+from .common import (
+    EXIT_ERROR,
+    EXIT_OK,
+    Progress,
+    add_max_states_arg,
+    add_model_args,
+    command,
+    emit_json,
+    parse_params,
+)
 
 
 def register(sub) -> None:
     """Add the ``export`` and ``lsp`` subcommands to the ``mdpdsl`` parser."""
-    from .export import FORMATS
+    from ..interop.export import FORMATS
 
     p = sub.add_parser(
         "export", help="export a model for PRISM or Storm",
@@ -20,7 +29,7 @@ def register(sub) -> None:
                     "self-loop labelled 'terminal'; rewards are exact state-action rewards; mdpdsl's discounted optimum "
                     "is Storm's R{\"reward\"}max=? [ Cdiscount=GAMMA ] (written to a .props file).",
         epilog="FILE may also be a compiled .npz model (not with prism-lang, which needs the source).")
-    _add_model_args(p)
+    add_model_args(p)
     p.add_argument("--format", "-f", required=True, choices=FORMATS, help="the output format")
     p.add_argument("-o", "--output", required=True, metavar="OUT",
                    help="output directory (created if missing), or a .drn / .prism file for drn / prism-lang")
@@ -28,8 +37,7 @@ def register(sub) -> None:
                    help="with --format prism: write .trew transition rewards (default, always exact) or .srew state "
                         "rewards (only if the reward does not depend on the action)")
     p.add_argument("--reachable", action="store_true", help="export only the states reachable from the initial distribution")
-    p.add_argument("--max-states", type=_max_states, default=50_000_000, metavar="N",
-                   help="refuse full builds with more states (default 50,000,000; 'none' for no limit)")
+    add_max_states_arg(p, "refuse full builds with more states (default 50,000,000; 'none' for no limit)")
     p.add_argument("--json", action="store_true", help="print the written files as JSON")
 
     p = sub.add_parser(
@@ -42,37 +50,36 @@ def register(sub) -> None:
 
 @command("export")
 def cmd_export(args: argparse.Namespace) -> int:
-    from .export import export
+    """Compile the model (or load a compiled ``.npz``) and write it in ``--format``."""
+    from ..interop.export import export
 
     if args.file.endswith(".npz"):
         if args.param or args.reachable:
             raise MdpdslError(Diagnostic("E804", "-p and --reachable need a .mdp source, not a compiled .npz model"))
-        from .model import load
+        from ..model import load
 
         model = load(args.file)
     else:
-        from .compiler import compile_file
+        from ..compiler import compile_file
 
-        bar = Progress("compiling")
-        try:
+        with Progress("compiling") as bar:
             model = compile_file(args.file, parse_params(args.param), reachable=args.reachable,
                                  max_states=args.max_states, progress=bar)
-        finally:
-            bar.close()
     options = {} if args.rewards is None else {"rewards": args.rewards}
     files = export(model, args.format, args.output, **options)
     if args.json:
         emit_json({"format": args.format, "states": model.n_states, "files": {k: str(v) for k, v in files.items()}})
     else:
-        for kind, path in files.items():
+        for path in files.values():
             print(f"wrote {path}")
     return EXIT_OK
 
 
 @command("lsp")
 def cmd_lsp(args: argparse.Namespace) -> int:
+    """Serve the language server on stdin/stdout (needs the ``lsp`` extra)."""
     try:
-        from .lsp import serve
+        from ..interop.lsp import serve
     except ImportError as exc:
         sys.stderr.write(f"mdpdsl lsp needs the 'lsp' extra ({exc.name} is missing): pip install 'mdpdsl[lsp]'\n")
         return EXIT_ERROR

@@ -2,19 +2,31 @@
 
 from __future__ import annotations
 
+import json
 import sys
 import time
+from dataclasses import dataclass
+from typing import Optional
 
-from .cli import EXIT_OK, Progress, command, emit_json, parse_params, peak_memory_mb
+from ..files import json_default, open_npz
+from .common import (
+    EXIT_OK,
+    Progress,
+    add_model_args,
+    check_solve_memory,
+    command,
+    emit_json,
+    parse_params,
+    peak_memory_mb,
+)
 
 
 def register(sub) -> None:
-    from .cli import _add_model_args
-
+    """Add the ``plan`` subcommand to the ``mdpdsl`` parser."""
     p = sub.add_parser("plan", help="plan from any state with a solved bi-level mission",
                        description="Load a mission written by 'mdpdsl solve FILE --bilevel -o mission.npz' and print the "
                                    "nominal plan (legs and low-level actions) with its contingency branches.")
-    _add_model_args(p)
+    add_model_args(p)
     p.add_argument("--policy", required=True, metavar="MISSION.npz", help="the solved mission")
     p.add_argument("--from", dest="start", required=True, metavar="STATE",
                    help="the state to plan from, e.g. x=3,y=4,t=7,visited[1]=true (components with a single init value may be left out)")
@@ -24,47 +36,48 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the plan as JSON")
 
 
-def _derive(args, mir, backend=None):
-    from .bilevel import derive
-    from .parallel.executors import make_executor
+@dataclass
+class SolvedMission:
+    """A derived and solved bi-level model, and the seconds its solve took (``BiLevel.solve()``'s report)."""
+
+    bl: object
+    timings: dict
+
+
+def derive_and_solve(args, mir, backend: Optional[str] = None) -> SolvedMission:
+    """Derive the decomposition with the executor the command line names, solve both levels, close the executor.
+
+    The executor (``--executor``/``--scheduler``; none for the default local
+    threads) lives only as long as the solve: it is shut down afterwards, or
+    when deriving or solving fails, and the returned model no longer holds it.
+    """
+    from ..bilevel import derive
+    from ..parallel.executors import make_executor
 
     kind = getattr(args, "executor", "local") or "local"
     scheduler = getattr(args, "scheduler", None)
     executor = None if kind == "local" and scheduler is None else make_executor(kind, scheduler=scheduler)
+    bl = None
     try:
         bl = derive(mir, fidelity=args.fidelity or "exact", backend=backend or "backward",
                     max_iter=getattr(args, "max_iter", None), executor=executor)
-    except BaseException:
+        return SolvedMission(bl, bl.solve())
+    finally:
         if executor is not None:
             executor.shutdown(wait=False, cancel_futures=True)
-        raise
-    bl._cli_executor = executor
-    return bl
-
-
-def _solve(bl) -> dict:
-    """Solve the low and high levels; close the executor the command line created."""
-    try:
-        return bl.solve()
-    finally:
-        ex = getattr(bl, "_cli_executor", None)
-        if ex is not None:
-            ex.shutdown(wait=False, cancel_futures=True)
-            bl.executor = bl._cli_executor = None
+            if bl is not None:
+                bl.executor = None
 
 
 def compile_bilevel(args, mir) -> int:
-    bl = _derive(args, mir)
-    bar = Progress("solving the low levels")
-    try:
-        timings = _solve(bl)
-    finally:
-        bar.close()
+    """``mdpdsl compile --bilevel``: describe the decomposition (and export it or draw its decision graph)."""
+    solved = derive_and_solve(args, mir)
+    bl, timings = solved.bl, solved.timings
     info = {"model": mir.name, "bilevel": bl.describe(), **{k: round(v, 6) for k, v in timings.items()}}
     if args.output:
         info["output"] = str(bl.export(args.output))
     if args.graph:
-        from .bilevel.graph import draw_decision_graph
+        from ..bilevel.graph import draw_decision_graph
 
         info["graph"] = str(draw_decision_graph(bl, args.graph))
     if args.json:
@@ -85,16 +98,10 @@ def compile_bilevel(args, mir) -> int:
 
 
 def solve_bilevel(args, mir) -> int:
-    from .cli_solve import check_solve_memory
-
+    """``mdpdsl solve --bilevel``: solve the decomposition, report the controller's exact value (and ``--at``)."""
     check_solve_memory(mir, "bilevel", False, getattr(args, "max_memory", None))
-    backend = None if args.backend == "auto" else args.backend
-    bl = _derive(args, mir, backend)
-    bar = Progress("solving the low levels")
-    try:
-        timings = _solve(bl)
-    finally:
-        bar.close()
+    solved = derive_and_solve(args, mir, None if args.backend == "auto" else args.backend)
+    bl, timings = solved.bl, solved.timings
     t0 = time.perf_counter()
     value = bl.value_at_init()
     eval_seconds = time.perf_counter() - t0
@@ -128,17 +135,13 @@ def solve_bilevel(args, mir) -> int:
 
 
 def simulate_bilevel(args, mir) -> int:
-    from .cli_solve import check_solve_memory
-    from .simulate import simulate
+    """``mdpdsl simulate --bilevel``: score the bi-level controller on the model text (no flat matrices)."""
+    from ..simulate import simulate
 
     check_solve_memory(mir, "bilevel", False, getattr(args, "max_memory", None))
-    bl = _derive(args, mir)
-    _solve(bl)
-    bar = Progress("simulating")
-    try:
+    bl = derive_and_solve(args, mir).bl
+    with Progress("simulating") as bar:
         res = simulate(mir, bl.controller(None), n=args.n, seed=args.seed, max_steps=args.max_steps, progress=bar)
-    finally:
-        bar.close()
     out = {"model": mir.name, "backend": f"bilevel-{bl.fidelity}", **res.summary()}
     if args.json:
         emit_json(out)
@@ -150,10 +153,9 @@ def simulate_bilevel(args, mir) -> int:
 
 @command("plan")
 def cmd_plan(args) -> int:
-    import json
-
-    from .bilevel import derive
-    from .compiler import check_file
+    """Load a solved mission and print the plan from ``--from`` with its contingency branches."""
+    from ..bilevel import derive
+    from ..compiler import check_file
 
     mir = check_file(args.file, parse_params(args.param))
     fidelity = args.fidelity
@@ -166,16 +168,22 @@ def cmd_plan(args) -> int:
     if args.json:
         out = plan.to_json()
         out["plan_seconds"] = seconds
-        sys.stdout.write(json.dumps(out, indent=2, default=lambda o: o.item() if hasattr(o, "item") else str(o)) + "\n")
+        sys.stdout.write(json.dumps(out, indent=2, default=_plan_json_default) + "\n")
     else:
         print(plan.to_text())
         print(f"(planned in {seconds * 1000:.1f} ms)")
     return EXIT_OK
 
 
-def _saved_fidelity(path) -> str:
-    from .model import open_npz
+def _plan_json_default(o):
+    """Numpy values as numbers or lists; anything else JSON cannot hold, as its text."""
+    try:
+        return json_default(o)
+    except TypeError:
+        return str(o)
 
+
+def _saved_fidelity(path) -> str:
     with open_npz(path, "mdpdsl.Mission", "a bi-level mission file",
                   hint="write one with 'mdpdsl solve FILE --bilevel -o mission.npz'") as (_z, meta):
         return meta.get("fidelity", "exact")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from .cli import EXIT_OK, Progress, _add_model_args, command, parse_params
-from .errors import Diagnostic, MdpdslError
+from ..errors import Diagnostic, MdpdslError
+from .common import EXIT_OK, Progress, add_model_args, command, emit_json, parse_params
 
 
 def _ints(text: str, what: str) -> list:
@@ -41,6 +41,12 @@ def _add_reference_args(p) -> None:
 
 
 def register(sub) -> None:
+    """Add the ``experiment`` (``tradeoff``, ``scaling``) and ``render`` subcommands to the ``mdpdsl`` parser."""
+    _register_experiment(sub)
+    _register_render(sub)
+
+
+def _register_experiment(sub) -> None:
     p = sub.add_parser("experiment", help="run the paper's experiments (trade-off, scaling)",
                        description="Reproducible experiments: results.csv written row by row, a figure at the end.")
     esub = p.add_subparsers(dest="experiment", metavar="EXPERIMENT")
@@ -50,7 +56,7 @@ def register(sub) -> None:
                                     "model building excluded) and the mean, std and standard error of the discounted "
                                     "return over N episodes from the same start states. Writes DIR/results.csv row by "
                                     "row, DIR/summary.json and DIR/tradeoff.png (the paper's Figures 4 and 5).")
-    _add_model_args(q)
+    add_model_args(q)
     q.add_argument("--solvers", default="vi,bl_vi,bl_vi_ref,qlearning,sarsa",
                    help="comma-separated, from vi, bl_vi, bl_vi_ref, qlearning, sarsa (default: all)")
     q.add_argument("--caps", action="append", default=[], metavar="[SOLVER=]LIST",
@@ -66,7 +72,7 @@ def register(sub) -> None:
                                     "score it from the same start states. Writes DIR/results.csv row by row, "
                                     "DIR/summary.json and DIR/scaling.png (return and compute time on two axes; the "
                                     "paper's Figure 6).")
-    _add_model_args(q)
+    add_model_args(q)
     q.add_argument("--sizes", default="10,20,30,40,50", help="values of the size parameter (default 10,20,30,40,50)")
     q.add_argument("--size-param", default="N", help="the parameter the sizes set (default N)")
     q.add_argument("--solvers", default="vi,bl_vi,bl_vi_ref",
@@ -80,11 +86,13 @@ def register(sub) -> None:
     q.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory (created if missing)")
     _add_reference_args(q)
 
+
+def _register_render(sub) -> None:
     r = sub.add_parser("render", help="draw an episode (flat and bi-level) or the reward field of a grid model",
                        description="Draw the grid with targets, obstacles and shadow and the path of an episode from "
                                    "--from (with --bilevel: flat and bi-level side by side; the paper's Figures 1 and "
                                    "3), or with --field the time-varying reward field as small multiples (Figure 2).")
-    _add_model_args(r)
+    add_model_args(r)
     g = r.add_mutually_exclusive_group(required=True)
     g.add_argument("--from", dest="start", metavar="STATE",
                    help="the start state, e.g. x=6,y=8 (components with a single init value may be left out)")
@@ -105,6 +113,7 @@ def register(sub) -> None:
 
 @command("experiment")
 def cmd_experiment(args) -> int:
+    """Run ``mdpdsl experiment tradeoff`` or ``mdpdsl experiment scaling``."""
     if not getattr(args, "experiment", None):
         raise MdpdslError(Diagnostic("E804", "say which experiment: mdpdsl experiment tradeoff ... or mdpdsl experiment scaling ...",
                                      hint="see mdpdsl experiment --help"))
@@ -112,8 +121,8 @@ def cmd_experiment(args) -> int:
 
 
 def _tradeoff(args) -> int:
-    from .experiments import TradeoffConfig, parse_caps, read_results, run_tradeoff
-    from .experiments.plots import plot_tradeoff
+    from ..experiments import TradeoffConfig, parse_caps, read_results, run_tradeoff
+    from ..experiments.plots import plot_tradeoff
 
     solvers = _names(args.solvers)
     cfg = TradeoffConfig(file=args.file, params=parse_params(args.param), solvers=solvers,
@@ -122,11 +131,8 @@ def _tradeoff(args) -> int:
                          reference_timing=args.reference_timing, repeat=args.repeat)
     out = Path(args.output)
     t0 = time.perf_counter()
-    bar = Progress("tradeoff")
-    try:
+    with Progress("tradeoff") as bar:
         res = run_tradeoff(cfg, out, resume=args.resume, progress=bar)
-    finally:
-        bar.close()
     rows = read_results(res.csv)
     png = plot_tradeoff(rows, res.summary, out / "tradeoff.png", title=args.title)
     best = []
@@ -142,8 +148,8 @@ def _tradeoff(args) -> int:
 
 
 def _scaling(args) -> int:
-    from .experiments import ScalingConfig, read_results, run_scaling
-    from .experiments.plots import plot_scaling
+    from ..experiments import ScalingConfig, read_results, run_scaling
+    from ..experiments.plots import plot_scaling
 
     cfg = ScalingConfig(file=args.file, sizes=_ints(args.sizes, "--sizes"), size_param=args.size_param,
                         params=parse_params(args.param), solvers=_names(args.solvers), sims=args.sims, seed=args.seed,
@@ -151,11 +157,8 @@ def _scaling(args) -> int:
                         accumulation=args.accumulation, reference_timing=args.reference_timing, repeat=args.repeat)
     out = Path(args.output)
     t0 = time.perf_counter()
-    bar = Progress("scaling")
-    try:
+    with Progress("scaling") as bar:
         res = run_scaling(cfg, out, resume=args.resume, progress=bar)
-    finally:
-        bar.close()
     rows = read_results(res.csv)
     png = plot_scaling(rows, res.summary, out / "scaling.png", title=args.title)
     largest = max(cfg.sizes)
@@ -175,10 +178,16 @@ def _scaling(args) -> int:
 
 @command("render")
 def cmd_render(args) -> int:
-    from .compiler import check_file
-    from .experiments.common import single_threaded, warm_up
-    from .experiments.render import bilevel_episode, flat_episode, render_episodes, render_field
-    from .lower import compile_ir
+    """Draw the reward field (``--field``) or an episode from ``--from`` (flat, and bi-level beside it)."""
+    from ..compiler import check_file
+    from ..experiments.common import single_threaded, warm_up
+    from ..experiments.render import (
+        bilevel_episode,
+        flat_episode,
+        render_episodes,
+        render_field,
+    )
+    from ..lower import compile_ir
 
     t0 = time.perf_counter()
     mir = check_file(args.file, parse_params(args.param))
@@ -198,15 +207,17 @@ def cmd_render(args) -> int:
             episodes.append(bilevel_episode(model, start, fidelity=args.fidelity, seed=args.seed))
     png = render_episodes(model, episodes, args.output, xname=args.xname, yname=args.yname, title=args.title)
     if args.json:
-        from .cli import emit_json
-
-        emit_json({"model": model.name, "start": model.codec.state(start), "output": str(png), "episodes": [
-            {"title": e.title, "return": e.ret, "solve_seconds": e.compute_seconds,
-             "steps": [{"state": st, "action": a, "reward": r, **({"option": o} if e.options else {})}
-                       for st, a, r, o in zip(model.codec.states(e.states[:-1]), e.actions, e.rewards,
-                                              e.options or [None] * len(e.actions))]}
-            for e in episodes]})
+        emit_json({"model": model.name, "start": model.codec.state(start), "output": str(png),
+                   "episodes": [_episode_json(model, e) for e in episodes]})
         return EXIT_OK
     rets = ", ".join(f"{e.title}: return {e.ret:.4f}" for e in episodes)
     print(f"{model.name} from {model.codec.format(start)}: {rets}; wrote {png}")
     return EXIT_OK
+
+
+def _episode_json(model, e) -> dict:
+    """An episode as ``render --json`` prints it: title, return, solve time and one entry per step."""
+    steps = [{"state": st, "action": a, "reward": r, **({"option": o} if e.options else {})}
+             for st, a, r, o in zip(model.codec.states(e.states[:-1]), e.actions, e.rewards,
+                                    e.options or [None] * len(e.actions), strict=True)]
+    return {"title": e.title, "return": e.ret, "solve_seconds": e.compute_seconds, "steps": steps}

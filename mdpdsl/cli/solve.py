@@ -5,13 +5,30 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .cli import (EXIT_NOT_CONVERGED, EXIT_OK, Progress, _add_executor_args, _add_model_args, _max_states, command,
-                  emit_json, parse_params, peak_memory_mb)
-from .errors import Diagnostic, MdpdslError
+from ..errors import Diagnostic, MdpdslError
+from .bilevel import simulate_bilevel, solve_bilevel
+from .common import (
+    EXIT_NOT_CONVERGED,
+    EXIT_OK,
+    Progress,
+    add_executor_args,
+    add_max_states_arg,
+    add_model_args,
+    check_solve_memory,
+    command,
+    emit_json,
+    parse_params,
+    peak_memory_mb,
+)
+from .mpi import solve_mpi
+
+#: Backends that run under ``mpiexec`` (``mdpdsl solve --backend mpi``).
+MPI_BACKENDS = ("mpi", "mpi-vi", "mpi-backward")
 
 
-def _memory_size(text: str) -> int:
-    from .parallel.memory import parse_size
+def memory_size(text: str) -> int:
+    """The argparse type of ``--max-memory``: ``8G``, ``512M``, ... in bytes."""
+    from ..parallel.memory import parse_size
 
     try:
         return parse_size(text)
@@ -20,10 +37,17 @@ def _memory_size(text: str) -> int:
 
 
 def register(sub) -> None:
+    """Add the ``solve``, ``simulate`` and ``backends`` subcommands to the ``mdpdsl`` parser."""
+    _register_solve(sub)
+    _register_simulate(sub)
+    sub.add_parser("backends", help="list the solver backends", description="List the registered solver backends.")
+
+
+def _register_solve(sub) -> None:
     p = sub.add_parser("solve", help="solve a model (exact or model-free)",
                        description="Solve a model and report the value under its initial distribution. "
                                    "Exit 3 if an iterative backend stops at its iteration cap before its tolerance.")
-    _add_model_args(p)
+    add_model_args(p)
     p.add_argument("--backend", default="auto",
                    help="solver backend (default: backward when the model has a clock, else vi); see 'mdpdsl backends'")
     p.add_argument("--tol", type=float, default=None, help="stopping tolerance (meaning per backend; see 'mdpdsl backends')")
@@ -31,9 +55,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed for model-free backends")
     p.add_argument("--at", metavar="STATE", help="also report the value and action at STATE, e.g. x=1,y=1,t=1")
     p.add_argument("--reachable", action="store_true", help="build only the reachable states")
-    p.add_argument("--max-states", type=_max_states, default=50_000_000, metavar="N",
-                   help="refuse full builds with more states (default 50,000,000)")
-    p.add_argument("--max-memory", type=_memory_size, default=None, metavar="SIZE",
+    add_max_states_arg(p, "refuse full builds with more states (default 50,000,000)")
+    p.add_argument("--max-memory", type=memory_size, default=None, metavar="SIZE",
                    help="refuse when the estimated peak memory exceeds SIZE (e.g. 8G; default 80%% of RAM)")
     p.add_argument("--keep-values", default="auto", choices=["auto", "all", "initial"],
                    help="streamed backward: keep every state's value, or only the initial layer's "
@@ -45,11 +68,13 @@ def register(sub) -> None:
     p.add_argument("--csv", metavar="FILE.csv", help="write the policy as CSV of named states")
     p.add_argument("--bilevel", action="store_true", help="solve the bi-level decomposition instead of the flat model")
     p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
-    _add_executor_args(p, "with --bilevel: where the low-level solves run")
+    add_executor_args(p, "with --bilevel: where the low-level solves run")
 
+
+def _register_simulate(sub) -> None:
     p = sub.add_parser("simulate", help="score a policy by Monte-Carlo rollouts on the flat model",
                        description="Roll out episodes from the initial distribution and report the discounted return.")
-    _add_model_args(p)
+    add_model_args(p)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--policy", metavar="POLICY.npz", help="a policy written by 'mdpdsl solve -o'")
     g.add_argument("--backend", default=None, help="solve with this backend first (default: auto)")
@@ -59,84 +84,54 @@ def register(sub) -> None:
     p.add_argument("--tol", type=float, default=None)
     p.add_argument("--max-steps", type=int, default=None, help="episode length cap (default: until the run ends)")
     p.add_argument("--reachable", action="store_true", help="build only the reachable states")
-    p.add_argument("--max-memory", type=_memory_size, default=None, metavar="SIZE",
+    p.add_argument("--max-memory", type=memory_size, default=None, metavar="SIZE",
                    help="refuse when the estimated peak memory exceeds SIZE (default 80%% of RAM)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--bilevel", action="store_true", help="score the bi-level controller")
     p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
 
-    sub.add_parser("backends", help="list the solver backends", description="List the registered solver backends.")
-
-
-def check_solve_memory(mir, backend: str, streamed: bool, limit, can_stream: bool = True) -> None:
-    """Refuse (E601) before allocating when the estimated peak memory exceeds ``limit``."""
-    from .parallel.memory import check_memory, estimate, physical_memory
-
-    limit = int(0.8 * physical_memory()) if limit is None else limit
-    kind = "backward-streamed" if streamed else ("bilevel" if backend == "bilevel" else backend)
-    est = estimate(mir, kind)
-    if est.bytes <= limit:
-        return
-    alternatives = []
-    if can_stream and kind != "backward-streamed" and mir.clock is not None:
-        alternatives.append(f"--backend backward (streams clock layers: ~{estimate(mir, 'backward-streamed').text().split(' (')[0]})")
-    if kind != "bilevel":
-        try:
-            alternatives.append(f"--bilevel (~{estimate(mir, 'bilevel').text().split(' (')[0]})")
-        except Exception:
-            pass
-    alternatives.append("fewer targets or a smaller grid")
-    check_memory(est, limit, "try " + ", or ".join(alternatives))
-
-
-def _at(policy, text: str):
-    idx = policy.index(text)
-    return idx, float(policy.values[idx]), policy.action(idx)
-
 
 @command("solve")
 def cmd_solve(args) -> int:
-    from .compiler import check_file
-    from .lower import compile_ir
-    from .solvers.base import choose_backend, get_backend, solve
+    """Solve flat (streamed by clock layer or in memory), bi-level, or under MPI; then :func:`report_solve`."""
+    from ..compiler import check_file
+    from ..lower import compile_ir
+    from ..solvers.base import choose_backend, get_backend, solve
 
-    if not args.bilevel and args.backend in ("mpi", "mpi-vi", "mpi-backward"):
-        from . import cli_mpi
-
-        return cli_mpi.solve_mpi(args, report_solve)
+    if not args.bilevel and args.backend in MPI_BACKENDS:
+        return solve_mpi(args, report_solve)
     mir = check_file(args.file, parse_params(args.param))
     if args.bilevel:
-        from . import cli_bilevel
-
-        return cli_bilevel.solve_bilevel(args, mir)
+        return solve_bilevel(args, mir)
     name = choose_backend(mir) if args.backend == "auto" else args.backend
     backend = get_backend(name)
     streamed = backend.streaming and not args.reachable
     check_solve_memory(mir, name, streamed, args.max_memory)
     build_seconds = 0.0
-    bar = Progress(f"solving ({name})")
-    try:
+    with Progress(f"solving ({name})") as bar:
         if streamed:
-            keep_layers = ()
-            if args.at:
-                from .lower import Lowering
-
-                low = Lowering(mir)
-                defaults = low.codec.constant_digits(low.initial_codes())
-                keep_layers = (low.codec.index(args.at, defaults) // low.layer_size,)
-            policy = solve(mir, name, tol=args.tol, max_iter=args.max_iter, seed=args.seed, progress=bar,
-                           keep_values=args.keep_values, keep_layers=keep_layers, actions_dir=args.actions_dir)
+            policy = _solve_streamed(args, mir, name, bar)
         else:
-            cbar = Progress("compiling")
-            try:
+            with Progress("compiling") as cbar:
                 model = compile_ir(mir, reachable=args.reachable, max_states=args.max_states, progress=cbar)
-            finally:
-                cbar.close()
             build_seconds = model.build_seconds
             policy = solve(model, name, tol=args.tol, max_iter=args.max_iter, seed=args.seed, progress=bar)
-    finally:
-        bar.close()
     return report_solve(args, mir, policy, backend, build_seconds)
+
+
+def _solve_streamed(args, mir, name: str, bar: Progress):
+    """Solve layer by layer without building the flat model; keep the layer of ``--at`` if one is asked for."""
+    from ..solvers.base import solve
+
+    keep_layers = ()
+    if args.at:
+        from ..lower import Lowering
+
+        low = Lowering(mir)
+        defaults = low.codec.constant_digits(low.initial_codes())
+        keep_layers = (low.codec.index(args.at, defaults) // low.layer_size,)
+    return solve(mir, name, tol=args.tol, max_iter=args.max_iter, seed=args.seed, progress=bar,
+                 keep_values=args.keep_values, keep_layers=keep_layers, actions_dir=args.actions_dir)
 
 
 def report_solve(args, mir, policy, backend, build_seconds: float) -> int:
@@ -146,8 +141,8 @@ def report_solve(args, mir, policy, backend, build_seconds: float) -> int:
     if "mpi" in policy.info:
         info["mpi"] = policy.info["mpi"]
     if args.at:
-        idx, value, action = _at(policy, args.at)
-        info.update(state=policy.codec.state(idx), value=value, action=action)
+        idx = policy.index(args.at)
+        info.update(state=policy.codec.state(idx), value=float(policy.values[idx]), action=policy.action(idx))
     if args.output:
         info["output"] = str(policy.save(args.output))
     if args.csv:
@@ -173,17 +168,16 @@ def report_solve(args, mir, policy, backend, build_seconds: float) -> int:
 
 @command("simulate")
 def cmd_simulate(args) -> int:
-    from .compiler import check_file
-    from .lower import compile_ir
-    from .policy import load_policy
-    from .simulate import simulate
-    from .solvers.base import solve
+    """Score a saved policy (or one solved here) by Monte-Carlo rollouts on the flat model."""
+    from ..compiler import check_file
+    from ..lower import compile_ir
+    from ..policy import load_policy
+    from ..simulate import simulate
+    from ..solvers.base import solve
 
     mir = check_file(args.file, parse_params(args.param))
     if args.bilevel:  # the controller is simulated on the model text: no flat matrices needed
-        from . import cli_bilevel
-
-        return cli_bilevel.simulate_bilevel(args, mir)
+        return simulate_bilevel(args, mir)
     check_solve_memory(mir, args.backend or "backward", False, args.max_memory, can_stream=False)
     model = compile_ir(mir, reachable=args.reachable)
     if args.policy:
@@ -193,11 +187,8 @@ def cmd_simulate(args) -> int:
                                          hint="pass the same -p parameters (and --reachable) used when solving"))
     else:
         policy = solve(model, args.backend or "auto", tol=args.tol, max_iter=args.max_iter, seed=args.seed)
-    bar = Progress("simulating")
-    try:
+    with Progress("simulating") as bar:
         res = simulate(model, policy, n=args.n, seed=args.seed, max_steps=args.max_steps, progress=bar)
-    finally:
-        bar.close()
     out = {"model": mir.name, "backend": policy.backend, **res.summary()}
     if args.json:
         emit_json(out)
@@ -209,7 +200,8 @@ def cmd_simulate(args) -> int:
 
 @command("backends")
 def cmd_backends(args) -> int:
-    from .solvers.base import backends
+    """List the registered backends: name, exact or model-free, summary."""
+    from ..solvers.base import backends
 
     for name, b in sorted(backends().items()):
         kind = "exact" if b.exact else "model-free"

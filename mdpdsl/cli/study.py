@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
-from .cli import (EXIT_NOT_CONVERGED, EXIT_OK, Progress, _add_executor_args, _max_states, command, emit_json,
-                  parse_params)
-from .errors import Diagnostic, MdpdslError
+from ..errors import Diagnostic, MdpdslError
+from .common import (
+    EXIT_NOT_CONVERGED,
+    EXIT_OK,
+    Progress,
+    add_executor_args,
+    add_max_states_arg,
+    command,
+    emit_json,
+    parse_params,
+)
 
 
 def register(sub) -> None:
+    """Add the ``study`` subcommand to the ``mdpdsl`` parser."""
     p = sub.add_parser("study", help="solve a model at many parameter points (locally, in processes or on Dask)",
                        description="Solve a model at every point of the cartesian product of --vary lists and print "
                                    "one row per point. Workers receive the model text, its data files and the point's "
@@ -23,9 +32,8 @@ def register(sub) -> None:
     p.add_argument("--max-iter", type=int, default=None, help="iteration cap")
     p.add_argument("--seed", type=int, default=0, help="seed for model-free backends")
     p.add_argument("--reachable", action="store_true", help="build only the reachable states")
-    p.add_argument("--max-states", type=_max_states, default=50_000_000, metavar="N",
-                   help="refuse full builds with more states (default 50,000,000)")
-    _add_executor_args(p, "where the points run")
+    add_max_states_arg(p, "refuse full builds with more states (default 50,000,000)")
+    add_executor_args(p, "where the points run")
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="pool size for local/processes, or local Dask workers without --scheduler (default: the number of cores)")
     p.add_argument("--timeout", type=float, default=None, metavar="SECONDS", help="give up if the points are not done by then")
@@ -34,6 +42,7 @@ def register(sub) -> None:
 
 
 def parse_vary(items) -> dict:
+    """``["N=10,20", "T=5"]`` -> ``{"N": ["10", "20"], "T": ["5"]}`` (``E804`` for a malformed or repeated name)."""
     out: dict = {}
     for item in items:
         if "=" not in item:
@@ -51,34 +60,36 @@ def parse_vary(items) -> dict:
 
 @command("study")
 def cmd_study(args) -> int:
-    from .parallel.executors import make_executor
-    from .parallel.study import study, write_results
+    """Solve every point on the chosen executor; print a table (or JSON) and write the rows if asked."""
+    from ..parallel.executors import make_executor
+    from ..parallel.study import study, write_results
 
     vary = parse_vary(args.vary)
     fixed = parse_params(args.param)
     executor = make_executor(args.executor, workers=args.workers, scheduler=args.scheduler)
-    bar = Progress("study")
     try:
-        rows = study(args.file, vary, params=fixed, backend=args.backend, executor=executor, tol=args.tol,
-                     max_iter=args.max_iter, seed=args.seed, max_states=args.max_states, reachable=args.reachable,
-                     timeout=args.timeout, progress=bar)
+        with Progress("study") as bar:
+            rows = study(args.file, vary, params=fixed, backend=args.backend, executor=executor, tol=args.tol,
+                         max_iter=args.max_iter, seed=args.seed, max_states=args.max_states, reachable=args.reachable,
+                         timeout=args.timeout, progress=bar)
     finally:
-        bar.close()
         executor.shutdown(wait=False, cancel_futures=True)
-    out = None
-    if args.output:
-        out = write_results(rows, args.output)
+    out = write_results(rows, args.output) if args.output else None
     if args.json:
         emit_json({"points": rows, **({"output": str(out)} if out else {})})
     else:
-        names = list(vary)
-        head = "  ".join(f"{n:>8}" for n in names) + f"  {'states':>12}  {'value at init':>16}  {'iters':>6}  {'seconds':>8}"
-        print(head)
-        for r in rows:
-            cells = "  ".join(f"{str(r['params'][n]):>8}" for n in names)
-            flag = "" if r["converged"] else "  (iteration cap)"
-            print(f"{cells}  {r['states']:>12,}  {r.get('value_at_init', float('nan')):>16.10g}  {r['iterations']:>6}  "
-                  f"{r['job_seconds']:>8.3f}{flag}")
+        _print_table(rows, list(vary))
         if out:
             print(f"wrote {out}")
     return EXIT_OK if all(r["converged"] for r in rows) else EXIT_NOT_CONVERGED
+
+
+def _print_table(rows: list[dict], names: list[str]) -> None:
+    """One line per point: the varied parameters, states, value at init, iterations, seconds."""
+    head = "  ".join(f"{n:>8}" for n in names) + f"  {'states':>12}  {'value at init':>16}  {'iters':>6}  {'seconds':>8}"
+    print(head)
+    for r in rows:
+        cells = "  ".join(f"{str(r['params'][n]):>8}" for n in names)
+        flag = "" if r["converged"] else "  (iteration cap)"
+        print(f"{cells}  {r['states']:>12,}  {r.get('value_at_init', float('nan')):>16.10g}  {r['iterations']:>6}  "
+              f"{r['job_seconds']:>8.3f}{flag}")

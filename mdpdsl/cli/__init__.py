@@ -1,0 +1,99 @@
+"""The ``mdpdsl`` command line: presentation, progress bars and exit codes.
+
+The library never prints or exits; this package does both.  :func:`main` is
+the console script; :func:`build_parser` assembles the parser from the
+command modules in :data:`COMMAND_MODULES`, each with ``register(subparsers)``
+and command functions decorated with :func:`~.common.command`.  Exit codes,
+the registry and the helpers every command shares are in :mod:`.common`:
+
+====  =====================================================================
+0     success
+1     the model, a data file, a state or an option is wrong (diagnostics printed)
+2     the command line itself is malformed (usage printed by argparse)
+3     a solver stopped before reaching its tolerance (result written, warning printed)
+70    internal error (a bug in mdpdsl; set MDPDSL_DEBUG=1 for the traceback)
+130   interrupted
+====  =====================================================================
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+from typing import Optional, Sequence
+
+from ..errors import MdpdslError, render
+from .check import cmd_check, cmd_compile, cmd_fmt
+from .common import (
+    COMMANDS,
+    EXIT_ERROR,
+    EXIT_INTERNAL,
+    EXIT_INTERRUPTED,
+    EXIT_NOT_CONVERGED,
+    EXIT_OK,
+    EXIT_USAGE,
+    Progress,
+    command,
+    emit_diagnostics_json,
+    emit_json,
+    fmt_count,
+    internal_error_message,
+    parse_params,
+    peak_memory_mb,
+)
+
+__all__ = ["main", "build_parser", "COMMAND_MODULES", "COMMANDS", "command", "Progress", "emit_json", "parse_params",
+           "peak_memory_mb", "fmt_count", "EXIT_OK", "EXIT_ERROR", "EXIT_USAGE", "EXIT_NOT_CONVERGED", "EXIT_INTERNAL",
+           "EXIT_INTERRUPTED", "cmd_check", "cmd_compile", "cmd_fmt"]
+
+#: Modules that add subcommands, in the order ``mdpdsl --help`` lists them: each has
+#: ``register(subparsers)`` and decorates its command functions with :func:`~.common.command`.
+COMMAND_MODULES: tuple[str, ...] = ("mdpdsl.cli.check", "mdpdsl.cli.solve", "mdpdsl.cli.bilevel", "mdpdsl.cli.ecosystem",
+                                     "mdpdsl.cli.study", "mdpdsl.cli.experiment")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``mdpdsl`` argument parser, with every subcommand of :data:`COMMAND_MODULES`."""
+    from .. import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="mdpdsl",
+        description="Compile, solve and decompose Markov decision processes written in the .mdp language.",
+        epilog="Exit codes: 0 ok, 1 bad model or input, 2 bad command line, 3 not converged, 70 internal error.",
+    )
+    parser.add_argument("--version", action="version", version=f"mdpdsl {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run ``mdpdsl`` with ``argv`` (default: the process's arguments); returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not args.command:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        return COMMANDS[args.command](args)
+    except MdpdslError as exc:
+        if getattr(args, "json", False) and args.command not in ("check",):
+            emit_diagnostics_json(exc)
+        sys.stderr.write(render(exc.diagnostics, exc.sources) + "\n")
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        sys.stderr.write("mdpdsl: interrupted\n")
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        return EXIT_OK
+    except MemoryError:
+        sys.stderr.write("mdpdsl: out of memory; try --reachable, --backend backward, or --bilevel\n")
+        return EXIT_ERROR
+    except Exception as exc:  # a bug: never show users a raw traceback
+        if os.environ.get("MDPDSL_DEBUG"):
+            raise
+        sys.stderr.write(internal_error_message(exc))
+        return EXIT_INTERNAL
