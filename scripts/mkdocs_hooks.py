@@ -1,7 +1,7 @@
 """MkDocs hooks: pages generated from the code when the site is built.
 
 - ``cli.md`` is rendered from ``mdpdsl.cli.build_parser()`` (via
-  :func:`mdpdsl.docgen.cli_markdown`), so the CLI reference always matches the
+  :func:`mdpdsl.cli.docgen.cli_markdown`), so the CLI reference always matches the
   CLI, including commands added later through ``COMMAND_MODULES``.
 - ``language.md`` is written by the language's authors; until it exists in
   ``docs/``, a short generated page says so, so the navigation stays valid.
@@ -23,7 +23,7 @@ PLACEHOLDERS = {
 
 
 def on_files(files, config):
-    from mdpdsl.docgen import cli_markdown
+    from mdpdsl.cli.docgen import cli_markdown
 
     generated = {"cli.md": cli_markdown()}
     for name, text in PLACEHOLDERS.items():
