@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from mdpdsl.errors import MdpdslError
-from mdpdsl.files import atomic_write, atomic_write_text, dumps_json, ensure_directory, json_default, open_npz
+from mdpdsl.files import (
+    atomic_write,
+    atomic_write_text,
+    dumps_json,
+    ensure_directory,
+    json_default,
+    open_npz,
+)
 
 
 def test_atomic_write_replaces_the_file(tmp_path):
