@@ -70,6 +70,7 @@ class FiniteSet:
     elements: list  # enum: symbol names; range/values: python values
     lo: int = 0
     span: Optional[Span] = None
+    elem_ty: Optional[Ty] = None  # "values" sets: the type of their elements
 
     @property
     def size(self) -> int:
@@ -429,6 +430,29 @@ class HeuristicIR:
     spans: dict = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class DataFileRecord:
+    """One data file a model read while it was resolved (``const ... = load "..."``).
+
+    Attributes
+    ----------
+    written:
+        The path as written in the model, ``{param}`` placeholders included.
+    path:
+        The path after ``{param}`` substitution; relative to the model's
+        directory unless written absolute.  The key in :attr:`ModelIR.data_files`.
+    resolved:
+        The absolute path of the file that was read.
+    sha256:
+        Hex SHA-256 digest of the bytes read.
+    """
+
+    written: str
+    path: str
+    resolved: str
+    sha256: str
+
+
 @dataclass
 class ModelIR:
     """A resolved model: what :mod:`mdpdsl.lower` turns into matrices."""
@@ -450,6 +474,8 @@ class ModelIR:
     heuristic: Optional[HeuristicIR]
     families: dict  # family name -> list of cids (set order)
     spans: dict = field(default_factory=dict)  # misc spans: "discount", "terminal", "init", goals
+    #: The data files read while resolving: path after ``{param}`` substitution -> :class:`DataFileRecord`.
+    data_files: dict = field(default_factory=dict)
 
     @property
     def clock(self) -> Optional[Component]:
