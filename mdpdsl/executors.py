@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import dataclasses
+import hashlib
 import logging
 import multiprocessing
 import os
@@ -311,28 +312,43 @@ def model_source(model_ir, params: Optional[dict] = None) -> ModelSource:
     """The :class:`ModelSource` of a resolved model: its text, parameters, and the data files it read.
 
     ``params`` (default: the model's resolved parameters) are the values the
-    worker passes to the compiler.
-    """
-    from .parse import parse
+    worker passes to the compiler.  The files are those the resolver recorded
+    (:attr:`~mdpdsl.ir.ModelIR.data_files`), read again from where it read them.
 
+    Raises
+    ------
+    MdpdslError
+        ``E502`` if a data file's bytes changed since the model was resolved
+        (the workers would compile a different model from this one).
+    """
     path = model_ir.path
     base_dir = str(Path(path).resolve().parent) if path not in ("", "<string>") and Path(path).exists() else os.getcwd()
     p = dict(model_ir.params) if params is None else dict(params)
-    return ModelSource(model_ir.text, path, p, base_dir, data_files(parse(model_ir.text, path), model_ir.params, base_dir))
+    return ModelSource(model_ir.text, path, p, base_dir, data_files(model_ir))
 
 
-def data_files(model_ast, params: dict, base_dir: str) -> dict:
-    """``{path as written: bytes}`` of the relative data files a model loads (``{param}`` substituted)."""
-    from . import ast as A
-    from .resolve import _fmt
+def data_files(model, params: Optional[dict] = None, base_dir: Optional[str] = None) -> dict:
+    """``{path as written, {param} substituted: bytes}`` of the relative data files a model loads.
 
+    ``model`` is a resolved ``ModelIR``: without ``params``, the files its
+    resolver read (:attr:`~mdpdsl.ir.ModelIR.data_files`, checked against
+    their SHA-256); with ``params``, the paths it loads filled in with those
+    parameters instead, read below ``base_dir`` (files that do not exist
+    there are left out).  ``model`` may also be a parsed model
+    (:class:`mdpdsl.ast.Model`), whose ``load`` paths are filled in the same way.
+    """
+    from . import ast
+    from .resolve.datafiles import fill_path_params
+
+    if params is None:
+        return _recorded_files(model)
+    if isinstance(model, ast.Model):
+        written = [i.value.path for i in model.items if isinstance(i, ast.ConstDecl) and isinstance(i.value, ast.Load)]
+    else:
+        written = [r.written for r in model.data_files.values()]
     out = {}
-    for item in model_ast.items:
-        load = getattr(item, "value", None)
-        if not isinstance(item, A.ConstDecl) or not isinstance(load, A.Load):
-            continue
-        rel = re.sub(r"\{([A-Za-z_][A-Za-z0-9_]*)\}",
-                     lambda m: _fmt(params[m.group(1)]) if m.group(1) in params else m.group(0), load.path)
+    for w in written:
+        rel = fill_path_params(w, params)
         if Path(rel).is_absolute() or rel in out:
             continue
         f = Path(base_dir) / rel
@@ -340,3 +356,17 @@ def data_files(model_ast, params: dict, base_dir: str) -> dict:
             out[rel] = f.read_bytes()
     return out
 
+
+def _recorded_files(model_ir) -> dict:
+    out = {}
+    for rel, record in model_ir.data_files.items():
+        f = Path(record.resolved)
+        if Path(rel).is_absolute() or not f.is_file():
+            continue  # absolute paths must exist on the workers; a vanished file is the worker's E502
+        data = f.read_bytes()
+        if hashlib.sha256(data).hexdigest() != record.sha256:
+            raise MdpdslError(Diagnostic("E502", f"data file changed since the model was checked: {rel}",
+                                         notes=(f"it is {record.resolved}",),
+                                         hint="check the model again, then ship it"))
+        out[rel] = data
+    return out
