@@ -40,7 +40,7 @@ from typing import Callable, Iterable, Optional, Sequence
 from .errors import Diagnostic, MdpdslError, suggest
 
 __all__ = ["make_executor", "EXECUTORS", "map_jobs", "as_executor", "DaskExecutor", "ModelSource", "model_source",
-           "is_thread_pool"]
+           "data_files", "is_thread_pool"]
 
 EXECUTORS = ("local", "threads", "processes", "dask")
 
