@@ -22,13 +22,9 @@ def build(decls: str) -> ResolveContext:
     exprs = ExpressionResolver(ctx)
     declarations, tables = Declarations(ctx, exprs), TableBuilder(ctx, exprs)
     declarations.prescan()
-    for item in ctx.model.items:
-        if isinstance(item, ast.Param):
-            declarations.param(item)
-        elif isinstance(item, ast.SetDecl):
-            declarations.set_decl(item)
-        elif isinstance(item, ast.ConstDecl):
-            tables.const_decl(item)
+    jobs = {ast.Param: declarations.param, ast.SetDecl: declarations.set_decl, ast.ConstDecl: tables.const_decl}
+    for item in ctx.model.items[1:]:  # after the discount
+        jobs[type(item)](item)
     return ctx
 
 

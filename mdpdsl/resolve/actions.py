@@ -12,7 +12,7 @@ from typing import Optional
 from .. import ast, ir
 from ..errors import Span, suggest
 from ..ir import ERROR, REAL, Ty
-from .context import ResolveContext, Scope, error_node, format_value
+from .context import Job, Scope, error_node, format_value
 from .names import kind_name
 
 
@@ -25,20 +25,8 @@ def assignable(comp: ir.Component, ty: Ty) -> bool:
     return ty.kind == "int"
 
 
-class ActionBuilder:
-    """Resolves ``action`` declarations and update lists.
-
-    Parameters
-    ----------
-    ctx:
-        The run's context.
-    exprs:
-        The run's :class:`~mdpdsl.resolve.expressions.ExpressionResolver`.
-    """
-
-    def __init__(self, ctx: ResolveContext, exprs):
-        self.ctx = ctx
-        self.exprs = exprs
+class ActionBuilder(Job):
+    """Resolves ``action`` declarations and update lists."""
 
     def register_action(self, item: ast.ActionDecl) -> None:
         """Name and number the actions of ``item`` (one per member of its binder)."""

@@ -153,3 +153,19 @@ class ResolveContext:
             yield
         finally:
             self.in_reward = saved
+
+
+class Job:
+    """Base of the resolver's jobs (declarations, tables, state, ...): each works on one run's context.
+
+    Parameters
+    ----------
+    ctx:
+        The run's context.
+    exprs:
+        The run's :class:`~mdpdsl.resolve.expressions.ExpressionResolver`, for the expressions in the job's items.
+    """
+
+    def __init__(self, ctx: ResolveContext, exprs):
+        self.ctx = ctx
+        self.exprs = exprs

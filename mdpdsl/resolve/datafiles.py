@@ -20,7 +20,7 @@ import numpy as np
 from .. import ast, ir
 from ..errors import suggest
 from ..ir import BOOL, INT, REAL, Ty
-from .context import EMPTY_SCOPE, ResolveContext, format_value
+from .context import EMPTY_SCOPE, Job, format_value
 
 __all__ = ["fill_path_params", "PATH_PARAM", "TableData", "DataFileLoader", "shown_path"]
 
@@ -64,20 +64,8 @@ class TableData:
     ty: Ty
 
 
-class DataFileLoader:
-    """Loads the data files of ``const`` declarations for one resolver run.
-
-    Parameters
-    ----------
-    ctx:
-        The run's context (parameters for the path, base directory, diagnostics, the record of files read).
-    exprs:
-        The run's :class:`~mdpdsl.resolve.expressions.ExpressionResolver` (for ``rows a..b``).
-    """
-
-    def __init__(self, ctx: ResolveContext, exprs):
-        self.ctx = ctx
-        self.exprs = exprs
+class DataFileLoader(Job):
+    """Loads the data files of ``const`` declarations (``exprs`` resolves ``rows a..b``)."""
 
     def load(self, item: ast.ConstDecl, shape: tuple, load: ast.Load) -> Optional[TableData]:
         """The table ``item`` loads, of ``shape``; ``None`` (reported) if it cannot."""

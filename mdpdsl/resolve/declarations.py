@@ -13,7 +13,7 @@ import re
 from .. import ast, ir
 from ..errors import suggest
 from ..ir import ERROR, Ty
-from .context import EMPTY_SCOPE, INT_MAX, ResolveContext, format_value
+from .context import EMPTY_SCOPE, INT_MAX, Job, format_value
 
 
 def parse_param_value(text, ty: Ty):
@@ -47,20 +47,8 @@ def parse_param_value(text, ty: Ty):
     raise ValueError
 
 
-class Declarations:
-    """Resolves the prescan, ``param``, ``set`` and ``discount`` items.
-
-    Parameters
-    ----------
-    ctx:
-        The run's context.
-    exprs:
-        The run's :class:`~mdpdsl.resolve.expressions.ExpressionResolver`.
-    """
-
-    def __init__(self, ctx: ResolveContext, exprs):
-        self.ctx = ctx
-        self.exprs = exprs
+class Declarations(Job):
+    """Resolves the prescan, ``param``, ``set`` and ``discount`` items."""
 
     def prescan(self) -> None:
         """Note every declared name (for "used before its declaration"), report duplicates, register formulas."""

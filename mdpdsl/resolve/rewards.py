@@ -8,7 +8,7 @@ from typing import Optional
 from .. import ast, ir
 from ..errors import suggest
 from ..ir import ERROR
-from .context import EMPTY_SCOPE, Member, ResolveContext, Scope
+from .context import EMPTY_SCOPE, Job, Member, ResolveContext, Scope
 
 REWARD_TAGS = ("tgts", "obst")
 HEURISTIC_DISCOUNTS = ("per_leg", "per_step")
@@ -22,22 +22,11 @@ class Goals:
     conditions: dict = field(default_factory=dict)
 
 
-class RewardBuilder:
-    """Resolves ``reward``, ``goal`` and ``heuristic`` items.
-
-    Parameters
-    ----------
-    ctx:
-        The run's context.
-    exprs:
-        The run's :class:`~mdpdsl.resolve.expressions.ExpressionResolver`.
-    actions:
-        The run's :class:`~mdpdsl.resolve.actions.ActionBuilder` (heuristic legs are update lists).
-    """
+class RewardBuilder(Job):
+    """Resolves ``reward``, ``goal`` and ``heuristic`` items (``actions`` resolves heuristic legs' updates)."""
 
     def __init__(self, ctx: ResolveContext, exprs, actions):
-        self.ctx = ctx
-        self.exprs = exprs
+        super().__init__(ctx, exprs)
         self.actions = actions
 
     def reward_decl(self, item: ast.RewardDecl) -> list[ir.RewardTerm]:

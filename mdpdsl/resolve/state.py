@@ -10,7 +10,7 @@ import numpy as np
 from .. import ast, ir
 from ..errors import suggest
 from ..ir import BOOL, INT, Ty
-from .context import EMPTY_SCOPE, ResolveContext, Scope, format_value
+from .context import EMPTY_SCOPE, Job, Scope, format_value
 
 TAGS = ("telemetry", "tracking")
 
@@ -27,20 +27,8 @@ class Domain:
     labels: Optional[list] = None
 
 
-class StateBuilder:
-    """Resolves ``state`` declarations into :class:`~mdpdsl.ir.Component` objects.
-
-    Parameters
-    ----------
-    ctx:
-        The run's context.
-    exprs:
-        The run's :class:`~mdpdsl.resolve.expressions.ExpressionResolver`.
-    """
-
-    def __init__(self, ctx: ResolveContext, exprs):
-        self.ctx = ctx
-        self.exprs = exprs
+class StateBuilder(Job):
+    """Resolves ``state`` declarations into :class:`~mdpdsl.ir.Component` objects."""
 
     def state_decl(self, item: ast.StateDecl) -> None:
         ctx = self.ctx

@@ -15,7 +15,7 @@ from .. import ast, ir
 from ..errors import suggest
 from ..evaluate import Evaluator
 from ..ir import ERROR, INT, Ty
-from .context import EMPTY_SCOPE, Abort, ResolveContext, Scope, format_value
+from .context import EMPTY_SCOPE, Abort, Job, ResolveContext, Scope, format_value
 from .datafiles import DataFileLoader, TableData
 
 
@@ -28,20 +28,11 @@ def dtype_for(ty: Ty):
     return np.int64
 
 
-class TableBuilder:
-    """Resolves ``const`` declarations, scalar and tabular.
-
-    Parameters
-    ----------
-    ctx:
-        The run's context.
-    exprs:
-        The run's :class:`~mdpdsl.resolve.expressions.ExpressionResolver`.
-    """
+class TableBuilder(Job):
+    """Resolves ``const`` declarations, scalar and tabular."""
 
     def __init__(self, ctx: ResolveContext, exprs):
-        self.ctx = ctx
-        self.exprs = exprs
+        super().__init__(ctx, exprs)
         self.files = DataFileLoader(ctx, exprs)
 
     def const_decl(self, item: ast.ConstDecl) -> None:
