@@ -120,7 +120,6 @@ def study(model, vary: Mapping[str, Sequence], *, params: Optional[Mapping] = No
     """
     from ..compiler import check_file
     from ..ir import ModelIR
-    from ..parse import parse
 
     fixed = {k: v for k, v in (params or {}).items()}
     overlap = sorted(set(fixed) & set(vary))
@@ -129,11 +128,10 @@ def study(model, vary: Mapping[str, Sequence], *, params: Optional[Mapping] = No
     mir = model if isinstance(model, ModelIR) else check_file(model, fixed)
     src = model_source(mir, params=fixed)
     pts = points(vary)
-    tree = parse(mir.text, mir.path)
     jobs = []
     for p in pts:
         # Data-file paths may name a varied parameter: ship each point's own files.
-        files = data_files(tree, {**mir.params, **p}, src.base_dir) if src.files else {}
+        files = data_files(mir, {**mir.params, **p}, src.base_dir) if src.files else {}
         jobs.append(StudyJob(dataclasses.replace(src, files=files), p, backend, tol, max_iter, seed, max_states,
                              reachable, dict(extra)))
     labels = ["the point " + ", ".join(f"{k}={v}" for k, v in p.items()) for p in pts]
