@@ -14,6 +14,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping, Sequence
 
+from .values import format_state
+
 __all__ = [
     "Span",
     "Diagnostic",
@@ -198,20 +200,6 @@ def suggest(name: str, candidates: Iterable[str]) -> str | None:
     if len(close) == 1:
         return f"did you mean '{close[0]}'?"
     return "did you mean " + ", ".join(f"'{c}'" for c in close[:-1]) + f" or '{close[-1]}'?"
-
-
-def _format_value(v: object) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if hasattr(v, "item"):
-        v = v.item()
-        if isinstance(v, bool):
-            return "true" if v else "false"
-    return str(v)
-
-
-def format_state(state: Mapping[str, object]) -> str:
-    return ", ".join(f"{k}={_format_value(v)}" for k, v in state.items())
 
 
 def render(diagnostics: Sequence[Diagnostic], sources: Mapping[str, str] | None = None) -> str:

@@ -324,7 +324,7 @@ def model_source(model_ir, params: Optional[dict] = None) -> ModelSource:
 def data_files(model_ast, params: dict, base_dir: str) -> dict:
     """``{path as written: bytes}`` of the relative data files a model loads (``{param}`` substituted)."""
     from . import ast as A
-    from .resolve import _fmt
+    from .values import format_value
 
     out = {}
     for item in model_ast.items:
@@ -332,7 +332,7 @@ def data_files(model_ast, params: dict, base_dir: str) -> dict:
         if not isinstance(item, A.ConstDecl) or not isinstance(load, A.Load):
             continue
         rel = re.sub(r"\{([A-Za-z_][A-Za-z0-9_]*)\}",
-                     lambda m: _fmt(params[m.group(1)]) if m.group(1) in params else m.group(0), load.path)
+                     lambda m: format_value(params[m.group(1)]) if m.group(1) in params else m.group(0), load.path)
         if Path(rel).is_absolute() or rel in out:
             continue
         f = Path(base_dir) / rel

@@ -68,6 +68,7 @@ import numpy as np
 
 from .errors import Diagnostic, MdpdslError
 from .model import CompiledModel, atomic_write
+from .values import format_value
 
 __all__ = [
     "FORMATS",
@@ -172,23 +173,9 @@ def _num(x: float) -> str:
     return repr(x)
 
 
-def _value_text(v) -> str:
-    if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
-    return str(v)
-
-
 def _state_values(model: CompiledModel) -> list[list[str]]:
     """Per component, the text of each digit (bool -> true/false, enum -> ordinal)."""
-    out = []
-    for c in model.codec.components:
-        if c.kind == "bool":
-            out.append(["false", "true"])
-        elif c.kind == "enum":
-            out.append([str(i) for i in range(c.size)])
-        else:
-            out.append([str(c.lo + i) for i in range(c.size)])
-    return out
+    return [[format_value(v) for v in c.values_of(np.arange(c.size))] for c in model.codec.components]
 
 
 def _valuation_texts(model: CompiledModel, sep: str, template: str) -> list[str]:

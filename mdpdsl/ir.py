@@ -19,6 +19,7 @@ from typing import Optional
 import numpy as np
 
 from .errors import Span
+from .values import ValueDomain
 
 # --------------------------------------------------------------------- types
 
@@ -344,11 +345,12 @@ def uses_action(node: Optional[Node]) -> bool:
 
 
 @dataclass
-class Component:
+class Component(ValueDomain):
     """One state component (a scalar ``state`` or one member of a family).
 
     Values are stored as *digits* ``0..size-1``: ``value - lo`` for ranges,
-    ``0/1`` for bools, the ordinal for enums.
+    ``0/1`` for bools, the ordinal for enums (conversions and printing:
+    :class:`mdpdsl.values.ValueDomain`).
     """
 
     cid: int
@@ -367,21 +369,6 @@ class Component:
     init: Optional[np.ndarray]  # allowed digits, or None (= default / all under a predicate)
     span: Optional[Span]
     ty: Ty = INT
-
-    def value_of(self, digit: int):
-        if self.kind == "bool":
-            return bool(digit)
-        if self.kind == "enum":
-            return self.labels[digit]
-        return self.lo + int(digit)
-
-
-    def domain_text(self) -> str:
-        if self.kind == "bool":
-            return "bool"
-        if self.kind == "enum":
-            return "{" + ", ".join(self.labels) + "}"
-        return f"{self.lo}..{self.lo + self.size - 1}"
 
 
 @dataclass

@@ -26,6 +26,7 @@ from typing import Optional
 
 from . import ast
 from .errors import Diagnostic, MdpdslError, Span
+from .values import format_value
 
 __all__ = ["Analysis", "analyse", "build_server", "serve", "VALIDATE_MAX_STATES"]
 
@@ -114,13 +115,13 @@ class Analysis:
                 if c.is_clock:
                     facts.append("clock (strictly increases on every step)")
                 if c.init is not None:
-                    vals = [str(c.value_of(int(v))).lower() if c.kind == "bool" else str(c.value_of(int(v))) for v in c.init]
+                    vals = [c.format_digit(int(v)) for v in c.init]
                     facts.append("init " + (", ".join(vals[:8]) + (", ..." if len(vals) > 8 else "")))
                 lines.append("\n".join(f"- {f}" for f in facts))
         if not lines:
             lines.append(f"```mdp\n{self._source(d.decl_span)}\n```")
             if d.kind == "param" and mir is not None and name in mir.params:
-                lines.append(f"value `{_fmt_value(mir.params[name])}`")
+                lines.append(f"value `{format_value(mir.params[name])}`")
             if d.kind == "set" and mir is not None and name in mir.sets:
                 s = mir.sets[name]
                 lines.append(f"{s.size} element{'s' if s.size != 1 else ''}")
@@ -136,14 +137,6 @@ class Analysis:
         first = lines[span.line - 1][span.column - 1:]
         text = "\n".join([first] + lines[span.line:span.end_line - 1] + [lines[span.end_line - 1][:span.end_column - 1]])
         return text if len(text) < 600 else text[:600] + " ..."
-
-
-def _fmt_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if hasattr(v, "item"):
-        v = v.item()
-    return str(v)
 
 
 def _definitions(model: ast.Model) -> dict[str, Definition]:
@@ -272,7 +265,7 @@ def build_server():
             msg = d.message if same_file or d.path is None else f"{d.location()}: {d.message}"
             extra = []
             if d.example_state is not None:
-                from .errors import format_state
+                from .values import format_state
 
                 extra.append(f"example state: {format_state(d.example_state)}")
             extra += [f"note: {n}" for n in d.notes]

@@ -29,6 +29,7 @@ if TYPE_CHECKING:  # scipy is imported where matrices are built (importing it co
     import scipy.sparse as sp
 
 from .errors import Diagnostic, MdpdslError
+from .values import ValueDomain, format_state
 
 __all__ = ["ComponentSpec", "StateCodec", "RewardParts", "CompiledModel", "load", "atomic_write"]
 
@@ -36,8 +37,13 @@ FORMAT_VERSION = 1
 
 
 @dataclass(frozen=True)
-class ComponentSpec:
-    """What the codec needs to know of a state component."""
+class ComponentSpec(ValueDomain):
+    """What the codec needs to know of a state component.
+
+    ``value(digit)`` and ``digit(value)`` convert between digits and user
+    values (:meth:`~mdpdsl.values.ValueDomain.value_of`,
+    :meth:`~mdpdsl.values.ValueDomain.digit_of`).
+    """
 
     name: str
     kind: str  # "range" | "bool" | "enum"
@@ -49,48 +55,8 @@ class ComponentSpec:
     family: str = ""
     index: tuple = ()
 
-    def value(self, digit: int):
-        if self.kind == "bool":
-            return bool(digit)
-        if self.kind == "enum":
-            return self.labels[int(digit)]
-        return self.lo + int(digit)
-
-    def digit(self, value) -> int:
-        if self.kind == "bool":
-            if isinstance(value, str):
-                low = value.strip().lower()
-                if low in ("true", "1"):
-                    return 1
-                if low in ("false", "0"):
-                    return 0
-                raise ValueError(value)
-            if isinstance(value, (bool, np.bool_)) or value in (0, 1):
-                return int(bool(value))
-            raise ValueError(value)
-        if self.kind == "enum":
-            if isinstance(value, str) and value in self.labels:
-                return self.labels.index(value)
-            raise ValueError(value)
-        if isinstance(value, (bool, np.bool_)):
-            raise ValueError(value)
-        if isinstance(value, str):
-            value = int(value.strip())
-        if isinstance(value, float):
-            if not value.is_integer():
-                raise ValueError(value)
-            value = int(value)
-        d = int(value) - self.lo
-        if not 0 <= d < self.size:
-            raise ValueError(value)
-        return d
-
-    def domain_text(self) -> str:
-        if self.kind == "bool":
-            return "bool"
-        if self.kind == "enum":
-            return "{" + ", ".join(self.labels) + "}"
-        return f"{self.lo}..{self.lo + self.size - 1}"
+    value = ValueDomain.value_of
+    digit = ValueDomain.digit_of
 
     def to_json(self) -> dict:
         return {"name": self.name, "kind": self.kind, "lo": self.lo, "size": self.size,
@@ -171,13 +137,7 @@ class StateCodec:
         return (code // self.strides[i]) % self.components[i].size
 
     def values(self, index, name: str) -> np.ndarray:
-        c = self.components[self._by_name[name]]
-        d = self.digit(index, name)
-        if c.kind == "bool":
-            return d.astype(bool)
-        if c.kind == "range":
-            return d + c.lo
-        return d
+        return self.components[self._by_name[name]].values_of(self.digit(index, name))
 
     def code_of_digits(self, digits) -> np.ndarray:
         digits = np.atleast_2d(np.asarray(digits, dtype=np.int64))
@@ -257,7 +217,7 @@ class StateCodec:
         return {c.name: int(d[0, i]) for i, c in enumerate(self.components) if np.all(d[:, i] == d[0, i])}
 
     def format(self, index: int) -> str:
-        return ",".join(f"{k}={_fmt(v)}" for k, v in self.state(index).items())
+        return format_state(self.state(index), sep=",")
 
     @staticmethod
     def _bad(message, hint=None) -> MdpdslError:
@@ -265,12 +225,6 @@ class StateCodec:
 
     def to_json(self) -> dict:
         return {"components": [c.to_json() for c in self.components], "order": list(self.order)}
-
-
-def _fmt(v) -> str:
-    if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
-    return str(v)
 
 
 def _normalise_name(name: str) -> str:

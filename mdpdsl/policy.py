@@ -159,19 +159,13 @@ class Policy:
                 digits = self.codec.digits(part)
                 for row, i in zip(digits, part):
                     a = int(self.actions[i])
-                    vals = [_fmt(c.value(d)) for c, d in zip(self.codec.components, row)]
+                    vals = [c.format_digit(d) for c, d in zip(self.codec.components, row)]
                     w.writerow([int(i)] + vals + ["" if a < 0 else self.action_names[a], repr(float(self.values[i]))])
                 f.write(text.getvalue().encode())
                 text.seek(0)
                 text.truncate()
 
         return atomic_write(path, write)
-
-
-def _fmt(v) -> str:
-    if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
-    return str(v)
 
 
 def _jsonable(obj):

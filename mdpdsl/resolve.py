@@ -23,6 +23,7 @@ from . import ir
 from .errors import Diagnostic, MdpdslError, Span, suggest
 from .evaluate import Evaluator, eval_const
 from .ir import BOOL, ERROR, INT, REAL, Ty
+from .values import format_value as _fmt
 
 __all__ = ["resolve", "parse_param_value"]
 
@@ -89,12 +90,6 @@ class _Scope:
 
 
 _EMPTY = _Scope()
-
-
-def _fmt(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    return str(v)
 
 
 class Resolver:

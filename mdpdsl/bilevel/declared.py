@@ -29,16 +29,11 @@ def _apply(bl, block, codes, updates: dict):
         c = comps[cid]
         new = np.broadcast_to(np.asarray(ev.value(node)), codes.shape)
         old = block.comp_value(cid)
-        if c.kind == "bool":
-            dn, do = new.astype(np.int64), old.astype(np.int64)
-        elif c.kind == "range":
-            dn, do = new.astype(np.int64) - c.lo, old.astype(np.int64) - c.lo
-        else:
-            dn, do = new.astype(np.int64), old.astype(np.int64)
+        dn, do = c.digits_of(new), c.digits_of(old)
         bad = (dn < 0) | (dn >= c.size)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            raise MdpdslError(Diagnostic("E400", f"a heuristic leg sets '{c.name}' to {new[i]}, outside its domain {c.domain_text()}",
+            raise MdpdslError(Diagnostic("E400", f"a heuristic leg sets '{c.name}' to {c.format(new[i])}, outside its domain {c.domain_text()}",
                                          node.span, bl.ir.path, example_state=bl.codec.state(int(codes[i]))),
                               {bl.ir.path: bl.ir.text})
         delta += (dn - do) * int(strides[cid])

@@ -18,7 +18,7 @@ from typing import Optional
 
 import numpy as np
 
-from ..errors import format_state
+from ..values import format_state
 
 __all__ = ["Plan", "Leg", "Branch", "make_plan"]
 

@@ -308,7 +308,7 @@ class ReferenceBiLevel:
                                                                      if c.cid in self.hl_comps else ir.Lit(0, c.ty)
                                                                      for c in self.ir.components}, {}))).reshape(-1)[0])
             comp = self.ir.components[cid]
-            digit = target - comp.lo if comp.kind == "range" else target
+            digit = int(comp.digits_of(target))
             if d[spec.components.index(cid)] != digit:
                 return False
         return True

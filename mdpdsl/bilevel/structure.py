@@ -29,6 +29,7 @@ import numpy as np
 from .. import ir
 from ..errors import Diagnostic, MdpdslError, Span
 from ..evaluate import Evaluator
+from ..values import format_value
 
 __all__ = ["TargetSpec", "Decomposition", "derive_structure", "substitute", "low_level_ir", "FINISH"]
 
@@ -272,17 +273,10 @@ def check_low_level(dec: Decomposition, k: Optional[int]) -> None:
             "tracking that only the high level keeps" if comp.tag == "tracking" else "a component it does not keep")
         _fail(m, "E701", f"the decomposition is unsound: {desc} reads '{comp.name}' ({owner}), which {who} does not have",
               span, example=state_a,
-              notes=[f"it is {_fmt(val_a)} there, but {_fmt(val_b)} when only '{comp.name}' changes to {_fmt(state_b[comp.name])}"],
+              notes=[f"it is {format_value(val_a, 'g')} there, but {format_value(val_b, 'g')} when only '{comp.name}' "
+                     f"changes to {format_value(state_b[comp.name], 'g')}"],
               hint="make the expression depend only on telemetry and the target's own tracking "
                    "(e.g. index the action or reward by the target: action measure[k in targets] ...)")
-
-
-def _fmt(v):
-    if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return f"{v:g}"
-    return str(v)
 
 
 def _varies_along(m: ir.ModelIR, node: ir.Node, reads: list[int], foreign: list[int], aid):
@@ -299,13 +293,7 @@ def _varies_along(m: ir.ModelIR, node: ir.Node, reads: list[int], foreign: list[
         i = axis[cid]
         sh = [1] * len(reads)
         sh[i] = sizes[i]
-        digits = np.arange(sizes[i], dtype=np.int64).reshape(sh)
-        c = comps[cid]
-        if c.kind == "bool":
-            return digits.astype(np.bool_)
-        if c.kind == "range":
-            return digits + c.lo
-        return digits
+        return comps[cid].values_of(np.arange(sizes[i], dtype=np.int64).reshape(sh))
 
     ev = Evaluator(m.tables, comp_value)
     if aid is not None:
@@ -450,7 +438,7 @@ def low_level_ir(dec: Decomposition, k: Optional[int]) -> LowLevelIR:
             mapping[c.cid] = ir.Comp(cmap[c.cid], c.ty)
         else:
             # Foreign components provably do not matter (check_low_level); any value will do.
-            mapping[c.cid] = ir.Lit(c.value_of(0) if c.kind != "enum" else 0, c.ty)
+            mapping[c.cid] = ir.Lit(c.ir_value_of(0), c.ty)
     memo: dict = {}
 
     def sub(node):

@@ -414,6 +414,6 @@ def _short_state(model: CompiledModel, index: int) -> str:
         v = st[c.name]
         if c.name == model.clock or c.name not in defaults or c.digit(v) != defaults[c.name]:
             shown[c.name] = v
-    from ..errors import format_state
+    from ..values import format_state
 
     return format_state(shown)
