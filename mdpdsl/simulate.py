@@ -144,10 +144,11 @@ class _MatrixFree:
 
     def reward_and_step(self, s, a, rng):
         block = self.low.batch_block(np.asarray(s, dtype=np.int64))
-        _t, avail, cols, probs, entries, R, _parts = self.low.evaluate(block, want_parts=False)
+        res = self.low.evaluate(block, want_parts=False)
+        cols, probs, entries, R = res.cols, res.probs, res.entries, res.R
         rows = np.arange(s.size)
-        if not avail[rows, a].all():
-            bad = int(s[np.flatnonzero(~avail[rows, a])[0]])
+        if not res.mask[rows, a].all():
+            bad = int(s[np.flatnonzero(~res.mask[rows, a])[0]])
             raise MdpdslError(Diagnostic("E802", f"the controller chose an unavailable action in state {self.low.codec.format(bad)}"))
         c = cols[rows, a].astype(np.int64)
         e = entries[rows, a]

@@ -108,7 +108,8 @@ def evaluate_controller(bl, roots: Optional[np.ndarray] = None, probs: Optional[
             break
         actions, option = choose_actions(bl, codes, option)
         block = flat.batch_block(codes)
-        _term, _avail, cols, probs_, entries, R, _parts = flat.evaluate(block, want_parts=False)
+        res = flat.evaluate(block, want_parts=False)
+        cols, probs_, entries, R = res.cols, res.probs, res.entries, res.R
         n = codes.size
         ar = np.arange(n)
         total += float(np.dot(mass, R[ar, actions]))

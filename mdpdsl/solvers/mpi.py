@@ -48,6 +48,7 @@ import scipy.sparse as sp
 
 from ..errors import Diagnostic, MdpdslError
 from ..ir import ModelIR
+from ..lower.blocks import box_sizes
 from ..model import CompiledModel
 from .base import Backend, SolveOptions, register
 
@@ -162,58 +163,21 @@ def _set_threads(comm):
 # ---------------------------------------------------------------- building a range of rows from the model text
 
 
-def _units(shape) -> list[int]:
-    """``U[k]`` = number of codes in a box over axes ``k..`` (``U[0]`` = all codes, ``U[ndim]`` = 1)."""
-    out = [1] * (len(shape) + 1)
-    for k in range(len(shape) - 1, -1, -1):
-        out[k] = out[k + 1] * int(shape[k])
-    return out
-
-
 def range_block(low, prefixes: np.ndarray, k: int):
     """The evaluation block of explicit prefixes over axes ``< k`` times the full box over axes ``>= k``.
 
     Prefix ``p`` stands for the codes ``p*box .. p*box + box - 1`` (``box`` = the
     number of codes of the axes ``>= k``).  The block evaluates with the same
     broadcasting as the compiler's layer blocks, so its rows are the full
-    build's rows, entry for entry.
+    build's rows, entry for entry (:meth:`mdpdsl.lower.Block.box`).
     """
-    from ..lower import _Block, _digits_to_values
-
-    shape = tuple(low.shape)
-    U = _units(shape)
-    box = U[k]
-    prefixes = np.asarray(prefixes, dtype=np.int64)
-    bshape = (prefixes.size,) + shape[k:]
-    ndim = len(bshape)
-    comps = low.ir.components
-    cache: dict = {}
-
-    def comp_value(cid):
-        got = cache.get(cid)
-        if got is not None:
-            return got
-        axis = low.axis[cid]
-        c = comps[cid]
-        sh = [1] * ndim
-        if axis < k:
-            digits = (prefixes // (U[axis + 1] // box)) % shape[axis]
-            sh[0] = prefixes.size
-        else:
-            digits = np.arange(shape[axis], dtype=np.int64)
-            sh[1 + axis - k] = shape[axis]
-        got = _digits_to_values(c, digits).reshape(sh)
-        cache[cid] = got
-        return got
-
-    base = (prefixes[:, None] * box + np.arange(box, dtype=np.int64)[None, :]).reshape(-1)
-    return _Block(low, bshape, comp_value, base)
+    return low.box_block(prefixes, k)
 
 
 def _box_axis(low, a: int, b: int, lo_axis: int = 0) -> int:
     """The coarsest axis ``k >= lo_axis`` whose boxes tile ``a..b-1`` and fit in one block."""
     A, O = max(low.n_actions, 1), max(low.max_outcomes, 1)
-    U = _units(low.shape)
+    U = box_sizes(low.shape)
     k = lo_axis
     while k < len(low.shape) and (a % U[k] or b % U[k] or U[k] * A * O > _BLOCK_ENTRIES):
         k += 1
@@ -228,27 +192,27 @@ def build_rows(low, a: int, b: int):
     of the compiler runs on these states (errors carry an example state).
     """
     k = _box_axis(low, a, b)
-    box = _units(low.shape)[k]
+    box = box_sizes(low.shape)[k]
     return prefix_rows(low, np.arange(a // box, b // box, dtype=np.int64), k)
 
 
 def prefix_rows(low, prefixes: np.ndarray, k: int):
     """The rows of the codes of ``prefixes`` (boxes over the axes ``>= k``), in order."""
     A, O = max(low.n_actions, 1), max(low.max_outcomes, 1)
-    box = _units(low.shape)[k]
+    box = box_sizes(low.shape)[k]
     step = max(1, _BLOCK_ENTRIES // (box * A * O))
     indptrs, indices, datas, Rs, masks = [np.zeros(1, dtype=np.int64)], [], [], [], []
     nnz = 0
     for s in range(0, prefixes.size, step):
         block = range_block(low, prefixes[s:s + step], k)
-        _term, avail, cols, probs, entries, R, _parts = low.evaluate(block, want_parts=False)
-        rows = low.csr_rows(cols, probs, entries, low.n_codes)
+        res = low.evaluate(block, want_parts=False)
+        rows = low.csr_rows(res, low.n_codes)
         indptrs.append(rows.indptr[1:].astype(np.int64) + nnz)
         nnz += rows.nnz
         indices.append(rows.indices.astype(np.int64, copy=False))
         datas.append(rows.data)
-        Rs.append(R)
-        masks.append(avail)
+        Rs.append(res.R)
+        masks.append(res.mask)
     cat = (lambda xs, dt: np.concatenate(xs) if xs else np.zeros(0, dtype=dt))
     return (np.concatenate(indptrs), cat(indices, np.int64), cat(datas, np.float64),
             np.concatenate(Rs) if Rs else np.zeros((0, low.n_actions)),
@@ -286,7 +250,7 @@ class _IRRows:
         self.low.check_size(max_states)
         self.n_states = self.low.n_codes
         self.n_actions = self.low.n_actions
-        self.U = _units(self.low.shape)
+        self.U = box_sizes(self.low.shape)
         self.layers = (np.arange(self.low.shape[0] + 1, dtype=np.int64) * self.low.layer_size
                        if model_ir.clock is not None else None)
 
