@@ -160,7 +160,7 @@ class Evaluator:
         if t is ir.Select:
             idx = self.value(node.index)
             out = self.value(node.options[0])
-            for pos, opt in zip(node.positions[1:], node.options[1:]):
+            for pos, opt in zip(node.positions[1:], node.options[1:], strict=True):
                 out = np.where(idx == pos, self.value(opt), out)
             return out
         if t is ir.InRange:
@@ -231,7 +231,7 @@ class Evaluator:
     def _positions(self, node: ir.Lookup):
         table = self.tables[node.table]
         pos, bad = [], None
-        for arg, dom in zip(node.args, table.domains):
+        for arg, dom in zip(node.args, table.domains, strict=True):
             v = self.value(arg)
             p = v - dom.lo if dom.kind == "range" else v
             p = np.asarray(p, dtype=np.int64)
@@ -255,7 +255,7 @@ class Evaluator:
             out = None
             for m in members:
                 term = None
-                for x, v in zip(items, m):
+                for x, v in zip(items, m, strict=True):
                     eq = x == v
                     term = eq if term is None else (term & eq)
                 out = term if out is None else (out | term)
@@ -306,6 +306,11 @@ class Evaluator:
             f = self._fault(child, cond)
             if f is not None:
                 return f
+        return self._own_fault(node, cond)
+
+    def _own_fault(self, node: ir.Node, cond) -> Optional[Fault]:
+        """A fault of ``node`` itself (its operands evaluate cleanly) where ``cond`` holds."""
+        t = type(node)
         if t is ir.Bin and node.op in ("/", "//", "%"):
             b = self.value(node.right)
             bad = (b == 0) & cond

@@ -16,6 +16,7 @@ from typing import Optional, Protocol
 import numpy as np
 
 from .errors import Diagnostic, MdpdslError
+from .lower.assembly import canonical_outcomes
 from .model import CompiledModel
 
 __all__ = ["simulate", "SimulationResult", "Controller", "PolicyController", "default_horizon", "step"]
@@ -145,24 +146,14 @@ class _MatrixFree:
     def reward_and_step(self, s, a, rng):
         block = self.low.batch_block(np.asarray(s, dtype=np.int64))
         res = self.low.evaluate(block, want_parts=False)
-        cols, probs, entries, R = res.cols, res.probs, res.entries, res.R
         rows = np.arange(s.size)
         if not res.mask[rows, a].all():
             bad = int(s[np.flatnonzero(~res.mask[rows, a])[0]])
             raise MdpdslError(Diagnostic("E802", f"the controller chose an unavailable action in state {self.low.codec.format(bad)}"))
-        c = cols[rows, a].astype(np.int64)
-        e = entries[rows, a]
-        p = np.where(e, 1.0, 0.0) if probs is None else np.where(e, probs[rows, a], 0.0)
+        e = res.entries[rows, a]
+        probs = np.ones(e.shape) if res.probs is None else res.probs[rows, a]
         # The same canonical rows as the compiled matrix: successors sorted, duplicates merged.
-        key = np.where(e, c, np.iinfo(np.int64).max)
-        order = np.argsort(key, axis=1, kind="stable")
-        c = np.take_along_axis(key, order, axis=1)
-        p = np.take_along_axis(p, order, axis=1)
-        for j in range(c.shape[1] - 1, 0, -1):
-            dup = (c[:, j] == c[:, j - 1]) & (p[:, j] > 0) & (c[:, j] != np.iinfo(np.int64).max)
-            p[dup, j - 1] += p[dup, j]
-            p[dup, j] = 0.0
-        keep = p > 0
+        c, p, keep = canonical_outcomes(res.cols[rows, a], probs, e)
         # Compress each row's successors to the front, in order (the compiled row's layout).
         order = np.argsort(~keep, axis=1, kind="stable")
         c = np.take_along_axis(c, order, axis=1)
@@ -173,7 +164,7 @@ class _MatrixFree:
         if multi.size:
             pick = _pick(p[multi], rng.random(multi.size))
             nxt[multi] = c[multi, pick]
-        return R[rows, a], nxt
+        return res.R[rows, a], nxt
 
 
 def simulate(model, policy, n: int = 500, seed: int = 0, *, max_steps: Optional[int] = None,
