@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import gc
+import weakref
+
 import numpy as np
 import pytest
 
@@ -121,3 +124,16 @@ def test_block_first_bad_and_example(low):
     assert block.first_bad(x > 4) is None
     with pytest.raises(ValueError):
         block.example(x > 4)
+
+
+def test_blocks_are_freed_without_the_garbage_collector(low):
+    # A reference cycle (block -> evaluator -> block) would keep every block's arrays until a GC run.
+    gc.disable()
+    try:
+        block = low.grid_block(0, 3)
+        low.evaluate(block)
+        ref = weakref.ref(block)
+        del block
+        assert ref() is None
+    finally:
+        gc.enable()

@@ -96,6 +96,9 @@ class Block:
         The block's array shape; ``n`` states in all.
     base:
         The states' codes, flat (``(n,)``, in the order of ``shape``).
+    comp_value:
+        ``comp_value(cid)``: the IR values of component ``cid`` over the block
+        (compact, broadcastable to :attr:`shape`; computed once).
     ev:
         An :class:`~mdpdsl.evaluate.Evaluator` over the block's component values.
     """
@@ -105,8 +108,9 @@ class Block:
         self.shape = shape
         self.n = int(np.prod(shape)) if shape else 1
         self.base = base
-        self._values_of = values_of
-        self._values: dict[int, np.ndarray] = {}
+        # Not a bound method: the evaluator (and its memo of block-sized arrays) must not keep the
+        # block alive in a reference cycle, or every block would wait for the garbage collector.
+        self.comp_value = _CachedValues(values_of)
         self.ev = Evaluator(lowering.ir.tables, self.comp_value)
 
     # ---------------------------------------------------------------- constructors
@@ -145,13 +149,6 @@ class Block:
         return cls(lowering, (codes.size,), values_of, codes)
 
     # ---------------------------------------------------------------- values
-    def comp_value(self, cid: int) -> np.ndarray:
-        """The IR values of component ``cid`` over the block (compact, broadcastable to :attr:`shape`)."""
-        got = self._values.get(cid)
-        if got is None:
-            got = self._values[cid] = self._values_of(cid)
-        return got
-
     def flat(self, arr, dtype=None) -> np.ndarray:
         """``arr`` broadcast to the block and flattened to ``(n,)`` (optionally cast)."""
         a = np.broadcast_to(np.asarray(arr), self.shape).reshape(-1)
@@ -171,6 +168,22 @@ class Block:
         if bad is None:
             raise ValueError("no state of the block is flagged")
         return bad.example
+
+
+class _CachedValues:
+    """``cid -> values``, each component's computed once."""
+
+    __slots__ = ("_compute", "_cache")
+
+    def __init__(self, compute: Callable[[int], np.ndarray]):
+        self._compute = compute
+        self._cache: dict[int, np.ndarray] = {}
+
+    def __call__(self, cid: int) -> np.ndarray:
+        got = self._cache.get(cid)
+        if got is None:
+            got = self._cache[cid] = self._compute(cid)
+        return got
 
 
 def _box_values(lowering, prefixes: np.ndarray, k: int) -> Callable[[int], np.ndarray]:
