@@ -14,6 +14,10 @@ from __future__ import annotations
 import re
 from typing import Iterable, Sequence
 
+import numpy as np
+
+from ..values import format_value
+
 __all__ = [
     "TERMINAL_LABEL",
     "REWARD_NAME",
@@ -125,15 +129,7 @@ def number_texts(values) -> list[str]:
 
 def digit_texts(codec) -> list[list[str]]:
     """Per state component, the text of each of its digits: bool -> false/true, enum -> ordinal, range -> value."""
-    out = []
-    for c in codec.components:
-        if c.kind == "bool":
-            out.append(["false", "true"])
-        elif c.kind == "enum":
-            out.append([str(i) for i in range(c.size)])
-        else:
-            out.append([str(c.lo + i) for i in range(c.size)])
-    return out
+    return [[format_value(v) for v in c.values_of(np.arange(c.size))] for c in codec.components]
 
 
 def storm_property(model, reward: str = REWARD_NAME) -> str:

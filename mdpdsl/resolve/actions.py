@@ -12,7 +12,8 @@ from typing import Optional
 from .. import ast, ir
 from ..errors import Span, suggest
 from ..ir import ERROR, REAL, Ty
-from .context import Job, Scope, error_node, format_value
+from ..values import format_value
+from .context import Job, Scope, error_node
 from .names import kind_name
 
 

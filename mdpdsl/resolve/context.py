@@ -69,13 +69,6 @@ class Member:
     scope: Scope
 
 
-def format_value(v) -> str:
-    """A constant as diagnostics show it: ``true``/``false`` for bools, ``str`` otherwise."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    return str(v)
-
-
 def error_node(span: Optional[Span] = None) -> ir.Node:
     """The IR of an expression that failed (already reported): its type suppresses follow-on errors."""
     return ir.Lit(0, ERROR, span)

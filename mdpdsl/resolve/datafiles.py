@@ -20,7 +20,8 @@ import numpy as np
 from .. import ast, ir
 from ..errors import suggest
 from ..ir import BOOL, INT, REAL, Ty
-from .context import EMPTY_SCOPE, Job, format_value
+from ..values import format_value
+from .context import EMPTY_SCOPE, Job
 
 __all__ = ["fill_path_params", "PATH_PARAM", "TableData", "DataFileLoader", "shown_path"]
 

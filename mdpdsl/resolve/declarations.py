@@ -13,7 +13,8 @@ import re
 from .. import ast, ir
 from ..errors import suggest
 from ..ir import ERROR, Ty
-from .context import EMPTY_SCOPE, INT_MAX, Job, format_value
+from ..values import format_value
+from .context import EMPTY_SCOPE, INT_MAX, Job
 
 
 def parse_param_value(text, ty: Ty):

@@ -12,7 +12,8 @@ from typing import Optional
 from .. import ast, ir
 from ..errors import suggest
 from ..ir import ERROR, INT, REAL
-from .context import Abort, Scope, error_node, format_value
+from ..values import format_value
+from .context import Abort, Scope, error_node
 from .names import BUILTINS, kind_name
 
 # Result types of the one-argument builtins other than abs (which keeps its argument's type).

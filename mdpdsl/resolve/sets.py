@@ -13,7 +13,8 @@ from typing import Optional
 
 from .. import ast, ir
 from ..ir import ERROR, INT
-from .context import EMPTY_SCOPE, RANGE_LIMIT, UNROLL_LIMIT, Member, Scope, format_value
+from ..values import format_value
+from .context import EMPTY_SCOPE, RANGE_LIMIT, UNROLL_LIMIT, Member, Scope
 
 
 @dataclass(frozen=True)

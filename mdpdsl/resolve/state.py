@@ -10,7 +10,8 @@ import numpy as np
 from .. import ast, ir
 from ..errors import suggest
 from ..ir import BOOL, INT, Ty
-from .context import EMPTY_SCOPE, Job, Scope, format_value
+from ..values import format_value
+from .context import EMPTY_SCOPE, Job, Scope
 
 TAGS = ("telemetry", "tracking")
 

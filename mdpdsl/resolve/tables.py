@@ -15,7 +15,8 @@ from .. import ast, ir
 from ..errors import suggest
 from ..evaluate import Evaluator
 from ..ir import ERROR, INT, Ty
-from .context import EMPTY_SCOPE, Abort, Job, ResolveContext, Scope, format_value
+from ..values import format_value
+from .context import EMPTY_SCOPE, Abort, Job, ResolveContext, Scope
 from .datafiles import DataFileLoader, TableData
 
 
