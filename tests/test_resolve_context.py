@@ -15,9 +15,9 @@ from mdpdsl.resolve.context import (
     ResolveContext,
     Scope,
     error_node,
-    format_value,
 )
 from mdpdsl.resolve.names import NameRegistry, kind_name
+from mdpdsl.values import format_value
 
 TEXT = "mdp m\ndiscount 0.9\nstate x : 0..3\naction a : x' = x\n"
 
