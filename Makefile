@@ -21,6 +21,7 @@ demo: $(STAMP)
 	$(BIN)/mdpdsl plan examples/rover_visit.mdp --policy out/mission.npz --from x=2,y=9,t=5,visited[2]=true
 
 test: $(STAMP)
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
 test-slow: $(STAMP)

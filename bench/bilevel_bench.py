@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 sys.path.insert(0, __import__("os").path.dirname(__file__))
 from common import EXAMPLES, ROOT, cli_json, load_note, table  # noqa: E402
+
 from mdpdsl.files import atomic_write  # noqa: E402
 
 VI_MAX_STATES = 3_000_000  # in-memory flat value iteration beyond this takes minutes

@@ -108,7 +108,7 @@ def bench_dask(args):
         t_pro, b = median_time(lambda: run_bl(procs), args.repeat)
         t_dsk, c = median_time(lambda: run_bl(dask), args.repeat)
         same = all(np.array_equal(x.policy.values, y.policy.values) and np.array_equal(x.policy.values, z.policy.values)
-                   for x, y, z in zip(a.lows, b.lows, c.lows))
+                   for x, y, z in zip(a.lows, b.lows, c.lows, strict=True))
         ok &= same
         print(f" bi-level low-level solves: rover_visit N={args.bilevel_n}, {len(a.lows)} low levels, identical: {same}")
         row("local (threads)", t_loc, t_loc)

@@ -31,7 +31,7 @@ def main(out_dir: Path) -> None:
         with path.open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["x", "y", "value"])
-            for (x, y), v in zip(cells[:k], values[:k]):
+            for (x, y), v in zip(cells[:k], values[:k], strict=True):
                 w.writerow([x, y, int(v)])
         print(f"wrote {path}")
 

@@ -11,7 +11,6 @@ Target (issue #4): median under 10 ms.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import time
 
@@ -43,7 +42,6 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     codec = bl.codec
     comps = codec.components
-    clock = mir.clock
     states = []
     for _ in range(args.n):
         s = {}

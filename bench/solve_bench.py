@@ -45,7 +45,7 @@ def streaming_rate() -> float:
 
 def sweep_bytes(m) -> int:
     P = m.P
-    S, A = m.n_states, m.n_actions
+    S = m.n_states
     return (P.indptr.nbytes + P.indices.nbytes + P.data.nbytes + m.R.nbytes + m.mask.nbytes
             + P.nnz * 8 + 3 * S * 8)  # successor value reads, value write + read, policy write
 
@@ -60,7 +60,7 @@ def toolbox(m, iterations: int):
     mdptoolbox.mdp._util.check = lambda P, R: None
     mdptoolbox.mdp.ValueIteration._boundIter = lambda self, epsilon: None
 
-    S, A = m.n_states, m.n_actions
+    A = m.n_actions
     mats = []
     for a in range(A):
         Pa = m.transition(a)

@@ -261,7 +261,7 @@ class RewardParts:
     def __init__(self, names: Sequence[str], tags: Sequence[Optional[str]], n_states: int, n_actions: int,
                  grid_shape: Optional[tuple] = None, mask: Optional[np.ndarray] = None):
         self.names = list(names)
-        self.tags = dict(zip(names, tags))
+        self.tags = dict(zip(names, tags, strict=True))
         self.n_states = n_states
         self.n_actions = n_actions
         self.grid_shape = grid_shape

@@ -550,7 +550,7 @@ def parse(text: str, path: str = "<string>") -> ast.Model:
         raise _token_error(exc, text, path) from None
     except lark.exceptions.UnexpectedCharacters as exc:
         raise _char_error(exc, text, path) from None
-    except lark.exceptions.UnexpectedEOF as exc:  # pragma: no cover - LALR reports UnexpectedToken($END)
+    except lark.exceptions.UnexpectedEOF:  # pragma: no cover - LALR reports UnexpectedToken($END)
         span = _end_span(text)
         raise MdpdslError(Diagnostic("E101", "unexpected end of file", span, path), {path: text}) from None
     try:

@@ -19,7 +19,40 @@ from .errors import Diagnostic, MdpdslError
 from .files import atomic_write, open_npz
 from .model import StateCodec, codec_from_json
 
-__all__ = ["Policy", "load_policy"]
+__all__ = ["Policy", "LayerValues", "load_policy"]
+
+
+class LayerValues:
+    """State values stored for some clock layers only; indexing another layer is an error."""
+
+    def __init__(self, n_states: int, layer_size: int, layers: dict):
+        self.shape = (int(n_states),)
+        self.layer_size = int(layer_size)
+        self.layers = layers  # layer index -> (layer_size,) array
+        self.dtype = np.dtype(np.float64)
+
+    def __len__(self):
+        return self.shape[0]
+
+    def __getitem__(self, idx):
+        idx = np.asarray(idx, dtype=np.int64)
+        lay = idx // self.layer_size
+        missing = sorted(set(np.unique(lay).tolist()) - set(self.layers))
+        if missing:
+            raise MdpdslError(Diagnostic("E802", f"the values of clock layer(s) {missing[:5]} were not kept by the streamed solve",
+                                         hint="re-solve with --keep-values all (needs memory for every state's value) "
+                                              "or ask for those states with --at"))
+        out = np.empty(idx.shape)
+        for u in np.unique(lay):
+            sel = lay == u
+            out[sel] = self.layers[int(u)][idx[sel] - int(u) * self.layer_size]
+        return out
+
+    def __array__(self, dtype=None, copy=None):
+        full = np.full(self.shape, np.nan)
+        for u, v in self.layers.items():
+            full[u * self.layer_size:(u + 1) * self.layer_size] = v
+        return full if dtype is None else full.astype(dtype)
 
 
 @dataclass
@@ -158,9 +191,9 @@ class Policy:
             for s in range(0, idx.size, chunk):
                 part = idx[s:s + chunk]
                 digits = self.codec.digits(part)
-                for row, i in zip(digits, part):
+                for row, i in zip(digits, part, strict=True):
                     a = int(self.actions[i])
-                    vals = [c.format_digit(d) for c, d in zip(self.codec.components, row)]
+                    vals = [c.format_digit(d) for c, d in zip(self.codec.components, row, strict=True)]
                     w.writerow([int(i)] + vals + ["" if a < 0 else self.action_names[a], repr(float(self.values[i]))])
                 f.write(text.getvalue().encode())
                 text.seek(0)
@@ -187,8 +220,6 @@ def load_policy(path: str | os.PathLike) -> Policy:
                   hint="bi-level missions are loaded with 'mdpdsl plan --policy'") as (z, meta):
         codec = codec_from_json(meta["codec"], z["codes"] if "codes" in z else None)
         if "value_layers" in meta:
-            from .solvers.streaming import LayerValues
-
             values = LayerValues(meta["n_states"], meta["layer_size"],
                                  {u: z[f"values_layer_{u}"] for u in meta["value_layers"]})
         else:

@@ -96,7 +96,7 @@ def read_prism_explicit(directory, stem: str) -> dict:
         rew = (d / f"{stem}.trew").read_text().splitlines()
         S2, C2, N = (int(v) for v in rew[0].split())
         assert (S2, C2) == (S, C) and len(rew) - 1 == N
-        key = {(s, c, t): i for i, (s, c, t) in enumerate(zip(out["src"].tolist(), out["choice"].tolist(), out["dst"].tolist()))}
+        key = {(s, c, t): i for i, (s, c, t) in enumerate(zip(out["src"].tolist(), out["choice"].tolist(), out["dst"].tolist(), strict=True))}
         trew = np.zeros(T)
         for line in rew[1:]:
             s, c, t, r = line.split()
@@ -132,7 +132,7 @@ def storm_model_from_prism_explicit(directory, stem: str):
     groups = []
     n = -1
     prev = None
-    for i, (s, c) in enumerate(zip(f["src"].tolist(), f["choice"].tolist())):
+    for i, (s, c) in enumerate(zip(f["src"].tolist(), f["choice"].tolist(), strict=True)):
         if (s, c) != prev:
             n += 1
             prev = (s, c)
@@ -170,6 +170,6 @@ def storm_state_indices(storm_model, model) -> np.ndarray:
     out = np.empty(storm_model.nr_states, dtype=np.int64)
     for s in range(storm_model.nr_states):
         j = json.loads(str(sv.to_json(s)))
-        val = {c.name: (c.labels[j[n]] if c.kind == "enum" else j[n]) for n, c in zip(names, model.codec.components)}
+        val = {c.name: (c.labels[j[n]] if c.kind == "enum" else j[n]) for n, c in zip(names, model.codec.components, strict=True)}
         out[s] = model.state_index(val, use_init_defaults=False)
     return out

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 import mdpdsl
-from mdpdsl.bilevel import BiLevel, derive, subset_of, update_hl_state
-from mdpdsl.bilevel import lowlevel
+from mdpdsl.bilevel import derive, lowlevel, subset_of, update_hl_state
 from mdpdsl.bilevel.reference import ReferenceBiLevel
 from mdpdsl.errors import MdpdslError
 from mdpdsl.simulate import simulate
@@ -36,7 +35,6 @@ def test_low_levels_are_projections_of_the_flat_model(example, params):
     bl = derive(flat)
     bl.solve()
     S, A = flat.n_states, flat.n_actions
-    codes = flat.codec.code_of_index(np.arange(S))
     digits = flat.codec.digits(np.arange(S))
     for k, low in enumerate(bl.lows):
         m = low.model
@@ -52,11 +50,11 @@ def test_low_levels_are_projections_of_the_flat_model(example, params):
             Pf = flat.P[states * A + fa].tocoo()
             succ_ll = p[Pf.col]
             got = {}
-            for r, c, v in zip(states[Pf.row], succ_ll, Pf.data):
+            for r, c, v in zip(states[Pf.row], succ_ll, Pf.data, strict=True):
                 got[(int(r), int(c))] = got.get((int(r), int(c)), 0.0) + v
             Pl = m.P[p[states] * m.n_actions + la].tocoo()
             want = {}
-            for r, c, v in zip(states[Pl.row], Pl.col, Pl.data):
+            for r, c, v in zip(states[Pl.row], Pl.col, Pl.data, strict=True):
                 want[(int(r), int(c))] = want.get((int(r), int(c)), 0.0) + v
             assert got.keys() == want.keys()
             assert all(abs(got[key] - want[key]) < 1e-12 for key in got)

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import os
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from indep import EXAMPLES
 
 import mdpdsl
 from mdpdsl.lower import Lowering, iter_layers
-from indep import EXAMPLES
 
 # Small but non-trivial instances (stochastic, clocked, unreachable parts).
 CASES = [
@@ -103,7 +104,7 @@ def test_layers_concatenate_to_the_full_build(name, params):
     model_ir = mdpdsl.check_file(path(name), params)
     layers = list(iter_layers(model_ir))
     assert len(layers) == full.layers.size - 1
-    assert [(l.start, l.stop) for l in layers] == list(zip(full.layers[:-1], full.layers[1:]))
+    assert [(l.start, l.stop) for l in layers] == list(zip(full.layers[:-1], full.layers[1:], strict=True))
     P = sp.vstack([l.P for l in layers], format="csr")
     assert P.shape == full.P.shape
     assert (P != full.P).nnz == 0

@@ -6,24 +6,22 @@ wrong answer.  Skipped only when the optional extra is missing.
 """
 
 import json
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 distributed = pytest.importorskip("distributed", reason="dask.distributed is not installed (pip install 'mdpdsl[dask]')")
+
+import dist_helpers as H  # noqa: E402
+from test_executors import _same_bilevel  # noqa: E402
 
 import mdpdsl  # noqa: E402
 from mdpdsl.bilevel import derive  # noqa: E402
 from mdpdsl.errors import MdpdslError  # noqa: E402
 from mdpdsl.executors import DaskExecutor, map_jobs  # noqa: E402
 from mdpdsl.study import study  # noqa: E402
-
-import dist_helpers as H  # noqa: E402
-from test_executors import _same_bilevel  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
@@ -80,7 +78,7 @@ def test_cli_bilevel_with_a_scheduler_address(client, cli):
 def test_study_on_dask_is_identical_to_local(client, cli):
     a = study(EXAMPLES / "rover_visit.mdp", {"N": [4, 7]}, backend="backward")
     b = study(EXAMPLES / "rover_visit.mdp", {"N": [4, 7]}, backend="backward", executor=client)
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=True):
         for k in ("params", "states", "value_at_init", "iterations", "values_sha256", "actions_sha256"):
             assert x[k] == y[k], k
     r = cli("study", EXAMPLES / "slippery_grid.mdp", "--vary", "SLIP=0.1,0.15,0.2", "--backend", "vi", "--json",

@@ -9,9 +9,9 @@ import subprocess
 import sys
 
 import pytest
+from indep import EXAMPLES, ROOT
 
 import mdpdsl
-from indep import EXAMPLES, ROOT
 
 # name -> (states, actions, transitions, reference)
 EXPECTED = {

@@ -6,6 +6,7 @@ import pickle
 import shutil
 from pathlib import Path
 
+import dist_helpers as H
 import numpy as np
 import pytest
 
@@ -16,8 +17,6 @@ from mdpdsl.executors import DaskExecutor, ModelSource, make_executor, map_jobs,
 from mdpdsl.lower import compile_ir
 from mdpdsl.solvers import solve
 from mdpdsl.study import points, study
-
-import dist_helpers as H
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
@@ -106,7 +105,7 @@ def _same_bilevel(a, b):
     assert a.value_at_init() == b.value_at_init()
     assert a.hl_value_at_init() == b.hl_value_at_init()
     assert len(a.lows) == len(b.lows)
-    for la, lb in zip(a.lows, b.lows):
+    for la, lb in zip(a.lows, b.lows, strict=True):
         assert la.label == lb.label
         assert np.array_equal(la.policy.values, lb.policy.values)
         assert np.array_equal(la.policy.actions, lb.policy.actions)
@@ -149,7 +148,7 @@ def test_points_are_the_cartesian_product():
 def test_study_matches_one_solve_per_point(procs):
     rows = study(EXAMPLES / "rover_visit.mdp", {"N": [4, 6]}, backend="backward")
     again = study(EXAMPLES / "rover_visit.mdp", {"N": [4, 6]}, backend="backward", executor=procs)
-    for r, q, n in zip(rows, again, (4, 6)):
+    for r, q, n in zip(rows, again, (4, 6), strict=True):
         pol = solve(mdpdsl.check_file(EXAMPLES / "rover_visit.mdp", {"N": n}), "backward")
         assert r["params"] == {"N": n} and r["states"] == pol.n_states
         assert r["value_at_init"] == pol.value_at_init() == q["value_at_init"]

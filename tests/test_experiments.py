@@ -128,7 +128,7 @@ def test_tradeoff_resume_skips_finished_rows_and_refuses_other_settings(tmp_path
 def test_an_interrupted_tradeoff_keeps_its_finished_rows(tmp_path, monkeypatch):
     from mdpdsl.experiments import tradeoff
 
-    real = tradeoff._Context.run
+    real = tradeoff.SolverRuns.run
     calls = []
 
     def interrupt_third(self, solver, cap):
@@ -138,7 +138,7 @@ def test_an_interrupted_tradeoff_keeps_its_finished_rows(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(self, solver, cap)
 
-    monkeypatch.setattr(tradeoff._Context, "run", interrupt_third)
+    monkeypatch.setattr(tradeoff.SolverRuns, "run", interrupt_third)
     out = tmp_path / "run"
     rc, _, err = run("experiment", "tradeoff", VISIT, "--solvers", "vi", "--caps", "2,5,8,12", "--sims", 10, "-o", out)
     assert rc == 130 and "interrupted" in err
@@ -208,7 +208,7 @@ def test_render_episode_and_field(tmp_path):
     assert flat_episode(m, s).ret == 72.2308159332722
     ep = bilevel_episode(m, s, fidelity="declared")
     # The reference's bi-level order from (6,8,1): target 1 (drilled at t=11), then target 2 (t=18).
-    paid = [(st["x"], st["y"], st["t"]) for st, r in zip(m.codec.states(ep.states[:-1]), ep.rewards) if r >= 50]
+    paid = [(st["x"], st["y"], st["t"]) for st, r in zip(m.codec.states(ep.states[:-1]), ep.rewards, strict=True) if r >= 50]
     assert paid == [(9, 2, 11), (9, 8, 18)]
     f = reward_field(m)
     tg = {t["target"]: t for t in f.targets()}

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ecosystem_helpers import read_prism_explicit
 
 import mdpdsl
 from mdpdsl.cli import main
@@ -23,8 +24,6 @@ from mdpdsl.export import (
     variable_names,
 )
 from mdpdsl.export_prism_lang import prism_program
-
-from ecosystem_helpers import read_prism_explicit
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 

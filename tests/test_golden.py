@@ -11,7 +11,6 @@ import re
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
-
 from golden_runner import EXPECTED_EXIT, cases, command, expected_path, run
 
 CASES = cases()
@@ -28,7 +27,7 @@ _CARET = re.compile(r"^ +\| +\^+$", re.M)
 def results():
     """Run every case once, two at a time (each run is a fresh interpreter)."""
     with ThreadPoolExecutor(max_workers=2) as pool:
-        return dict(zip(CASES, pool.map(run, CASES)))
+        return dict(zip(CASES, pool.map(run, CASES), strict=True))
 
 
 @pytest.fixture(params=CASES, ids=[c.stem for c in CASES])
@@ -66,7 +65,7 @@ def test_every_diagnostic_has_location_and_caret(outcome):
     assert heads, proc.stderr
     blocks = proc.stderr.split("\n\n")
     assert len(blocks) == len(heads), proc.stderr
-    for head, block in zip(heads, blocks):
+    for head, block in zip(heads, blocks, strict=True):
         assert head.group("file") == case.name  # relative, as given on the command line
         assert _CARET.search(block), block
         line = int(head.group("line"))

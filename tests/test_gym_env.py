@@ -90,7 +90,7 @@ def test_transition_frequencies(coins):
     env.reset(seed=7)
     flip = coins.action_names.index("flip")
     hits, n = 0, 4000
-    for i in range(n):
+    for _ in range(n):
         env.reset(options={"state": {"n": 0, "lucky": False}})
         obs, *_ = env.step(flip)
         hits += coins.state(obs)["lucky"]

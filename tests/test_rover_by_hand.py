@@ -21,9 +21,9 @@ import shutil
 
 import numpy as np
 import pytest
+from indep import EXAMPLES
 
 import mdpdsl
-from indep import EXAMPLES
 
 N, T = 3, 4
 SHADOW, ROCK, MEASURE_REWARD = -5, -20, 2.0
@@ -245,7 +245,7 @@ def test_rover_measure_drill_by_hand(tmp_path):
             continue
         hazard = ROCK if (x, y) in rocks else (SHADOW if shadow[x, y, t] != 0 else 0)
 
-        def nxt(**changes):
+        def nxt(st=st, **changes):
             base = dict(st)
             base.update(changes)
             return m.state_index(base)

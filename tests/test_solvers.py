@@ -1,6 +1,7 @@
 """Solver backends: textbook values, cross-checks between backends, the reference's capped GS."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,8 +11,6 @@ from mdpdsl.errors import MdpdslError
 from mdpdsl.policy import load_policy
 from mdpdsl.simulate import simulate
 from mdpdsl.solvers import backends, solve
-
-from pathlib import Path
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -74,7 +73,8 @@ def test_puterman_other_discounts(lam):
 
 
 def test_forest_documented_policy_and_toolbox_agreement():
-    mdptoolbox = pytest.importorskip("mdptoolbox.example")
+    pytest.importorskip("mdptoolbox.example")
+    import mdptoolbox.example
     import mdptoolbox.mdp
 
     m = mdpdsl.compile(FOREST)
@@ -154,7 +154,7 @@ def test_gs_iteration_caps_reproduce_reference_curve():
         sims.append(simulate(m, pol, n=500, seed=2023).mean)
         assert pol.converged == (cap >= 21)
         assert pol.iterations == min(cap, 21)
-    assert all(b >= a - 1e-9 for a, b in zip(exact, exact[:7]))  # rising up to T + 1
+    assert all(b >= a - 1e-9 for a, b in zip(exact[:6], exact[1:7], strict=True))  # rising up to T + 1
     assert exact[0] < 0 < exact[1] < exact[2] < exact[3] < exact[4] < exact[5]
     assert exact[6] == exact[7] == exact[8]  # flat from T + 1 on
     assert sims[6] == sims[7] == sims[8]  # same policy, same seeds

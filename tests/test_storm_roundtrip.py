@@ -20,15 +20,15 @@ import pytest
 
 stormpy = pytest.importorskip("stormpy", reason="stormpy is not installed (pip install 'mdpdsl[storm]')")
 
-import mdpdsl  # noqa: E402
-from mdpdsl.export import export, storm_property  # noqa: E402
-
 from ecosystem_helpers import (  # noqa: E402
     optimal_values,
     storm_model_from_prism_explicit,
     storm_state_indices,
     storm_values,
 )
+
+import mdpdsl  # noqa: E402
+from mdpdsl.export import export, storm_property  # noqa: E402
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 TOL = 1e-6

@@ -7,10 +7,9 @@ import os
 
 import numpy as np
 import pytest
-
-import mdpdsl
 from indep import EXAMPLES, best_over_policies, dense_model, q_values, value_iteration
 
+import mdpdsl
 
 # ----------------------------------------------------------------------------- Puterman 3.1
 

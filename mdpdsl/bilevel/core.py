@@ -35,7 +35,7 @@ from .. import ir
 from ..errors import Diagnostic, MdpdslError
 from ..lower import Lowering
 from ..model import CompiledModel
-from .highlevel import HighLevel, Transitions
+from .highlevel import HighLevel, Transitions, concat_ranges, pack_transitions
 from .lowlevel import LowLevel, solve_low_level
 from .structure import FINISH, Decomposition, derive_structure
 
@@ -271,8 +271,6 @@ class BiLevel:
         if self.fidelity == "declared":
             return self._expand_declared(codes, digits, terminal)
         K = self.n_targets
-        from .highlevel import _ranges
-
         for k, low in enumerate(self.lows[:K]):
             p = low.project(digits)
             if self.fidelity == "exact":
@@ -293,7 +291,7 @@ class BiLevel:
                 else:
                     E = opt.end
                     lo, hi = E.indptr[p[i]], E.indptr[p[i] + 1]
-                    idx = _ranges(lo, hi)
+                    idx = concat_ranges(lo, hi)
                     src = np.repeat(i, hi - lo)
                     e = E.indices[idx].astype(np.int64)
                     w = E.data[idx]
@@ -313,7 +311,7 @@ class BiLevel:
                     P = low.model.P
                     r = p[j] * low.model.n_actions + la
                     lo, hi = P.indptr[r], P.indptr[r + 1]
-                    idx = _ranges(lo, hi)
+                    idx = concat_ranges(lo, hi)
                     src = np.repeat(j, hi - lo)
                     e = P.indices[idx].astype(np.int64)
                     w = P.data[idx] * self.ir.discount
@@ -325,7 +323,7 @@ class BiLevel:
         if self.fidelity == "exact":
             reward[ok, K] = f.option.reward[pf[ok]]
         duration[ok, K] = f.option.duration[pf[ok]]
-        return _transitions(n, O, offered, reward, duration, rows, succ, weight, terminal)
+        return pack_transitions(n, O, offered, reward, duration, rows, succ, weight, terminal)
 
     def _add_successors(self, low, codes, digits, src, e, w, o, rows, succ, weight):
         live = ~low.flat_terminal[e]
@@ -480,20 +478,3 @@ class _Target:
     """What stays of a low level's spec in transit: the caller rebuilds the rest from its own IR."""
 
     target: Optional[int]
-
-
-def _transitions(n, O, offered, reward, duration, rows, succ, weight, terminal) -> Transitions:
-    if rows:
-        r = np.concatenate(rows)
-        s = np.concatenate(succ)
-        w = np.concatenate(weight)
-        order = np.argsort(r, kind="stable")
-        r, s, w = r[order], s[order], w[order]
-    else:
-        r = np.zeros(0, dtype=np.int64)
-        s = np.zeros(0, dtype=np.int64)
-        w = np.zeros(0)
-    counts = np.bincount(r, minlength=n * O)
-    indptr = np.zeros(n * O + 1, dtype=np.int64)
-    np.cumsum(counts, out=indptr[1:])
-    return Transitions(offered, reward, duration, indptr, s.astype(np.int64), w, terminal)

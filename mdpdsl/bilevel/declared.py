@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
-from .highlevel import Transitions
+from .highlevel import Transitions, pack_transitions
 
 __all__ = ["expand_declared"]
 
@@ -81,6 +81,4 @@ def expand_declared(bl, codes: np.ndarray, digits: np.ndarray, terminal: np.ndar
         rows.append(i * O + o)
         succ.append(nxt[i])
         weight.append(w[i])
-    from .core import _transitions
-
-    return _transitions(n, O, offered, reward, duration, rows, succ, weight, terminal)
+    return pack_transitions(n, O, offered, reward, duration, rows, succ, weight, terminal)

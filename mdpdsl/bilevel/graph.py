@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import networkx as nx
-import numpy as np
 
 __all__ = ["decision_graph", "draw_decision_graph", "END"]
 
@@ -22,11 +21,11 @@ def decision_graph(bl, best_only: bool = False) -> nx.MultiDiGraph:
     g = nx.MultiDiGraph()
     clock = bl._clock_of(high.codes)
     roots = set(int(c) for c in bl.roots())
-    for code, v, b, t in zip(high.codes, high.values, high.best, clock):
+    for code, v, b, t in zip(high.codes, high.values, high.best, clock, strict=True):
         g.add_node(int(code), value=float(v), best=bl.option_labels[b] if b >= 0 else None, clock=int(t),
                    initial=int(code) in roots)
     g.add_node(END, value=0.0, best=None, clock=None, initial=False)
-    best = {int(c): int(b) for c, b in zip(high.codes, high.best)}
+    best = {int(c): int(b) for c, b in zip(high.codes, high.best, strict=True)}
     for code, o, nxt, w, r in high.edges():
         if best_only and best.get(code) != o:
             continue

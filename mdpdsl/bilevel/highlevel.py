@@ -13,12 +13,9 @@ solved from the cached low-level solutions without touching earlier work.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Optional
+from dataclasses import dataclass
 
 import numpy as np
-
-from ..errors import Diagnostic, MdpdslError
 
 __all__ = ["HighLevel", "Transitions"]
 
@@ -102,7 +99,7 @@ class HighLevel:
             order = np.argsort(t, kind="stable")
             codes, t = codes[order], t[order]
             cuts = np.flatnonzero(np.diff(t)) + 1
-            for part, tv in zip(np.split(codes, cuts), t[np.r_[0, cuts]]):
+            for part, tv in zip(np.split(codes, cuts), t[np.r_[0, cuts]], strict=True):
                 buckets.setdefault(int(tv), []).append(part)
 
         push(new)
@@ -136,7 +133,7 @@ class HighLevel:
         for g in groups:
             rows = (g[:, None] * O + np.arange(O)[None, :]).reshape(-1)
             lo, hi = tr.indptr[rows], tr.indptr[rows + 1]
-            idx = _ranges(lo, hi)
+            idx = concat_ranges(lo, hi)
             q = np.where(tr.offered[g], tr.reward[g], -np.inf)
             if idx.size:
                 sv = self._lookup_values(tr.succ[idx], codes, values)
@@ -231,7 +228,27 @@ class HighLevel:
         return codes, Transitions(offered, reward, duration, indptr, c, w, terminal)
 
 
-def _ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def pack_transitions(n, O, offered, reward, duration, rows, succ, weight, terminal) -> Transitions:
+    """Options' transitions from per-chunk ``(row, successor, weight)`` lists, sorted by row into CSR form."""
+    if rows:
+        r = np.concatenate(rows)
+        s = np.concatenate(succ)
+        w = np.concatenate(weight)
+        order = np.argsort(r, kind="stable")
+        r, s, w = r[order], s[order], w[order]
+    else:
+        r = np.zeros(0, dtype=np.int64)
+        s = np.zeros(0, dtype=np.int64)
+        w = np.zeros(0)
+    counts = np.bincount(r, minlength=n * O)
+    indptr = np.zeros(n * O + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    return Transitions(offered, reward, duration, indptr, s.astype(np.int64), w, terminal)
+
+
+
+def concat_ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The concatenation of ``arange(lo[i], hi[i])`` over ``i``."""
     lens = hi - lo
     total = int(lens.sum())
     if total == 0:
@@ -245,7 +262,7 @@ def _concat_transitions(trs: list[Transitions], order, O: int) -> Transitions:
         if len(trs) == 1:
             return trs[0]
         offsets = np.cumsum([0] + [t.succ.size for t in trs[:-1]])
-        indptr = np.concatenate([trs[0].indptr[:1]] + [t.indptr[1:] + off for t, off in zip(trs, offsets)])
+        indptr = np.concatenate([trs[0].indptr[:1]] + [t.indptr[1:] + off for t, off in zip(trs, offsets, strict=True)])
         return Transitions(np.concatenate([t.offered for t in trs]), np.concatenate([t.reward for t in trs]),
                            np.concatenate([t.duration for t in trs]), indptr,
                            np.concatenate([t.succ for t in trs]), np.concatenate([t.weight for t in trs]),
@@ -262,7 +279,7 @@ def _concat_transitions(trs: list[Transitions], order, O: int) -> Transitions:
     n = order.size
     row_order = (order[:, None] * O + np.arange(O)[None, :]).reshape(-1)
     new_counts = counts[row_order]
-    idx = _ranges(starts[row_order], starts[row_order] + new_counts)
+    idx = concat_ranges(starts[row_order], starts[row_order] + new_counts)
     indptr = np.zeros(n * O + 1, dtype=np.int64)
     np.cumsum(new_counts, out=indptr[1:])
     return Transitions(offered, reward, duration, indptr, succ_all[idx], w_all[idx], terminal)

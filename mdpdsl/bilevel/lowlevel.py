@@ -18,11 +18,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import MdpdslError
-from ..evaluate import Evaluator
 from ..lower import Lowering, compile_ir
 from ..model import CompiledModel
 from ..policy import Policy
-from ..solvers.base import solve
+from ..solvers.registry import solve
 from .structure import FINISH, Decomposition, LowLevelIR, low_level_ir
 
 __all__ = ["LowLevel", "solve_low_level", "OptionModel"]

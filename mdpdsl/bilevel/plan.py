@@ -71,7 +71,7 @@ class Plan:
         for leg in self.legs:
             states = self._states(leg.codes)
             steps = [{"time": s[clock], "state": s, "action": a, "reward": r, "probability": p}
-                     for s, a, r, p in zip(states, leg.actions, leg.rewards, leg.probabilities)]
+                     for s, a, r, p in zip(states, leg.actions, leg.rewards, leg.probabilities, strict=True)]
             legs.append({
                 "option": leg.option, "target": leg.target, "start_time": leg.start_time,
                 "expected_arrival": leg.expected_arrival, "expected_reward": leg.expected_reward,
@@ -98,7 +98,7 @@ class Plan:
             lines.append(f"{indent}leg {n}: {what} — from {clock}={leg.start_time}, arrive {clock}≈{leg.expected_arrival:.4g}, "
                          f"expected reward {leg.expected_reward:.6g}")
             prev = None
-            for s, a, r, p in zip(self._states(leg.codes), leg.actions, leg.rewards, leg.probabilities):
+            for s, a, r, p in zip(self._states(leg.codes), leg.actions, leg.rewards, leg.probabilities, strict=True):
                 shown = {k: v for k, v in s.items() if prev is None or prev.get(k) != v or k == clock}
                 note = f"  (p={p:.3g})" if p < 1.0 else ""
                 rew = f"  reward {r:g}" if r else ""
@@ -134,6 +134,7 @@ def _plan(bl, code, threshold, depth, max_branches, max_legs) -> Plan:
     cur = int(code)
     pending = []
     clock = bl.ir.clock
+    prev_weight = 0.0  # probability x discount of reaching the current decision point from the last leg's start
     for _ in range(max_legs):
         o = int(high.best_of(np.array([cur]))[0])
         if o < 0:
@@ -223,7 +224,7 @@ def _follow(bl, o: int, code: int, threshold: float):
     if alts:
         alt_ll = np.array([x[2] for x in alts], dtype=np.int64)
         alt_codes = low.lift(np.full(alt_ll.size, code, dtype=np.int64), np.repeat(digits, alt_ll.size, axis=0), alt_ll)
-        for (step, prob, e), c in zip(alts, alt_codes):
+        for (step, prob, e), c in zip(alts, alt_codes, strict=True):
             if not low.flat_terminal[e]:
                 branch.append((step, prob, int(c)))
     leg = Leg("", None, code, 0, 0.0, 0.0, [int(c) for c in lifted[:-1]], names, rewards, probs, end_code)

@@ -44,7 +44,7 @@ from .. import ir
 from ..errors import Diagnostic, MdpdslError
 from ..lower import Lowering, compile_ir
 from ..model import CompiledModel
-from ..solvers.base import solve
+from ..solvers.registry import solve
 from .structure import Decomposition, derive_structure, low_level_ir, substitute
 
 __all__ = ["ReferenceBiLevel", "EpisodeResult"]
@@ -113,7 +113,7 @@ class ReferenceBiLevel:
         memo: dict = {}
         actions = []
         names = [f"leg[{t.label}]" for t in self.dec.targets] + (["finish"] if h.finish is not None else [])
-        for i, (name, leg) in enumerate(zip(names, legs)):
+        for i, (name, leg) in enumerate(zip(names, legs, strict=True)):
             upd = {cmap[c]: substitute(v, mapping, memo) for c, v in leg.items()}
             actions.append(ir.ActionIR(i, name, name, (), (), None, None, [ir.OutcomeIR(ir.Lit(1.0, ir.REAL), upd, None)], None))
         rewards = []

@@ -169,7 +169,7 @@ def derive_structure(m: ir.ModelIR) -> Decomposition:
                   hint=f"index it by the targets (state {c.family}[k in {target_set}] ...) or make it telemetry")
     # Goals: declared, or every bool tracking component of the target is true.
     goals = {}
-    for v, label in zip(values, labels):
+    for v, label in zip(values, labels, strict=True):
         if m.goals and v in m.goals:
             goals[v] = m.goals[v]
         else:
@@ -196,7 +196,7 @@ def derive_structure(m: ir.ModelIR) -> Decomposition:
             _fail(m, "E701", f"tgts reward '{r.name}' is not indexed by the target set '{target_set}', so no low level "
                              "would ever pay it", r.span,
                   hint=f"index it by the targets (reward tgts {r.family}[k in {target_set}] ...) or tag it obst")
-    targets = [TargetSpec(v, label, by_target[v], goals[v], tgts[v], own[v]) for v, label in zip(values, labels)]
+    targets = [TargetSpec(v, label, by_target[v], goals[v], tgts[v], own[v]) for v, label in zip(values, labels, strict=True)]
     dec = Decomposition(m, target_set, targets, telemetry, hl_only, shared, obst, nx.DiGraph())
     dec.dependencies = dependency_graph(dec)
     for k in [None] + list(range(len(targets))):

@@ -65,8 +65,8 @@ def _solve_and_report(comm, rank: int, args, report: Callable) -> int:
     """The collective read and solve; rank 0's exit code from ``report``, 0 on the other ranks."""
     from ..compiler import check_file
     from ..lower import compile_ir
-    from ..solvers.base import get_backend, solve
     from ..solvers.mpi import collective, guarded
+    from ..solvers.registry import get_backend, solve
 
     # Deterministic checks (an unknown backend, a backend that cannot take the model) fail
     # identically on every rank; anything that may fail on some ranks only is agreed on.

@@ -96,7 +96,7 @@ def cmd_solve(args) -> int:
     """Solve flat (streamed by clock layer or in memory), bi-level, or under MPI; then :func:`report_solve`."""
     from ..compiler import check_file
     from ..lower import compile_ir
-    from ..solvers.base import choose_backend, get_backend, solve
+    from ..solvers.registry import choose_backend, get_backend, solve
 
     if not args.bilevel and args.backend in MPI_BACKENDS:
         return solve_mpi(args, report_solve)
@@ -121,7 +121,7 @@ def cmd_solve(args) -> int:
 
 def _solve_streamed(args, mir, name: str, bar: Progress):
     """Solve layer by layer without building the flat model; keep the layer of ``--at`` if one is asked for."""
-    from ..solvers.base import solve
+    from ..solvers.registry import solve
 
     keep_layers = ()
     if args.at:
@@ -173,7 +173,7 @@ def cmd_simulate(args) -> int:
     from ..lower import compile_ir
     from ..policy import load_policy
     from ..simulate import simulate
-    from ..solvers.base import solve
+    from ..solvers.registry import solve
 
     mir = check_file(args.file, parse_params(args.param))
     if args.bilevel:  # the controller is simulated on the model text: no flat matrices needed
@@ -201,7 +201,7 @@ def cmd_simulate(args) -> int:
 @command("backends")
 def cmd_backends(args) -> int:
     """List the registered backends: name, exact or model-free, summary."""
-    from ..solvers.base import backends
+    from ..solvers.registry import backends
 
     for name, b in sorted(backends().items()):
         kind = "exact" if b.exact else "model-free"

@@ -212,7 +212,7 @@ def render_field(model: CompiledModel, path, times=None, xname: str = "x", yname
     extent = (f.xs[0] - 0.5, f.xs[-1] + 0.5, f.ys[0] - 0.5, f.ys[-1] + 0.5)
     annotate = f.xs.size <= 12 and f.ys.size <= 12
     im = None
-    for ax, t in zip(axes.flat, times):
+    for ax, t in zip(axes.flat, times, strict=False):  # the grid may have spare panels
         k = int(np.searchsorted(f.ts, t))
         img = total[k].T
         im = ax.imshow(img, origin="lower", extent=extent, cmap=_FIELD_CMAP(), norm=norm, interpolation="nearest")
@@ -295,7 +295,7 @@ def render_episodes(model: CompiledModel, episodes: list, path, xname: str = "x"
     vmax_t = max([tg["value"] for tg in targets] or [1.0])
     time_cmap = plt.get_cmap("viridis")
     tnorm = plt.Normalize(t0, t1 + 1)
-    for ax, ep in zip(axes, episodes):
+    for ax, ep in zip(axes, episodes, strict=True):
         X, Y = f.xs, f.ys
         ax.set_xlim(X[0] - 0.5, X[-1] + 0.5)
         ax.set_ylim(Y[0] - 0.5, Y[-1] + 0.5)
@@ -346,7 +346,7 @@ def render_episodes(model: CompiledModel, episodes: list, path, xname: str = "x"
         for s_i in range(len(ep.actions)):
             if s_i >= k:
                 break
-            a, r = ep.actions[s_i], ep.rewards[s_i]
+            a = ep.actions[s_i]
             x, y, t = px[s_i], py[s_i], pt[s_i]
             st = idx[s_i]
             parts = model.reward_parts

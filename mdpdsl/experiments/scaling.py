@@ -25,7 +25,7 @@ import numpy as np
 from ..errors import Diagnostic, MdpdslError
 from ..files import atomic_write
 from .common import ResultsFile, now_iso, single_threaded, start_states, warm_up
-from .tradeoff import TradeoffConfig, _Context
+from .tradeoff import SolverRuns, TradeoffConfig
 
 __all__ = ["ScalingConfig", "run_scaling", "SCALING_SOLVERS", "COLUMNS"]
 
@@ -106,7 +106,7 @@ def run_scaling(cfg: ScalingConfig, out_dir, resume: bool = False, progress: Opt
             tcfg = TradeoffConfig(file=cfg.file, params=params, sims=cfg.sims, seed=cfg.seed,
                                   reference_bookkeeping=cfg.reference_bookkeeping, accumulation=cfg.accumulation,
                                   reference_timing=cfg.reference_timing, repeat=cfg.repeat)
-            ctx = _Context(tcfg, mir, model, starts)
+            ctx = SolverRuns(tcfg, mir, model, starts)
             per_size[size] = {"states": model.n_states, "optimum_value_at_init": float(opt.value_at_init()),
                               "optimum_on_starts": float(np.mean(opt.values[starts])), "label": label,
                               "build_seconds": model.build_seconds}

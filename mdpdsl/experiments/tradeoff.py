@@ -54,8 +54,18 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
-from .common import (ResultsFile, bilevel_timing, now_iso, policy_value, serial_executor, single_threaded, start_states,
-                     summarize, timed, warm_up)
+from .common import (
+    ResultsFile,
+    bilevel_timing,
+    now_iso,
+    policy_value,
+    serial_executor,
+    single_threaded,
+    start_states,
+    summarize,
+    timed,
+    warm_up,
+)
 
 __all__ = ["TradeoffConfig", "run_tradeoff", "SOLVERS", "DEFAULT_CAPS", "COLUMNS", "parse_caps"]
 
@@ -155,7 +165,7 @@ def run_tradeoff(cfg: TradeoffConfig, out_dir, resume: bool = False,
         warm_up()
         opt = solve(model, "backward")
         v_star = opt.values
-        ctx = _Context(cfg, mir, model, starts)
+        ctx = SolverRuns(cfg, mir, model, starts)
         for i, (solver, cap) in enumerate(todo):
             if progress is not None:
                 progress(i, len(todo), f"{solver} cap {cap}")
@@ -174,14 +184,17 @@ def run_tradeoff(cfg: TradeoffConfig, out_dir, resume: bool = False,
         "cpu_count": os.cpu_count(), "load_average_at_end": list(os.getloadavg()),
         "reference_bookkeeping": cfg.reference_bookkeeping,
     }
-    from ..files import atomic_write
     import json
+
+    from ..files import atomic_write
 
     atomic_write(out / "summary.json", lambda f: f.write((json.dumps(summary, indent=2) + "\n").encode()))
     return TradeoffResult(results.rows, summary, results.path)
 
 
-class _Context:
+class SolverRuns:
+    """The solver runs of one experiment on one model: warm-up, timing spread and episodes per solver."""
+
     def __init__(self, cfg: TradeoffConfig, mir, model, starts):
         self.cfg, self.mir, self.model, self.starts = cfg, mir, model, starts
         self._warmed: set = set()

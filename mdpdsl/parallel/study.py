@@ -53,7 +53,7 @@ class StudyJob:
 def run_study_job(job: StudyJob) -> dict:
     """Compile and solve one point (runs on a worker); returns its summary row."""
     from ..lower import compile_ir
-    from ..solvers.base import choose_backend, get_backend, solve
+    from ..solvers.registry import choose_backend, get_backend, solve
 
     t0 = time.perf_counter()
     mir = job.source.check(job.params)

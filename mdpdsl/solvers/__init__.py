@@ -4,6 +4,7 @@
 >>> policy = solve(model, backend="backward")    # doctest: +SKIP
 """
 
-from .base import Backend, SolveOptions, backends, get_backend, register, solve
+from .base import Backend, SolveOptions
+from .registry import backends, get_backend, register, solve
 
 __all__ = ["Backend", "SolveOptions", "backends", "get_backend", "register", "solve"]

@@ -18,6 +18,7 @@ Stopping rules (stated in each policy's ``guarantee``):
 from __future__ import annotations
 
 import time
+from typing import Optional
 
 import numpy as np
 import scipy.sparse as sp
@@ -26,10 +27,11 @@ import scipy.sparse.linalg as spla
 from ..errors import Diagnostic, MdpdslError
 from ..ir import ModelIR
 from ..model import CompiledModel
-from .base import Backend, SolveOptions, make_policy, register
+from .base import Backend, SolveOptions, make_policy
 
 
-def _bound(gamma: float, residual: float):
+def error_bound(gamma: float, residual: float) -> Optional[float]:
+    """The a-priori bound on ``|V - V*|`` after a sweep with max change ``residual`` (``None`` when ``gamma = 1``)."""
     if residual == 0.0:
         return 0.0
     if gamma < 1.0:
@@ -37,8 +39,9 @@ def _bound(gamma: float, residual: float):
     return None
 
 
-def _vi_guarantee(gamma, residual, converged, tol):
-    b = _bound(gamma, residual)
+def vi_guarantee(gamma: float, residual: float, converged: bool, tol) -> tuple[str, Optional[float]]:
+    """The text a value-iteration policy states as its guarantee, and its error bound."""
+    b = error_bound(gamma, residual)
     if residual == 0.0:
         return "exact (fixed point reached)", 0.0
     if b is None:
@@ -55,7 +58,7 @@ def _iterate(sweep, gamma: float, tol: float, max_iter: int, progress, done=None
     (or, for discount 1, the residual) is within ``tol``."""
     if done is None:
         def done(residual):
-            b = _bound(gamma, residual)
+            b = error_bound(gamma, residual)
             return residual == 0.0 or (b is not None and b <= tol) or (b is None and residual <= tol)
     residual, it, converged = np.inf, 0, False
     for it in range(1, max_iter + 1):
@@ -95,7 +98,7 @@ class ValueIteration(Backend):
         it, residual, converged = _iterate(sweep, gamma, tol, max_iter, opts.progress)
         V, pol = state["V"], state["pol"]
         pol = np.where(no_action, -1, pol)
-        guarantee, bound = _vi_guarantee(gamma, residual, converged, tol)
+        guarantee, bound = vi_guarantee(gamma, residual, converged, tol)
         return make_policy(model, V, pol, backend=self.name, iterations=it, residual=residual, converged=converged,
                            guarantee=guarantee, error_bound=bound, seconds=time.perf_counter() - t0)
 
@@ -124,7 +127,7 @@ class GaussSeidel(Backend):
         if residual == 0.0:
             guarantee, bound = "exact (fixed point reached)", 0.0
         else:
-            b = _bound(model.discount, residual)
+            b = error_bound(model.discount, residual)
             guarantee = (f"residual {residual:.3g} < {tol:g}" if converged else f"iteration cap {max_iter} reached; residual {residual:.3g}")
             if b is not None:
                 guarantee += f" (|V - V*| <= {b:.3g})"
@@ -155,7 +158,7 @@ class NumbaVI(Backend):
 
         it, residual, converged = _iterate(sweep, gamma, tol, max_iter, opts.progress)
         V = buf[0]
-        guarantee, bound = _vi_guarantee(gamma, residual, converged, tol)
+        guarantee, bound = vi_guarantee(gamma, residual, converged, tol)
         return make_policy(model, V, pol, backend=self.name, iterations=it, residual=residual, converged=converged,
                            guarantee=guarantee, error_bound=bound, seconds=time.perf_counter() - t0)
 
@@ -200,7 +203,6 @@ class BackwardInduction(Backend):
     def solve_ir(self, model_ir: ModelIR, opts: SolveOptions):
         """Build and solve one clock layer at a time, last layer first (never the whole matrix)."""
         from ..lower import Lowering
-        from . import kernels
 
         if model_ir.clock is None:
             raise MdpdslError(Diagnostic("E801", "backend 'backward' cannot solve this model: it needs a clock component",
@@ -271,5 +273,4 @@ class PolicyIteration(Backend):
                            seconds=time.perf_counter() - t0)
 
 
-for _b in (ValueIteration, GaussSeidel, NumbaVI, BackwardInduction, PolicyIteration):
-    register(_b)
+BACKENDS = (ValueIteration, GaussSeidel, NumbaVI, BackwardInduction, PolicyIteration)

@@ -270,36 +270,6 @@ def _backup_block_parallel(indptr, indices, data, R, mask, gamma, V, V_out, pol_
 
 
 @njit(cache=True, parallel=True, nogil=True)
-def backup_block_layered(indptr, indices, data, R, mask, gamma, buf, base, L, V_out, pol_out):
-    """:func:`backup_block` reading successor values from a buffer of whole layers.
-
-    Successor ``j`` (a global state index) is read at ``buf[base[j // L] + j % L]``:
-    ``buf`` holds only the layers the block can reach.
-    """
-    n, A = R.shape
-    for i in prange(n):
-        best = -np.inf
-        arg = -1
-        for a in range(A):
-            if not mask[i, a]:
-                continue
-            row = i * A + a
-            acc = 0.0
-            for j in range(indptr[row], indptr[row + 1]):
-                g = indices[j]
-                u = g // L
-                acc += data[j] * buf[base[u] + g - u * L]
-            q = R[i, a] + gamma * acc
-            if q > best:
-                best = q
-                arg = a
-        if arg < 0:
-            best = 0.0
-        V_out[i] = best
-        pol_out[i] = arg
-
-
-@njit(cache=True, parallel=True, nogil=True)
 def backup_dense_layered(cols, probs, entries, R, mask, gamma, buf, base, L, unit, V_out, pol_out, bad):
     """Backup over fixed-width rows ``cols (n, A, O)`` reading successors from a layer buffer.
 

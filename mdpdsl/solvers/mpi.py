@@ -44,13 +44,12 @@ import time
 from typing import Optional
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..errors import Diagnostic, MdpdslError
 from ..ir import ModelIR
 from ..lower.blocks import box_sizes
 from ..model import CompiledModel
-from .base import Backend, SolveOptions, register
+from .base import Backend, SolveOptions
 
 __all__ = ["world", "MPIBackend", "MPIValueIteration", "MPIBackward", "range_block", "build_rows"]
 
@@ -333,7 +332,7 @@ def _exchange_plan(comm, cols_needed: np.ndarray, owner: np.ndarray):
 
 def _vi(comm, src, opts: SolveOptions, gamma: float, name: str):
     from . import kernels
-    from .exact import _bound, _vi_guarantee
+    from .exact import error_bound, vi_guarantee
 
     MPI = _mpi()
     rank, size = comm.Get_rank(), comm.Get_size()
@@ -385,7 +384,7 @@ def _vi(comm, src, opts: SolveOptions, gamma: float, name: str):
             V[n_own:] = recvbuf
         if opts.progress is not None:
             opts.progress(it, max_iter)
-        b = _bound(gamma, residual)
+        b = error_bound(gamma, residual)
         if residual == 0.0 or (b is not None and b <= tol) or (b is None and residual <= tol):
             converged = True
             break
@@ -398,7 +397,7 @@ def _vi(comm, src, opts: SolveOptions, gamma: float, name: str):
     stats = _reduce_stats(comm, stats)
     if rank != 0 and opts.extra.get("gather") != "all":
         return None
-    guarantee, bound = _vi_guarantee(gamma, residual, converged, tol)
+    guarantee, bound = vi_guarantee(gamma, residual, converged, tol)
     return dict(values=values, actions=actions, iterations=it, residual=residual, converged=converged,
                 guarantee=guarantee, error_bound=bound, seconds=time.perf_counter() - t0, init=init, stats=stats)
 
@@ -626,5 +625,4 @@ class MPIBackward(MPIBackend):
     method = "backward"
 
 
-for _b in (MPIBackend, MPIValueIteration, MPIBackward):
-    register(_b)
+BACKENDS = (MPIBackend, MPIValueIteration, MPIBackward)

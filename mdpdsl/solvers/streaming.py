@@ -18,42 +18,9 @@ from typing import Optional
 import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
-from ..policy import Policy
+from ..policy import LayerValues, Policy
 
-__all__ = ["LayerValues", "solve_streamed"]
-
-
-class LayerValues:
-    """State values stored for some clock layers only; indexing another layer is an error."""
-
-    def __init__(self, n_states: int, layer_size: int, layers: dict):
-        self.shape = (int(n_states),)
-        self.layer_size = int(layer_size)
-        self.layers = layers  # layer index -> (layer_size,) array
-        self.dtype = np.dtype(np.float64)
-
-    def __len__(self):
-        return self.shape[0]
-
-    def __getitem__(self, idx):
-        idx = np.asarray(idx, dtype=np.int64)
-        lay = idx // self.layer_size
-        missing = sorted(set(np.unique(lay).tolist()) - set(self.layers))
-        if missing:
-            raise MdpdslError(Diagnostic("E802", f"the values of clock layer(s) {missing[:5]} were not kept by the streamed solve",
-                                         hint="re-solve with --keep-values all (needs memory for every state's value) "
-                                              "or ask for those states with --at"))
-        out = np.empty(idx.shape)
-        for u in np.unique(lay):
-            sel = lay == u
-            out[sel] = self.layers[int(u)][idx[sel] - int(u) * self.layer_size]
-        return out
-
-    def __array__(self, dtype=None, copy=None):
-        full = np.full(self.shape, np.nan)
-        for u, v in self.layers.items():
-            full[u * self.layer_size:(u + 1) * self.layer_size] = v
-        return full if dtype is None else full.astype(dtype)
+__all__ = ["solve_streamed"]
 
 
 def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions_dir: Optional[str] = None,
@@ -114,16 +81,7 @@ def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions
             ent = block.entries[a:b]
             if small:
                 bad = np.zeros(L, dtype=np.bool_)
-
-                def read(codes, valid):
-                    codes = np.where(valid, codes, 0)
-                    u = codes // L
-                    pos = base[u]
-                    miss = valid & (pos < 0)
-                    if miss.any():
-                        bad[miss.any(axis=1)] = True
-                    return buf[np.where(valid, np.maximum(pos, 0) + codes - u * L, 0)]
-
+                read = _live_reader(buf, base, L, bad)
                 V_t, pol_t = layerops.backup_dense(cols, None if unit else block.probs[a:b], ent, block.R[a:b],
                                                    block.mask[a:b], gamma, read)
             else:
@@ -166,3 +124,18 @@ def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions
                   seconds=time.perf_counter() - t0, codec=low.codec, action_names=[a.name for a in model_ir.actions],
                   discount=gamma, model_name=model_ir.name, init_index=init, init_prob=np.full(init.size, 1.0 / init.size),
                   init_defaults=defaults, info=info)
+
+
+def _live_reader(buf: np.ndarray, base: np.ndarray, L: int, bad: np.ndarray):
+    """``read(codes, valid)``: successor values from the live-layer buffer; flags rows reading a dropped layer in ``bad``."""
+
+    def read(codes, valid):
+        codes = np.where(valid, codes, 0)
+        u = codes // L
+        pos = base[u]
+        miss = valid & (pos < 0)
+        if miss.any():
+            bad[miss.any(axis=1)] = True
+        return buf[np.where(valid, np.maximum(pos, 0) + codes - u * L, 0)]
+
+    return read

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from ..model import CompiledModel
-from .base import Backend, SolveOptions, make_policy, register
+from .base import Backend, SolveOptions, make_policy
 
 DEFAULTS = {"alpha": 0.8, "epsilon": 0.5, "episode_length": 100, "eval_every": 10, "n_eval": 20, "eval_length": 100}
 
@@ -67,5 +67,4 @@ class Sarsa(_TD):
     sarsa = True
 
 
-register(QLearning)
-register(Sarsa)
+BACKENDS = (QLearning, Sarsa)
