@@ -21,6 +21,7 @@ nav:
   - Results: results.md
   - Performance: performance.md
   - State counts: state_counts.md
+  - Architecture: architecture.md
 markdown_extensions:
   - admonition
   - tables
