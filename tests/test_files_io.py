@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import stat
 
 import numpy as np
 import pytest
@@ -98,3 +100,54 @@ def test_open_npz_checks_the_kind(tmp_path):
     with pytest.raises(MdpdslError, match="no such file"):
         with open_npz(tmp_path / "missing.npz", "mdpdsl.Policy", "a policy"):
             pass
+
+
+def test_atomic_write_turns_os_errors_into_diagnostics_and_cleans_up(tmp_path):
+    def full_disk(f):
+        f.write(b"half")
+        raise OSError(28, "No space left on device")
+
+    with pytest.raises(MdpdslError) as exc:
+        atomic_write(tmp_path / "out.bin", full_disk)
+    assert exc.value.diagnostics[0].code == "E803"
+    assert exc.value.diagnostics[0].message == f"cannot write {tmp_path / 'out.bin'}: No space left on device"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_write_refuses_directories_devices_and_files_as_parents(tmp_path):
+    (tmp_path / "d").mkdir()
+    (tmp_path / "f").write_text("")
+    for target, says in ((tmp_path / "d", "it is a directory"), ("/dev/null", "is not a regular file"),
+                         (tmp_path / "f" / "x", "is not a directory"), ("/proc/x.bin", "cannot create a file in /proc")):
+        with pytest.raises(MdpdslError) as exc:
+            atomic_write(target, lambda f: f.write(b""))
+        assert exc.value.diagnostics[0].code == "E803" and says in exc.value.diagnostics[0].message, target
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d", "f"]
+
+
+def test_new_file_mode_follows_the_umask_and_keeps_existing_modes(tmp_path):
+    from mdpdsl.files import new_file_mode
+
+    old = os.umask(0o027)
+    try:
+        assert new_file_mode(tmp_path / "new") == 0o640
+        out = atomic_write(tmp_path / "new", lambda f: f.write(b"x"))
+        assert stat.S_IMODE(out.stat().st_mode) == 0o640
+        os.chmod(out, 0o604)
+        atomic_write(out, lambda f: f.write(b"y"))
+        assert stat.S_IMODE(out.stat().st_mode) == 0o604
+    finally:
+        os.umask(old)
+
+
+def test_make_directory_creates_parents_and_reports_what_is_in_the_way(tmp_path):
+    from mdpdsl.files import make_directory
+
+    assert make_directory(tmp_path / "a" / "b").is_dir()
+    (tmp_path / "f").write_text("")
+    for bad in (tmp_path / "f", tmp_path / "f" / "g", "/proc/mdpdsl-test"):
+        with pytest.raises(MdpdslError) as exc:
+            make_directory(bad)
+        assert exc.value.diagnostics[0].code == "E803"
+    with pytest.raises(MdpdslError):
+        ensure_directory("/proc/mdpdsl-test")

@@ -17,7 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import Diagnostic, MdpdslError
-from ..files import atomic_write, open_npz
+from ..files import atomic_write, make_directory, open_npz
 from ..lower import Lowering
 from ..model import CompiledModel, RewardParts, StateCodec
 from ..policy import Policy
@@ -123,7 +123,7 @@ def export_levels(bl, directory) -> Path:
     d = Path(directory)
     if d.exists() and not d.is_dir():
         raise MdpdslError(Diagnostic("E803", f"{d} exists and is not a directory"))
-    d.mkdir(parents=True, exist_ok=True)
+    make_directory(d)
     manifest = {"model": bl.ir.name, "fidelity": bl.fidelity, "discount": bl.ir.discount, "targets": bl.targets,
                 "fingerprint": fingerprint(bl.ir), "low_level": [], "high_level": None}
     for i, low in enumerate(bl.lows):

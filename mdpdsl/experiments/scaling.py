@@ -17,13 +17,12 @@ import json
 import os
 import time
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Callable, Optional
 
 import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
-from ..files import atomic_write
+from ..files import atomic_write, make_directory
 from .common import ResultsFile, now_iso, single_threaded, start_states, warm_up
 from .tradeoff import SolverRuns, TradeoffConfig
 
@@ -70,8 +69,7 @@ def run_scaling(cfg: ScalingConfig, out_dir, resume: bool = False, progress: Opt
         raise MdpdslError(Diagnostic("E804", "per-episode timing is the reference's; it needs --reference-bookkeeping"))
     if cfg.size_param in cfg.params:
         raise MdpdslError(Diagnostic("E804", f"-p {cfg.size_param}=... conflicts with --sizes (which sets {cfg.size_param})"))
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_directory(out_dir)
     t_start = time.perf_counter()
     config = {**asdict(cfg), "started": now_iso()}
     results = ResultsFile(out / "results.csv", COLUMNS, ("size", "solver"), config, resume=resume)

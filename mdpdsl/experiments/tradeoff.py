@@ -54,6 +54,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
+from ..files import make_directory
 from .common import (
     ResultsFile,
     bilevel_timing,
@@ -149,8 +150,7 @@ def run_tradeoff(cfg: TradeoffConfig, out_dir, resume: bool = False,
     if cfg.reference_timing == "per-episode" and not cfg.reference_bookkeeping:
         raise MdpdslError(Diagnostic("E804", "per-episode timing is the reference's; it needs --reference-bookkeeping"))
     caps = {s: list(cfg.caps.get(s) or DEFAULT_CAPS[s]) for s in cfg.solvers}
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_directory(out_dir)
     t_start = time.perf_counter()
     mir = check_file(cfg.file, cfg.params)
     model = compile_ir(mir)

@@ -12,12 +12,12 @@ layers asked for (by default the initial ones) and the actions of every state
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
+from ..files import atomic_write, make_directory
 from ..policy import LayerValues, Policy
 
 __all__ = ["solve_streamed"]
@@ -41,7 +41,7 @@ def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions
     if keep == "auto":
         keep = "all" if S <= 50_000_000 else "initial"
     if keep not in ("all", "initial"):
-        raise MdpdslError(Diagnostic("E804", f"--keep-values must be 'all' or 'initial', not '{keep}'"))
+        raise MdpdslError(Diagnostic("E804", f"keep_values must be 'auto', 'all' or 'initial', not '{keep}'"))
     wanted = set(range(n_layers)) if keep == "all" else (init_layers | set(int(u) for u in keep_layers))
     # Which layers does each layer reach?  Values are dropped after their last reader.
     reaches = {t: low.clock_successors(t) for t in range(n_layers)}
@@ -53,8 +53,7 @@ def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions
     dtype = np.int8 if A < 127 else np.int16
     out_dir = None
     if actions_dir is not None:
-        out_dir = Path(actions_dir)
-        out_dir.mkdir(parents=True, exist_ok=True)
+        out_dir = make_directory(actions_dir)
         actions = None
     else:
         actions = np.full(S, -1, dtype=dtype)
@@ -99,7 +98,8 @@ def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions
             if actions is not None:
                 actions[t * L:(t + 1) * L] = pol_t
             else:
-                np.save(out_dir / f"actions_{t:05d}.npy", pol_t.astype(dtype))
+                layer_actions = pol_t.astype(dtype)
+                atomic_write(out_dir / f"actions_{t:05d}.npy", lambda f, a=layer_actions: np.save(f, a))
             for u in list(live):
                 if u != t and last_reader.get(u, -1) >= t and u not in kept:
                     del live[u]
