@@ -87,6 +87,7 @@ CODES: dict[str, str] = {
     "E803": "file error",
     "E804": "invalid option",
     "E805": "distributed run failed",
+    "E806": "data file outside the data root",
 }
 
 

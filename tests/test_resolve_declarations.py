@@ -58,7 +58,7 @@ def test_parse_param_value_rejects_what_does_not_fit(raw, ty):
 def test_overrides_replace_defaults_and_unknown_ones_are_e500():
     ctx, _ = declare("param N = 3\nparam fast = false\ndiscount 0.9\n", {"N": "5", "fats": "true"})
     assert ctx.params == {"N": 5, "fast": False} and ctx.param_types == {"N": INT, "fast": BOOL}
-    assert messages(ctx) == [("E500", "unknown parameter 'fats' (-p fats=true)")]
+    assert messages(ctx) == [("E500", "unknown parameter 'fats' (params['fats']='true')")]
     assert ctx.diags[0].hint == "did you mean 'fast'?"
     assert ctx.diags[0].notes == ("parameters of this model: N, fast",)
     assert ctx.overrides == {}
@@ -67,8 +67,17 @@ def test_overrides_replace_defaults_and_unknown_ones_are_e500():
 def test_a_bad_override_keeps_the_default_and_is_e501():
     ctx, _ = declare("param N = 3\n", {"N": "three"})
     assert ctx.params == {"N": 3}
-    assert messages(ctx) == [("E501", "-p N=three: 'three' is not a valid int value for parameter 'N'")]
+    assert messages(ctx) == [("E501", "params['N']='three': 'three' is not a valid int value for parameter 'N'")]
     assert ctx.diags[0].hint == "the default is 3 (int)"
+
+
+def test_overrides_are_spelled_the_way_they_were_given():
+    # The command line's overrides spell themselves as -p NAME=VALUE; the API's as params[...].
+    from mdpdsl.cli.common import parse_params
+
+    ctx, _ = declare("param N = 3\n", parse_params(["N=three", "M=1"]))
+    assert messages(ctx) == [("E501", "-p N=three: 'three' is not a valid int value for parameter 'N'"),
+                             ("E500", "unknown parameter 'M' (-p M=1)")]
 
 
 def test_parameters_are_constants_of_a_plain_type():

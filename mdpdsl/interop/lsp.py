@@ -152,7 +152,8 @@ def _definitions(model: ast.Model) -> dict[str, Definition]:
 
 
 def analyse(text: str, path: str = "<string>", base_dir: Optional[str] = None,
-            validate_max_states: Optional[int] = VALIDATE_MAX_STATES, previous: Optional[Analysis] = None) -> Analysis:
+            validate_max_states: Optional[int] = VALIDATE_MAX_STATES, previous: Optional[Analysis] = None,
+            data_root: Optional[str] = None) -> Analysis:
     """Check ``text`` with the compiler and index its declarations.
 
     Parameters
@@ -170,6 +171,9 @@ def analyse(text: str, path: str = "<string>", base_dir: Optional[str] = None,
         The last analysis of the document: its declarations are kept when the
         new text does not parse, so hover and go-to-definition keep working
         while the user types.
+    data_root:
+        For documents you do not trust: data files must resolve inside this
+        directory (``E806`` otherwise; see :func:`mdpdsl.compiler.check`).
 
     Returns
     -------
@@ -190,7 +194,7 @@ def analyse(text: str, path: str = "<string>", base_dir: Optional[str] = None,
         return an
     an.definitions = _definitions(tree)
     try:
-        mir = check(text, path=path, base_dir=base_dir)
+        mir = check(text, path=path, base_dir=base_dir, data_root=data_root)
     except MdpdslError as exc:
         an.diagnostics = list(exc.diagnostics)
         if previous is not None:
@@ -278,8 +282,11 @@ def _lsp_definition(types, an: Analysis, hit: tuple, uri: str):
                                                      end=types.Position(line=el, character=ec)))
 
 
-def build_server():
-    """The pygls :class:`~pygls.lsp.server.LanguageServer` with mdpdsl's features registered."""
+def build_server(data_root: Optional[str] = None):
+    """The pygls :class:`~pygls.lsp.server.LanguageServer` with mdpdsl's features registered.
+
+    ``data_root``: every document's data files must resolve inside it (see :func:`analyse`).
+    """
     from lsprotocol import types
     from pygls.lsp.server import LanguageServer
     from pygls.uris import to_fs_path
@@ -294,7 +301,7 @@ def build_server():
         fs = to_fs_path(uri) if uri.startswith("file:") else None
         path = fs or uri
         base = str(Path(fs).parent) if fs else None
-        an = analyse(doc.source, path, base, previous=analyses.get(uri))
+        an = analyse(doc.source, path, base, previous=analyses.get(uri), data_root=data_root)
         analyses[uri] = an
         lines = doc.source.splitlines()
         diags = [_lsp_diagnostic(types, d, lines, path) for d in an.diagnostics]
@@ -337,6 +344,6 @@ def build_server():
     return server
 
 
-def serve() -> None:
-    """Run the language server on stdin/stdout until the client exits."""
-    build_server().start_io()
+def serve(data_root: Optional[str] = None) -> None:
+    """Run the language server on stdin/stdout until the client exits (``data_root``: see :func:`build_server`)."""
+    build_server(data_root).start_io()

@@ -68,12 +68,15 @@ def make_executor(kind: str = "local", workers: Optional[int] = None, scheduler:
     Raises
     ------
     MdpdslError
-        ``E804`` unknown kind, a scheduler given to a non-dask executor, or
-        dask not installed; ``E805`` the scheduler cannot be reached.
+        ``E804`` unknown kind, ``workers`` below 1, a scheduler given to a
+        non-dask executor, or dask not installed; ``E805`` the scheduler
+        cannot be reached.
     """
     if scheduler is not None and kind != "dask":
-        raise MdpdslError(Diagnostic("E804", f"--scheduler only applies to --executor dask (not '{kind}')",
-                                     hint="add --executor dask, or drop --scheduler"))
+        raise MdpdslError(Diagnostic("E804", f"a scheduler only applies to the 'dask' executor (not '{kind}')",
+                                     hint="use kind='dask', or no scheduler"))
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise MdpdslError(Diagnostic("E804", f"workers must be a whole number >= 1, not {workers!r}"))
     n = workers or os.cpu_count() or 1
     if kind in ("local", "threads"):
         return ThreadPoolExecutor(max_workers=n)
@@ -266,7 +269,8 @@ class ModelSource:
     ``files`` maps each data-file path as written in the model (after
     ``{param}`` substitution; relative to the model's directory) to its bytes,
     so workers need no shared file system.  Absolute paths are not shipped:
-    they must exist on the workers.
+    they must exist on the workers.  With ``data_root``, every data file the
+    worker reads must resolve inside it (or be one of the shipped files).
     """
 
     text: str
@@ -274,6 +278,7 @@ class ModelSource:
     params: dict = field(default_factory=dict)
     base_dir: Optional[str] = None
     files: dict = field(default_factory=dict)
+    data_root: Optional[str] = None
 
     def check(self, params: Optional[dict] = None):
         """Resolve the model (with ``params`` overriding :attr:`params`) on this machine."""
@@ -281,8 +286,9 @@ class ModelSource:
 
         p = dict(self.params)
         p.update(params or {})
+        root = self.data_root
         if not self.files:
-            return check(self.text, path=self.path, params=p, base_dir=self.base_dir)
+            return check(self.text, path=self.path, params=p, base_dir=self.base_dir, data_root=root)
         with tempfile.TemporaryDirectory(prefix="mdpdsl-job-") as tmp:
             depth = max((_parent_depth(rel) for rel in self.files), default=0)
             base = Path(tmp, *(["d"] * depth))
@@ -290,14 +296,15 @@ class ModelSource:
                 dest = base / rel
                 dest.parent.mkdir(parents=True, exist_ok=True)
                 dest.write_bytes(data)
-            try:
-                return check(self.text, path=self.path, params=p, base_dir=base)
+            try:  # the shipped files were checked against the data root where they were read
+                return check(self.text, path=self.path, params=p, base_dir=base,
+                             data_root=None if root is None else [tmp, root])
             except MdpdslError as exc:
                 # A data file that was not shipped (e.g. its path uses a derived parameter):
                 # fall back to the worker's own file system, where the caller's directory may be shared.
                 if not any(d.code == "E502" for d in exc.diagnostics) or not self.base_dir or not Path(self.base_dir).is_dir():
                     raise
-        return check(self.text, path=self.path, params=p, base_dir=self.base_dir)
+        return check(self.text, path=self.path, params=p, base_dir=self.base_dir, data_root=root)
 
 
 def _parent_depth(rel: str) -> int:
@@ -327,7 +334,7 @@ def model_source(model_ir, params: Optional[dict] = None) -> ModelSource:
     return ModelSource(model_ir.text, path, p, base_dir, data_files(model_ir))
 
 
-def data_files(model, params: Optional[dict] = None, base_dir: Optional[str] = None) -> dict:
+def data_files(model, params: Optional[dict] = None, base_dir: Optional[str] = None, *, data_root=None) -> dict:
     """``{path as written, {param} substituted: bytes}`` of the relative data files a model loads.
 
     ``model`` is a resolved ``ModelIR``: without ``params``, the files its
@@ -336,9 +343,15 @@ def data_files(model, params: Optional[dict] = None, base_dir: Optional[str] = N
     parameters instead, read below ``base_dir`` (files that do not exist
     there are left out).  ``model`` may also be a parsed model
     (:class:`mdpdsl.ast.Model`), whose ``load`` paths are filled in the same way.
+
+    Raises
+    ------
+    MdpdslError
+        ``E806`` with ``data_root`` (a directory, or several), for a path filled in with
+        ``params`` that does not resolve inside it; ``E502`` as for :func:`model_source`.
     """
     from .. import ast
-    from ..resolve.datafiles import fill_path_params
+    from ..resolve.datafiles import fill_path_params, within_data_root
 
     if params is None:
         return _recorded_files(model)
@@ -349,9 +362,12 @@ def data_files(model, params: Optional[dict] = None, base_dir: Optional[str] = N
     out = {}
     for w in written:
         rel = fill_path_params(w, params)
+        f = Path(rel) if Path(rel).is_absolute() else Path(base_dir) / rel
+        if data_root is not None and not within_data_root(f, data_root):
+            raise MdpdslError(Diagnostic("E806", f"data file outside the data root: {rel}",
+                                         notes=(f"it resolves to {os.path.realpath(f)}",)))
         if Path(rel).is_absolute() or rel in out:
             continue
-        f = Path(base_dir) / rel
         if f.is_file():
             out[rel] = f.read_bytes()
     return out

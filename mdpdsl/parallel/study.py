@@ -92,7 +92,7 @@ def points(vary: Mapping[str, Sequence]) -> list[dict]:
 def study(model, vary: Mapping[str, Sequence], *, params: Optional[Mapping] = None, backend: str = "auto",
           executor=None, tol: Optional[float] = None, max_iter: Optional[int] = None, seed: int = 0,
           max_states: Optional[int] = 50_000_000, reachable: bool = False, timeout: Optional[float] = None,
-          progress=None, **extra) -> list[dict]:
+          progress=None, data_root=None, **extra) -> list[dict]:
     """Solve ``model`` at every point of ``vary`` (cartesian product); one result row per point, in order.
 
     Parameters
@@ -110,6 +110,9 @@ def study(model, vary: Mapping[str, Sequence], *, params: Optional[Mapping] = No
         ``None`` (a thread pool on this machine); see :mod:`mdpdsl.parallel.executors`.
     timeout:
         Seconds to wait for all points.
+    data_root:
+        For models you do not trust: a directory every data file must resolve
+        inside, at every point (``E806`` otherwise; see :func:`mdpdsl.compiler.check`).
 
     Raises
     ------
@@ -124,14 +127,14 @@ def study(model, vary: Mapping[str, Sequence], *, params: Optional[Mapping] = No
     fixed = {k: v for k, v in (params or {}).items()}
     overlap = sorted(set(fixed) & set(vary))
     if overlap:
-        raise MdpdslError(Diagnostic("E804", f"parameter {overlap[0]} is both fixed (-p) and varied (--vary)"))
-    mir = model if isinstance(model, ModelIR) else check_file(model, fixed)
-    src = model_source(mir, params=fixed)
+        raise MdpdslError(Diagnostic("E804", f"parameter {overlap[0]} is both fixed (params) and varied (vary)"))
+    mir = model if isinstance(model, ModelIR) else check_file(model, fixed, data_root=data_root)
+    src = dataclasses.replace(model_source(mir, params=fixed), data_root=data_root)
     pts = points(vary)
     jobs = []
     for p in pts:
         # Data-file paths may name a varied parameter: ship each point's own files.
-        files = data_files(mir, {**mir.params, **p}, src.base_dir) if src.files else {}
+        files = data_files(mir, {**mir.params, **p}, src.base_dir, data_root=data_root) if src.files else {}
         jobs.append(StudyJob(dataclasses.replace(src, files=files), p, backend, tol, max_iter, seed, max_states,
                              reachable, dict(extra)))
     labels = ["the point " + ", ".join(f"{k}={v}" for k, v in p.items()) for p in pts]

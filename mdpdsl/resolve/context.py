@@ -69,6 +69,11 @@ class Member:
     scope: Scope
 
 
+def spell_override(name: str, raw: object) -> str:
+    """An override as the Python API takes it, for messages: ``params['N']='ten'``."""
+    return f"params[{name!r}]={raw!r}"
+
+
 def error_node(span: Optional[Span] = None) -> ir.Node:
     """The IR of an expression that failed (already reported): its type suppresses follow-on errors."""
     return ir.Lit(0, ERROR, span)
@@ -85,13 +90,18 @@ class ResolveContext:
         Parameter overrides (name -> raw value); entries are removed as parameters use them.
     base_dir:
         Directory that relative data-file paths are read from.
+    data_root:
+        Directories every data file must resolve inside (``None``: anywhere).
     """
 
-    def __init__(self, model: ast.Model, overrides: Optional[dict], base_dir: Path):
+    def __init__(self, model: ast.Model, overrides: Optional[dict], base_dir: Path, data_root=None):
         self.model = model
         self.path = model.path
         self.base_dir = base_dir
+        self.data_root = data_root
         self.overrides = dict(overrides or {})
+        #: How an override is spelled in messages: ``spell(name, raw)`` (the command line passes its own).
+        self.spell_override = getattr(overrides, "spell", None) or spell_override
         self.diags: list[Diagnostic] = []
         self.names = NameRegistry(self.error)
         # What is resolved so far, in file order.

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import io
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,11 +20,12 @@ import numpy as np
 
 from .. import ast, ir
 from ..errors import suggest
+from ..files import note_input
 from ..ir import BOOL, INT, REAL, Ty
 from ..values import format_value
 from .context import EMPTY_SCOPE, Job
 
-__all__ = ["fill_path_params", "PATH_PARAM", "TableData", "DataFileLoader", "shown_path"]
+__all__ = ["fill_path_params", "PATH_PARAM", "TableData", "DataFileLoader", "shown_path", "within_data_root"]
 
 #: A ``{name}`` placeholder in a data-file path.
 PATH_PARAM = re.compile(r"\{([A-Za-z_][A-Za-z0-9_]*)\}")
@@ -47,6 +49,18 @@ def fill_path_params(written: str, params: Mapping[str, object],
         return mo.group(0)
 
     return PATH_PARAM.sub(fill, written)
+
+
+def within_data_root(path: str | os.PathLike, data_root) -> bool:
+    """Whether ``path``, after ``..`` and symbolic links, lies inside ``data_root`` (a directory, or several)."""
+    roots = [data_root] if isinstance(data_root, (str, os.PathLike)) else list(data_root)
+    real = Path(os.path.realpath(path))
+    return any(real.is_relative_to(os.path.realpath(root)) for root in roots)
+
+
+def _roots_text(data_root) -> str:
+    roots = [data_root] if isinstance(data_root, (str, os.PathLike)) else list(data_root)
+    return " and ".join(f"the data root {shown_path(Path(r))}" for r in roots)
 
 
 def shown_path(path: Path) -> str:
@@ -74,7 +88,18 @@ class DataFileLoader(Job):
             "E502", f"'{{{name}}}' in the path of '{item.name}' is not a parameter", load.span,
             hint=suggest(name, self.ctx.params)))
         path = (self.ctx.base_dir / rel) if not Path(rel).is_absolute() else Path(rel)
-        if not path.is_file():
+        if self.ctx.data_root is not None and not within_data_root(path, self.ctx.data_root):
+            self.ctx.error("E806", f"data file outside the data root: {rel}", load.span,
+                           notes=[f"it resolves to {shown_path(Path(os.path.realpath(path)))}, "
+                                  f"outside {_roots_text(self.ctx.data_root)}"],
+                           hint="models checked with a data root may only load files inside it")
+            return None
+        try:
+            found = path.is_file()
+        except OSError as exc:  # e.g. a name longer than the file system allows
+            self.ctx.error("E502", f"cannot open data file {rel}: {exc.strerror or exc}", load.span)
+            return None
+        if not found:
             self.report_missing(path, rel, load)
             return None
         try:
@@ -122,6 +147,7 @@ class DataFileLoader(Job):
 
     def record(self, load: ast.Load, rel: str, path: Path, sha256: str) -> None:
         self.ctx.data_files[rel] = ir.DataFileRecord(load.path, rel, str(path.resolve()), sha256)
+        note_input(path)  # a command that writes files never overwrites it
 
     def read_csv(self, path: Path, text: str, load: ast.Load) -> Optional[np.ndarray]:
         """Numbers (``true``/``false`` as 1/0) of a CSV file with an optional header row; ``column`` picks one."""

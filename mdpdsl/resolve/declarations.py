@@ -1,6 +1,6 @@
 """Declarations: the prescan of declared names, parameters and their overrides, sets, the discount.
 
-Parameter overrides (``-p NAME=VALUE``) are applied as each parameter is
+Parameter overrides (``params=`` in Python, ``-p NAME=VALUE`` on the command line) are applied as each parameter is
 resolved; those that name no parameter are reported once the parameters are
 all known (:meth:`Declarations.check_unknown_overrides`).
 """
@@ -88,7 +88,7 @@ class Declarations(Job):
             try:
                 value = parse_param_value(raw, ty)
             except (ValueError, OverflowError):
-                ctx.error("E501", f"-p {item.name}={raw}: '{raw}' is not a valid {ty.kind} value for parameter '{item.name}'",
+                ctx.error("E501", f"{ctx.spell_override(item.name, raw)}: '{raw}' is not a valid {ty.kind} value for parameter '{item.name}'",
                           item.name_span, hint=f"the default is {format_value(node.value)} ({ty.kind})")
                 value = node.value
         ctx.params[item.name] = value
@@ -102,7 +102,7 @@ class Declarations(Job):
             known = list(ctx.params)
             hint = suggest(name, known)
             notes = [f"parameters of this model: {', '.join(known)}" if known else "this model declares no parameters"]
-            ctx.error("E500", f"unknown parameter '{name}' (-p {name}={raw})", ctx.model.name_span, hint=hint, notes=notes)
+            ctx.error("E500", f"unknown parameter '{name}' ({ctx.spell_override(name, raw)})", ctx.model.name_span, hint=hint, notes=notes)
         ctx.overrides.clear()
 
     def set_decl(self, item: ast.SetDecl) -> None:

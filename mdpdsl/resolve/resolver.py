@@ -45,8 +45,8 @@ class ModelParts:
 class Resolver:
     """Resolves one parsed model (see :func:`resolve`); each job is a collaborator sharing one context."""
 
-    def __init__(self, model: ast.Model, overrides: Optional[dict], base_dir: Path):
-        self.ctx = ctx = ResolveContext(model, overrides, base_dir)
+    def __init__(self, model: ast.Model, overrides: Optional[dict], base_dir: Path, data_root=None):
+        self.ctx = ctx = ResolveContext(model, overrides, base_dir, data_root)
         self.exprs = exprs = ExpressionResolver(ctx)
         self.declarations = Declarations(ctx, exprs)
         self.tables = TableBuilder(ctx, exprs)
@@ -169,7 +169,8 @@ class Resolver:
         )
 
 
-def resolve(model: ast.Model, params: Optional[dict] = None, base_dir: Optional[Path] = None) -> ir.ModelIR:
+def resolve(model: ast.Model, params: Optional[dict] = None, base_dir: Optional[Path] = None, *,
+            data_root=None) -> ir.ModelIR:
     """Check a parsed model and turn it into IR.
 
     Parameters
@@ -181,6 +182,8 @@ def resolve(model: ast.Model, params: Optional[dict] = None, base_dir: Optional[
         parameter's declared type, as on the command line).
     base_dir:
         Directory for relative data-file paths (default: the model file's).
+    data_root:
+        A directory, or several, that every data file must resolve inside (``E806``); ``None``: anywhere.
 
     Returns
     -------
@@ -194,4 +197,4 @@ def resolve(model: ast.Model, params: Optional[dict] = None, base_dir: Optional[
     """
     if base_dir is None:
         base_dir = Path(model.path).resolve().parent if model.path not in ("<string>", "") else Path.cwd()
-    return Resolver(model, params, base_dir).run()
+    return Resolver(model, params, base_dir, data_root).run()
