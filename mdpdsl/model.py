@@ -144,12 +144,27 @@ class StateCodec:
 
     # ---------------------------------------------------------------- valuations
     def parse(self, text: str, defaults: Optional[Mapping[str, object]] = None) -> dict:
-        """Parse ``"x=1,y=2,visited[a]=true"`` into a valuation dict."""
+        """Parse ``"x=1,y=2,visited[a]=true"`` into a valuation dict.
+
+        Raises
+        ------
+        MdpdslError
+            ``E802`` for an empty text, a part that is not ``NAME=VALUE``, or a component given twice.
+        """
         out: dict = {}
-        for part in _split_assignments(text):
+        seen: dict = {}
+        parts = _split_assignments(text)
+        if not parts:
+            raise self._bad("the state is empty", hint="give components as NAME=VALUE, e.g. "
+                            + ",".join(f"{c.name}=..." for c in self.components[:3]))
+        for part in parts:
             if "=" not in part:
                 raise self._bad(f"'{part}' is not NAME=VALUE")
             name, value = (s.strip() for s in part.split("=", 1))
+            key = _normalise_name(name)
+            if key in seen:
+                raise self._bad(f"'{key}' is given twice ({seen[key]} and {part})", hint="give each component once")
+            seen[key] = part
             out[name] = value
         return out
 
@@ -191,15 +206,35 @@ class StateCodec:
                             hint="compile without --reachable to plan from any state")
         return idx
 
+    def checked_index(self, index) -> int:
+        """``index`` as a state index, if it is a whole number in ``0..n_states-1``.
+
+        Raises
+        ------
+        MdpdslError
+            ``E802`` otherwise (negative indices do not count from the end; fractions are not truncated).
+        """
+        if isinstance(index, (bool, np.bool_)) or not isinstance(index, (int, np.integer)):
+            raise self._bad(f"a state index is a whole number, not {index!r}")
+        if not 0 <= int(index) < self.n_states:
+            raise self._bad(f"state index {int(index)} is out of range: this model's states are 0..{self.n_states - 1}")
+        return int(index)
+
     def state(self, index: int) -> dict:
-        """The named valuation of state ``index``."""
-        d = self.digits(int(index))[0]
+        """The named valuation of state ``index`` (``E802`` unless ``0 <= index < n_states``)."""
+        d = self.digits(self.checked_index(index))[0]
         return {c.name: c.value(d[i]) for i, c in enumerate(self.components)}
 
     def states(self, indices: Iterable[int]) -> list[dict]:
-        idx = np.asarray(list(indices), dtype=np.int64)
-        if idx.size == 0:
+        raw = np.asarray(list(indices))
+        if raw.size == 0:
             return []
+        if not np.issubdtype(raw.dtype, np.integer):
+            raise self._bad(f"state indices are whole numbers, not {raw.dtype} values")
+        idx = raw.astype(np.int64)
+        if idx.min() < 0 or idx.max() >= self.n_states:
+            bad = int(idx[(idx < 0) | (idx >= self.n_states)][0])
+            raise self._bad(f"state index {bad} is out of range: this model's states are 0..{self.n_states - 1}")
         d = self.digits(idx)
         return [{c.name: c.value(row[i]) for i, c in enumerate(self.components)} for row in d]
 

@@ -106,9 +106,9 @@ class Policy:
         return int(self.values.shape[0])
 
     def index(self, state: Mapping[str, object] | str | int) -> int:
-        """State index of a named valuation (or an index, passed through)."""
-        if isinstance(state, (int, np.integer)):
-            return int(state)
+        """State index of a named valuation (or an index, checked: ``E802`` unless ``0 <= index < n_states``)."""
+        if isinstance(state, (int, np.integer)) and not isinstance(state, (bool, np.bool_)):
+            return self.codec.checked_index(state)
         return self.codec.index(state, self.init_defaults)
 
     def value(self, state: Mapping[str, object] | str | int) -> float:

@@ -45,7 +45,11 @@ class PolicyController:
 
 @dataclass
 class SimulationResult:
-    """Discounted returns of ``n`` episodes and their statistics."""
+    """Discounted returns of ``n`` episodes and their statistics.
+
+    ``std`` (the sample standard deviation) and ``stderr`` are NaN for a
+    single episode, where they are undefined; :meth:`summary` gives ``None``.
+    """
 
     returns: np.ndarray
     mean: float
@@ -56,7 +60,13 @@ class SimulationResult:
     steps: np.ndarray
 
     def summary(self) -> dict:
-        return {"mean": self.mean, "std": self.std, "stderr": self.stderr, "n": self.n, "seed": self.seed}
+        """``mean``, ``std``, ``stderr`` (``None`` where undefined), ``n`` and ``seed``."""
+        return {"mean": self.mean, "std": _defined(self.std), "stderr": _defined(self.stderr), "n": self.n,
+                "seed": self.seed}
+
+
+def _defined(v: float) -> Optional[float]:
+    return v if math.isfinite(v) else None
 
 
 def default_horizon(model: CompiledModel) -> int:
@@ -181,16 +191,15 @@ def simulate(model, policy, n: int = 500, seed: int = 0, *, max_steps: Optional[
         A :class:`~mdpdsl.policy.Policy`, an ``(S,)`` array of action indices,
         or a :class:`Controller` (e.g. the bi-level controller).
     n:
-        Number of episodes.
+        Number of episodes (at least 1).
     seed:
-        Seed of the episode RNG (start states and stochastic outcomes).
+        Seed of the episode RNG (start states and stochastic outcomes), a whole number >= 0.
     max_steps:
-        Episode length cap (default: :func:`default_horizon`).
+        Episode length cap, at least 1 (default: :func:`default_horizon`).
     start:
         Start states (indices, or codes for an IR; length ``n``) instead of sampling the initial distribution.
     """
-    if n < 1:
-        raise MdpdslError(Diagnostic("E804", f"-n must be at least 1, not {n}"))
+    _check_counts(n, seed, max_steps)
     dyn = _Matrix(model) if isinstance(model, CompiledModel) else _MatrixFree(model)
     if hasattr(policy, "act") and hasattr(policy, "reset"):
         ctrl = policy
@@ -230,5 +239,14 @@ def simulate(model, policy, n: int = 500, seed: int = 0, *, max_steps: Optional[
         if progress is not None:
             progress(k + 1, horizon)
     mean = float(ret.mean())
-    std = float(ret.std(ddof=1)) if n > 1 else 0.0
+    std = float(ret.std(ddof=1)) if n > 1 else math.nan  # one episode says nothing about the spread
     return SimulationResult(ret, mean, std, std / math.sqrt(n), n, seed, steps)
+
+
+def _check_counts(n, seed, max_steps) -> None:
+    """``E804`` unless ``n`` >= 1, ``seed`` >= 0 and ``max_steps`` (if given) >= 1 are whole numbers."""
+    for name, value, least in (("n", n, 1), ("seed", seed, 0), ("max_steps", max_steps, 1)):
+        if value is None and name == "max_steps":
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+            raise MdpdslError(Diagnostic("E804", f"{name} must be a whole number >= {least}, not {value!r}"))

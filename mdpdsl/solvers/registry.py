@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 import threading
 from importlib import metadata
 from typing import Optional, Union
@@ -13,7 +15,7 @@ from ..model import CompiledModel
 from ..policy import Policy
 from .base import Backend, SolveOptions
 
-__all__ = ["register", "get_backend", "backends", "choose_backend", "solve"]
+__all__ = ["register", "get_backend", "backends", "choose_backend", "solve", "check_options"]
 
 
 _REGISTRY: dict[str, Backend] = {}
@@ -106,8 +108,11 @@ def solve(model: Union[CompiledModel, ModelIR], backend: str = "auto", *, tol: O
     Raises
     ------
     MdpdslError
-        ``E800`` unknown backend, ``E801`` the backend cannot handle the model.
+        ``E800`` unknown backend, ``E801`` the backend cannot handle the model,
+        ``E804`` a ``tol`` that is not a finite number > 0, a ``max_iter`` below 1
+        or a ``seed`` below 0.
     """
+    check_options(tol, max_iter, seed)
     if backend == "auto":
         backend = choose_backend(model)
     b = get_backend(backend)
@@ -123,6 +128,22 @@ def solve(model: Union[CompiledModel, ModelIR], backend: str = "auto", *, tol: O
         raise MdpdslError(Diagnostic("E801", f"backend '{b.name}' cannot solve this model: {reason}",
                                      hint=_alternative(b.name, model)))
     return b.solve_model(model, opts)
+
+
+def check_options(tol, max_iter, seed) -> None:
+    """``E804`` unless ``tol`` is ``None`` or finite and > 0, ``max_iter`` ``None`` or >= 1, ``seed`` >= 0."""
+    if tol is not None:
+        try:
+            ok = not isinstance(tol, bool) and math.isfinite(float(tol)) and float(tol) > 0
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise MdpdslError(Diagnostic("E804", f"tol must be a finite number > 0, not {tol!r}"))
+    for name, value, least in (("max_iter", max_iter, 1), ("seed", seed, 0)):
+        if value is None and name == "max_iter":
+            continue
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < least:
+            raise MdpdslError(Diagnostic("E804", f"{name} must be a whole number >= {least}, not {value!r}"))
 
 
 def _alternative(name: str, model: CompiledModel) -> str:
