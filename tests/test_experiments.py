@@ -217,7 +217,7 @@ def test_render_episode_and_field(tmp_path):
     rc, _, err = run("render", VISIT, "--field", "--times", "1,12,20", "-o", field)
     assert rc == 0, err
     assert is_png(field)
-    rc, _, err = run("render", VISIT, "--field", "--times", "30", "-o", field)
+    rc, _, err = run("render", VISIT, "--field", "--times", "30", "-o", tmp_path / "field_30.png")
     assert rc == 1 and "E804" in err
 
 

@@ -12,19 +12,28 @@ the registry and the helpers every command shares are in :mod:`.common`:
 2     the command line itself is malformed (usage printed by argparse)
 3     a solver stopped before reaching its tolerance (result written, warning printed)
 70    internal error (a bug in mdpdsl; set MDPDSL_DEBUG=1 for the traceback)
-130   interrupted
+130   interrupted (Ctrl-C)
+143   terminated (SIGTERM; temporary files are removed as on Ctrl-C)
 ====  =====================================================================
+
+While a command runs, its outputs are guarded (:func:`mdpdsl.files.guard_outputs`):
+inputs are never overwritten, existing files only with ``--force``
+(:data:`~.common.OUTPUT_RULES`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
+import signal
 import sys
+import threading
 from typing import Optional, Sequence
 
 from ..errors import MdpdslError, render
+from ..files import guard_outputs
 from .check import cmd_check, cmd_compile, cmd_fmt
 from .common import (
     COMMANDS,
@@ -33,7 +42,9 @@ from .common import (
     EXIT_INTERRUPTED,
     EXIT_NOT_CONVERGED,
     EXIT_OK,
+    EXIT_TERMINATED,
     EXIT_USAGE,
+    FORCE_HINT,
     Progress,
     command,
     emit_diagnostics_json,
@@ -46,7 +57,7 @@ from .common import (
 
 __all__ = ["main", "build_parser", "COMMAND_MODULES", "COMMANDS", "command", "Progress", "emit_json", "parse_params",
            "peak_memory_mb", "fmt_count", "EXIT_OK", "EXIT_ERROR", "EXIT_USAGE", "EXIT_NOT_CONVERGED", "EXIT_INTERNAL",
-           "EXIT_INTERRUPTED", "cmd_check", "cmd_compile", "cmd_fmt"]
+           "EXIT_INTERRUPTED", "EXIT_TERMINATED", "cmd_check", "cmd_compile", "cmd_fmt"]
 
 #: Modules that add subcommands, in the order ``mdpdsl --help`` lists them: each has
 #: ``register(subparsers)`` and decorates its command functions with :func:`~.common.command`.
@@ -61,13 +72,36 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mdpdsl",
         description="Compile, solve and decompose Markov decision processes written in the .mdp language.",
-        epilog="Exit codes: 0 ok, 1 bad model or input, 2 bad command line, 3 not converged, 70 internal error.",
+        epilog="Exit codes: 0 ok, 1 bad model or input, 2 bad command line, 3 not converged, 70 internal error, "
+               "130 interrupted, 143 terminated. Outputs never overwrite an input, and replace an existing file only "
+               "with --force.",
     )
     parser.add_argument("--version", action="version", version=f"mdpdsl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
     return parser
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread: every clean-up that runs on Ctrl-C runs for it too."""
+
+
+def _terminate(signum, frame):
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """Turn SIGTERM into :class:`Terminated` while a command runs (main thread only; restored after)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -78,12 +112,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
     try:
-        return COMMANDS[args.command](args)
+        with _sigterm_as_interrupt(), guard_outputs(force=getattr(args, "force", False), force_hint=FORCE_HINT):
+            return COMMANDS[args.command](args)
     except MdpdslError as exc:
         if getattr(args, "json", False) and args.command not in ("check",):
             emit_diagnostics_json(exc)
         sys.stderr.write(render(exc.diagnostics, exc.sources) + "\n")
         return EXIT_ERROR
+    except Terminated:
+        sys.stderr.write("mdpdsl: terminated\n")
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         sys.stderr.write("mdpdsl: interrupted\n")
         return EXIT_INTERRUPTED

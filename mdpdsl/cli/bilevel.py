@@ -2,22 +2,24 @@
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from dataclasses import dataclass
 from typing import Optional
 
-from ..files import json_default, open_npz
+from ..files import dumps_json, json_default, open_npz
 from .common import (
     EXIT_OK,
     Progress,
     add_model_args,
+    check_outputs,
     check_solve_memory,
     command,
     emit_json,
+    executor_choice,
     parse_params,
     peak_memory_mb,
+    stat_text,
 )
 
 
@@ -54,7 +56,7 @@ def derive_and_solve(args, mir, backend: Optional[str] = None) -> SolvedMission:
     from ..bilevel import derive
     from ..parallel.executors import make_executor
 
-    kind = getattr(args, "executor", "local") or "local"
+    kind = executor_choice(args)
     scheduler = getattr(args, "scheduler", None)
     executor = None if kind == "local" and scheduler is None else make_executor(kind, scheduler=scheduler)
     bl = None
@@ -71,6 +73,7 @@ def derive_and_solve(args, mir, backend: Optional[str] = None) -> SolvedMission:
 
 def compile_bilevel(args, mir) -> int:
     """``mdpdsl compile --bilevel``: describe the decomposition (and export it or draw its decision graph)."""
+    check_outputs(args.graph)
     solved = derive_and_solve(args, mir)
     bl, timings = solved.bl, solved.timings
     info = {"model": mir.name, "bilevel": bl.describe(), **{k: round(v, 6) for k, v in timings.items()}}
@@ -112,7 +115,7 @@ def solve_bilevel(args, mir) -> int:
         "low_level_solves": bl.stats["low_level_solves"], "high_level_states": int(bl.high.codes.size),
         "flat_states": int(bl.flat.n_codes), "peak_memory_mb": round(peak_memory_mb(), 1),
     }
-    if args.at:
+    if args.at is not None:
         plan = bl.plan(args.at)
         info.update(state=bl.codec.state(plan.start_code), value=plan.value,
                     action=plan.legs[0].actions[0] if plan.legs and plan.legs[0].actions else None,
@@ -127,7 +130,7 @@ def solve_bilevel(args, mir) -> int:
     print(f"value at the initial distribution: {value:.10g} (exact, the controller on the flat model)")
     print(f"high-level estimate: {info['hl_value_at_init']:.10g}; {info['high_level_states']:,} decision points; "
           f"flat model {info['flat_states']:,} states (not built)")
-    if args.at:
+    if args.at is not None:
         print(f"at {args.at}: value {info['value']:.10g}, option {info['option']}, action {info['action']}")
     if "output" in info:
         print(f"wrote {info['output']}")
@@ -147,7 +150,7 @@ def simulate_bilevel(args, mir) -> int:
         emit_json(out)
     else:
         print(f"{mir.name}: {res.n} episodes with the bi-level controller ({bl.fidelity}, seed {res.seed}): "
-              f"mean {res.mean:.6g}, std {res.std:.6g}, stderr {res.stderr:.3g}")
+              f"mean {res.mean:.6g}, std {stat_text(res.std, '.6g')}, stderr {stat_text(res.stderr, '.3g')}")
     return EXIT_OK
 
 
@@ -168,7 +171,7 @@ def cmd_plan(args) -> int:
     if args.json:
         out = plan.to_json()
         out["plan_seconds"] = seconds
-        sys.stdout.write(json.dumps(out, indent=2, default=_plan_json_default) + "\n")
+        sys.stdout.write(dumps_json(out, default=_plan_json_default) + "\n")
     else:
         print(plan.to_text())
         print(f"(planned in {seconds * 1000:.1f} ms)")

@@ -6,7 +6,7 @@ import os
 import sys
 import time
 
-from ..errors import Diagnostic, MdpdslError
+from ..errors import MdpdslError
 from ..files import atomic_write
 from .bilevel import compile_bilevel
 from .common import (
@@ -14,14 +14,17 @@ from .common import (
     EXIT_OK,
     Progress,
     add_executor_args,
+    add_force_arg,
     add_max_states_arg,
     add_model_args,
+    check_outputs,
     command,
     emit_diagnostics_json,
     emit_json,
     fmt_count,
     parse_params,
     peak_memory_mb,
+    refuse_without,
 )
 
 
@@ -43,8 +46,9 @@ def register(sub) -> None:
     p.add_argument("-o", "--output", metavar="FILE", help="write the compiled model (.npz) or, with --bilevel, a directory")
     p.add_argument("--bilevel", action="store_true", help="show the bi-level decomposition instead")
     p.add_argument("--graph", metavar="PNG", help="with --bilevel: draw the high-level decision graph")
-    p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
+    p.add_argument("--fidelity", default=None, help="with --bilevel: exact (default), optimistic or declared")
     add_executor_args(p, "with --bilevel: where the low-level solves run")
+    add_force_arg(p)
 
     p = sub.add_parser("fmt", help="pretty-print a model", description="Print a model in canonical form (comments kept).")
     p.add_argument("file", help="the .mdp model file")
@@ -83,10 +87,12 @@ def cmd_compile(args) -> int:
     from ..compiler import check_file
     from ..lower import compile_ir
 
+    refuse_without(args, "--bilevel", "graph", "fidelity", "executor", "scheduler")
     t0 = time.perf_counter()
     mir = check_file(args.file, parse_params(args.param))
     if args.bilevel:
         return compile_bilevel(args, mir)
+    check_outputs(args.output)
     with Progress("compiling") as bar:
         model = compile_ir(mir, reachable=args.reachable, max_states=args.max_states, progress=bar)
     total = time.perf_counter() - t0
@@ -140,15 +146,9 @@ def cmd_fmt(args) -> int:
 
 
 def _rewrite_in_place(path: str, text: str) -> None:
-    """Replace ``path``'s contents atomically, through a symlink (not over it), keeping the file's mode."""
-    target = os.path.realpath(path)
-    mode = os.stat(target).st_mode & 0o7777
+    """Replace ``path``'s contents atomically, through a symlink (not over it); the file keeps its mode.
 
-    def write(f):
-        f.write(text.encode("utf-8"))
-        os.fchmod(f.fileno(), mode)  # the temporary file is 0600; keep the original's mode
-
-    try:
-        atomic_write(target, write)
-    except OSError as exc:  # a read-only directory, a full disk: the user's to fix, not a bug
-        raise MdpdslError(Diagnostic("E803", f"cannot write {path}: {exc.strerror or exc}")) from None
+    The one write that replaces an input on purpose (``in_place``); a read-only
+    directory or a full disk is an ``E803`` diagnostic.
+    """
+    atomic_write(os.path.realpath(path), lambda f: f.write(text.encode("utf-8")), in_place=True)

@@ -8,12 +8,15 @@ Exit codes:
 2     the command line itself is malformed (usage printed by argparse)
 3     a solver stopped before reaching its tolerance (result written, warning printed)
 70    internal error (a bug in mdpdsl; set MDPDSL_DEBUG=1 for the traceback)
-130   interrupted
+130   interrupted (Ctrl-C)
+143   terminated (SIGTERM)
 ====  =====================================================================
 
 Also here: the :func:`command` registry, the argument helpers shared by
 several commands (:func:`add_model_args`, :func:`parse_params`,
-:func:`add_executor_args`, :func:`add_max_states_arg`), JSON output
+:func:`add_executor_args`, :func:`add_max_states_arg`, :func:`add_force_arg`,
+the argparse types that validate numbers), the rules for output files
+(:data:`OUTPUT_RULES`, :func:`check_outputs`), JSON output
 (:func:`emit_json`), the :class:`Progress` bar, and the memory guard that
 refuses a solve before it allocates (:func:`check_solve_memory`).  Command
 modules import from here and from the library, never from each other's
@@ -23,22 +26,64 @@ private names.
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import resource
 import sys
 import time
 from typing import Callable, Optional, Sequence
 
 from ..errors import Diagnostic, MdpdslError
-from ..files import dumps_json
+from ..files import check_output, dumps_json
 
 __all__ = [
     "EXIT_OK", "EXIT_ERROR", "EXIT_USAGE", "EXIT_NOT_CONVERGED", "EXIT_INTERNAL", "EXIT_INTERRUPTED",
     "COMMANDS", "command", "parse_params", "peak_memory_mb", "emit_json", "emit_diagnostics_json",
     "internal_error_message", "Progress", "add_model_args", "add_executor_args", "add_max_states_arg", "max_states",
-    "fmt_count", "check_solve_memory",
+    "fmt_count", "check_solve_memory", "EXIT_TERMINATED", "CommandLineParams", "positive_int", "seed_value",
+    "tolerance", "add_force_arg", "check_outputs", "FORCE_HINT", "OUTPUT_RULES", "executor_choice", "refuse_without",
+    "memory_size", "stat_text", "add_data_root_arg", "data_root", "OPTION_RULES",
 ]
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_NOT_CONVERGED, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 70, 130
+EXIT_TERMINATED = 143
+
+#: How the command line treats the files it writes (also in ``docs/cli.md``, generated from this text).
+OUTPUT_RULES = """\
+Every file mdpdsl writes (`-o`, `--csv`, `--graph`, `--actions-dir`, the files of `export`, `render`, `experiment`
+and `study`) is written to a temporary file in the same directory and then moved over the target, so an
+interrupted or failed write (Ctrl-C, SIGTERM, a full disk) leaves the old file as it was and no temporary file behind.
+
+- **Inputs are never overwritten**: a command refuses to write to its model file, the data files the model loads
+  or a policy it reads, also with `--force` (`error[E803]: refusing to overwrite ...: it is an input of this command`).
+- **Existing files are kept**: a command refuses to replace a file that exists unless it is given `--force`
+  (`experiment --resume` continues a run in its directory, replacing that run's files).
+- **File modes**: a new file gets the mode your umask gives (`0666 & ~umask`, usually `0644`); a replaced file keeps
+  its mode.
+- Paths that cannot be written (an existing directory where a file is expected, a device or FIFO, a missing or
+  read-only directory) are `E803` diagnostics, checked before the work starts where the path is known.
+- `--json` output is standard JSON: a value that is not a finite number (NaN, infinity, an undefined standard
+  deviation) is `null`.
+- Data files: `load "..."` reads the path it is given, relative to the model's directory, and follows `..`,
+  absolute paths and symbolic links with your rights, as any local program does.  For models you do not trust,
+  `mdpdsl lsp --data-root DIR` and `mdpdsl study --data-root DIR` refuse (`E806`) every data file that does not
+  resolve inside `DIR`.
+"""
+
+#: How the command line checks option values (also in ``docs/cli.md``).
+OPTION_RULES = """\
+- Counts (`-n`, `--max-iter`, `--max-steps`, `--workers`, `--sims`, `--repeat`) are whole numbers >= 1, seeds
+  whole numbers >= 0, `--tol` a finite number > 0; `--max-states` and `--max-memory` take a positive size or
+  `none` (also `inf`, `unlimited`) for no limit.  Anything else is a usage error (exit 2).
+- Options that only mean something with another one are refused (`E804`), not silently ignored: `--fidelity`,
+  `--executor`, `--scheduler` and `compile --graph` need `--bilevel`; `--actions-dir` needs the streamed
+  backward solve (`--backend backward` without `--reachable`); `--scheduler` needs `--executor dask`.
+- A parameter given twice (`-p N=3 -p N=4`), a state component given twice (`--at age=1,age=2`) and an empty
+  state (`--at ""`) are refused (`E804`, `E802`).
+"""
+
+#: The hint of the diagnostic that refuses to replace an existing output.
+FORCE_HINT = "pass --force to replace it, or choose another name"
 
 #: Command functions by subcommand name, filled by :func:`command`.
 COMMANDS: dict[str, Callable] = {}
@@ -64,15 +109,23 @@ def add_model_args(p: argparse.ArgumentParser) -> None:
                    help="override a parameter (repeatable), e.g. -p N=50")
 
 
-def parse_params(items: Optional[Sequence[str]]) -> dict:
+class CommandLineParams(dict):
+    """Parameter overrides given as ``-p NAME=VALUE``: the resolver's messages spell them that way."""
+
+    @staticmethod
+    def spell(name: str, raw: object) -> str:
+        return f"-p {name}={raw}"
+
+
+def parse_params(items: Optional[Sequence[str]]) -> CommandLineParams:
     """``["N=50", "T=8"]`` -> ``{"N": "50", "T": "8"}`` (values stay text; the resolver types them).
 
     Raises
     ------
     MdpdslError
-        ``E804`` for an item without ``=`` or with an empty name.
+        ``E804`` for an item without ``=``, with an empty name, or naming a parameter given before.
     """
-    out: dict = {}
+    out = CommandLineParams()
     for item in items or ():
         if "=" not in item:
             raise MdpdslError(Diagnostic("E804", f"-p {item}: expected NAME=VALUE", hint="for example -p N=50"))
@@ -80,30 +133,61 @@ def parse_params(items: Optional[Sequence[str]]) -> dict:
         name = name.strip()
         if not name:
             raise MdpdslError(Diagnostic("E804", f"-p {item}: the parameter name is empty"))
+        if name in out:
+            raise MdpdslError(Diagnostic("E804", f"-p {name} is given twice ({name}={out[name]} and {name}={value.strip()})",
+                                         hint="give each parameter once"))
         out[name] = value.strip()
     return out
 
 
 def add_executor_args(p: argparse.ArgumentParser, what: str) -> None:
-    """``--executor`` and ``--scheduler``; ``what`` says what runs there."""
-    p.add_argument("--executor", default="local", choices=["local", "threads", "processes", "dask"],
+    """``--executor`` and ``--scheduler``; ``what`` says what runs there (read them with :func:`executor_choice`)."""
+    p.add_argument("--executor", default=None, choices=["local", "threads", "processes", "dask"],
                    help=f"{what} (default local: a thread pool; "
                         "processes: spawned processes; dask: a Dask cluster, see --scheduler)")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
                    help="with --executor dask: the Dask scheduler (default: start a local cluster on 127.0.0.1)")
 
 
+def executor_choice(args) -> str:
+    """The ``--executor`` asked for (default ``local``); ``E804`` for ``--scheduler`` without ``--executor dask``."""
+    kind = getattr(args, "executor", None) or "local"
+    if getattr(args, "scheduler", None) is not None and kind != "dask":
+        raise MdpdslError(Diagnostic("E804", f"--scheduler only applies to --executor dask (not '{kind}')",
+                                     hint="add --executor dask, or drop --scheduler"))
+    return kind
+
+
+def refuse_without(args, flag: str, *options: str) -> None:
+    """``E804`` when one of ``options`` (attribute names, given unless ``None``) is set but ``flag`` is not.
+
+    Options that only matter with ``--bilevel`` (``--fidelity``, ``--executor``, ...) are refused
+    without it rather than silently ignored.
+    """
+    if getattr(args, flag.lstrip("-").replace("-", "_"), False):
+        return
+    for name in options:
+        if getattr(args, name, None) not in (None, False):
+            option = "--" + name.replace("_", "-")
+            raise MdpdslError(Diagnostic("E804", f"{option} only applies with {flag}",
+                                         hint=f"add {flag}, or drop {option}"))
+
+
+#: Words that mean "no limit" to ``--max-states`` and ``--max-memory``.
+NO_LIMIT = ("none", "inf", "unlimited")
+
+
 def max_states(value: str) -> Optional[int]:
-    """The argparse type of ``--max-states``: a count, or ``none``/``0``/``inf``/``unlimited`` for no limit."""
-    if value.lower() in ("none", "0", "inf", "unlimited"):
+    """The argparse type of ``--max-states``: a positive count, or ``none``/``inf``/``unlimited`` for no limit."""
+    if value.strip().lower() in NO_LIMIT:
         return None
     try:
-        v = int(float(value))
+        v = float(value)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"'{value}' is not a number of states") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError("must be positive")
-    return v
+        raise argparse.ArgumentTypeError(f"'{value}' is not a number of states (or 'none' for no limit)") from None
+    if not math.isfinite(v) or v != int(v) or v < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive whole number of states (or 'none' for no limit), not '{value}'")
+    return int(v)
 
 
 def add_max_states_arg(p: argparse.ArgumentParser, help: str) -> None:
@@ -111,7 +195,92 @@ def add_max_states_arg(p: argparse.ArgumentParser, help: str) -> None:
     p.add_argument("--max-states", type=max_states, default=50_000_000, metavar="N", help=help)
 
 
+def positive_int(value: str) -> int:
+    """The argparse type of counts (``-n``, ``--max-iter``, ``--workers``, ...): a whole number >= 1."""
+    try:
+        v = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{value}' is not a whole number") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, not {v}")
+    return v
+
+
+def seed_value(value: str) -> int:
+    """The argparse type of ``--seed``: a whole number >= 0 (what numpy's generators take)."""
+    try:
+        v = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{value}' is not a whole number") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"a seed is a whole number >= 0, not {v}")
+    return v
+
+
+def tolerance(value: str) -> float:
+    """The argparse type of ``--tol``: a finite number > 0."""
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{value}' is not a number") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"a tolerance is a finite number > 0, not '{value}'")
+    return v
+
+
+def add_data_root_arg(p: argparse.ArgumentParser, when: str) -> None:
+    """``--data-root DIR``: data files must resolve inside DIR (read it with :func:`data_root`)."""
+    p.add_argument("--data-root", metavar="DIR", default=None,
+                   help=f"{when}: refuse (E806) data files that do not resolve inside DIR, after '..' and symbolic "
+                        "links (default: models may load any file you can read)")
+
+
+def data_root(args) -> "str | None":
+    """The ``--data-root`` directory, checked to exist (``E803`` otherwise); ``None`` when not given."""
+    root = getattr(args, "data_root", None)
+    if root is None:
+        return None
+    if not os.path.isdir(root):
+        raise MdpdslError(Diagnostic("E803", f"--data-root {root}: no such directory"))
+    return root
+
+
+def add_force_arg(p: argparse.ArgumentParser) -> None:
+    """``--force``: replace output files that exist (never the command's inputs)."""
+    p.add_argument("--force", action="store_true",
+                   help="replace output files that already exist (inputs are never overwritten)")
+
+
+def check_outputs(*paths) -> None:
+    """Refuse (``E803``) before the work starts when an output cannot or may not be written (``None``s skipped)."""
+    for path in paths:
+        if path is not None:
+            check_output(path, probe=True)
+
+
+def memory_size(text: str) -> float:
+    """The argparse type of ``--max-memory``: ``8G``, ``512M``, ... in bytes, or ``none``/``inf``/``unlimited``."""
+    from ..parallel.memory import parse_size
+
+    if text.strip().lower() in NO_LIMIT:
+        return math.inf
+    try:
+        size = parse_size(text)
+    except Exception:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a memory size (e.g. 8G, 512M; 'none' for no limit)") from None
+    if size < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive memory size (e.g. 8G; 'none' for no limit), not '{text}'")
+    return size
+
+
 # ---------------------------------------------------------------- output
+
+
+def stat_text(value: Optional[float], spec: str) -> str:
+    """``value`` formatted with ``spec``, or ``n/a`` where it is undefined (NaN or ``None``, e.g. the std of one episode)."""
+    if value is None or not math.isfinite(value):
+        return "n/a"
+    return format(value, spec)
 
 
 def fmt_count(n: int) -> str:
@@ -216,5 +385,17 @@ def check_solve_memory(mir, backend: str, streamed: bool, limit, can_stream: boo
             alternatives.append(f"--bilevel (~{estimate(mir, 'bilevel').text().split(' (')[0]})")
         except Exception:  # the model has no bi-level split: suggest the others
             pass
-    alternatives.append("fewer targets or a smaller grid")
+    alternatives.append(_smaller_model(mir))
     check_memory(est, limit, "try " + ", or ".join(alternatives))
+
+
+def _smaller_model(mir) -> str:
+    """How to make this model smaller: fewer targets or a smaller grid only where it has them."""
+    ways = []
+    if mir.goal_set is not None or any(c.tag == "tracking" and c.index_set for c in mir.components):
+        ways.append("fewer targets")
+    if any(c.tag == "telemetry" for c in mir.components):
+        ways.append("a smaller grid")
+    if mir.params:
+        ways.append("parameter values that give fewer states (-p)")
+    return " or ".join(ways) if ways else "a model with fewer states"

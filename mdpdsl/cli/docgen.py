@@ -88,7 +88,8 @@ def cli_markdown(parser: Optional[argparse.ArgumentParser] = None) -> str:
     Returns
     -------
     str
-        One section per subcommand with its usage, description and options.
+        The rules for the files commands write (:data:`~.common.OUTPUT_RULES`), then one
+        section per subcommand with its usage, description and options.
     """
     if parser is None:
         from . import build_parser
@@ -112,6 +113,10 @@ def cli_markdown(parser: Optional[argparse.ArgumentParser] = None) -> str:
     out += ["| command | what it does |", "| --- | --- |"]
     out += [f"| [`{name}`](#mdpdsl-{name}) | {_cell(_help_of(parser, name))} |" for name in subs]
     out.append("")
+    from .common import OPTION_RULES, OUTPUT_RULES
+
+    out += ["## Files: outputs, inputs and modes", "", OUTPUT_RULES.rstrip(), ""]
+    out += ["## Option values", "", OPTION_RULES.rstrip(), ""]
     for name, p in subs.items():
         out += _section(f"mdpdsl {name}", p)
         # Commands with their own subcommands (mdpdsl experiment tradeoff, ...): one section each.

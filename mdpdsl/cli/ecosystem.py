@@ -4,15 +4,20 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from ..errors import Diagnostic, MdpdslError
 from .common import (
     EXIT_ERROR,
     EXIT_OK,
     Progress,
+    add_data_root_arg,
+    add_force_arg,
     add_max_states_arg,
     add_model_args,
+    check_outputs,
     command,
+    data_root,
     emit_json,
     parse_params,
 )
@@ -39,6 +44,7 @@ def register(sub) -> None:
     p.add_argument("--reachable", action="store_true", help="export only the states reachable from the initial distribution")
     add_max_states_arg(p, "refuse full builds with more states (default 50,000,000; 'none' for no limit)")
     p.add_argument("--json", action="store_true", help="print the written files as JSON")
+    add_force_arg(p)
 
     p = sub.add_parser(
         "lsp", help="run the language server (for editors)",
@@ -46,6 +52,8 @@ def register(sub) -> None:
                     "the compiler, hover with a component's domain and the model's state count, go-to-definition.  "
                     "Needs the 'lsp' extra: pip install 'mdpdsl[lsp]'.")
     p.add_argument("--stdio", action="store_true", help="use stdin/stdout (the default; accepted for editor configs)")
+    add_data_root_arg(p, "for documents you do not trust")
+
 
 
 @command("export")
@@ -65,6 +73,8 @@ def cmd_export(args: argparse.Namespace) -> int:
         with Progress("compiling") as bar:
             model = compile_file(args.file, parse_params(args.param), reachable=args.reachable,
                                  max_states=args.max_states, progress=bar)
+    if Path(args.output).suffix in (".drn", ".prism", ".nm"):  # a file; a directory's files are checked as written
+        check_outputs(args.output)
     options = {} if args.rewards is None else {"rewards": args.rewards}
     files = export(model, args.format, args.output, **options)
     if args.json:
@@ -83,5 +93,5 @@ def cmd_lsp(args: argparse.Namespace) -> int:
     except ImportError as exc:
         sys.stderr.write(f"mdpdsl lsp needs the 'lsp' extra ({exc.name} is missing): pip install 'mdpdsl[lsp]'\n")
         return EXIT_ERROR
-    serve()
+    serve(data_root=data_root(args))
     return EXIT_OK

@@ -6,7 +6,20 @@ import time
 from pathlib import Path
 
 from ..errors import Diagnostic, MdpdslError
-from .common import EXIT_OK, Progress, add_model_args, command, emit_json, parse_params
+from ..files import guard_outputs
+from .common import (
+    EXIT_OK,
+    Progress,
+    add_force_arg,
+    add_model_args,
+    check_outputs,
+    command,
+    emit_json,
+    parse_params,
+    positive_int,
+    refuse_without,
+    seed_value,
+)
 
 
 def _ints(text: str, what: str) -> list:
@@ -34,10 +47,12 @@ def _add_reference_args(p) -> None:
     p.add_argument("--reference-timing", default="once", choices=["once", "per-episode"],
                    help="with --reference-bookkeeping: 'per-episode' reports the reference's cost model (high level plus "
                         "the low levels of each episode's legs, re-solved per episode; mean over episodes)")
-    p.add_argument("--repeat", type=int, default=1, metavar="R",
+    p.add_argument("--repeat", type=positive_int, default=1, metavar="R",
                    help="time every solve R times and report the median (default 1)")
-    p.add_argument("--resume", action="store_true", help="keep the rows already in DIR/results.csv and run only the others")
+    p.add_argument("--resume", action="store_true", help="keep the rows already in DIR/results.csv and run only the others "
+                                                          "(the run's files in DIR are then replaced)")
     p.add_argument("--title", default=None, help="the figure's title")
+    add_force_arg(p)
 
 
 def register(sub) -> None:
@@ -62,8 +77,8 @@ def _register_experiment(sub) -> None:
     q.add_argument("--caps", action="append", default=[], metavar="[SOLVER=]LIST",
                    help="iteration caps (episodes for qlearning/sarsa): '1,5,10' for every solver or 'vi=1,5,10' for one "
                         "(repeatable); default: the reference's Experiment 1 caps")
-    q.add_argument("--sims", type=int, default=500, metavar="N", help="episodes per policy (default 500)")
-    q.add_argument("--seed", type=int, default=0, help="seed of the start states, the simulator and the TD learners (default 0)")
+    q.add_argument("--sims", type=positive_int, default=500, metavar="N", help="episodes per policy (default 500)")
+    q.add_argument("--seed", type=seed_value, default=0, help="seed of the start states, the simulator and the TD learners (default 0)")
     q.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory (created if missing)")
     _add_reference_args(q)
 
@@ -77,9 +92,9 @@ def _register_experiment(sub) -> None:
     q.add_argument("--size-param", default="N", help="the parameter the sizes set (default N)")
     q.add_argument("--solvers", default="vi,bl_vi,bl_vi_ref",
                    help="comma-separated, from vi, bl_vi, bl_vi_ref, backward, bl_backward (default vi,bl_vi,bl_vi_ref)")
-    q.add_argument("--sims", type=int, default=500, metavar="N", help="episodes per policy (default 500)")
-    q.add_argument("--seed", type=int, default=0, help="seed of the start states and the simulator (default 0)")
-    q.add_argument("--max-iter", type=int, default=50_000,
+    q.add_argument("--sims", type=positive_int, default=500, metavar="N", help="episodes per policy (default 500)")
+    q.add_argument("--seed", type=seed_value, default=0, help="seed of the start states and the simulator (default 0)")
+    q.add_argument("--max-iter", type=positive_int, default=50_000,
                    help="Gauss-Seidel cap (default 50,000, as the reference; all runs stop at belres 1e-3 long before)")
     q.add_argument("--label", default="{size_param}={size}",
                    help="tick label per size, a format string over the model's parameters, e.g. '{N}x{N}, T={T}'")
@@ -98,14 +113,15 @@ def _register_render(sub) -> None:
                    help="the start state, e.g. x=6,y=8 (components with a single init value may be left out)")
     g.add_argument("--field", action="store_true", help="draw the reward field instead of an episode")
     r.add_argument("--bilevel", action="store_true", help="also run the bi-level controller and draw it beside the flat policy")
-    r.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared (default exact)")
-    r.add_argument("--seed", type=int, default=0, help="seed of stochastic outcomes (default 0)")
+    r.add_argument("--fidelity", default=None, help="with --bilevel: exact, optimistic or declared (default exact)")
+    r.add_argument("--seed", type=seed_value, default=0, help="seed of stochastic outcomes, >= 0 (default 0)")
     r.add_argument("--times", default=None, help="with --field: the times to draw, e.g. 1,5,10 (default: up to 12 evenly spaced)")
     r.add_argument("--x", dest="xname", default="x", help="the state component drawn horizontally (default x)")
     r.add_argument("--y", dest="yname", default="y", help="the state component drawn vertically (default y)")
     r.add_argument("--title", default=None, help="the figure's title")
     r.add_argument("--json", action="store_true", help="print the episodes (returns, solve times, steps) as JSON")
     r.add_argument("-o", "--output", required=True, metavar="PNG", help="the image to write")
+    add_force_arg(r)
 
 
 # ---------------------------------------------------------------- experiment
@@ -117,7 +133,11 @@ def cmd_experiment(args) -> int:
     if not getattr(args, "experiment", None):
         raise MdpdslError(Diagnostic("E804", "say which experiment: mdpdsl experiment tradeoff ... or mdpdsl experiment scaling ...",
                                      hint="see mdpdsl experiment --help"))
-    return {"tradeoff": _tradeoff, "scaling": _scaling}[args.experiment](args)
+    out = Path(args.output)
+    if not (args.resume or args.force) and out.is_dir():  # refuse before the runs, not after them
+        check_outputs(*(out / name for name in ("results.csv", "config.json", "summary.json", f"{args.experiment}.png")))
+    with guard_outputs(force=args.force or args.resume):  # --resume continues the run in DIR, replacing its files
+        return {"tradeoff": _tradeoff, "scaling": _scaling}[args.experiment](args)
 
 
 def _tradeoff(args) -> int:
@@ -189,8 +209,10 @@ def cmd_render(args) -> int:
     )
     from ..lower import compile_ir
 
+    refuse_without(args, "--bilevel", "fidelity")
     t0 = time.perf_counter()
     mir = check_file(args.file, parse_params(args.param))
+    check_outputs(args.output)
     model = compile_ir(mir)
     if args.field:
         times = _ints(args.times, "--times") if args.times else None
@@ -204,7 +226,7 @@ def cmd_render(args) -> int:
         warm_up()
         episodes = [flat_episode(model, start, seed=args.seed)]
         if args.bilevel:
-            episodes.append(bilevel_episode(model, start, fidelity=args.fidelity, seed=args.seed))
+            episodes.append(bilevel_episode(model, start, fidelity=args.fidelity or "exact", seed=args.seed))
     png = render_episodes(model, episodes, args.output, xname=args.xname, yname=args.yname, title=args.title)
     if args.json:
         emit_json({"model": model.name, "start": model.codec.state(start), "output": str(png),

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 from ..errors import Diagnostic, MdpdslError
@@ -12,28 +11,26 @@ from .common import (
     EXIT_OK,
     Progress,
     add_executor_args,
+    add_force_arg,
     add_max_states_arg,
     add_model_args,
+    check_outputs,
     check_solve_memory,
     command,
     emit_json,
+    memory_size,
     parse_params,
     peak_memory_mb,
+    positive_int,
+    refuse_without,
+    seed_value,
+    stat_text,
+    tolerance,
 )
 from .mpi import solve_mpi
 
 #: Backends that run under ``mpiexec`` (``mdpdsl solve --backend mpi``).
 MPI_BACKENDS = ("mpi", "mpi-vi", "mpi-backward")
-
-
-def memory_size(text: str) -> int:
-    """The argparse type of ``--max-memory``: ``8G``, ``512M``, ... in bytes."""
-    from ..parallel.memory import parse_size
-
-    try:
-        return parse_size(text)
-    except Exception:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a memory size (e.g. 8G, 512M)") from None
 
 
 def register(sub) -> None:
@@ -50,24 +47,28 @@ def _register_solve(sub) -> None:
     add_model_args(p)
     p.add_argument("--backend", default="auto",
                    help="solver backend (default: backward when the model has a clock, else vi); see 'mdpdsl backends'")
-    p.add_argument("--tol", type=float, default=None, help="stopping tolerance (meaning per backend; see 'mdpdsl backends')")
-    p.add_argument("--max-iter", type=int, default=None, help="iteration cap (episodes for qlearning/sarsa)")
-    p.add_argument("--seed", type=int, default=0, help="seed for model-free backends")
+    p.add_argument("--tol", type=tolerance, default=None,
+                   help="stopping tolerance, a number > 0 (meaning per backend; see 'mdpdsl backends')")
+    p.add_argument("--max-iter", type=positive_int, default=None, help="iteration cap (episodes for qlearning/sarsa)")
+    p.add_argument("--seed", type=seed_value, default=0, help="seed for model-free backends (>= 0)")
     p.add_argument("--at", metavar="STATE", help="also report the value and action at STATE, e.g. x=1,y=1,t=1")
     p.add_argument("--reachable", action="store_true", help="build only the reachable states")
     add_max_states_arg(p, "refuse full builds with more states (default 50,000,000)")
     p.add_argument("--max-memory", type=memory_size, default=None, metavar="SIZE",
-                   help="refuse when the estimated peak memory exceeds SIZE (e.g. 8G; default 80%% of RAM)")
+                   help="refuse when the estimated peak memory exceeds SIZE (e.g. 8G; default 80%% of RAM; "
+                        "'none' for no limit)")
     p.add_argument("--keep-values", default="auto", choices=["auto", "all", "initial"],
                    help="streamed backward: keep every state's value, or only the initial layer's "
                         "(auto: all up to 50M states)")
     p.add_argument("--actions-dir", metavar="DIR", help="streamed backward: write each layer's actions to DIR "
-                                                         "(actions_TTTTT.npy) instead of keeping them in memory")
+                                                         "(actions_TTTTT.npy) instead of keeping them in memory "
+                                                         "(refused with a backend or --reachable that does not stream)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("-o", "--output", metavar="POLICY.npz", help="write the policy (.npz)")
     p.add_argument("--csv", metavar="FILE.csv", help="write the policy as CSV of named states")
+    add_force_arg(p)
     p.add_argument("--bilevel", action="store_true", help="solve the bi-level decomposition instead of the flat model")
-    p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
+    p.add_argument("--fidelity", default=None, help="with --bilevel: exact (default), optimistic or declared")
     add_executor_args(p, "with --bilevel: where the low-level solves run")
 
 
@@ -78,17 +79,18 @@ def _register_simulate(sub) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--policy", metavar="POLICY.npz", help="a policy written by 'mdpdsl solve -o'")
     g.add_argument("--backend", default=None, help="solve with this backend first (default: auto)")
-    p.add_argument("-n", type=int, default=500, help="number of episodes (default 500)")
-    p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
-    p.add_argument("--max-iter", type=int, default=None, help="iteration/episode cap for --backend")
-    p.add_argument("--tol", type=float, default=None)
-    p.add_argument("--max-steps", type=int, default=None, help="episode length cap (default: until the run ends)")
+    p.add_argument("-n", type=positive_int, default=500,
+                   help="number of episodes (default 500; with 1, std and stderr are undefined: n/a, null in JSON)")
+    p.add_argument("--seed", type=seed_value, default=0, help="episode seed, >= 0 (default 0)")
+    p.add_argument("--max-iter", type=positive_int, default=None, help="iteration/episode cap for --backend")
+    p.add_argument("--tol", type=tolerance, default=None, help="stopping tolerance for --backend, a number > 0")
+    p.add_argument("--max-steps", type=positive_int, default=None, help="episode length cap (default: until the run ends)")
     p.add_argument("--reachable", action="store_true", help="build only the reachable states")
     p.add_argument("--max-memory", type=memory_size, default=None, metavar="SIZE",
-                   help="refuse when the estimated peak memory exceeds SIZE (default 80%% of RAM)")
+                   help="refuse when the estimated peak memory exceeds SIZE (default 80%% of RAM; 'none' for no limit)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--bilevel", action="store_true", help="score the bi-level controller")
-    p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
+    p.add_argument("--fidelity", default=None, help="with --bilevel: exact (default), optimistic or declared")
 
 
 @command("solve")
@@ -98,14 +100,21 @@ def cmd_solve(args) -> int:
     from ..lower import compile_ir
     from ..solvers.registry import choose_backend, get_backend, solve
 
+    refuse_without(args, "--bilevel", "fidelity", "executor", "scheduler")
     if not args.bilevel and args.backend in MPI_BACKENDS:
         return solve_mpi(args, report_solve)
     mir = check_file(args.file, parse_params(args.param))
+    check_outputs(args.output, args.csv)
     if args.bilevel:
         return solve_bilevel(args, mir)
     name = choose_backend(mir) if args.backend == "auto" else args.backend
     backend = get_backend(name)
     streamed = backend.streaming and not args.reachable
+    if args.actions_dir is not None and not streamed:
+        why = "--reachable builds the model in memory" if backend.streaming else f"'{name}' does not stream clock layers"
+        raise MdpdslError(Diagnostic("E804", f"--actions-dir applies to the streamed backward solve only ({why})",
+                                     hint="use --backend backward without --reachable, or drop --actions-dir "
+                                          "(-o writes the policy with its actions)"))
     check_solve_memory(mir, name, streamed, args.max_memory)
     build_seconds = 0.0
     with Progress(f"solving ({name})") as bar:
@@ -124,7 +133,7 @@ def _solve_streamed(args, mir, name: str, bar: Progress):
     from ..solvers.registry import solve
 
     keep_layers = ()
-    if args.at:
+    if args.at is not None:
         from ..lower import Lowering
 
         low = Lowering(mir)
@@ -140,7 +149,7 @@ def report_solve(args, mir, policy, backend, build_seconds: float) -> int:
             "build_seconds": round(build_seconds, 6), "peak_memory_mb": round(peak_memory_mb(), 1)}
     if "mpi" in policy.info:
         info["mpi"] = policy.info["mpi"]
-    if args.at:
+    if args.at is not None:
         idx = policy.index(args.at)
         info.update(state=policy.codec.state(idx), value=float(policy.values[idx]), action=policy.action(idx))
     if args.output:
@@ -154,7 +163,7 @@ def report_solve(args, mir, policy, backend, build_seconds: float) -> int:
               f"({policy.iterations} {'episodes' if not backend.exact else 'iterations'})")
         print(f"value at the initial distribution: {info['value_at_init']:.10g}")
         print(f"guarantee: {policy.guarantee}")
-        if args.at:
+        if args.at is not None:
             print(f"at {policy.codec.format(policy.index(args.at))}: value {info['value']:.10g}, action {info['action']}")
         for key in ("output", "csv"):
             if key in info:
@@ -175,6 +184,7 @@ def cmd_simulate(args) -> int:
     from ..simulate import simulate
     from ..solvers.registry import solve
 
+    refuse_without(args, "--bilevel", "fidelity")
     mir = check_file(args.file, parse_params(args.param))
     if args.bilevel:  # the controller is simulated on the model text: no flat matrices needed
         return simulate_bilevel(args, mir)
@@ -194,7 +204,7 @@ def cmd_simulate(args) -> int:
         emit_json(out)
     else:
         print(f"{mir.name}: {res.n} episodes with '{policy.backend}' (seed {res.seed}): mean {res.mean:.6g}, "
-              f"std {res.std:.6g}, stderr {res.stderr:.3g}")
+              f"std {stat_text(res.std, '.6g')}, stderr {stat_text(res.stderr, '.3g')}")
     return EXIT_OK
 
 

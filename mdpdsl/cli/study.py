@@ -2,16 +2,26 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from ..errors import Diagnostic, MdpdslError
 from .common import (
     EXIT_NOT_CONVERGED,
     EXIT_OK,
     Progress,
+    add_data_root_arg,
     add_executor_args,
+    add_force_arg,
     add_max_states_arg,
+    check_outputs,
     command,
+    data_root,
     emit_json,
+    executor_choice,
     parse_params,
+    positive_int,
+    seed_value,
+    tolerance,
 )
 
 
@@ -28,17 +38,19 @@ def register(sub) -> None:
     p.add_argument("-p", "--param", action="append", metavar="NAME=VALUE", default=[],
                    help="a parameter fixed for every point (repeatable)")
     p.add_argument("--backend", default="auto", help="solver backend for every point (default: backward with a clock, else vi)")
-    p.add_argument("--tol", type=float, default=None, help="stopping tolerance (meaning per backend)")
-    p.add_argument("--max-iter", type=int, default=None, help="iteration cap")
-    p.add_argument("--seed", type=int, default=0, help="seed for model-free backends")
+    p.add_argument("--tol", type=tolerance, default=None, help="stopping tolerance, a number > 0 (meaning per backend)")
+    p.add_argument("--max-iter", type=positive_int, default=None, help="iteration cap")
+    p.add_argument("--seed", type=seed_value, default=0, help="seed for model-free backends (>= 0)")
     p.add_argument("--reachable", action="store_true", help="build only the reachable states")
     add_max_states_arg(p, "refuse full builds with more states (default 50,000,000)")
     add_executor_args(p, "where the points run")
-    p.add_argument("--workers", type=int, default=None, metavar="N",
+    p.add_argument("--workers", type=positive_int, default=None, metavar="N",
                    help="pool size for local/processes, or local Dask workers without --scheduler (default: the number of cores)")
     p.add_argument("--timeout", type=float, default=None, metavar="SECONDS", help="give up if the points are not done by then")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
     p.add_argument("-o", "--output", metavar="FILE", help="write the rows to .json or .csv (atomically)")
+    add_force_arg(p)
+    add_data_root_arg(p, "for models you do not trust")
 
 
 def parse_vary(items) -> dict:
@@ -66,12 +78,19 @@ def cmd_study(args) -> int:
 
     vary = parse_vary(args.vary)
     fixed = parse_params(args.param)
-    executor = make_executor(args.executor, workers=args.workers, scheduler=args.scheduler)
+    both = sorted(set(fixed) & set(vary))
+    if both:
+        raise MdpdslError(Diagnostic("E804", f"parameter {both[0]} is both fixed (-p) and varied (--vary)"))
+    if args.output is not None and Path(args.output).suffix.lower() not in (".json", ".csv"):
+        raise MdpdslError(Diagnostic("E803", f"cannot write {args.output}: use a .json or .csv file name"))
+    check_outputs(args.output)
+    root = data_root(args)
+    executor = make_executor(executor_choice(args), workers=args.workers, scheduler=args.scheduler)
     try:
         with Progress("study") as bar:
             rows = study(args.file, vary, params=fixed, backend=args.backend, executor=executor, tol=args.tol,
                          max_iter=args.max_iter, seed=args.seed, max_states=args.max_states, reachable=args.reachable,
-                         timeout=args.timeout, progress=bar)
+                         timeout=args.timeout, progress=bar, data_root=root)
     finally:
         executor.shutdown(wait=False, cancel_futures=True)
     out = write_results(rows, args.output) if args.output else None
