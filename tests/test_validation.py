@@ -439,7 +439,8 @@ def test_lsp_data_root_end_to_end(tree):
               "params": {"textDocument": {"uri": doc.as_uri(), "languageId": "mdp", "version": 1, "text": text}}})
         assert got.wait(60), messages
         (diag,) = [m for m in messages if m.get("method") == "textDocument/publishDiagnostics"][0]["params"]["diagnostics"]
-        assert diag["code"] == "E806" and "7" not in diag["message"]  # nothing of the file's contents
+        assert diag["code"] == "E806"
+        assert diag["message"].startswith("data file outside the data root: ../../outside.csv"), diag["message"]
     finally:
         proc.kill()
         proc.communicate()
