@@ -173,3 +173,78 @@ def storm_state_indices(storm_model, model) -> np.ndarray:
         val = {c.name: (c.labels[j[n]] if c.kind == "enum" else j[n]) for n, c in zip(names, model.codec.components, strict=True)}
         out[s] = model.state_index(val, use_init_defaults=False)
     return out
+
+
+def read_storm_explicit(directory, stem: str) -> dict:
+    """Parse Storm's explicit MDP files (``.tra`` with its hint, ``#DECLARATION`` labels, header-less rewards).
+
+    Returns ``src, choice, dst, prob`` arrays, ``labels`` as ``{name: [states]}``,
+    ``choice_labels`` as ``{(state, choice): label}``, and ``trew`` (aligned
+    with the transitions) or ``srew`` (per state).
+    """
+    from pathlib import Path
+
+    d = Path(directory)
+    lines = (d / f"{stem}.tra").read_text().splitlines()
+    assert lines[0] == "mdp"
+    rows = [line.split() for line in lines[1:]]
+    out = {"src": np.array([int(r[0]) for r in rows]), "choice": np.array([int(r[1]) for r in rows]),
+           "dst": np.array([int(r[2]) for r in rows]), "prob": np.array([float(r[3]) for r in rows])}
+
+    def declared(path):
+        text = path.read_text().splitlines()
+        assert text[0] == "#DECLARATION" and text[2] == "#END"
+        return text[1].split(), [line.split() for line in text[3:]]
+
+    names, rows = declared(d / f"{stem}.lab")
+    out["labels"] = {n: [] for n in names}
+    for s, *labs in rows:
+        for lab in labs:
+            out["labels"][lab].append(int(s))
+    names, rows = declared(d / f"{stem}.chlab")
+    out["choice_labels"] = {(int(s), int(c)): lab for s, c, lab in rows}
+    assert set(out["choice_labels"].values()) <= set(names)
+    if (d / f"{stem}.trew").is_file():
+        key = {k: i for i, k in enumerate(zip(out["src"].tolist(), out["choice"].tolist(), out["dst"].tolist(), strict=True))}
+        trew = np.zeros(len(key))
+        for line in (d / f"{stem}.trew").read_text().splitlines():
+            s, c, t, r = line.split()
+            trew[key[(int(s), int(c), int(t))]] = float(r)
+        out["trew"] = trew
+    if (d / f"{stem}.srew").is_file():
+        srew = np.zeros(int(out["src"].max()) + 1)
+        for line in (d / f"{stem}.srew").read_text().splitlines():
+            s, r = line.split()
+            srew[int(s)] = float(r)
+        out["srew"] = srew
+    return out
+
+
+def with_labels(model):
+    """``model`` with two labels filled in by hand, the way ``label`` declarations fill them (issue 14).
+
+    ``low``: the first state component at its least value; ``at[V]`` (a family
+    member): the first component at its greatest value ``V``.  Sets
+    ``model.labels`` (name -> boolean array) and the IR's ``labels`` (name ->
+    condition), and returns the model.
+    """
+    import types
+
+    from mdpdsl import ir
+
+    mir = model.ir
+    comp = mir.components[0]
+    assert model.codec.names[0] == comp.name
+    digits = model.codec.digits(np.arange(model.n_states))[:, 0]
+    top = comp.size - 1
+
+    def equals(digit):
+        value = comp.values_of(np.array([digit]))[0]
+        return ir.Cmp("==", ir.Comp(comp.cid, comp.ty), ir.Lit(value.item(), comp.ty))
+
+    member = f"at[{comp.format_digit(top)}]"
+    model.labels = {"low": digits == 0, member: digits == top}
+    mir.labels = [types.SimpleNamespace(name="low", family="low", index=(), node=equals(0), span=None),
+                  types.SimpleNamespace(name=member, family="at", index=(comp.format_digit(top),), node=equals(top),
+                                        span=None)]
+    return model

@@ -13,6 +13,7 @@ induction / value iteration of ``ecosystem_helpers.optimal_values``.
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,7 @@ from ecosystem_helpers import (  # noqa: E402
     storm_model_from_prism_explicit,
     storm_state_indices,
     storm_values,
+    with_labels,
 )
 
 import mdpdsl  # noqa: E402
@@ -95,6 +97,10 @@ terminal when t == T + 1 or (x == N and y == N)
 
 _cache: dict = {}
 
+#: Parameters that make a shipped example small enough for every Storm check.
+EXAMPLE_PARAMS = {"rover_targets": {"N": 6, "TARGETS": 3}}
+EXAMPLE_NAMES = sorted(p.stem for p in EXAMPLES.glob("*.mdp"))
+
 
 def instance(name):
     if name not in _cache:
@@ -102,9 +108,11 @@ def instance(name):
             m = mdpdsl.compile(CYCLIC)
         elif name == "drill":
             m = mdpdsl.compile(DRILL)
-        else:
+        elif name in INSTANCES:
             file, params = INSTANCES[name]
             m = mdpdsl.compile_file(EXAMPLES / file, params)
+        else:  # a shipped example with its own parameters (small enough for these tests)
+            m = mdpdsl.compile_file(EXAMPLES / f"{name}.mdp", EXAMPLE_PARAMS.get(name, {}))
         from mdpdsl.solvers import solve
 
         ours = solve(m, "backward" if m.layers is not None else "pi").values
@@ -203,3 +211,96 @@ def test_round_trip_detects_a_wrong_reward(tmp_path):
     W = storm_values(stormpy.build_model_from_drn(str(export(bad, "drn", tmp_path)["drn"])), storm_property(bad))
     assert abs(W[s] - V[s] - 1.0) < TOL
     assert np.max(np.abs(W - V)) > 0.5
+
+
+def storm_explicit_model(files):
+    kinds = {"trew": "transition_rewards", "srew": "state_rewards"}
+    rewards = {kinds[k]: str(v) for k, v in files.items() if k in kinds}
+    return stormpy.build_model_from_explicit(str(files["tra"]), str(files["lab"]), choice_labeling=str(files["chlab"]),
+                                             **rewards)
+
+
+@pytest.mark.parametrize("name", ["puterman", "slippery_grid", "rover_measure", "forest"])
+def test_storm_explicit_round_trip(name, tmp_path):
+    """Storm's own explicit parser reads the storm-explicit files and agrees with ``mdpdsl solve``."""
+    model, V = instance(name)
+    files = export(model, "storm-explicit", tmp_path, reward_shift=True)
+    manifest = json.loads(files["json"].read_text())
+    sm = storm_explicit_model(files)
+    assert sm.nr_states == model.n_states
+    assert sm.nr_choices == int(model.mask.sum() + model.terminal.sum())
+    assert set(sm.initial_states) == set(model.init_index.tolist())
+    assert sm.has_choice_labeling()
+    prop = files["props"].read_text().splitlines()[-1]
+    W = storm_values(sm, prop)
+    offset = manifest["value_offset"]
+    assert (offset > 0) == bool((model.R[model.mask] < 0).any())  # forest's rewards are all >= 0: no shift
+    check_equal(model, V, W - offset)
+
+
+def test_storm_explicit_state_rewards_round_trip(tmp_path):
+    model, V = instance("exp1")  # rover_visit's reward does not depend on the action
+    files = export(model, "storm-explicit", tmp_path, rewards="state", reward_shift=True)
+    assert "srew" in files and "trew" not in files
+    sm = storm_explicit_model(files)
+    W = storm_values(sm, files["props"].read_text().splitlines()[-1])
+    check_equal(model, V, W - json.loads(files["json"].read_text())["value_offset"])
+
+
+def storm_builds(model, tmp_path):
+    """The model as Storm builds it from each format: ``{format: (storm model, our index of each Storm state)}``."""
+    identity = np.arange(model.n_states)
+    out = {}
+    files = export(model, "storm-explicit", tmp_path / "se", reward_shift=True)
+    out["storm-explicit"] = (storm_explicit_model(files), identity)
+    options = stormpy.io.DirectEncodingParserOptions()
+    options.build_choice_labeling = True
+    out["drn"] = (stormpy.build_model_from_drn(str(export(model, "drn", tmp_path / "m.drn")["drn"]), options=options),
+                  identity)
+    program = stormpy.parse_prism_program(str(export(model, "prism-lang", tmp_path / "m.prism")["prism"]))
+    opts = stormpy.BuilderOptions()
+    opts.set_build_state_valuations()
+    opts.set_build_all_labels()
+    sm = stormpy.build_model(program, options=opts)
+    out["prism-lang"] = (sm, storm_state_indices(sm, model))
+    return out
+
+
+@pytest.mark.parametrize("name", EXAMPLE_NAMES)
+def test_labels_answer_properties_in_every_format(name, tmp_path):
+    """``Pmax=? [F "terminal"]`` and a user label, on every example, from every format Storm reads."""
+    model, _ = instance(name)
+    model = with_labels(model)
+    member = next(n for n in model.labels if n.startswith("at["))
+    member_label = member.replace("[", "_").rstrip("]")
+    reach = {}
+    for fmt, (sm, idx) in storm_builds(model, tmp_path).items():
+        labels = sm.labeling.get_labels()
+        for ours, theirs in [("low", "low"), (member, member_label)]:
+            got = sorted(idx[list(sm.labeling.get_states(theirs))].tolist())
+            assert got == np.flatnonzero(model.labels[ours] & np.isin(np.arange(model.n_states), idx)).tolist(), fmt
+        if fmt == "drn" and not model.terminal.any():
+            # DRN declares a label only by putting it on a state (documented): no terminal state, no label.
+            assert "terminal" not in labels
+            continue
+        assert "terminal" in labels
+        W = storm_values(sm, 'Pmax=? [F "terminal"]')
+        assert np.all(W[model.terminal[idx]] == 1.0)
+        if not model.terminal.any():
+            assert np.all(W == 0)
+        reach[fmt] = dict(zip(idx.tolist(), W.tolist(), strict=True))
+        assert storm_values(sm, 'Pmax=? [F "low"]').max() == 1.0
+    # The formats agree (Storm builds only the reachable part of the PRISM language: compare there).
+    for fmt, values in reach.items():
+        assert all(abs(values[s] - reach["storm-explicit"][s]) < TOL for s in values), fmt
+
+
+def test_drn_choice_labels_need_the_parser_option(tmp_path):
+    model, _ = instance("cyclic")
+    path = str(export(model, "drn", tmp_path / "m.drn")["drn"])
+    assert not stormpy.build_model_from_drn(path).has_choice_labeling()
+    options = stormpy.io.DirectEncodingParserOptions()
+    options.build_choice_labeling = True
+    sm = stormpy.build_model_from_drn(path, options=options)
+    assert sm.has_choice_labeling()
+    assert set(sm.choice_labeling.get_labels()) == {"work", "fix", "wait"}

@@ -25,17 +25,22 @@ def register(sub) -> None:
     p = sub.add_parser(
         "export", help="export a model for PRISM or Storm",
         description="Write a model in a model checker's format for cross-checking: PRISM explicit files (prism), "
-                    "Storm's DRN (drn) or a PRISM-language module (prism-lang).  Terminal states get a zero-reward "
-                    "self-loop labelled 'terminal'; rewards are exact state-action rewards; mdpdsl's discounted optimum "
-                    "is Storm's R{\"reward\"}max=? [ Cdiscount=GAMMA ] (written to a .props file).",
+                    "the same in the dialect Storm's explicit parser reads (storm-explicit), Storm's DRN (drn) or a "
+                    "PRISM-language module (prism-lang).  Terminal states get a zero-reward self-loop labelled "
+                    "'terminal'; every format has the labels init, terminal, goal and goal_TARGET (with goals) and the "
+                    "model's own; rewards are exact state-action rewards; mdpdsl's discounted optimum is Storm's "
+                    "R{\"reward\"}max=? [ Cdiscount=GAMMA ] (written to a .props file).",
         epilog="FILE may also be a compiled .npz model (not with prism-lang, which needs the source).")
     add_model_args(p)
     p.add_argument("--format", "-f", required=True, choices=FORMATS, help="the output format")
     p.add_argument("-o", "--output", required=True, metavar="OUT",
                    help="output directory (created if missing), or a .drn / .prism file for drn / prism-lang")
     p.add_argument("--rewards", choices=("transition", "state"), default=None,
-                   help="with --format prism: write .trew transition rewards (default, always exact) or .srew state "
-                        "rewards (only if the reward does not depend on the action)")
+                   help="with --format prism or storm-explicit: write .trew transition rewards (default, always exact) "
+                        "or .srew state rewards (only if the reward does not depend on the action)")
+    p.add_argument("--reward-shift", action="store_true",
+                   help="with --format storm-explicit, whose parser refuses negative rewards: add -min(R) to every "
+                        "reward, which adds -min(R) / (1 - discount) to every value (recorded in the .props and .json)")
     p.add_argument("--reachable", action="store_true", help="export only the states reachable from the initial distribution")
     add_max_states_arg(p, "refuse full builds with more states (default 50,000,000; 'none' for no limit)")
     p.add_argument("--json", action="store_true", help="print the written files as JSON")
@@ -65,7 +70,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         with Progress("compiling") as bar:
             model = compile_file(args.file, parse_params(args.param), reachable=args.reachable,
                                  max_states=args.max_states, progress=bar)
-    options = {} if args.rewards is None else {"rewards": args.rewards}
+    options = {"rewards": args.rewards, "reward_shift": args.reward_shift}
     files = export(model, args.format, args.output, **options)
     if args.json:
         emit_json({"format": args.format, "states": model.n_states, "files": {k: str(v) for k, v in files.items()}})

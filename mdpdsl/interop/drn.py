@@ -14,6 +14,7 @@ import numpy as np
 
 from ..files import atomic_write_text
 from .explicit import Choices, valuation_texts
+from .labels import state_labels
 from .naming import (
     REWARD_NAME,
     TERMINAL_LABEL,
@@ -44,8 +45,12 @@ def export_drn(model, path: str | os.PathLike) -> Path:
     -----
     Reward models: ``reward`` (the total ``R(s, a)``) first, then one per
     reward term (``visit_1``, ``hazard``, ...), all as action rewards; state
-    rewards are not used.  Labels: ``init`` on the initial support,
-    ``terminal`` on terminal states.  Each state is followed by a comment line
+    rewards are not used.  Labels: those of
+    :func:`~mdpdsl.interop.labels.state_labels` (``init``, ``terminal``,
+    ``goal``, ``goal_<target>``, the model's own).  DRN declares a label by
+    putting it on a state, so a label that holds nowhere (``terminal`` of a
+    model without terminal states) is not in the file; the header lists every
+    label in a comment.  Each state is followed by a comment line
     ``//[x=1 & y=2 & ...]`` with its valuation (Storm ignores it).  Check the
     discounted optimum with :func:`~mdpdsl.interop.naming.storm_property`::
 
@@ -62,14 +67,29 @@ def export_drn(model, path: str | os.PathLike) -> Path:
 
 def _header(model, ch: Choices, reward_names: list[str]) -> str:
     """The comments, the declarations and the sizes before ``@model``."""
+    labels = state_labels(model)
+    empty = [lab.name for lab in labels if not lab.states.any()]
     return (f"// Exported by mdpdsl from model '{model.name}'"
             + (f" ({model.source_path})" if model.source_path else "") + "\n"
             + f"// Discounted optimum (gamma = {number_text(model.discount)}): {storm_property(model)}\n"
             + f"// Terminal states have one zero-reward self-loop '{TERMINAL_LABEL}'; "
               "the initial distribution is uniform over the init states.\n"
+            + "// State labels: " + " ".join(lab.name for lab in labels)
+            + (f" (holding in no state, so absent below: {' '.join(empty)})" if empty else "") + "\n"
+            + "// Choice labels (the action names) load with DirectEncodingParserOptions().build_choice_labeling = True.\n"
             + "@type: MDP\n@value_type: double\n@parameters\n\n@reward_models\n"
             + " ".join(reward_names) + "\n"
             + f"@nr_states\n{model.n_states}\n@nr_choices\n{ch.n_choices}\n@model\n")
+
+
+def _state_label_texts(model) -> list[str]:
+    """Per state, the text after ``state i``: its labels, each preceded by a space."""
+    labels = state_labels(model)
+    out = [""] * model.n_states
+    for lab in labels:
+        for s in np.flatnonzero(lab.states).tolist():
+            out[s] += " " + lab.name
+    return out
 
 
 def _state_blocks(model, ch: Choices, rew_text: list[str]):
@@ -79,15 +99,12 @@ def _state_blocks(model, ch: Choices, rew_text: list[str]):
     dst = ch.dst.tolist()
     tstart = ch.tstart.tolist()
     S = model.n_states
-    init = np.zeros(S, dtype=bool)
-    init[np.asarray(model.init_index, dtype=np.int64)] = True
-    term = np.asarray(model.terminal, dtype=bool)
+    state_text = _state_label_texts(model)
     vals = valuation_texts(model, "\t& ", "{n}={v}")
     start = ch.start.tolist()
     buf = io.StringIO()
     for s in range(S):
-        ls = (" init" if init[s] else "") + (f" {TERMINAL_LABEL}" if term[s] else "")
-        buf.write(f"state {s}{ls}\n//[{vals[s]}]\n")
+        buf.write(f"state {s}{state_text[s]}\n//[{vals[s]}]\n")
         for c in range(start[s], start[s + 1]):
             buf.write(f"\taction {labels[c]} {rew_text[c]}\n")
             for k in range(tstart[c], tstart[c + 1]):

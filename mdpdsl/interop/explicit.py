@@ -1,4 +1,4 @@
-"""What the explicit formats (PRISM's files, Storm's DRN) share: the choices in export order, state valuations.
+"""What the explicit formats (PRISM's and Storm's files, DRN) share: choices in export order, valuations, labels, manifests.
 
 Conventions (see :mod:`mdpdsl.interop.export`): only available actions become
 choices, in declaration order; every terminal state gets one probability-1
@@ -7,18 +7,22 @@ self-loop choice labelled :data:`~.naming.TERMINAL_LABEL` with reward 0.
 
 from __future__ import annotations
 
+from typing import Optional, Sequence
+
 import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
+from .labels import state_labels
 from .naming import (
     TERMINAL_LABEL,
     action_labels,
     digit_texts,
     reward_names,
+    storm_property,
     variable_names,
 )
 
-__all__ = ["Choices", "valuation_texts"]
+__all__ = ["Choices", "valuation_texts", "label_rows", "state_rewards", "manifest"]
 
 
 def valuation_texts(model, sep: str, template: str) -> list[str]:
@@ -127,3 +131,63 @@ class Choices:
             full = model.reward_parts[term]
             out.append((name, np.where(self.action >= 0, full[self.state, np.maximum(self.action, 0)], 0.0)))
         return out
+
+
+def label_rows(labels: Sequence, ids: Sequence, sep: str = ": "):
+    """``state<sep>id id ...`` for every state with at least one label (``labels``: :class:`~.labels.StateLabel`)."""
+    if not labels:
+        return
+    stack = np.stack([lab.states for lab in labels], axis=1)
+    rows = np.flatnonzero(stack.any(axis=1))
+    texts = [str(i) for i in ids]
+    chunk = 65536
+    for lo in range(0, rows.size, chunk):
+        part = rows[lo:lo + chunk]
+        has = stack[part]
+        yield "".join(f"{s}{sep}{' '.join(t for t, h in zip(texts, row, strict=True) if h)}\n"
+                      for s, row in zip(part.tolist(), has.tolist(), strict=True))
+
+
+def state_rewards(model) -> np.ndarray:
+    """``R(s)`` when the reward of each state is the same for all its available actions (else ``E801``)."""
+    mask = np.asarray(model.mask, dtype=bool)
+    R = np.asarray(model.R, dtype=np.float64)
+    hi = np.where(mask, R, -np.inf).max(axis=1)
+    lo = np.where(mask, R, np.inf).min(axis=1)
+    has = mask.any(axis=1)
+    differs = has & (hi != lo)
+    if differs.any():
+        s = int(np.flatnonzero(differs)[0])
+        raise MdpdslError(Diagnostic(
+            "E801", "the reward depends on the action, so it cannot be written as state rewards (.srew)",
+            example_state=model.codec.state(s),
+            hint="export transition rewards instead (the default, --rewards transition)"))
+    return np.where(has, hi, 0.0)
+
+
+def manifest(model, fmt: str, files: dict, extra: Optional[dict] = None, prop: Optional[str] = None) -> dict:
+    """The ``NAME.json`` manifest: what was exported, how mdpdsl's names map to the files', and the property."""
+    init = np.asarray(model.init_index, dtype=np.int64)
+    uniform = np.allclose(model.init_prob, 1.0 / max(init.size, 1))
+    out = {
+        "exported_by": "mdpdsl",
+        "format": fmt,
+        "model": model.name,
+        "source": model.source_path,
+        "params": {k: (v.item() if hasattr(v, "item") else v) for k, v in model.params.items()},
+        "states": model.n_states,
+        "discount": model.discount,
+        "property": prop or storm_property(model),
+        "initial_distribution": "uniform over the states labelled init" if uniform else "see init_prob",
+        "initial_states": int(init.size),
+        "terminal_convention": f"each terminal state has one zero-reward self-loop choice labelled '{TERMINAL_LABEL}'",
+        "variables": dict(zip(variable_names(model), model.codec.names, strict=True)),
+        "actions": dict(zip(action_labels(model), model.action_names, strict=True)),
+        "labels": {lab.name: lab.source for lab in state_labels(model)},
+        "files": files,
+    }
+    if not uniform:
+        out["init_prob"] = dict(zip(map(str, init.tolist()), model.init_prob.tolist(), strict=True))
+    if extra:
+        out.update(extra)
+    return out

@@ -1,6 +1,6 @@
 """Export a :class:`~mdpdsl.model.CompiledModel` for cross-checking with probabilistic model checkers.
 
-Three formats are written:
+Four formats are written:
 
 ``prism`` (:func:`~mdpdsl.interop.prism.export_prism`)
     PRISM's explicit files: ``NAME.tra`` (transitions), ``NAME.sta`` (state
@@ -8,6 +8,10 @@ Three formats are written:
     (transition rewards, the default) or ``NAME.srew`` (state rewards, only
     when the reward does not depend on the action), plus ``NAME.props`` with
     the property that reproduces mdpdsl's optimum.
+``storm-explicit`` (:func:`~mdpdsl.interop.storm_explicit.export_storm_explicit`)
+    The same files in the dialect Storm's explicit parser reads (model hint,
+    ``#DECLARATION`` labels, no header lines, a choice-labeling file);
+    Storm's parser takes only non-negative rewards (``reward_shift``).
 ``drn`` (:func:`~mdpdsl.interop.drn.export_drn`)
     Storm's explicit *DRN* format: one file with the transitions, the total
     reward and one reward model per reward term as *action* rewards, the
@@ -29,6 +33,10 @@ States
 Choices
     Only *available* actions become choices, in declaration order, and each
     choice carries its action's name (``move[up]`` becomes ``move_up``).
+Labels
+    ``init``, ``terminal`` (always, empty if the model has no terminal
+    state), ``goal`` and ``goal_<target>`` for a model that declares goals,
+    and the model's own labels: :mod:`mdpdsl.interop.labels`.
 Terminal states
     mdpdsl's terminal states have no actions and value 0.  PRISM and Storm
     treat a state without choices as a *deadlock* (PRISM silently adds a
@@ -69,11 +77,12 @@ from .drn import export_drn
 from .naming import prism_identifier
 from .prism import export_prism
 from .prism_lang import export_prism_lang
+from .storm_explicit import export_storm_explicit
 
 __all__ = ["FORMATS", "export"]
 
 #: The formats :func:`export` accepts.
-FORMATS = ("prism", "drn", "prism-lang")
+FORMATS = ("prism", "storm-explicit", "drn", "prism-lang")
 
 
 def export(model, fmt: str, output: str | os.PathLike, **options) -> dict[str, Path]:
@@ -84,13 +93,17 @@ def export(model, fmt: str, output: str | os.PathLike, **options) -> dict[str, P
     model:
         The compiled model.
     fmt:
-        ``"prism"`` (``output`` is a directory), ``"drn"`` or ``"prism-lang"``
-        (``output`` is a directory, or a file path ending in ``.drn`` /
-        ``.prism``).
+        ``"prism"`` or ``"storm-explicit"`` (``output`` is a directory),
+        ``"drn"`` or ``"prism-lang"`` (``output`` is a directory, or a file
+        path ending in ``.drn`` / ``.prism``; its directory is created if
+        missing, inside an existing parent).
     output:
         Where to write.
     **options:
-        ``rewards=`` for ``"prism"`` (see :func:`~mdpdsl.interop.prism.export_prism`).
+        ``rewards=`` for ``"prism"`` and ``"storm-explicit"`` (see
+        :func:`~mdpdsl.interop.prism.export_prism`), ``reward_shift=`` for
+        ``"storm-explicit"`` (see
+        :func:`~mdpdsl.interop.storm_explicit.export_storm_explicit`).
 
     Returns
     -------
@@ -105,17 +118,36 @@ def export(model, fmt: str, output: str | os.PathLike, **options) -> dict[str, P
     """
     out = Path(output)
     stem = prism_identifier(model.name)
+    allowed = _OPTIONS.get(fmt)
+    if allowed is None:
+        raise MdpdslError(Diagnostic("E804", f"unknown export format '{fmt}'", hint="use one of " + ", ".join(FORMATS)))
+    # The defaults (transition rewards, no shift) are what every format does anyway.
+    given = {k for k, v in options.items() if v not in (None, False) and not (k == "rewards" and v == "transition")}
+    bad = sorted(given - allowed)
+    if bad:
+        flag = "--" + bad[0].replace("_", "-")
+        where = " and ".join(f"--format {f}" for f, opts in _OPTIONS.items() if bad[0] in opts)
+        raise MdpdslError(Diagnostic("E804", f"{flag} does not apply to --format {fmt}"
+                                             + (f" (only to {where})" if where else "")))
+    options = {k: v for k, v in options.items() if k in allowed and v is not None}
     if fmt == "prism":
-        bad = set(options) - {"rewards"}
-        if bad:
-            raise MdpdslError(Diagnostic("E804", f"option {sorted(bad)[0]} does not apply to --format prism"))
         return export_prism(model, out, **options)
-    if options.get("rewards") not in (None, "transition"):
-        raise MdpdslError(Diagnostic("E804", f"--rewards {options['rewards']} only applies to --format prism"))
+    if fmt == "storm-explicit":
+        return export_storm_explicit(model, out, **options)
     if fmt == "drn":
-        target = out if out.suffix == ".drn" else ensure_directory(out) / f"{stem}.drn"
+        target = _file_target(out, ".drn", stem, (".drn",))
         return {"drn": export_drn(model, target)}
-    if fmt == "prism-lang":
-        target = out if out.suffix in (".prism", ".nm") else ensure_directory(out) / f"{stem}.prism"
-        return export_prism_lang(model, target)
-    raise MdpdslError(Diagnostic("E804", f"unknown export format '{fmt}'", hint="use one of " + ", ".join(FORMATS)))
+    target = _file_target(out, ".prism", stem, (".prism", ".nm"))
+    return export_prism_lang(model, target)
+
+
+#: The options each format takes.
+_OPTIONS = {"prism": {"rewards"}, "storm-explicit": {"rewards", "reward_shift"}, "drn": set(), "prism-lang": set()}
+
+
+def _file_target(out: Path, suffix: str, stem: str, suffixes: tuple) -> Path:
+    """``out`` itself when it names a file of the format (its directory created if missing), else ``out/STEM.suffix``."""
+    if out.suffix in suffixes:
+        ensure_directory(out.parent)
+        return out
+    return ensure_directory(out) / f"{stem}{suffix}"

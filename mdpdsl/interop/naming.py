@@ -1,8 +1,9 @@
 """How mdpdsl's names and numbers are written for PRISM and Storm, in every export format.
 
 One place for: identifiers (``visited[1]`` -> ``visited_1``, keywords avoided,
-duplicates numbered), the variable names, action labels and reward-structure
-names derived from them, the label of terminal states, the text of a number,
+duplicates numbered), the variable names, action labels, reward-structure
+names and state-label names derived from them (``init``, ``terminal``,
+``goal``, ``goal_<target>``, the model's own labels), the text of a number,
 and the Storm property that reproduces mdpdsl's discounted optimum.  The
 explicit exports (:mod:`.prism`, :mod:`.drn`) and the PRISM-language export
 (:mod:`.prism_lang`) all name things through this module, so the files they
@@ -20,6 +21,9 @@ from ..values import format_value
 
 __all__ = [
     "TERMINAL_LABEL",
+    "INIT_LABEL",
+    "GOAL_LABEL",
+    "BUILTIN_LABELS",
     "REWARD_NAME",
     "PRISM_KEYWORDS",
     "prism_identifier",
@@ -29,6 +33,8 @@ __all__ = [
     "variable_names",
     "action_labels",
     "reward_names",
+    "label_names",
+    "goal_label",
     "number_text",
     "number_texts",
     "digit_texts",
@@ -37,6 +43,15 @@ __all__ = [
 
 #: Label of terminal states and of their self-loop choice.
 TERMINAL_LABEL = "terminal"
+
+#: Label of the initial support (PRISM's and Storm's built-in name).
+INIT_LABEL = "init"
+
+#: Label of the states where every target's goal holds (per target: :func:`goal_label`).
+GOAL_LABEL = "goal"
+
+#: Labels PRISM and Storm define themselves; a model's own label never takes these names.
+BUILTIN_LABELS = frozenset({INIT_LABEL, "deadlock"})
 
 #: Name of the total-reward structure in every format.
 REWARD_NAME = "reward"
@@ -106,6 +121,21 @@ def reward_names(terms: Sequence[str]) -> list[str]:
     return checker_names(terms, {REWARD_NAME})
 
 
+def goal_label(target: str) -> str:
+    """The label of one target's goal: ``goal_`` and the target's sanitised name (``goal[a]`` -> ``goal_a``)."""
+    return f"{GOAL_LABEL}_{prism_identifier(target)}"
+
+
+def label_names(names: Sequence[str], reserved: Iterable[str] = ()) -> list[str]:
+    """Checker names of the model's own state labels (``sampled[crater]`` -> ``sampled_crater``).
+
+    Sanitised like every identifier, made unique, and never one of ``reserved``
+    (the labels written before them: ``init``, ``terminal``, ``goal``...) or
+    :data:`BUILTIN_LABELS`.
+    """
+    return unique_names([prism_identifier(n) for n in names], set(reserved) | BUILTIN_LABELS)
+
+
 def number_text(x: float) -> str:
     """Shortest exact decimal text of a float (ints without a dot).
 
@@ -132,7 +162,7 @@ def digit_texts(codec) -> list[list[str]]:
     return [[format_value(v) for v in c.values_of(np.arange(c.size))] for c in codec.components]
 
 
-def storm_property(model, reward: str = REWARD_NAME) -> str:
+def storm_property(model, reward: str | None = REWARD_NAME) -> str:
     """The Storm property whose value is mdpdsl's discounted optimum.
 
     Parameters
@@ -140,11 +170,13 @@ def storm_property(model, reward: str = REWARD_NAME) -> str:
     model:
         The compiled model (its :attr:`~mdpdsl.model.CompiledModel.discount` is used).
     reward:
-        Name of the reward structure.
+        Name of the reward structure; ``None`` for a model with one unnamed
+        reward structure (Storm's explicit files).
 
     Returns
     -------
     str
         For example ``R{"reward"}max=? [ Cdiscount=0.95 ]``.
     """
-    return f'R{{"{reward}"}}max=? [ Cdiscount={number_text(model.discount)} ]'
+    head = "R" if reward is None else f'R{{"{reward}"}}'
+    return f"{head}max=? [ Cdiscount={number_text(model.discount)} ]"

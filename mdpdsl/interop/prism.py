@@ -15,10 +15,9 @@ import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
 from ..files import atomic_write_text, ensure_directory
-from .explicit import Choices, valuation_texts
+from .explicit import Choices, label_rows, manifest, state_rewards, valuation_texts
+from .labels import state_labels
 from .naming import (
-    TERMINAL_LABEL,
-    action_labels,
     number_text,
     number_texts,
     prism_identifier,
@@ -66,8 +65,10 @@ def export_prism(model, directory: str | os.PathLike, *, rewards: str = "transit
 
     - ``.tra``: ``S C T`` then ``src choice dst prob action`` per transition;
     - ``.sta``: ``(v1,...,vn)`` then ``i:(x1,...,xn)`` per state;
-    - ``.lab``: ``0="init" 1="deadlock" 2="terminal"`` then ``i: l1 l2``;
-      ``deadlock`` is declared for PRISM's sake and never used;
+    - ``.lab``: ``0="init" 1="deadlock" 2="terminal" ...`` then ``i: l1 l2``;
+      ``deadlock`` is declared for PRISM's sake and never used; the labels
+      are those of :func:`~mdpdsl.interop.labels.state_labels` (``goal``,
+      ``goal_<target>`` and the model's own after ``terminal``);
     - ``.trew``: ``S C N`` then ``src choice dst r`` per nonzero reward;
     - ``.srew``: ``S N`` then ``i r`` per nonzero reward.
 
@@ -78,7 +79,7 @@ def export_prism(model, directory: str | os.PathLike, *, rewards: str = "transit
     if rewards not in ("transition", "state"):
         raise MdpdslError(Diagnostic("E804", f"unknown reward mode '{rewards}'", hint="use 'transition' or 'state'"))
     ch = Choices(model)
-    state_r = _state_reward(model) if rewards == "state" else None
+    state_r = state_rewards(model) if rewards == "state" else None
     d = ensure_directory(directory)
     stem = basename or prism_identifier(model.name)
     files: dict[str, Path] = {}
@@ -102,7 +103,7 @@ def export_prism(model, directory: str | os.PathLike, *, rewards: str = "transit
         f"// mdpdsl's discounted optimum (gamma = {number_text(model.discount)}); Storm syntax, PRISM has no discount operator\n",
         storm_property(model) + "\n",
     ])
-    man = _manifest(model, "prism", {k: v.name for k, v in files.items()}, {"rewards": rewards})
+    man = manifest(model, "prism", {k: v.name for k, v in files.items()}, {"rewards": rewards})
     files["json"] = atomic_write_text(d / f"{stem}.json", [json.dumps(man, indent=2) + "\n"])
     return files
 
@@ -126,14 +127,12 @@ def _tra_lines(model, ch: Choices):
 
 
 def _lab_lines(model):
-    """The ``.lab`` file: the label declarations, then the labels of each initial or terminal state."""
-    init = np.zeros(model.n_states, dtype=bool)
-    init[np.asarray(model.init_index, dtype=np.int64)] = True
-    term = np.asarray(model.terminal, dtype=bool)
-    yield f'0="init" 1="deadlock" 2="{TERMINAL_LABEL}"\n'
-    for s in np.flatnonzero(init | term).tolist():
-        ls = (["0"] if init[s] else []) + (["2"] if term[s] else [])
-        yield f"{s}: {' '.join(ls)}\n"
+    """The ``.lab`` file: every label declared (``deadlock`` too, for PRISM's sake), then each state's labels."""
+    labels = state_labels(model)
+    names = [lab.name for lab in labels[:1]] + ["deadlock"] + [lab.name for lab in labels[1:]]
+    ids = [0] + list(range(2, len(labels) + 1))  # ids of the labels in ``labels`` order (1 is deadlock)
+    yield " ".join(f'{i}="{n}"' for i, n in enumerate(names)) + "\n"
+    yield from label_rows(labels, ids)
 
 
 def _trew_lines(model, ch: Choices):
@@ -146,47 +145,3 @@ def _trew_lines(model, ch: Choices):
     rs = number_texts(rew[nz])
     yield "".join(f"{s} {c} {t} {r}\n" for s, c, t, r in
                   zip(src[nz].tolist(), loc[nz].tolist(), ch.dst[nz].tolist(), rs, strict=True))
-
-
-def _state_reward(model) -> np.ndarray:
-    """``R(s)`` when the reward of each state is the same for all its available actions (else ``E801``)."""
-    mask = np.asarray(model.mask, dtype=bool)
-    R = np.asarray(model.R, dtype=np.float64)
-    hi = np.where(mask, R, -np.inf).max(axis=1)
-    lo = np.where(mask, R, np.inf).min(axis=1)
-    has = mask.any(axis=1)
-    differs = has & (hi != lo)
-    if differs.any():
-        s = int(np.flatnonzero(differs)[0])
-        raise MdpdslError(Diagnostic(
-            "E801", "the reward depends on the action, so it cannot be written as state rewards (.srew)",
-            example_state=model.codec.state(s),
-            hint="export transition rewards instead (the default, --rewards transition)"))
-    return np.where(has, hi, 0.0)
-
-
-def _manifest(model, fmt: str, files: dict, extra: Optional[dict] = None) -> dict:
-    """The ``NAME.json`` manifest: what was exported, how mdpdsl's names map to the files', and the property."""
-    init = np.asarray(model.init_index, dtype=np.int64)
-    uniform = np.allclose(model.init_prob, 1.0 / max(init.size, 1))
-    out = {
-        "exported_by": "mdpdsl",
-        "format": fmt,
-        "model": model.name,
-        "source": model.source_path,
-        "params": {k: (v.item() if hasattr(v, "item") else v) for k, v in model.params.items()},
-        "states": model.n_states,
-        "discount": model.discount,
-        "property": storm_property(model),
-        "initial_distribution": "uniform over the states labelled init" if uniform else "see init_prob",
-        "initial_states": int(init.size),
-        "terminal_convention": f"each terminal state has one zero-reward self-loop choice labelled '{TERMINAL_LABEL}'",
-        "variables": dict(zip(variable_names(model), model.codec.names, strict=True)),
-        "actions": dict(zip(action_labels(model), model.action_names, strict=True)),
-        "files": files,
-    }
-    if not uniform:
-        out["init_prob"] = dict(zip(map(str, init.tolist()), model.init_prob.tolist(), strict=True))
-    if extra:
-        out.update(extra)
-    return out

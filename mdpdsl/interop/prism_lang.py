@@ -38,6 +38,7 @@ from .. import ir
 from ..errors import Diagnostic, MdpdslError
 from ..files import atomic_write_text
 from ..model import CompiledModel
+from .labels import state_labels
 from .naming import (
     REWARD_NAME,
     TERMINAL_LABEL,
@@ -223,8 +224,8 @@ def prism_program(model: CompiledModel) -> str:
     Returns
     -------
     str
-        A complete ``mdp`` program with one module, the ``terminal`` label and
-        reward structures ``reward`` (total) and one per term.
+        A complete ``mdp`` program with one module, the labels of
+        :func:`~mdpdsl.interop.labels.state_labels` and reward structures ``reward`` (total) and one per term.
 
     Raises
     ------
@@ -258,10 +259,27 @@ def prism_program(model: CompiledModel) -> str:
     out += ["endmodule", ""]
     out.append(f"init {_init_predicate(mir, tr)} endinit")
     out.append("")
-    out.append(f'label "{TERMINAL_LABEL}" = {term if term is not None else "false"};')
+    out += _label_lines(model, tr, term)
     out.append("")
     out += _reward_lines(mir, tr, labels)
     return "\n".join(out)
+
+
+def _label_lines(model: CompiledModel, tr: _Translator, term: Optional[str]) -> list[str]:
+    """``label "terminal" = ...;`` (``false`` without terminal states), the goals and the model's own labels.
+
+    ``init`` is PRISM's built-in label of the ``init ... endinit`` states.
+    """
+    out = []
+    for lab in state_labels(model)[1:]:
+        if lab.name == TERMINAL_LABEL:
+            text = term if term is not None else "false"
+        elif lab.node is None:
+            raise _fail(f"the label '{lab.source}' has no expression in the model's IR")
+        else:
+            text = tr.expr(lab.node)
+        out.append(f'label "{lab.name}" = {text};')
+    return out
 
 
 def _variable_lines(mir: ir.ModelIR, names: list[str]) -> list[str]:
