@@ -71,7 +71,11 @@ def test_prism_and_storm_explicit_declare_every_label(puterman, tmp_path):
 
 
 def test_drn_puts_labels_on_states_and_lists_the_empty_ones(puterman, tmp_path):
-    path = export(puterman, "drn", tmp_path / "m.drn")["drn"]
+    files = export(puterman, "drn", tmp_path / "m.drn")
+    path = files["drn"]
+    props = files["props"].read_text()
+    assert files["props"] == tmp_path / "m.props" and props.splitlines()[-1] == 'R{"reward"}max=? [ Cdiscount=0.95 ]'
+    assert "build_choice_labeling = True" in props
     assert drn_state_labels(path) == {0: ["init", "low"], 1: ["init", "at_s2"]}
     text = path.read_text()
     assert "// State labels: init terminal low at_s2 (holding in no state, so absent below: terminal)" in text

@@ -23,7 +23,7 @@ from .naming import (
     storm_property,
 )
 
-__all__ = ["export_drn"]
+__all__ = ["export_drn", "export_drn_props"]
 
 
 def export_drn(model, path: str | os.PathLike) -> Path:
@@ -63,6 +63,17 @@ def export_drn(model, path: str | os.PathLike) -> Path:
     rew_text = ["[" + ", ".join(vals) + "]" for vals in zip(*rew_cols, strict=True)]
     return atomic_write_text(Path(path), itertools.chain([_header(model, ch, reward_names)],
                                                          _state_blocks(model, ch, rew_text)))
+
+
+def export_drn_props(model, drn_path: str | os.PathLike) -> Path:
+    """Write ``NAME.props`` beside a DRN file: the discounted-optimum property and how to load the choice labels."""
+    path = Path(drn_path).with_suffix(".props")
+    return atomic_write_text(path, [
+        f"// mdpdsl's discounted optimum (gamma = {number_text(model.discount)}) on {Path(drn_path).name}\n",
+        "// The choice labels (action names) load only with stormpy.io.DirectEncodingParserOptions() with\n",
+        "// build_choice_labeling = True (storm: --buildchoicelab); state labels always load.\n",
+        storm_property(model) + "\n",
+    ])
 
 
 def _header(model, ch: Choices, reward_names: list[str]) -> str:

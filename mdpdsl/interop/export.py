@@ -15,7 +15,7 @@ Four formats are written:
 ``drn`` (:func:`~mdpdsl.interop.drn.export_drn`)
     Storm's explicit *DRN* format: one file with the transitions, the total
     reward and one reward model per reward term as *action* rewards, the
-    labels and (as comments) the state valuations.
+    labels and (as comments) the state valuations; ``NAME.props`` beside it.
 ``prism-lang`` (:func:`~mdpdsl.interop.prism_lang.export_prism_lang`)
     A PRISM-language ``mdp`` module built from the model's IR.
 
@@ -73,7 +73,7 @@ from pathlib import Path
 
 from ..errors import Diagnostic, MdpdslError
 from ..files import ensure_directory
-from .drn import export_drn
+from .drn import export_drn, export_drn_props
 from .naming import prism_identifier
 from .prism import export_prism
 from .prism_lang import export_prism_lang
@@ -136,7 +136,7 @@ def export(model, fmt: str, output: str | os.PathLike, **options) -> dict[str, P
         return export_storm_explicit(model, out, **options)
     if fmt == "drn":
         target = _file_target(out, ".drn", stem, (".drn",))
-        return {"drn": export_drn(model, target)}
+        return {"drn": export_drn(model, target), "props": export_drn_props(model, target)}
     target = _file_target(out, ".prism", stem, (".prism", ".nm"))
     return export_prism_lang(model, target)
 
