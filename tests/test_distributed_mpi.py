@@ -36,9 +36,19 @@ def mpirun(n, *args, script=None):
     env.pop("MDPDSL_DEBUG", None)
     extra = ["--oversubscribe"] if n > (os.cpu_count() or 1) else []
     cmd = [MPIEXEC, "-n", str(n), *extra, sys.executable] + ([str(script)] if script else ["-m", "mdpdsl"]) + list(map(str, args))
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT, env=env, cwd=ROOT)
-    r.stdout = r.stdout.replace("\x1b[0m", "")  # prterun's colour reset after forwarded output
-    return r
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT, env=env, cwd=ROOT)
+
+
+def test_json_on_stdout_is_pure_json_under_mpiexec():
+    """Nothing may follow the JSON.
+
+    Open MPI's mpiexec gives local ranks a pty as stdout; numba's error highlighting initialises colorama,
+    whose exit handler wrote ESC[0m to that "terminal" after the JSON (the CLI now turns the highlighting off).
+    """
+    r = mpirun(2, "solve", EXAMPLES / "slippery_grid.mdp", "--backend", "mpi", "--json")
+    assert r.returncode == 0, r.stderr
+    assert "\x1b" not in r.stdout
+    assert json.loads(r.stdout)["backend"] == "mpi-vi"
 
 
 def load_policy(path):

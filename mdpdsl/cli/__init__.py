@@ -72,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run ``mdpdsl`` with ``argv`` (default: the process's arguments); returns the exit code."""
+    # Numba colours its error messages through colorama, whose exit handler then writes ESC[0m to a
+    # stdout that is a terminal -- and under mpiexec it is one (a pty), so `--json | json.tool` broke.
+    os.environ.setdefault("NUMBA_DISABLE_ERROR_MESSAGE_HIGHLIGHTING", "1")
     parser = build_parser()
     args = parser.parse_args(argv)
     if not args.command:
