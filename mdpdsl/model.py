@@ -434,7 +434,7 @@ class CompiledModel:
         """A Gymnasium environment simulating this model (needs the ``gym`` extra).
 
         ``options`` go to :class:`mdpdsl.gym_env.MdpEnv` (``max_episode_steps``,
-        ``invalid_action``, ``invalid_reward``, ``render_mode``).
+        ``invalid_action``, ``invalid_reward``, ``render_mode``, ``observation``).
         """
         from .gym_env import MdpEnv
 

@@ -150,8 +150,9 @@ def test_masked_random_rollouts_match_policy_evaluation(coins):
     assert abs(np.mean(rets) - exact) < 4 * np.std(rets) / np.sqrt(len(rets)) + 1e-9
 
 
-def test_registered_with_gymnasium_make():
-    env = gym.make("mdpdsl.gym_env:mdpdsl/Mdp-v0", path=str(EXAMPLES / "rover_visit.mdp"), params={"N": 6, "T": 12},
+@pytest.mark.parametrize("env_id", ["mdpdsl/Mdp-v0", "mdpdsl.gym_env:mdpdsl/Mdp-v0"])
+def test_registered_with_gymnasium_make(env_id):
+    env = gym.make(env_id, path=str(EXAMPLES / "rover_visit.mdp"), params={"N": 6, "T": 12},
                    max_episode_steps=7)
     assert env.spec is not None and env.spec.id == "mdpdsl/Mdp-v0"
     obs, info = env.reset(seed=3)
@@ -168,3 +169,91 @@ def test_make_env_needs_exactly_one_model_source():
 
     with pytest.raises(mdpdsl.MdpdslError, match="either a compiled model or a model path"):
         make_env()
+
+
+def run_python(code: str):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          cwd=Path(__file__).resolve().parent.parent)
+
+
+def test_import_mdpdsl_registers_the_id_without_importing_gymnasium():
+    r = run_python(
+        "import sys, mdpdsl\n"
+        "assert 'gymnasium' not in sys.modules, 'import mdpdsl imported gymnasium'\n"
+        "import gymnasium\n"
+        "env = gymnasium.make('mdpdsl/Mdp-v0', path='examples/puterman.mdp', max_episode_steps=5)\n"
+        "print(env.spec.id, type(env.unwrapped).__name__)\n")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["mdpdsl/Mdp-v0", "MdpEnv"]
+    # Gymnasium imported first, mdpdsl second: registered at once.
+    r = run_python("import gymnasium, mdpdsl\nprint('mdpdsl/Mdp-v0' in gymnasium.registry)")
+    assert r.returncode == 0 and r.stdout.strip() == "True", r.stderr
+    # Without mdpdsl imported, the module prefix does it (documented too).
+    r = run_python("import gymnasium\nenv = gymnasium.make('mdpdsl.gym_env:mdpdsl/Mdp-v0', path='examples/puterman.mdp')\n"
+                   "print(env.spec.id)")
+    assert r.returncode == 0 and r.stdout.strip() == "mdpdsl/Mdp-v0", r.stderr
+
+
+def test_import_mdpdsl_without_gymnasium_installed():
+    r = run_python(
+        "import sys, importlib.abc\n"
+        "class Hide(importlib.abc.MetaPathFinder):\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] == 'gymnasium':\n"
+        "            raise ModuleNotFoundError(\"No module named 'gymnasium'\", name='gymnasium')\n"
+        "sys.meta_path.insert(0, Hide())\n"
+        "import mdpdsl\n"
+        "m = mdpdsl.compile_file('examples/puterman.mdp')\n"
+        "try:\n"
+        "    import gymnasium\n"
+        "except ModuleNotFoundError as exc:\n"
+        "    print('missing', exc.name)\n"
+        "try:\n"
+        "    m.to_env()\n"
+        "except ImportError as exc:\n"
+        "    print('hint', 'mdpdsl[gym]' in str(exc))\n")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["missing", "gymnasium", "hint", "True"]
+
+
+@pytest.mark.parametrize("form", ["components", "dict"])
+def test_factored_observations_pass_check_env(form, rover):
+    env = rover.to_env(observation=form, invalid_action="noop", max_episode_steps=30)
+    check_env(env, skip_render_check=True)
+    made = gym.make("mdpdsl/Mdp-v0", model=rover, observation=form, invalid_action="noop", render_mode="ansi")
+    check_env(made.unwrapped, skip_render_check=False)
+    obs, info = env.reset(seed=5)
+    assert env.observation_space.contains(obs)
+    # The observation is the state's values: ranges as values, bools as 0/1.
+    values = obs if form == "components" else [obs[n] for n in rover.codec.names]
+    assert [int(v) for v in values] == [int(info["state"][n]) for n in rover.codec.names]
+    if form == "components":
+        assert env.observation_space.nvec.tolist() == [c.size for c in rover.codec.components]
+        assert env.observation_space.start.tolist()[:3] == [1, 1, 1]  # x, y, t start at 1
+
+
+def test_enum_components_are_ordinals():
+    m = mdpdsl.compile_file(EXAMPLES / "puterman.mdp")
+    env = m.to_env(observation="components")
+    obs, info = env.reset(seed=0, options={"state": "s=s2"})
+    assert obs.tolist() == [1] and info["state"] == {"s": "s2"}
+    with pytest.raises(mdpdsl.MdpdslError, match="observation must be one of index, components, dict"):
+        m.to_env(observation="pixels")
+
+
+def test_action_masks_match_the_mask_along_an_episode(rover):
+    env = rover.to_env(observation="components", max_episode_steps=40)
+    obs, info = env.reset(seed=11)
+    done = False
+    while not done:
+        masks = env.action_masks()
+        assert masks.dtype == np.bool_ and masks.tolist() == info["action_mask"].astype(bool).tolist()
+        s = rover.state_index(info["state"], use_init_defaults=False)
+        assert masks.tolist() == rover.mask[s].tolist()
+        obs, _r, terminated, truncated, info = env.step(int(np.flatnonzero(masks)[0]))
+        done = terminated or truncated
+    with pytest.raises(mdpdsl.MdpdslError):
+        rover.to_env().action_masks()  # before reset

@@ -7,12 +7,24 @@ Needs the ``gym`` extra (``pip install 'mdpdsl[gym]'``).  Create it with
     obs, info = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(int(info["action_mask"].argmax()))
 
-Observations are state indices (``Discrete(S)``; decode them with
-``env.model.state(obs)`` or read ``info["state"]``), actions are action
-indices (``Discrete(A)``, names in ``env.model.action_names``).  Every
-``info`` carries ``action_mask`` (``int8`` of shape ``(A,)``, 1 = available),
-the convention of Gymnasium's masked sampling
-(``env.action_space.sample(mask=info["action_mask"])``).  The reward of a step
+Observations are, by ``observation=``:
+
+``"index"`` (default)
+    the state index, ``Discrete(S)`` (decode it with ``env.model.state(obs)``
+    or read ``info["state"]``);
+``"components"``
+    one entry per state component, ``MultiDiscrete`` (a range ``lo..hi`` as
+    its value, with ``start=lo``; a bool as 0/1; an enum as its 0-based
+    ordinal) -- the factored form a neural policy can use;
+``"dict"``
+    the same values by component name, a ``Dict`` of ``Discrete`` spaces.
+
+Actions are action indices (``Discrete(A)``, names in
+``env.model.action_names``).  Every ``info`` carries ``action_mask`` (``int8``
+of shape ``(A,)``, 1 = available), the convention of Gymnasium's masked
+sampling (``env.action_space.sample(mask=info["action_mask"])``), and
+:meth:`MdpEnv.action_masks` returns the same as booleans, the method
+sb3-contrib's ``MaskablePPO`` calls.  The reward of a step
 is ``R(s, a)`` of the state it is taken from, undiscounted; the model's γ is
 ``env.discount``.  An episode *terminates* on entering a terminal state and is
 *truncated* after ``max_episode_steps`` steps, if given.
@@ -20,12 +32,14 @@ is ``R(s, a)`` of the state it is taken from, undiscounted; the model's γ is
 The environment is also registered with Gymnasium as ``mdpdsl/Mdp-v0``, built
 from a model file (or a compiled model) by :func:`make_env`::
 
-    env = gymnasium.make("mdpdsl.gym_env:mdpdsl/Mdp-v0", path="examples/rover_visit.mdp",
+    import mdpdsl, gymnasium
+    env = gymnasium.make("mdpdsl/Mdp-v0", path="examples/rover_visit.mdp",
                          params={"N": 20}, max_episode_steps=200)
 
-(the ``mdpdsl.gym_env:`` prefix makes Gymnasium import :mod:`mdpdsl.gym_env`, which
-imports this module, which registers the id; ``mdpdsl.interop.gym_env:`` works
-too).  There ``max_episode_steps`` is Gymnasium's own ``TimeLimit`` wrapper.
+``import mdpdsl`` is enough for the id to exist (see
+:mod:`mdpdsl.interop.gym_registration`); without importing mdpdsl, the
+``mdpdsl.gym_env:`` prefix (``"mdpdsl.gym_env:mdpdsl/Mdp-v0"``) makes Gymnasium
+import it.  There ``max_episode_steps`` is Gymnasium's own ``TimeLimit`` wrapper.
 """
 
 from __future__ import annotations
@@ -41,10 +55,12 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
     raise ImportError("mdpdsl's Gymnasium environment needs the 'gym' extra: pip install 'mdpdsl[gym]'") from exc
 
 from ..errors import Diagnostic, MdpdslError
+from .gym_registration import ENV_ID, register
 
-__all__ = ["MdpEnv", "make_env", "ENV_ID"]
+__all__ = ["MdpEnv", "make_env", "ENV_ID", "OBSERVATIONS"]
 
-ENV_ID = "mdpdsl/Mdp-v0"
+#: The observation forms :class:`MdpEnv` offers.
+OBSERVATIONS = ("index", "components", "dict")
 
 
 class MdpEnv(gym.Env):
@@ -65,6 +81,10 @@ class MdpEnv(gym.Env):
         Reward of an unavailable action under ``invalid_action="noop"``.
     render_mode:
         ``None`` or ``"ansi"`` (:meth:`render` returns the state as text).
+    observation:
+        ``"index"`` (``Discrete(S)``), ``"components"`` (``MultiDiscrete``
+        over the state components) or ``"dict"`` (``Dict`` by component
+        name); see the module docstring.
 
     Attributes
     ----------
@@ -73,15 +93,17 @@ class MdpEnv(gym.Env):
     discount:
         The model's γ (Gymnasium environments do not discount; agents should).
     observation_space, action_space:
-        ``Discrete(n_states)`` and ``Discrete(n_actions)``.
+        The observations (by ``observation``) and ``Discrete(n_actions)``.
     """
 
     metadata = {"render_modes": ["ansi"], "render_fps": 4}
 
     def __init__(self, model, *, max_episode_steps: Optional[int] = None, invalid_action: str = "raise",
-                 invalid_reward: float = 0.0, render_mode: Optional[str] = None):
+                 invalid_reward: float = 0.0, render_mode: Optional[str] = None, observation: str = "index"):
         if invalid_action not in ("raise", "noop"):
             raise MdpdslError(Diagnostic("E804", f"invalid_action must be 'raise' or 'noop', not {invalid_action!r}"))
+        if observation not in OBSERVATIONS:
+            raise MdpdslError(Diagnostic("E804", f"observation must be one of {', '.join(OBSERVATIONS)}, not {observation!r}"))
         if render_mode not in (None, "ansi"):
             raise MdpdslError(Diagnostic("E804", f"render_mode must be None or 'ansi', not {render_mode!r}"))
         if max_episode_steps is not None and int(max_episode_steps) < 1:
@@ -94,7 +116,8 @@ class MdpEnv(gym.Env):
         self.invalid_action = invalid_action
         self.invalid_reward = float(invalid_reward)
         self.render_mode = render_mode
-        self.observation_space = spaces.Discrete(model.n_states)
+        self.observation = observation
+        self.observation_space = _observation_space(model, observation)
         self.action_space = spaces.Discrete(model.n_actions)
         P = model.P.tocsr()
         self._indptr = P.indptr
@@ -106,6 +129,7 @@ class MdpEnv(gym.Env):
         self._init_index = np.asarray(model.init_index, dtype=np.int64)
         p = np.asarray(model.init_prob, dtype=np.float64)
         self._init_cum = np.cumsum(p / p.sum())
+        self._starts = np.array([c.lo if c.kind == "range" else 0 for c in model.codec.components], dtype=np.int64)
         self._state: Optional[int] = None
         self._steps = 0
         self._done = False
@@ -115,6 +139,24 @@ class MdpEnv(gym.Env):
         """The ``int8`` mask of available actions in ``state`` (default: the current state)."""
         s = self._current() if state is None else int(state)
         return self._mask[s].astype(np.int8)
+
+    def action_masks(self) -> np.ndarray:
+        """The available actions of the current state as booleans (what sb3-contrib's ``MaskablePPO`` calls)."""
+        return self._mask[self._current()].copy()
+
+    def observe(self, state: int):
+        """The observation of state index ``state`` in this environment's ``observation`` form."""
+        if self.observation == "index":
+            return np.int64(state)
+        values = self._values(state)
+        if self.observation == "components":
+            return values
+        return {name: np.int64(v) for name, v in zip(self.model.codec.names, values.tolist(), strict=True)}
+
+    def _values(self, state: int) -> np.ndarray:
+        codec = self.model.codec
+        digits = codec.digits(np.array([state], dtype=np.int64))[0]
+        return digits + self._starts
 
     def _current(self) -> int:
         if self._state is None:
@@ -153,7 +195,7 @@ class MdpEnv(gym.Env):
         self._state = s
         self._steps = 0
         self._done = bool(self._terminal[s])
-        return np.int64(s), self._info(s)
+        return self.observe(s), self._info(s)
 
     def step(self, action):
         """Take ``action`` in the current state.
@@ -197,13 +239,25 @@ class MdpEnv(gym.Env):
         terminated = bool(self._terminal[nxt])
         truncated = (not terminated and self.max_episode_steps is not None and self._steps >= self.max_episode_steps)
         self._done = terminated or truncated
-        return np.int64(nxt), reward, terminated, bool(truncated), self._info(nxt)
+        return self.observe(nxt), reward, terminated, bool(truncated), self._info(nxt)
 
     def render(self):
         """With ``render_mode="ansi"``: the current state as ``x=1,y=2,...`` text."""
         if self.render_mode != "ansi":
             return None
         return self.model.codec.format(self._current()) + "\n"
+
+
+def _observation_space(model, observation: str):
+    """``Discrete(S)``, or the components' values as ``MultiDiscrete`` / ``Dict`` (ranges start at their ``lo``)."""
+    if observation == "index":
+        return spaces.Discrete(model.n_states)
+    comps = model.codec.components
+    sizes = np.array([c.size for c in comps], dtype=np.int64)
+    starts = np.array([c.lo if c.kind == "range" else 0 for c in comps], dtype=np.int64)
+    if observation == "components":
+        return spaces.MultiDiscrete(sizes, start=starts, dtype=np.int64)
+    return spaces.Dict({c.name: spaces.Discrete(int(n), start=int(lo)) for c, n, lo in zip(comps, sizes, starts, strict=True)})
 
 
 def _row_cumsums(P) -> np.ndarray:
@@ -245,5 +299,4 @@ def make_env(model=None, *, path=None, params=None, reachable: bool = False, **o
     return MdpEnv(model, **options)
 
 
-if ENV_ID not in gym.registry:
-    gym.register(id=ENV_ID, entry_point="mdpdsl.interop.gym_env:make_env", disable_env_checker=False)
+register(gym)  # for "mdpdsl.gym_env:mdpdsl/Mdp-v0" (importing mdpdsl registers it too)
