@@ -13,6 +13,9 @@ from . import ast
 
 __all__ = ["format_model", "format_expr", "find_comments"]
 
+#: Lines longer than this are broken where the language allows it (between updates, before 'when'/'on').
+WIDTH = 110
+
 # Precedence levels, lowest first.
 _LOWEST, _OR, _AND, _NOT, _CMP, _SUM, _PROD, _NEG, _POW, _ATOM = range(10)
 _BINARY_PREC = {"or": _OR, "and": _AND, "+": _SUM, "-": _SUM, "*": _PROD, "/": _PROD, "//": _PROD, "%": _PROD}
@@ -112,6 +115,14 @@ def _updates(us) -> str:
     return ", ".join(_update(u) for u in us)
 
 
+def _head_and_updates(head: str, us) -> str:
+    """``head : u1, u2`` on one line, or, when that is longer than :data:`WIDTH`, one update per line."""
+    one = f"{head} : {_updates(us)}"
+    if len(one) <= WIDTH or len(us) < 2:
+        return one
+    return f"{head} :\n    " + ",\n    ".join(_update(u) for u in us)
+
+
 def _key(k) -> str:
     if isinstance(k, tuple):
         return "(" + ", ".join(_key(x) for x in k) + ")"
@@ -122,7 +133,8 @@ def _array(a) -> str:
     return "[" + ", ".join(_array(x) if isinstance(x, ast.ArrayLit) else format_expr(x) for x in a.items) + "]"
 
 
-def format_item(item) -> str:
+def format_item(item, multiline: bool = False) -> str:
+    """The canonical text of one declaration (``multiline``: a multi-outcome action one outcome per line)."""
     t = type(item)
     if t is ast.Discount:
         return f"discount {format_expr(item.expr)}"
@@ -167,18 +179,25 @@ def format_item(item) -> str:
         for o in item.outcomes:
             outs.append((f"{format_expr(o.prob)} : " if o.prob is not None else "") + _updates(o.updates))
         if len(outs) == 1:
+            if item.outcomes[0].prob is None:
+                return _head_and_updates(head, item.outcomes[0].updates)
             return f"{head} : {outs[0]}"
+        one = f"{head} : " + " | ".join(outs)
+        if len(one) <= WIDTH and not multiline:
+            return one
         return head + " :\n      " + "\n    | ".join(outs)
     if t is ast.TerminalDecl:
         return f"terminal when {format_expr(item.expr)}"
     if t is ast.RewardDecl:
-        s = "reward " + (f"{item.tag} " if item.tag else "") + item.name + _binder(item.binder) + " : " + format_expr(item.value)
+        parts = ["reward " + (f"{item.tag} " if item.tag else "") + item.name + _binder(item.binder) + " : "
+                 + format_expr(item.value)]
         if item.guard is not None:
-            s += f" when {format_expr(item.guard)}"
+            parts.append(f"when {format_expr(item.guard)}")
         if item.on:
             refs = [r.name + (f"[{', '.join(format_expr(a) for a in r.args)}]" if r.args else "") for r in item.on]
-            s += " on " + ", ".join(refs)
-        return s
+            parts.append("on " + ", ".join(refs))
+        one = " ".join(parts)
+        return one if len(one) <= WIDTH else "\n    ".join(parts)
     if t is ast.GoalDecl:
         return f"goal{_binder(item.binder)} : {format_expr(item.expr)}"
     if t is ast.HeuristicDiscount:
@@ -186,9 +205,9 @@ def format_item(item) -> str:
     if t is ast.HeuristicReward:
         return f"heuristic reward : {format_expr(item.expr)}"
     if t is ast.HeuristicLeg:
-        return f"heuristic leg{_binder(item.binder)} : {_updates(item.updates)}"
+        return _head_and_updates(f"heuristic leg{_binder(item.binder)}", item.updates)
     if t is ast.HeuristicFinish:
-        return f"heuristic finish : {_updates(item.updates)}"
+        return _head_and_updates("heuristic finish", item.updates)
     if t is ast.HeuristicArrive:
         return f"heuristic arrive{_binder(item.binder)} : {format_expr(item.expr)}"
     raise TypeError(item)  # pragma: no cover
@@ -268,11 +287,12 @@ def format_model(model: ast.Model) -> str:
             lines.append("")
         for _line, _own, text in leading:
             lines.append(text)
-        body = format_item(item)
         inner = []
         while ci < len(comments) and comments[ci][0] <= end:
             inner.append(comments[ci])
             ci += 1
+        # Comments inside a multi-outcome action stay with their outcomes, one per line.
+        body = format_item(item, multiline=bool(inner))
         if inner:
             body = _place_inner_comments(item, body, inner, lines)
         lines.append(body)
@@ -281,4 +301,32 @@ def format_model(model: ast.Model) -> str:
         lines.append(comments[ci][2])
         ci += 1
     text = "\n".join(lines).strip("\n") + "\n"
-    return re.sub(r"\n{3,}", "\n\n", text)
+    return _align_trailing_comments(re.sub(r"\n{3,}", "\n\n", text))
+
+
+def _align_trailing_comments(text: str) -> str:
+    """Line up the end-of-line comments of a block of one-line declarations (one column per block).
+
+    A block is a run of consecutive unindented, non-blank lines that are not
+    comments themselves; its commented lines get their comments two spaces
+    after the longest of their code.
+    """
+    lines = text.split("\n")
+    code_of = {}
+    for no, own, comment in find_comments(text):
+        if not own:
+            line = lines[no - 1]
+            code_of[no - 1] = (line[: len(line) - len(comment)].rstrip(), comment)
+    i = 0
+    while i < len(lines):
+        j = i
+        while j < len(lines) and lines[j] and not lines[j][0].isspace() and not lines[j].lstrip().startswith(("//", "#")):
+            j += 1
+        commented = [k for k in range(i, j) if k in code_of]
+        if len(commented) >= 2:
+            col = max(len(code_of[k][0]) for k in commented) + 2
+            for k in commented:
+                code, comment = code_of[k]
+                lines[k] = code.ljust(col) + comment
+        i = max(j, i + 1)
+    return "\n".join(lines)

@@ -186,3 +186,39 @@ def test_fmt_of_a_file_with_a_syntax_error_fails_cleanly(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"{p}:3:9: error[E100]" in err
     assert p.read_text() == "mdp m\ndiscount 0.9\nstate x 0..3\n"
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "examples").glob("*.mdp")), ids=lambda p: p.name)
+def test_shipped_examples_are_formatted(path):
+    """CI keeps examples/ in canonical form: ``mdpdsl fmt --check`` passes on every one."""
+    assert cli_main(["fmt", "--check", str(path)]) == 0, f"run: mdpdsl fmt -w {path.relative_to(ROOT)}"
+
+
+def run_fmt_stdin(*args, stdin: str):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "mdpdsl", "fmt", *args], input=stdin.encode("utf-8"),
+                          capture_output=True, timeout=120)
+
+
+def test_fmt_dash_reads_stdin_and_writes_stdout():
+    r = run_fmt_stdin("-", stdin=UNFORMATTED)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.decode() == fmt(UNFORMATTED)
+    again = run_fmt_stdin("-", stdin=r.stdout.decode())  # round trip: formatting formatted text changes nothing
+    assert again.returncode == 0 and again.stdout == r.stdout
+    assert run_fmt_stdin("--check", "-", stdin=r.stdout.decode()).returncode == 0
+    check = run_fmt_stdin("--check", "-", stdin=UNFORMATTED)
+    assert check.returncode == 1 and b"<stdin>: would be reformatted" in check.stderr and check.stdout == b""
+
+
+def test_fmt_dash_errors():
+    bad = run_fmt_stdin("-", stdin="mdp m\nstate x 0..3\n")
+    assert bad.returncode == 1 and bad.stdout == b""
+    assert b"<stdin>:2:9: error[E100]" in bad.stderr
+    w = run_fmt_stdin("-w", "-", stdin=UNFORMATTED)
+    assert w.returncode == 1 and b"E804" in w.stderr
+    empty = run_fmt_stdin("-", stdin="")
+    assert empty.returncode == 1  # an empty model is a syntax error, reported, no traceback
+    assert b"Traceback" not in empty.stderr

@@ -46,8 +46,10 @@ def register(sub) -> None:
     p.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared")
     add_executor_args(p, "with --bilevel: where the low-level solves run")
 
-    p = sub.add_parser("fmt", help="pretty-print a model", description="Print a model in canonical form (comments kept).")
-    p.add_argument("file", help="the .mdp model file")
+    p = sub.add_parser("fmt", help="pretty-print a model",
+                       description="Print a model in canonical form (comments kept).  FILE '-' reads the model from "
+                                   "stdin and writes the formatted text to stdout (for editors' formatter hooks).")
+    p.add_argument("file", help="the .mdp model file, or - for stdin")
     g = p.add_mutually_exclusive_group()
     g.add_argument("-w", "--write", action="store_true", help="rewrite the file in place (atomically)")
     g.add_argument("--check", action="store_true", help="exit 1 if the file is not formatted")
@@ -124,11 +126,15 @@ def cmd_fmt(args) -> int:
     from ..fmt import format_model
     from ..parse import parse
 
-    text = read_source(args.file)
-    out = format_model(parse(text, args.file))
+    stdin = args.file == "-"
+    if stdin and args.write:
+        raise MdpdslError(Diagnostic("E804", "fmt -w needs a file; with '-' the formatted text goes to stdout"))
+    text = _read_stdin() if stdin else read_source(args.file)
+    name = "<stdin>" if stdin else args.file
+    out = format_model(parse(text, name))
     if args.check:
         if out != text:
-            print(f"{args.file}: would be reformatted", file=sys.stderr)
+            print(f"{name}: would be reformatted", file=sys.stderr)
             return EXIT_ERROR
         return EXIT_OK
     if args.write:
@@ -137,6 +143,15 @@ def cmd_fmt(args) -> int:
         return EXIT_OK
     sys.stdout.write(out)
     return EXIT_OK
+
+
+def _read_stdin() -> str:
+    """The model text on stdin (UTF-8, a byte-order mark allowed, newlines as written)."""
+    data = sys.stdin.buffer.read() if hasattr(sys.stdin, "buffer") else sys.stdin.read().encode("utf-8")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise MdpdslError(Diagnostic("E803", f"cannot read stdin: {exc}")) from None
 
 
 def _rewrite_in_place(path: str, text: str) -> None:
