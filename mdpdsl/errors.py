@@ -48,6 +48,7 @@ CODES: dict[str, str] = {
     "E100": "syntax error",
     "E101": "unexpected end of file",
     "E102": "invalid character",
+    "E103": "missing value",
     "E200": "unknown name",
     "E201": "duplicate name",
     "E202": "wrong number of arguments",

@@ -597,11 +597,66 @@ def _token_error(exc: lark.exceptions.UnexpectedToken, text: str, path: str) -> 
         msg = f"unexpected {_describe_token(token)}"
         code = "E100"
         text_before = text[: token.start_pos] if token.start_pos is not None else ""
+    missing = _missing_value(token, text, path)
+    if missing is not None:
+        return MdpdslError(missing, {path: text})
     names = _describe_expected(expected)
     if names:
         msg += "; expected " + _join_or(names)
     hint = _hint_for(token, expected, text_before, text)
     return MdpdslError(Diagnostic(code, msg, span, path, hint=hint), {path: text})
+
+
+# Words and symbols after which a value must follow (an expression, a domain, a set).
+_NEEDS_VALUE_WORDS = {"init", "when", "then", "else", "in", "and", "or", "not", "on", "discount", "div"}
+_NEEDS_VALUE_SYMBOLS = ("==", "!=", "<=", ">=", "..", "=", ":", ",", "(", "[", "{", "+", "-", "*", "/", "%", "^", "|",
+                        "<", ">")
+_LINE_START_DECL = re.compile(r"(?m)^[ \t]*(" + "|".join(_DECL_STARTS) + r")\b")
+
+
+def _missing_value(token: Token, text: str, path: str) -> Diagnostic | None:
+    """``E103`` when a declaration stopped before its value and the parser read the next declaration as that value.
+
+    ``state done : bool init`` followed by ``reward r : 1`` parses ``reward`` as
+    the initial value and fails later, at ``:``; the mistake is the missing
+    value after ``init``.  Recognised when the last declaration keyword that
+    starts a line before the error follows a word or symbol that needs a value.
+    """
+    end = token.start_pos if token.type != "$END" and token.start_pos is not None else len(text)
+    # Only blanks precede such a keyword on its line, so it is never inside a comment or a string.
+    starts = list(_LINE_START_DECL.finditer(text, 0, end))
+    if not starts:
+        return None
+    kw = starts[-1]
+    prev = _last_code_token(text, kw.start(1))
+    if prev is None:
+        return None
+    word, pos = prev
+    if not (word in _NEEDS_VALUE_WORDS or word in _NEEDS_VALUE_SYMBOLS):
+        return None
+    line, col = _line_col(text, pos + len(word))
+    kw_line, _ = _line_col(text, kw.start(1))
+    return Diagnostic("E103", f"expected a value after '{word}'", Span(line, col, line, col + 1), path,
+                      hint=f"the value is missing: '{kw.group(1)}' on line {kw_line} starts the next declaration")
+
+
+def _last_code_token(text: str, before: int) -> tuple[str, int] | None:
+    """The last token before position ``before`` outside comments and strings: ``(text, position)``."""
+    code = list(_code_chars(text[:before]))
+    i = len(code) - 1
+    while i >= 0 and code[i][1].isspace():
+        i -= 1
+    if i < 0:
+        return None
+    end = i
+    if code[i][1].isalnum() or code[i][1] == "_":
+        while i > 0 and (code[i - 1][1].isalnum() or code[i - 1][1] == "_") and code[i - 1][0] == code[i][0] - 1:
+            i -= 1
+        return "".join(ch for _, ch in code[i:end + 1]), code[i][0]
+    two = "".join(ch for _, ch in code[max(i - 1, 0):i + 1])
+    if i > 0 and code[i - 1][0] == code[i][0] - 1 and two in _NEEDS_VALUE_SYMBOLS:
+        return two, code[i - 1][0]
+    return code[i][1], code[i][0]
 
 
 def _describe_token(token: Token) -> str:
