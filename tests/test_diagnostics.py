@@ -243,3 +243,22 @@ def test_byte_order_mark_and_non_ascii_names():
     mdpdsl.compile("\ufeff" + HEAD + "state x : 0..1\naction a : skip\n")  # was E102 at 1:1
     d = only(HEAD + "state café : 0..1\naction a : skip\n")
     assert d.code == "E102" and d.hint == "names use ASCII letters, digits and '_' only"
+
+
+@pytest.mark.parametrize("text, after, where", [
+    ("state done : bool init\nstate x : 0..3\naction a : x' = 0\n", "init", (3, 23)),
+    ("state x : 0..3 init 0\nformula f =\naction a : x' = 0\n", "=", (4, 12)),
+    ("state x : 0..3 init 0\nreward r : 1 when  // no guard\n\naction a : x' = 0\n", "when", (4, 18)),
+    ("state x : 0..3 init 0\naction a : x' = 1 +\naction b : x' = 0\n", "+", (4, 20)),
+    ("state x : 0..3 init 0\naction a : x' = 1 |\nreward r : 1\n", "|", (4, 20)),
+])
+def test_missing_value_is_reported_where_it_is_missing(text, after, where):
+    d = only(HEAD + text)
+    assert d.code == "E103" and d.message == f"expected a value after '{after}'"
+    assert (d.span.line, d.span.column) == where
+    assert "starts the next declaration" in d.hint
+
+
+def test_other_errors_after_a_new_declaration_are_not_missing_values():
+    d = only(HEAD + "state x : 0..3 init 0\nstate y 0..2\n")
+    assert d.code == "E100" and d.span.line == 4  # the second declaration's own mistake
