@@ -49,3 +49,26 @@ def test_every_grammar_keyword_is_highlighted_as_a_keyword():
     for kw in sorted(KEYWORDS):
         tok = [t for t, v in MdpLexer().get_tokens(kw) if v == kw]
         assert tok and (tok[0] in Keyword or tok[0] in Name.Builtin or tok[0] in Operator.Word), kw
+
+
+def test_primed_family_members_are_highlighted_like_primed_components():
+    text = "action up : y' = 1, visited[k]' = visited[k] or at(k), m[a, b + 1]' = 2\n"
+    toks = [(t, v) for t, v in MdpLexer().get_tokens(text) if v.strip()]
+    primed = [toks[i - 1] for i, (t, v) in enumerate(toks) if v == "'"]
+    assert [t for t, v in toks if v == "'"] == [Operator] * 3
+    # The primed name is a Name.Variable whether a ']' or the name itself is right before the prime.
+    names = [v for t, v in toks if t is Name.Variable]
+    assert names == ["y", "visited", "m"]
+    assert primed[0] == (Name.Variable, "y") and primed[1][1] == "]"
+    assert ("visited" in [v for t, v in toks if t is Name]), "the unprimed read stays a plain name"
+
+
+def test_words_the_language_is_gaining_are_known():
+    toks = dict((v, t) for t, v in MdpLexer().get_tokens("label ok = exp(x) > log(2) and poisson_pmf(1, 2) > 0\n"))
+    assert toks["label"] in Keyword and toks["exp"] in Name.Builtin and toks["poisson_pmf"] in Name.Builtin
+
+
+def test_vocabulary_covers_every_grammar_keyword():
+    from mdpdsl.interop.vocabulary import ALL_WORDS
+
+    assert set(KEYWORDS) <= ALL_WORDS, sorted(set(KEYWORDS) - ALL_WORDS)
