@@ -48,7 +48,8 @@ def register(sub) -> None:
     p = sub.add_parser(
         "lsp", help="run the language server (for editors)",
         description="Run the .mdp language server on stdin/stdout (Language Server Protocol): live diagnostics from "
-                    "the compiler, hover with a component's domain and the model's state count, go-to-definition.  "
+                    "the compiler, hover with a component's domain and the model's state count, go-to-definition, "
+                    "completion, formatting, document symbols, references, rename and semantic tokens.  "
                     "Needs the 'lsp' extra: pip install 'mdpdsl[lsp]'.")
     p.add_argument("--stdio", action="store_true", help="use stdin/stdout (the default; accepted for editor configs)")
 
@@ -84,6 +85,9 @@ def cmd_export(args: argparse.Namespace) -> int:
 def cmd_lsp(args: argparse.Namespace) -> int:
     """Serve the language server on stdin/stdout (needs the ``lsp`` extra)."""
     try:
+        import lsprotocol  # noqa: F401 - the server imports them when it starts; fail here, with the hint
+        import pygls  # noqa: F401
+
         from ..interop.lsp import serve
     except ImportError as exc:
         sys.stderr.write(f"mdpdsl lsp needs the 'lsp' extra ({exc.name} is missing): pip install 'mdpdsl[lsp]'\n")

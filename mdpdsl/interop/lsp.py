@@ -10,10 +10,17 @@ Needs the ``lsp`` extra (``pip install 'mdpdsl[lsp]'``).  Features:
 - **hover** on a name: its declaration, and for a state component its domain,
   tags and initial values, plus the model's state count;
 - **go to definition** of parameters, sets, constants, formulas, state
-  components, actions and reward terms.
+  components, actions and reward terms;
+- **completion**, **formatting** (through ``mdpdsl fmt``), **document
+  symbols**, **references**, **rename** and **semantic tokens**
+  (:mod:`.lsp_features`).
 
-The analysis (:class:`Analysis`) is plain Python and independent of pygls, so
-it is usable by other editor integrations too.
+Hover and go-to-definition keep working on a document with errors: the last
+declarations that parsed are kept, and a document that never parsed is
+scanned for its declarations line by line.
+
+The analysis (:class:`Analysis`, :mod:`.lsp_features`) is plain Python and
+independent of pygls, so it is usable by other editor integrations too.
 """
 
 from __future__ import annotations
@@ -55,7 +62,10 @@ class Analysis:
     diagnostics:
         Problems found (empty when the model is valid).
     definitions:
-        Declared names, from the last text that parsed.
+        Declared names, from the last text that parsed (or, before any text
+        parsed, from a line-by-line scan).
+    tree:
+        The syntax tree of ``text`` (``None`` when it does not parse).
     model_ir:
         The resolved model, when the text resolved without errors.
     text:
@@ -66,6 +76,7 @@ class Analysis:
     path: str
     diagnostics: list[Diagnostic] = field(default_factory=list)
     definitions: dict[str, Definition] = field(default_factory=dict)
+    tree: object = None
     model_ir: object = None
     validated: bool = False
 
@@ -151,6 +162,25 @@ def _definitions(model: ast.Model) -> dict[str, Definition]:
     return out
 
 
+_DECLARATION_LINE = re.compile(
+    r"^[ \t]*(?P<kind>param|set|const|formula|state|action|reward|label)[ \t]+"
+    r"(?:(?:tgts|obst)[ \t]+(?=[A-Za-z_][A-Za-z0-9_]*[ \t]*[\[:]))?(?P<name>[A-Za-z_][A-Za-z0-9_]*)", re.M)
+
+
+def _scanned_definitions(text: str) -> dict[str, Definition]:
+    """Declarations found line by line, for a text that does not parse (so hover and definition still work)."""
+    out: dict[str, Definition] = {}
+    for m in _DECLARATION_LINE.finditer(text):
+        line = text.count("\n", 0, m.start()) + 1
+        start = m.start("name") - (text.rfind("\n", 0, m.start()) + 1) + 1
+        end_of_line = text.find("\n", m.end())
+        width = (len(text) if end_of_line < 0 else end_of_line) - (text.rfind("\n", 0, m.start()) + 1)
+        name = m.group("name")
+        out.setdefault(name, Definition(name, m.group("kind"), Span(line, start, line, start + len(name)),
+                                        Span(line, 1, line, width + 1)))
+    return out
+
+
 def analyse(text: str, path: str = "<string>", base_dir: Optional[str] = None,
             validate_max_states: Optional[int] = VALIDATE_MAX_STATES, previous: Optional[Analysis] = None) -> Analysis:
     """Check ``text`` with the compiler and index its declarations.
@@ -184,10 +214,13 @@ def analyse(text: str, path: str = "<string>", base_dir: Optional[str] = None,
         tree = parse(text, path)
     except MdpdslError as exc:
         an.diagnostics = list(exc.diagnostics)
-        if previous is not None:
+        if previous is not None and previous.definitions:
             an.definitions = previous.definitions
             an.model_ir = previous.model_ir
+        else:
+            an.definitions = _scanned_definitions(text)
         return an
+    an.tree = tree
     an.definitions = _definitions(tree)
     try:
         mir = check(text, path=path, base_dir=base_dir)
@@ -334,7 +367,124 @@ def build_server():
         an, hit = lookup(params)
         return None if hit is None else _lsp_definition(types, an, hit, params.text_document.uri)
 
+    _register_editing_features(server, types, analyses, lookup)
     return server
+
+
+def _register_editing_features(server, types, analyses: dict, lookup) -> None:
+    """Completion, formatting, document symbols, references, rename and semantic tokens (see :mod:`.lsp_features`)."""
+    from pygls.exceptions import JsonRpcInvalidParams
+
+    from . import lsp_features as features
+
+    def rng(an, span):
+        (sl, sc), (el, ec) = _lsp_range(an.text.splitlines(), span)
+        return types.Range(start=types.Position(line=sl, character=sc), end=types.Position(line=el, character=ec))
+
+    @server.feature(types.TEXT_DOCUMENT_COMPLETION, types.CompletionOptions(trigger_characters=["[", "("]))
+    def completion(ls, params: types.CompletionParams):
+        an = analyses.get(params.text_document.uri)
+        if an is None:
+            return None
+        lines = an.text.splitlines()
+        line = params.position.line
+        col = _utf16_to_index(lines[line], params.position.character) + 1 if line < len(lines) else 1
+        items = [types.CompletionItem(label=c.label, kind=types.CompletionItemKind(_COMPLETION_KINDS.get(c.kind, 6)),
+                                      detail=c.detail)
+                 for c in features.completions(an, line + 1, col)]
+        return types.CompletionList(is_incomplete=False, items=items)
+
+    @server.feature(types.TEXT_DOCUMENT_FORMATTING)
+    def formatting(ls, params: types.DocumentFormattingParams):
+        an = analyses.get(params.text_document.uri)
+        text = server.workspace.get_text_document(params.text_document.uri).source
+        out = features.formatted(text, an.path if an is not None else params.text_document.uri)
+        if out is None or out == text:
+            return []  # a document that does not parse is left alone (its diagnostics say why)
+        lines = text.splitlines()
+        end = types.Position(line=len(lines), character=0)
+        return [types.TextEdit(range=types.Range(start=types.Position(line=0, character=0), end=end), new_text=out)]
+
+    @server.feature(types.TEXT_DOCUMENT_DOCUMENT_SYMBOL)
+    def document_symbol(ls, params: types.DocumentSymbolParams):
+        an = analyses.get(params.text_document.uri)
+        if an is None:
+            return None
+
+        def convert(sym):
+            return types.DocumentSymbol(name=sym.name, kind=types.SymbolKind(_SYMBOL_KINDS.get(sym.kind, 13)),
+                                        detail=sym.detail or None, range=rng(an, sym.span),
+                                        selection_range=rng(an, sym.selection),
+                                        children=[convert(c) for c in sym.children] or None)
+
+        return [convert(sym) for sym in features.document_symbols(an)]
+
+    @server.feature(types.TEXT_DOCUMENT_REFERENCES)
+    def references(ls, params: types.ReferenceParams):
+        an, hit = lookup(params)
+        if hit is None or hit[0] not in an.definitions:
+            return None
+        spans = features.references(an, hit[0], params.context.include_declaration)
+        return [types.Location(uri=params.text_document.uri, range=rng(an, s)) for s in spans]
+
+    @server.feature(types.TEXT_DOCUMENT_PREPARE_RENAME)
+    def prepare_rename(ls, params: types.PrepareRenameParams):
+        an, hit = lookup(params)
+        if hit is None or hit[0] not in an.definitions:
+            return None
+        why = features.check_new_name(an, hit[0], hit[0])
+        if why is not None:
+            raise JsonRpcInvalidParams(why)
+        src = an.text.splitlines()[params.position.line]
+        return types.Range(start=types.Position(line=params.position.line, character=_index_to_utf16(src, hit[1])),
+                           end=types.Position(line=params.position.line, character=_index_to_utf16(src, hit[2])))
+
+    @server.feature(types.TEXT_DOCUMENT_RENAME)
+    def rename(ls, params: types.RenameParams):
+        an, hit = lookup(params)
+        if hit is None or hit[0] not in an.definitions:
+            return None
+        why = features.check_new_name(an, hit[0], params.new_name)
+        if why is not None:
+            raise JsonRpcInvalidParams(why)
+        edits = [types.TextEdit(range=rng(an, s), new_text=params.new_name) for s in features.rename_spans(an, hit[0])]
+        return types.WorkspaceEdit(changes={params.text_document.uri: edits})
+
+    legend = types.SemanticTokensLegend(token_types=list(features.TOKEN_TYPES),
+                                        token_modifiers=list(features.TOKEN_MODIFIERS))
+
+    @server.feature(types.TEXT_DOCUMENT_SEMANTIC_TOKENS_FULL, legend)
+    def semantic_tokens_full(ls, params: types.SemanticTokensParams):
+        an = analyses.get(params.text_document.uri)
+        if an is None:
+            return types.SemanticTokens(data=[])
+        return types.SemanticTokens(data=_encode_tokens(an.text.splitlines(), features.semantic_tokens(an)))
+
+
+def _encode_tokens(lines: list[str], tokens) -> list[int]:
+    """LSP's relative encoding of ``(line, column, length, type, modifiers)`` tokens (UTF-16 columns)."""
+    from .lsp_features import TOKEN_MODIFIERS, TOKEN_TYPES
+
+    types_ = {t: i for i, t in enumerate(TOKEN_TYPES)}
+    bits = {m: 1 << i for i, m in enumerate(TOKEN_MODIFIERS)}
+    data: list[int] = []
+    prev_line, prev_col = 0, 0
+    for line, col, length, ty, mods in tokens:
+        src = lines[line - 1]
+        start = _index_to_utf16(src, col - 1)
+        width = _index_to_utf16(src, col - 1 + length) - start
+        li = line - 1
+        data += [li - prev_line, start - prev_col if li == prev_line else start, width, types_[ty],
+                 sum(bits[m] for m in mods)]
+        prev_line, prev_col = li, start
+    return data
+
+
+# LSP CompletionItemKind and SymbolKind numbers (the protocol's enumerations).
+_COMPLETION_KINDS = {"keyword": 14, "param": 21, "set": 13, "const": 21, "formula": 3, "state": 6, "action": 2,
+                     "reward": 10, "label": 23, "enum": 20, "local": 6, "function": 3}
+_SYMBOL_KINDS = {"param": 14, "set": 10, "enum": 22, "const": 14, "table": 18, "formula": 12, "state": 13,
+                 "family": 18, "action": 6, "reward": 7, "label": 24, "condition": 24}
 
 
 def serve() -> None:
