@@ -3,6 +3,9 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+# VS Code's TextMate engine, for tests/test_textmate_grammar.py (skipped without npm).
+TM_TEST  := editors/textmate/test
+TM_STAMP := $(TM_TEST)/node_modules/.installed
 
 .PHONY: setup demo test test-slow docs bench clean reproduce
 
@@ -12,7 +15,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[test,gym,lsp,docs,storm,dask,mpi]'
 	touch $(STAMP)
 
-setup: $(STAMP)
+$(TM_STAMP): $(TM_TEST)/package.json $(TM_TEST)/package-lock.json
+	@if command -v npm >/dev/null 2>&1; then \
+		npm ci --prefix $(TM_TEST) --no-audit --no-fund --silent && touch $@ \
+		|| echo "npm ci failed: tests/test_textmate_grammar.py will skip its engine tests"; \
+	else echo "npm not found: tests/test_textmate_grammar.py will skip its engine tests"; fi
+
+setup: $(STAMP) $(TM_STAMP)
 
 demo: $(STAMP)
 	@mkdir -p out
@@ -20,7 +29,7 @@ demo: $(STAMP)
 	$(BIN)/mdpdsl solve examples/rover_visit.mdp --bilevel -o out/mission.npz
 	$(BIN)/mdpdsl plan examples/rover_visit.mdp --policy out/mission.npz --from x=2,y=9,t=5,visited[2]=true
 
-test: $(STAMP)
+test: $(STAMP) $(TM_STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
@@ -34,4 +43,4 @@ reproduce: $(STAMP)
 	bench/reproduce_paper.sh
 
 clean:
-	rm -rf $(VENV) build dist *.egg-info .pytest_cache
+	rm -rf $(VENV) build dist *.egg-info .pytest_cache $(TM_TEST)/node_modules
