@@ -1,8 +1,9 @@
-"""MkDocs hooks: pages generated from the code when the site is built.
+"""MkDocs hooks: pages generated from the code when the site is built, if they are not in ``docs/``.
 
-- ``cli.md`` is rendered from ``mdpdsl.cli.build_parser()`` (via
-  :func:`mdpdsl.cli.docgen.cli_markdown`), so the CLI reference always matches the
-  CLI, including commands added later through ``COMMAND_MODULES``.
+- ``cli.md`` is committed (``python -m mdpdsl.cli.docgen cli > docs/cli.md``;
+  ``tests/test_docs.py`` fails when it is not what the CLI generates), so the
+  site uses that file; only a checkout without it gets it rendered here from
+  :func:`mdpdsl.cli.docgen.cli_markdown` -- the same text.
 - ``language.md`` is written by the language's authors; until it exists in
   ``docs/``, a short generated page says so, so the navigation stays valid.
 """
@@ -25,13 +26,8 @@ PLACEHOLDERS = {
 def on_files(files, config):
     from mdpdsl.cli.docgen import cli_markdown
 
-    generated = {"cli.md": cli_markdown()}
-    for name, text in PLACEHOLDERS.items():
+    pages = dict(PLACEHOLDERS, **{"cli.md": None})
+    for name, text in pages.items():
         if files.get_file_from_path(name) is None:
-            generated[name] = text
-    for name, text in generated.items():
-        existing = files.get_file_from_path(name)
-        if existing is not None:
-            files.remove(existing)
-        files.append(File.generated(config, name, content=text))
+            files.append(File.generated(config, name, content=text if text is not None else cli_markdown()))
     return files

@@ -152,6 +152,28 @@ def test_cli_reference_covers_the_parser():
     assert cli_markdown() == md  # deterministic (fixed width, no terminal dependence)
 
 
+def test_committed_cli_reference_is_current():
+    """docs/cli.md is what the CLI generates (README, index and getting-started link to it)."""
+    from mdpdsl.cli.docgen import cli_markdown
+
+    assert (DOCS / "cli.md").read_text(encoding="utf-8") == cli_markdown(), (
+        "docs/cli.md is stale: python -m mdpdsl.cli.docgen cli > docs/cli.md")
+
+
+def test_no_blockquote_inside_a_list_item():
+    """An indented '> ...' in a list item swallows the items after it into one blockquote (Python-Markdown)."""
+    for page in PAGES:
+        in_list = False
+        for no, line in enumerate(page.read_text(encoding="utf-8").splitlines(), start=1):
+            if re.match(r"^\s*([-*]|\d+\.) ", line):
+                in_list = True
+            elif not line.strip():
+                continue
+            elif not line.startswith(" "):
+                in_list = False
+            assert not (in_list and re.match(r"^ +> ", line)), f"{page.name}:{no}: blockquote inside a list item"
+
+
 def test_mkdocs_build_strict(tmp_path):
     pytest.importorskip("mkdocs", reason="mkdocs is not installed (pip install 'mdpdsl[docs]')")
     pytest.importorskip("mkdocstrings", reason="mkdocstrings is not installed (pip install 'mdpdsl[docs]')")
@@ -162,6 +184,10 @@ def test_mkdocs_build_strict(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     cli = (site / "cli" / "index.html").read_text()
     assert 'id="mdpdsl-export"' in cli and 'id="mdpdsl-lsp"' in cli
+    # The lexical-structure bullets are list items, none swallowed by a blockquote.
+    lang = (site / "language" / "index.html").read_text()
+    lexical = lang.split('id="lexical-structure"')[1].split("<h3")[0]
+    assert "<blockquote>" not in lexical and lexical.count("<li>") >= 6
     # ```mdp blocks are highlighted by mdpdsl's Pygments lexer (keywords get the "kd" class).
     assert '<span class="kd">discount</span>' in (site / "getting-started" / "index.html").read_text()
     assert "doc-function" in (site / "api" / "index.html").read_text()

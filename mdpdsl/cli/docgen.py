@@ -2,10 +2,11 @@
 
 :func:`cli_markdown` renders the command-line reference from the argparse
 parser (:func:`mdpdsl.cli.build_parser`), including every command that a
-module in :data:`mdpdsl.cli.COMMAND_MODULES` registers.  The docs site builds
-``cli.md`` from it at build time (``scripts/mkdocs_hooks.py``); print it with::
+module in :data:`mdpdsl.cli.COMMAND_MODULES` registers.  ``docs/cli.md`` is
+its output, committed so that links to it work outside the site too, and kept
+current by a test (``tests/test_docs.py``); regenerate it with::
 
-    python -m mdpdsl.cli.docgen cli
+    python -m mdpdsl.cli.docgen cli > docs/cli.md
 
 (``python -m mdpdsl.docgen cli``, the old path, works too).
 """
@@ -97,7 +98,7 @@ def cli_markdown(parser: Optional[argparse.ArgumentParser] = None) -> str:
     out = [
         "# CLI reference",
         "",
-        "<!-- Generated from mdpdsl.cli.build_parser() when the site is built; do not edit. -->",
+        "<!-- Generated from mdpdsl.cli.build_parser(); do not edit: python -m mdpdsl.cli.docgen cli > docs/cli.md -->",
         "",
         parser.description or "",
         "",
