@@ -236,3 +236,41 @@ def test_leg_extra_0_is_the_reference_heuristic_of_its_experiment1_data():
         st = bl.codec.state(code)
         path.append((st["x"], st["y"], st["t"]))
     assert path == [(9, 2, 9), (9, 8, 15), (10, 10, 18)]
+
+
+def test_render_clock_free_grid_models(tmp_path):
+    """slippery_grid has no clock: --field draws its optimal value field, --from an episode over it."""
+    import json
+
+    from mdpdsl.experiments.value_field import arrow, value_field
+    from mdpdsl.solvers import solve
+
+    grid = str(EXAMPLES / "slippery_grid.mdp")
+    field = tmp_path / "field.png"
+    rc, stdout, err = run("render", grid, "--field", "-o", field)
+    assert rc == 0, err
+    assert is_png(field) and "value field" in stdout
+    m = mdpdsl.compile_file(grid)
+    pol = solve(m, "auto")
+    vf = value_field(m, pol.values, pol.actions)
+    assert vf.xs.tolist() == [1, 2, 3, 4] and vf.ys.tolist() == [1, 2, 3]
+    start = m.state_index("x=1,y=1")
+    assert vf.values[0, 0] == pol.values[start] and vf.states[0, 0] == start
+    assert np.isnan(vf.values[1, 1]) and vf.actions[1][1] is None  # the wall: no live state
+    assert vf.values[3, 2] == pytest.approx(1.0) and vf.values[3, 1] == pytest.approx(-1.0)  # the exits pay +1 / -1
+    # Russell & Norvig's policy (Figure 17.2a): up from the start, right along the top row.
+    assert arrow(vf.actions[0][0]) == "↑" and [arrow(vf.actions[i][2]) for i in range(3)] == ["→", "→", "→"]
+    episode = tmp_path / "episode.png"
+    rc, stdout, err = run("render", grid, "--from", "x=1,y=1", "--seed", "3", "--json", "-o", episode)
+    assert rc == 0, err
+    assert is_png(episode)
+    (ep,) = json.loads(stdout)["episodes"]
+    assert ep["steps"][0]["state"] == {"x": 1, "y": 1, "done": False} and ep["steps"][-1]["action"] == "finish"
+    g, ret = 1.0, 0.0
+    for st in ep["steps"]:
+        ret += g * st["reward"]
+        g *= m.discount
+    assert ret == pytest.approx(ep["return"])
+    for bad, msg in [(["--field", "--times", "1"], "--times needs a clock"), (["--from", "x=1,y=1", "--bilevel"], "--bilevel")]:
+        rc, _, err = run("render", grid, *bad, "-o", tmp_path / "x.png")
+        assert rc == 1 and msg in err

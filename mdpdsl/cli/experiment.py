@@ -91,12 +91,15 @@ def _register_render(sub) -> None:
     r = sub.add_parser("render", help="draw an episode (flat and bi-level) or the reward field of a grid model",
                        description="Draw the grid with targets, obstacles and shadow and the path of an episode from "
                                    "--from (with --bilevel: flat and bi-level side by side; the paper's Figures 1 and "
-                                   "3), or with --field the time-varying reward field as small multiples (Figure 2).")
+                                   "3), or with --field the time-varying reward field as small multiples (Figure 2).  "
+                                   "A model without a clock is drawn over its optimal value field: --field draws the "
+                                   "values with the policy's action in each cell, --from an episode over them.")
     add_model_args(r)
     g = r.add_mutually_exclusive_group(required=True)
     g.add_argument("--from", dest="start", metavar="STATE",
                    help="the start state, e.g. x=6,y=8 (components with a single init value may be left out)")
-    g.add_argument("--field", action="store_true", help="draw the reward field instead of an episode")
+    g.add_argument("--field", action="store_true",
+                   help="draw the reward field instead of an episode (without a clock: the optimal value field)")
     r.add_argument("--bilevel", action="store_true", help="also run the bi-level controller and draw it beside the flat policy")
     r.add_argument("--fidelity", default="exact", help="with --bilevel: exact, optimistic or declared (default exact)")
     r.add_argument("--seed", type=int, default=0, help="seed of stochastic outcomes (default 0)")
@@ -192,6 +195,8 @@ def cmd_render(args) -> int:
     t0 = time.perf_counter()
     mir = check_file(args.file, parse_params(args.param))
     model = compile_ir(mir)
+    if model.clock is None:
+        return _render_clock_free(args, model, t0)
     if args.field:
         times = _ints(args.times, "--times") if args.times else None
         png = render_field(model, args.output, times=times, xname=args.xname, yname=args.yname, title=args.title)
@@ -212,6 +217,35 @@ def cmd_render(args) -> int:
         return EXIT_OK
     rets = ", ".join(f"{e.title}: return {e.ret:.4f}" for e in episodes)
     print(f"{model.name} from {model.codec.format(start)}: {rets}; wrote {png}")
+    return EXIT_OK
+
+
+def _render_clock_free(args, model, t0: float) -> int:
+    """A grid model without a clock: its optimal value field (``--field``), or an episode over it."""
+    from ..experiments.render import flat_episode
+    from ..experiments.value_field import render_static_episodes, render_value_field
+    from ..solvers import solve
+
+    if args.times:
+        raise MdpdslError(Diagnostic("E804", f"--times needs a clock; {model.name} has none"))
+    if args.bilevel:
+        raise MdpdslError(Diagnostic("E804", f"--bilevel needs a model with a clock and targets; {model.name} has no clock"))
+    policy = solve(model, "auto")
+    if args.field:
+        png = render_value_field(model, args.output, policy.values, policy.actions, xname=args.xname,
+                                 yname=args.yname, title=args.title)
+        print(f"{model.name}: value field drawn in {time.perf_counter() - t0:.1f} s; wrote {png}")
+        return EXIT_OK
+    start = model.state_index(args.start)
+    episode = flat_episode(model, start, seed=args.seed, policy=policy)
+    png = render_static_episodes(model, [episode], args.output, policy.values, policy.actions, xname=args.xname,
+                                 yname=args.yname, title=args.title)
+    if args.json:
+        emit_json({"model": model.name, "start": model.codec.state(start), "output": str(png),
+                   "episodes": [_episode_json(model, episode)]})
+        return EXIT_OK
+    print(f"{model.name} from {model.codec.format(start)}: {episode.title}: return {episode.ret:.4f} in "
+          f"{len(episode.actions)} steps; wrote {png}")
     return EXIT_OK
 
 

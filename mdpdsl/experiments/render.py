@@ -1,4 +1,6 @@
-"""Figures of grid models: episodes (the paper's Figures 1 and 3) and the reward field (Figure 2).
+"""Figures of grid models with a clock: episodes (the paper's Figures 1 and 3) and the reward field (Figure 2).
+
+Grid models without a clock are drawn by :mod:`.value_field` (the optimal value field and episodes over it).
 
 Nothing here is rover-specific: the grid is two state components (``x`` and
 ``y`` by default), time is the model's clock, targets are where the ``tgts``
@@ -76,11 +78,11 @@ def rollout(model: CompiledModel, controller, start: int, seed: int = 0, max_ste
     return states, actions, rewards, options
 
 
-def flat_episode(model: CompiledModel, start: int, seed: int = 0) -> Episode:
-    """The exact flat policy (backward induction) from ``start``."""
+def flat_episode(model: CompiledModel, start: int, seed: int = 0, policy=None) -> Episode:
+    """The exact flat policy (backward induction; value iteration without a clock), or ``policy``, from ``start``."""
     from ..solvers import solve
 
-    pol = solve(model, "backward") if model.layers is not None else solve(model, "auto")
+    pol = policy if policy is not None else (solve(model, "backward") if model.layers is not None else solve(model, "auto"))
     states, actions, rewards, _ = rollout(model, pol.actions, start, seed)
     return Episode(f"flat MDP ({pol.backend})", states, actions, rewards, [], pol.seconds, model.discount)
 
@@ -148,7 +150,9 @@ def _grid_components(model: CompiledModel, xname: str, yname: str):
             raise MdpdslError(Diagnostic("E804", f"the model has no state component '{n}' to draw as a grid axis",
                                          hint=suggest(n, names) or "use --x NAME --y NAME"))
     if model.clock is None:
-        raise MdpdslError(Diagnostic("E801", "rendering needs a clock component (time)"))
+        raise MdpdslError(Diagnostic("E801", "the reward field over time needs a clock component",
+                                     hint="a clock-free grid model is drawn by mdpdsl.experiments.value_field "
+                                          "(mdpdsl render does so by itself)"))
 
 
 def reward_field(model: CompiledModel, xname: str = "x", yname: str = "y") -> RewardField:
