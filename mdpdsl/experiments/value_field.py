@@ -82,8 +82,7 @@ def _draw_field(ax, plt, vf: ValueField, annotate: bool, alpha: float = 1.0):
     extent = (vf.xs[0] - 0.5, vf.xs[-1] + 0.5, vf.ys[0] - 0.5, vf.ys[-1] + 0.5)
     finite = vf.values[np.isfinite(vf.values)]
     lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
-    cmap = plt.get_cmap("RdYlGn").copy()
-    cmap.set_bad("#bdbdbd")
+    cmap = plt.get_cmap("RdYlGn").with_extremes(bad="#bdbdbd")
     im = ax.imshow(np.ma.masked_invalid(vf.values).T, origin="lower", extent=extent, cmap=cmap,
                    vmin=lo, vmax=hi if hi > lo else lo + 1e-9, interpolation="nearest", alpha=alpha)
     ax.set_xticks(vf.xs[:: max(1, vf.xs.size // 10)])
