@@ -170,7 +170,10 @@ def _choice_label_lines(model, ch: Choices):
     used = ch.labels(model)
     declared = names + ([TERMINAL_LABEL] if bool(np.any(ch.action < 0)) else [])
     yield "#DECLARATION\n" + " ".join(declared) + "\n#END\n"
-    yield "".join(f"{s} {c} {lab}\n" for s, c, lab in zip(ch.state.tolist(), ch.local.tolist(), used, strict=True))
+    chunk = 100000
+    for lo in range(0, ch.n_choices, chunk):
+        rows = zip(ch.state[lo:lo + chunk].tolist(), ch.local[lo:lo + chunk].tolist(), used[lo:lo + chunk], strict=True)
+        yield "".join(f"{s} {c} {lab}\n" for s, c, lab in rows)
 
 
 def _trew_lines(ch: Choices, offset: float):
