@@ -6,7 +6,7 @@ import os
 import sys
 import time
 
-from ..errors import MdpdslError
+from ..errors import Diagnostic, MdpdslError
 from ..files import atomic_write
 from .bilevel import compile_bilevel
 from .common import (

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from ..errors import Diagnostic, MdpdslError
+from ..files import ensure_directory
 from .common import (
     EXIT_ERROR,
     EXIT_OK,
@@ -79,6 +80,7 @@ def cmd_export(args: argparse.Namespace) -> int:
             model = compile_file(args.file, parse_params(args.param), reachable=args.reachable,
                                  max_states=args.max_states, progress=bar)
     if Path(args.output).suffix in (".drn", ".prism", ".nm"):  # a file; a directory's files are checked as written
+        ensure_directory(Path(args.output).parent)  # created if missing, as the help says
         check_outputs(args.output)
     options = {"rewards": args.rewards, "reward_shift": args.reward_shift}
     files = export(model, args.format, args.output, **options)
