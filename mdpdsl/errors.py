@@ -76,6 +76,7 @@ CODES: dict[str, str] = {
     "E504": "table entries",
     "E600": "model too large",
     "E601": "memory limit",
+    "E602": "expression nested too deeply",
     "E700": "no target set",
     "E701": "decomposition unsound",
     "E702": "goal can never hold",

@@ -25,13 +25,18 @@ __all__ = ["Evaluator", "eval_const", "Fault"]
 
 
 class Fault:
-    """Where and why an expression cannot be evaluated."""
+    """Where and why an expression cannot be evaluated.
 
-    def __init__(self, code: str, message: str, node: ir.Node, mask):
+    ``span`` is where to point (default: the node's span; a step of a chain
+    points at that step).
+    """
+
+    def __init__(self, code: str, message: str, node: ir.Node, mask, span=None):
         self.code = code
         self.message = message
         self.node = node
         self.mask = mask
+        self.span = span if span is not None else node.span
 
 
 def _as_array(value, ty: ir.Ty):
@@ -88,6 +93,7 @@ class Evaluator:
             t = type(node)
             own = (
                 (t is ir.Bin and node.op in ("/", "//", "%"))
+                or (t is ir.Product and any(op in ("/", "//", "%") for op in node.ops))
                 or (t is ir.Bin and node.op == "^" and node.ty.kind == "real")
                 or (t is ir.Fn and node.name == "sqrt")
                 or t is ir.Lookup
@@ -147,6 +153,10 @@ class Evaluator:
             return ~v if node.op == "not" else -v
         if t is ir.Bin:
             return self._binary(node)
+        if t is ir.Sum or t is ir.Product:
+            return self._chain(node)
+        if t is ir.Cases:
+            return self._cases(node)
         if t is ir.If:
             c = self.value(node.test)
             a, b = self.value(node.then), self.value(node.orelse)
@@ -173,32 +183,36 @@ class Evaluator:
         raise TypeError(f"cannot evaluate {node!r}")  # pragma: no cover
 
     def _binary(self, node: ir.Bin):
-        a, b = self.value(node.left), self.value(node.right)
-        op = node.op
-        with np.errstate(all="ignore"):
-            if op == "+":
-                return a + b
-            if op == "-":
-                return a - b
-            if op == "*":
-                return a * b
-            if op == "/":
-                return np.true_divide(a, b)
-            if op == "//":
-                if node.ty.kind == "int":
-                    safe = np.where(b == 0, 1, b)
-                    return np.floor_divide(a, safe)
-                return np.floor_divide(a, b)
-            if op == "%":
-                if node.ty.kind == "int":
-                    safe = np.where(b == 0, 1, b)
-                    return np.mod(a, safe)
-                return np.mod(a, b)
-            if op == "^":
-                if node.ty.kind == "int":
-                    return np.power(a, np.maximum(b, 0))
-                return np.power(np.asarray(a, dtype=np.float64), b)
-        raise TypeError(op)  # pragma: no cover
+        return _apply_binary(node.op, self.value(node.left), self.value(node.right), node.ty)
+
+    def _chain(self, node):
+        """A :class:`~mdpdsl.ir.Sum` or :class:`~mdpdsl.ir.Product`: the binary steps, left to right."""
+        items = node.items
+        tys = ir.chain_types(items, node.ops)
+        out = self.value(items[0])
+        for op, item, ty in zip(node.ops, items[1:], tys[1:], strict=True):
+            out = _apply_binary(op, out, self.value(item), ty)
+        return out
+
+    def _chain_prefixes(self, node):
+        """The value before each step of a chain, and each step's type (for the fault checks)."""
+        tys = ir.chain_types(node.items, node.ops)
+        before = [self.value(node.items[0])]
+        for op, item, ty in zip(node.ops, node.items[1:-1], tys[1:-1], strict=True):
+            before.append(_apply_binary(op, before[-1], self.value(item), ty))
+        return before, tys
+
+    def _cases(self, node: ir.Cases):
+        out = self.value(node.default)
+        real = node.ty.kind == "real"
+        if real:
+            out = np.asarray(out, dtype=np.float64)
+        for test, val in zip(reversed(node.tests), reversed(node.values), strict=True):
+            v = self.value(val)
+            if real:
+                v = np.asarray(v, dtype=np.float64)
+            out = np.where(self.value(test), v, out)
+        return out
 
     def _fn(self, node: ir.Fn):
         args = [self.value(a) for a in node.args]
@@ -293,6 +307,8 @@ class Evaluator:
                 or self._fault(node.then, cond & c)
                 or self._fault(node.orelse, cond & ~c)
             )
+        if t is ir.Cases:
+            return self._cases_fault(node, cond)
         if t is ir.And or t is ir.Or:
             acc = cond
             for item in node.items:
@@ -308,6 +324,20 @@ class Evaluator:
                 return f
         return self._own_fault(node, cond)
 
+    def _cases_fault(self, node: ir.Cases, cond) -> Optional[Fault]:
+        """Faults of an ``if``/``else if`` chain: each test where no earlier one held, each value where its test chose it."""
+        rest = cond
+        for test, val in zip(node.tests, node.values, strict=True):
+            f = self._fault(test, rest)
+            if f is not None:
+                return f
+            c = self.value(test)
+            f = self._fault(val, rest & c)
+            if f is not None:
+                return f
+            rest = rest & ~c
+        return self._fault(node.default, rest)
+
     def _own_fault(self, node: ir.Node, cond) -> Optional[Fault]:
         """A fault of ``node`` itself (its operands evaluate cleanly) where ``cond`` holds."""
         t = type(node)
@@ -316,6 +346,12 @@ class Evaluator:
             bad = (b == 0) & cond
             if np.any(bad):
                 return Fault("E405", "division by zero", node, bad)
+        elif t is ir.Product:
+            for k, (op, item) in enumerate(zip(node.ops, node.items[1:], strict=True)):
+                if op in ("/", "//", "%"):
+                    bad = (self.value(item) == 0) & cond
+                    if np.any(bad):
+                        return Fault("E405", "division by zero", node, bad, node.step_span(k))
         elif t is ir.Bin and node.op == "^" and node.ty.kind == "real":
             a, b = self.value(node.left), self.value(node.right)
             bad = ((a == 0) & (b < 0)) & cond
@@ -347,6 +383,34 @@ class Evaluator:
             if np.any(bad):
                 return Fault("E406", "index out of range for a state family", node, bad)
         return None
+
+
+def _apply_binary(op: str, a, b, ty: ir.Ty):
+    """``a op b`` on arrays, for a result of type ``ty`` (an integer division by zero gives a placeholder: faults are found apart)."""
+    with np.errstate(all="ignore"):
+        if op == "+":
+            return a + b
+        if op == "-":
+            return a - b
+        if op == "*":
+            return a * b
+        if op == "/":
+            return np.true_divide(a, b)
+        if op == "//":
+            if ty.kind == "int":
+                safe = np.where(b == 0, 1, b)
+                return np.floor_divide(a, safe)
+            return np.floor_divide(a, b)
+        if op == "%":
+            if ty.kind == "int":
+                safe = np.where(b == 0, 1, b)
+                return np.mod(a, safe)
+            return np.mod(a, b)
+        if op == "^":
+            if ty.kind == "int":
+                return np.power(a, np.maximum(b, 0))
+            return np.power(np.asarray(a, dtype=np.float64), b)
+    raise TypeError(op)  # pragma: no cover
 
 
 def eval_const(node: ir.Node, tables: dict):

@@ -9,6 +9,18 @@ components (:class:`Comp`) and constant tables (:class:`Lookup`), which
 Expression nodes are frozen dataclasses that compare and hash structurally
 (spans excluded), so evaluation can memoise common sub-expressions that
 formula inlining duplicates.
+
+Chains are n-ary nodes, so that the depth of an expression is the nesting
+the user wrote (at most :data:`mdpdsl.nesting.MAX_NESTING`), never the length
+of a chain: the resolver builds a chain of three or more operands of ``+``
+and ``-`` as one :class:`Sum`, of ``*``, ``/``, ``div`` and ``%`` as one
+:class:`Product`, an ``if`` with ``else if`` branches as one :class:`Cases`
+(``and``/``or`` chains have always been one :class:`And`/:class:`Or`), and
+aggregates over many elements the same way.  Each is evaluated exactly like
+the left-nested binary nodes it replaces (same operations, same order, so
+the same numbers).  Two operands, or one ``if``, stay a :class:`Bin` or an
+:class:`If`, and code that builds nested :class:`Bin`/:class:`If` nodes
+keeps working everywhere.
 """
 
 from __future__ import annotations
@@ -227,6 +239,83 @@ class Bin(Node):
 
     def children(self):
         return (self.left, self.right)
+
+
+def chain_types(items: tuple, ops: tuple) -> list[Ty]:
+    """The type after each step of a left-to-right chain (``[type of items[0], after ops[0], ...]``).
+
+    The rules of :class:`Bin`: ``/`` gives a real, the other operators an int
+    when both sides are ints, else a real.
+    """
+    out = [items[0].ty]
+    for op, item in zip(ops, items[1:], strict=True):
+        prev = out[-1]
+        out.append(REAL if op == "/" or prev.kind == "real" or item.ty.kind == "real" else INT)
+    return out
+
+
+@_node
+class Sum(Node):
+    """``items[0] ops[0] items[1] ops[1] ...`` with ``ops`` of ``+`` and ``-``, evaluated left to right.
+
+    ``len(ops) == len(items) - 1``; the same value as the left-nested
+    :class:`Bin` chain ``((items[0] ops[0] items[1]) ops[1] items[2]) ...``.
+    """
+
+    items: tuple
+    ops: tuple
+    ty: Ty
+    span: Optional[Span] = field(default=None, compare=False, repr=False)
+    #: The span of each step (``items[0] .. items[k + 1]``), for diagnostics about step ``k``.
+    step_spans: tuple = field(default=(), compare=False, repr=False)
+
+    def children(self):
+        return self.items
+
+    def step_span(self, k: int) -> Optional[Span]:
+        """Where step ``k`` (``... ops[k] items[k + 1]``) is in the source (the whole chain if unknown)."""
+        return self.step_spans[k] if k < len(self.step_spans) else self.span
+
+
+@_node
+class Product(Node):
+    """``items[0] ops[0] items[1] ...`` with ``ops`` of ``*``, ``/``, ``//`` and ``%``, evaluated left to right.
+
+    Each step has the type :func:`chain_types` gives it (as the left-nested
+    :class:`Bin` chain it stands for would).
+    """
+
+    items: tuple
+    ops: tuple
+    ty: Ty
+    span: Optional[Span] = field(default=None, compare=False, repr=False)
+    #: The span of each step (``items[0] .. items[k + 1]``), for diagnostics about step ``k``.
+    step_spans: tuple = field(default=(), compare=False, repr=False)
+
+    def children(self):
+        return self.items
+
+    def step_span(self, k: int) -> Optional[Span]:
+        """Where step ``k`` (``... ops[k] items[k + 1]``) is in the source (the whole chain if unknown)."""
+        return self.step_spans[k] if k < len(self.step_spans) else self.span
+
+
+@_node
+class Cases(Node):
+    """``if tests[0] then values[0] else if tests[1] then values[1] ... else default``.
+
+    The first test that holds chooses its value; the same value as the
+    nested :class:`If` chain it stands for.
+    """
+
+    tests: tuple
+    values: tuple
+    default: Node
+    ty: Ty
+    span: Optional[Span] = field(default=None, compare=False, repr=False)
+
+    def children(self):
+        return self.tests + self.values + (self.default,)
 
 
 @_node

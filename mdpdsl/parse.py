@@ -15,10 +15,12 @@ from importlib import resources
 from pathlib import Path
 
 import lark
-from lark import Token, Transformer, v_args
+from lark import Token, v_args
+from lark.visitors import Transformer_NonRecursive
 
 from . import ast
 from .errors import Diagnostic, MdpdslError, Span
+from .nesting import check_nesting
 
 __all__ = ["parse", "grammar_text", "KEYWORDS"]
 
@@ -57,8 +59,9 @@ def _tok_span(tok: Token) -> Span:
     return Span(tok.line, tok.column, tok.end_line, tok.end_column)
 
 
+# Non-recursive: a chain of 10,000 '+' is a parse tree 10,000 deep.
 @v_args(meta=True)
-class _ToAst(Transformer):
+class _ToAst(Transformer_NonRecursive):
     # ---------------------------------------------------------------- literals
     def int_lit(self, meta, children):
         return ast.IntLit(int(children[0]), _span_of(meta))
@@ -186,9 +189,10 @@ class _ToAst(Transformer):
         return tuple(children)
 
     def signed_int(self, meta, children):
-        if len(children) == 1:
-            return int(children[0])
-        return -int(children[-1])
+        # Lark drops the anonymous "-" token: the rule starting before its INT tells the sign.
+        digits = children[-1]
+        negative = meta.start_pos < digits.start_pos
+        return -int(digits) if negative else int(digits)
 
     def array(self, meta, children):
         return ast.ArrayLit([c for c in children if c is not None], _span_of(meta))
@@ -540,7 +544,8 @@ def parse(text: str, path: str = "<string>") -> ast.Model:
     Raises
     ------
     MdpdslError
-        With code ``E100``/``E101``/``E102`` on syntax errors.
+        With code ``E100``/``E101``/``E102`` on syntax errors, ``E602`` for an expression
+        nested more than :data:`mdpdsl.nesting.MAX_NESTING` levels.
     """
     if text.startswith("\ufeff"):  # a UTF-8 byte-order mark, as some editors write
         text = text[1:]
@@ -559,6 +564,9 @@ def parse(text: str, path: str = "<string>") -> ast.Model:
         raise exc.orig_exc from None
     model.path = path
     model.text = text
+    too_deep = check_nesting(model)
+    if too_deep is not None:
+        raise MdpdslError(too_deep, {path: text})
     return model
 
 

@@ -352,6 +352,8 @@ def substitute(node: Optional[ir.Node], mapping: dict, memo: Optional[dict] = No
                     substitute(node.orelse, mapping, memo), node.ty, node.span)
     elif t is ir.Fn:
         out = ir.Fn(node.name, tuple(substitute(a, mapping, memo) for a in node.args), node.ty, node.span)
+    elif t in (ir.Sum, ir.Product, ir.Cases):
+        out = _rebuild(node, [substitute(c, mapping, memo) for c in node.children()])
     elif t is ir.InRange:
         out = ir.InRange(substitute(node.item, mapping, memo), node.lo, node.hi, node.ty, node.span)
     elif t is ir.InValues:
@@ -410,6 +412,11 @@ def _rebuild(node, kids):
         return ir.InRange(kids[0], node.lo, node.hi, node.ty, node.span)
     if t is ir.InValues:
         return ir.InValues(tuple(kids), node.members, node.ty, node.span)
+    if t is ir.Sum or t is ir.Product:
+        return t(tuple(kids), node.ops, node.ty, node.span, node.step_spans)
+    if t is ir.Cases:
+        n = len(node.tests)
+        return ir.Cases(tuple(kids[:n]), tuple(kids[n:2 * n]), kids[2 * n], node.ty, node.span)
     raise TypeError(node)  # pragma: no cover
 
 

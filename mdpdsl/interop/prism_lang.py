@@ -108,19 +108,19 @@ class _Translator:
         if t is ir.Un:
             return f"(!{e(node.operand)})" if node.op == "not" else f"(-{e(node.operand)})"
         if t is ir.Bin:
-            a, b = e(node.left), e(node.right)
-            op = node.op
-            if op in ("+", "-", "*", "/"):
-                return f"({a} {op} {b})"
-            if op == "//":
-                return f"floor({a} / {b})"
-            if op == "%":  # floor modulo, as numpy: a - b*floor(a/b)
-                return f"({a} - {b} * floor({a} / {b}))"
-            if op == "^":
-                return f"pow({a}, {b})"
-            raise _fail(f"operator {op}", node, self.mir.path)
+            return self.binary(node.op, e(node.left), e(node.right), node)
         if t is ir.If:
             return f"({e(node.test)} ? {e(node.then)} : {e(node.orelse)})"
+        if t is ir.Sum or t is ir.Product:  # as the left-nested binary chain it stands for
+            out = e(node.items[0])
+            for op, item in zip(node.ops, node.items[1:], strict=True):
+                out = self.binary(op, out, e(item), node)
+            return out
+        if t is ir.Cases:  # as the nested if chain it stands for
+            out = e(node.default)
+            for test, val in zip(reversed(node.tests), reversed(node.values), strict=True):
+                out = f"({e(test)} ? {e(val)} : {out})"
+            return out
         if t is ir.Fn:
             args = [e(a) for a in node.args]
             name = node.name
@@ -166,6 +166,18 @@ class _Translator:
                 raise _fail("'action' used outside a reward", node, self.mir.path)
             return "true" if action in node.actions else "false"
         raise _fail(f"the construct {t.__name__}", node, self.mir.path)
+
+    def binary(self, op: str, a: str, b: str, node: ir.Node) -> str:
+        """``a op b`` in PRISM (``a``, ``b`` already translated; ``node`` for the diagnostic)."""
+        if op in ("+", "-", "*", "/"):
+            return f"({a} {op} {b})"
+        if op == "//":
+            return f"floor({a} / {b})"
+        if op == "%":  # floor modulo, as numpy: a - b*floor(a/b)
+            return f"({a} - {b} * floor({a} / {b}))"
+        if op == "^":
+            return f"pow({a}, {b})"
+        raise _fail(f"operator {op}", node, self.mir.path)
 
     def lookup(self, node: ir.Lookup, action: Optional[int]) -> str:
         table = self.mir.tables[node.table]

@@ -57,7 +57,7 @@ def check_fault(block: Block, ev: Evaluator, node: Optional[ir.Node], relevant, 
         return
     fault = ev.find_fault(node, relevant)
     if fault is not None:
-        raise model_error(block.lowering.ir, fault.code, f"{fault.message} in {where}", fault.node.span or node.span,
+        raise model_error(block.lowering.ir, fault.code, f"{fault.message} in {where}", fault.span or node.span,
                           block.example(fault.mask))
 
 

@@ -19,6 +19,7 @@ from typing import Iterator, Optional
 from .. import ast, ir
 from ..errors import Diagnostic, Span
 from ..ir import ERROR, Ty
+from ..nesting import MAX_NESTING, nesting_error
 from .names import NameRegistry
 
 #: Nodes the expansion of families, ``for``, aggregates and formulas may create (E600 beyond).
@@ -109,6 +110,7 @@ class ResolveContext:
         # Expansion bookkeeping.
         self.formula_stack: list[str] = []  # formulas being expanded, outermost first (E203 on a repeat)
         self.unrolled = 0  # IR nodes created so far (E600 past UNROLL_LIMIT)
+        self.depth = 0  # expressions being resolved, one inside the other (E602 past MAX_NESTING)
         # What kind of value is being resolved.
         self.allow_state = True  # False while resolving a value that must be known when compiling
         self.in_reward = False  # True while resolving a reward's value and condition ('action == NAME' allowed)
@@ -129,6 +131,21 @@ class ResolveContext:
             self.error("E600", f"expressions are too large after expanding aggregates and formulas (more than {UNROLL_LIMIT:,} nodes)",
                        span, hint="nested aggregates and formulas multiply; compute parts once in a const table")
             raise Abort
+
+    def enter(self, span: Optional[Span]) -> None:
+        """Resolve one more expression inside the current one; E602 and :class:`Abort` past :data:`MAX_NESTING`.
+
+        The parser refused expressions that nest too deeply as written, so
+        only inlined formulas get here: the note names them.
+        """
+        self.depth += 1
+        if self.depth > MAX_NESTING:
+            self.diags.append(nesting_error(span, self.path, self.formula_stack))
+            raise Abort
+
+    def leave(self) -> None:
+        """The expression :meth:`enter` began is resolved."""
+        self.depth -= 1
 
     def snippet(self, span: Span) -> str:
         """The source text of a one-line span (``"this"`` for a longer one)."""

@@ -70,11 +70,16 @@ class ExpressionResolver(ReferenceRules, OperatorRules, SetRules):
 
     def node(self, e, scope: Scope) -> ir.Node:
         """Resolve one expression node in the current flags (the rules recurse through here)."""
-        self.ctx.count_node(e.span)
+        ctx = self.ctx
+        ctx.count_node(e.span)
         rule = self.rules.get(type(e))
         if rule is None:  # pragma: no cover - the parser produces no other expressions
             raise TypeError(e)
-        return rule(e, scope)
+        ctx.enter(e.span)
+        try:
+            return rule(e, scope)
+        finally:
+            ctx.leave()
 
     def fold(self, node: ir.Node) -> ir.Node:
         """:func:`~mdpdsl.resolve.folding.fold` ``node``, reporting a fault (e.g. a constant division by zero)."""

@@ -5,7 +5,11 @@ resolver applies it to every node as it builds it, bottom-up, which is one
 post-order folding pass over the expression.  A node whose operands are all
 literals becomes a literal (evaluated by :func:`mdpdsl.evaluate.eval_const`);
 ``and``/``or`` drop their identities and collapse on an absorbing literal; an
-``if`` with a literal condition becomes the chosen branch.
+``if`` with a literal condition becomes the chosen branch.  The n-ary chains
+fold exactly as the nested binary nodes they stand for would: a
+:class:`~mdpdsl.ir.Sum` or :class:`~mdpdsl.ir.Product` folds its leading
+literals (:func:`fold_chain`), a :class:`~mdpdsl.ir.Cases` its literal tests
+(:func:`fold_cases`).
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ from ..errors import Span
 from ..evaluate import eval_const
 from ..ir import BOOL, ERROR
 
-__all__ = ["fold", "FoldFault"]
+__all__ = ["fold", "fold_chain", "fold_cases", "FoldFault"]
 
 
 class FoldFault(Exception):
@@ -72,6 +76,10 @@ def fold(node: ir.Node, tables: Mapping[str, ir.Table]) -> ir.Node:
         kids = node.items
     elif isinstance(node, ir.If) and isinstance(node.test, ir.Lit):
         return node.then if node.test.value else node.orelse
+    elif isinstance(node, (ir.Sum, ir.Product)):
+        return fold_chain(node, tables)
+    elif isinstance(node, ir.Cases):
+        return fold_cases(node.tests, node.values, node.default, node.span)
     if kids and all(isinstance(k, ir.Lit) for k in kids):
         return _evaluate(node, tables)
     return node
@@ -80,7 +88,7 @@ def fold(node: ir.Node, tables: Mapping[str, ir.Table]) -> ir.Node:
 def _evaluate(node: ir.Node, tables) -> ir.Lit:
     value, fault = eval_const(node, tables)
     if fault is not None:
-        raise FoldFault(fault.code, fault.message, node.span)
+        raise FoldFault(fault.code, fault.message, fault.span or node.span)
     kind = node.ty.kind
     if kind == "real":
         value = float(value)
@@ -89,3 +97,66 @@ def _evaluate(node: ir.Node, tables) -> ir.Lit:
     elif kind == "bool":
         value = bool(value)
     return ir.Lit(value, node.ty, node.span)
+
+
+def fold_chain(node, tables: Mapping[str, ir.Table]) -> ir.Node:
+    """Fold a :class:`~mdpdsl.ir.Sum` or :class:`~mdpdsl.ir.Product`: its leading literals become one.
+
+    That is what folding the left-nested binary chain does, step by step; a
+    later literal is not moved (real arithmetic is not associative).  A chain
+    left with two operands is a :class:`~mdpdsl.ir.Bin`, with one its operand.
+
+    Raises
+    ------
+    FoldFault
+        When a step of the literal prefix fails (e.g. a division by zero), at that step's span.
+    """
+    items, ops = list(node.items), list(node.ops)
+    tys = ir.chain_types(node.items, node.ops)
+    k = 0  # steps folded into items[0]
+    acc = items[0]
+    while k < len(ops) and isinstance(acc, ir.Lit) and isinstance(items[k + 1], ir.Lit):
+        acc = _evaluate(ir.Bin(ops[k], acc, items[k + 1], tys[k + 1], node.step_span(k)), tables)
+        k += 1
+    if k == len(ops):
+        return ir.Lit(acc.value, acc.ty, node.span)
+    if k == 0:
+        return node
+    rest, rest_ops = [acc] + items[k + 1:], ops[k:]
+    if len(rest) == 2:
+        return ir.Bin(rest_ops[0], rest[0], rest[1], node.ty, node.span)
+    return type(node)(tuple(rest), tuple(rest_ops), node.ty, node.span, tuple(node.step_spans[k:]))
+
+
+def _join(a: ir.Ty, b: ir.Ty) -> ir.Ty:
+    """The type of a value that is ``a`` or ``b`` (already checked compatible by the resolver)."""
+    return a if a == b else ir.REAL
+
+
+def fold_cases(tests, values, default: ir.Node, span: Optional[Span]) -> ir.Node:
+    """``if tests[0] then values[0] else if ...`` folded as the nested :class:`~mdpdsl.ir.If` chain would be.
+
+    Works from the innermost ``if`` outwards, as folding the nested chain
+    bottom-up does: a literal test picks its branch (with that branch's own
+    type), and each remaining ``if`` has the type of its two branches.  The
+    result is a :class:`~mdpdsl.ir.Cases`, or an ``If`` for one remaining
+    test, or a branch.
+    """
+    kept_tests: list = []
+    kept_values: list = []
+    rest, rest_ty = default, default.ty
+    for test, value in zip(reversed(tests), reversed(values), strict=True):
+        if isinstance(test, ir.Lit):
+            if test.value:
+                kept_tests, kept_values, rest, rest_ty = [], [], value, value.ty
+            continue  # a false test: the rest of the chain stands
+        kept_tests.append(test)
+        kept_values.append(value)
+        rest_ty = _join(value.ty, rest_ty)
+    if not kept_tests:
+        return rest
+    kept_tests.reverse()
+    kept_values.reverse()
+    if len(kept_tests) == 1:
+        return ir.If(kept_tests[0], kept_values[0], rest, rest_ty, span)
+    return ir.Cases(tuple(kept_tests), tuple(kept_values), rest, rest_ty, span)

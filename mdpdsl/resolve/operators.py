@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from .. import ast, ir
 from ..ir import BOOL, ERROR, INT, REAL
+from ..nesting import chain_class, else_chain, left_chain, unary_chain
+from . import folding
 from .context import Scope, error_node
 
 
@@ -27,24 +29,30 @@ def flatten(e: ast.Binary, op: str) -> list:
 
 
 def sum_terms(terms: list, ty, span) -> ir.Node:
-    """``t1 + t2 + ...`` with the literal terms added up into one (at the end)."""
+    """``t1 + t2 + ...`` with the literal terms added up into one (at the end).
+
+    Two terms are a :class:`~mdpdsl.ir.Bin`, more one :class:`~mdpdsl.ir.Sum`.
+    """
     consts = [t for t in terms if isinstance(t, ir.Lit)]
     rest = [t for t in terms if not isinstance(t, ir.Lit)]
     total = sum(t.value for t in consts) if consts else 0
-    acc = None
-    for t in rest:
-        acc = t if acc is None else ir.Bin("+", acc, t, ty, span)
-    if acc is None:
+    if not rest:
         return ir.Lit(float(total) if ty.kind == "real" else int(total), ty, span)
     if total != 0:
-        acc = ir.Bin("+", acc, ir.Lit(float(total) if ty.kind == "real" else int(total), ty), ty, span)
-    return acc
+        rest.append(ir.Lit(float(total) if ty.kind == "real" else int(total), ty))
+    if len(rest) == 1:
+        return rest[0]
+    if len(rest) == 2:
+        return ir.Bin("+", rest[0], rest[1], ty, span)
+    return ir.Sum(tuple(rest), ("+",) * (len(rest) - 1), ty, span)
 
 
 class OperatorRules:
     """Resolution of operators, comparisons, membership and aggregates (a rule group of the expression resolver)."""
 
     def unary(self, e: ast.Unary, scope: Scope) -> ir.Node:
+        if isinstance(e.operand, ast.Unary) and e.operand.op == e.op:
+            return self.unary_run(e, scope)
         x = self.node(e.operand, scope)
         if x.ty is ERROR:
             return x
@@ -58,7 +66,25 @@ class OperatorRules:
             return error_node(e.span)
         return self.fold(ir.Un("neg", x, x.ty, e.span))
 
+    def unary_run(self, e: ast.Unary, scope: Scope) -> ir.Node:
+        """A run of one unary operator (``- - x``, ``not not b``), with a loop: two cancel out."""
+        n, operand = unary_chain(e)
+        x = self.node(operand, scope)
+        if x.ty is ERROR:
+            return x
+        if e.op == "not" and x.ty.kind != "bool":
+            self.ctx.error("E300", f"'not' needs a bool, not {x.ty}", operand.span)
+            return error_node(e.span)
+        if e.op != "not" and not x.ty.numeric:
+            self.ctx.error("E300", f"cannot negate {x.ty}", operand.span)
+            return error_node(e.span)
+        if n % 2 == 0:
+            return x
+        return self.fold(ir.Un("not" if e.op == "not" else "neg", x, x.ty, e.span))
+
     def cond(self, e: ast.Cond, scope: Scope) -> ir.Node:
+        if isinstance(e.orelse, ast.Cond):
+            return self.cond_chain(e, scope)
         c = self.node(e.test, scope)
         a = self.node(e.then, scope)
         b = self.node(e.orelse, scope)
@@ -72,10 +98,37 @@ class OperatorRules:
             return error_node(e.span)
         return self.fold(ir.If(c, a, b, ty, e.span))
 
+    def cond_chain(self, e: ast.Cond, scope: Scope) -> ir.Node:
+        """``if ... then ... else if ...``: one :class:`~mdpdsl.ir.Cases`, resolved with a loop.
+
+        Checked from the innermost ``if`` outwards and folded as
+        :func:`~mdpdsl.resolve.folding.fold_cases` says, so the diagnostics
+        and the result are those of the nested ``if`` chain.
+        """
+        conds, default_ast = else_chain(e)
+        resolved = [(self.node(c.test, scope), self.node(c.then, scope)) for c in conds]
+        d = self.node(default_ast, scope)
+        if d.ty is ERROR:
+            return error_node(e.span)
+        ty = d.ty
+        for c_ast, (c, a) in zip(reversed(conds), reversed(resolved), strict=True):
+            if c.ty is ERROR or a.ty is ERROR:
+                return error_node(e.span)
+            if c.ty.kind != "bool":
+                self.ctx.error("E300", f"the condition of 'if' must be a bool, not {c.ty}", c_ast.test.span)
+                return error_node(e.span)
+            ty = self.join_types(a.ty, ty, c_ast.span)
+            if ty is ERROR:
+                return error_node(e.span)
+        return folding.fold_cases(tuple(c for c, _ in resolved), tuple(a for _, a in resolved), d, e.span)
+
     def binary(self, e: ast.Binary, scope: Scope) -> ir.Node:
         op = e.op
         if op in ("and", "or"):
             return self.junction(e, scope)
+        ops = chain_class(op)
+        if ops is not None and isinstance(e.left, ast.Binary) and e.left.op in ops:
+            return self.chain(e, scope)
         a = self.node(e.left, scope)
         b = self.node(e.right, scope)
         if a.ty is ERROR or b.ty is ERROR:
@@ -92,6 +145,30 @@ class OperatorRules:
         else:
             ty = INT if (a.ty.kind == "int" and b.ty.kind == "int") else REAL
         return self.fold(ir.Bin(op, a, b, ty, e.span))
+
+    def chain(self, e: ast.Binary, scope: Scope) -> ir.Node:
+        """Three or more operands of ``+ -`` (or of ``* / div %``): one n-ary node, resolved with a loop.
+
+        Every operand is resolved, in order; then the steps are checked left
+        to right, so the diagnostics are those of the nested binary chain.
+        """
+        first, steps = left_chain(e)
+        operands = [first] + [right for _op, right, _node in steps]
+        nodes = [self.node(x, scope) for x in operands]
+        for k, (op, right, _node) in enumerate(steps):
+            pair = ((nodes[0], first), (nodes[1], right)) if k == 0 else ((nodes[k + 1], right),)
+            if any(x.ty is ERROR for x, _src in pair):
+                return error_node(e.span)
+            for x, src in pair:
+                if not x.ty.numeric:
+                    hint = "use 'if c then 1 else 0' or 'count k in S: ...' to count bools" if x.ty.kind == "bool" else None
+                    self.ctx.error("E300", f"'{op}' needs numbers, not {x.ty}", src.span, hint=hint)
+                    return error_node(e.span)
+        ops = tuple(op for op, _right, _node in steps)
+        tys = ir.chain_types(tuple(nodes), ops)
+        cls = ir.Sum if ops[0] in ("+", "-") else ir.Product
+        node = cls(tuple(nodes), ops, tys[-1], e.span, tuple(n.span for _op, _right, n in steps))
+        return self.fold(node)
 
     def junction(self, e: ast.Binary, scope: Scope) -> ir.Node:
         """A chain of ``and`` (or of ``or``) as one n-ary node."""

@@ -219,7 +219,7 @@ class TableBuilder(Job):
         ev = Evaluator(self.ctx.tables, axis_values)
         fault = ev.find_fault(node, True)
         if fault is not None:
-            self.ctx.error(fault.code, f"{fault.message} while computing table '{item.name}'", fault.node.span or value.span)
+            self.ctx.error(fault.code, f"{fault.message} while computing table '{item.name}'", fault.span or value.span)
             return None
         out = np.broadcast_to(ev.value(node), shape).astype(dtype_for(node.ty))
         return TableData(np.ascontiguousarray(out), node.ty)
