@@ -10,6 +10,7 @@ from __future__ import annotations
 import re
 
 from . import ast
+from .nesting import else_chain, left_chain, unary_chain
 
 __all__ = ["format_model", "format_expr", "find_comments"]
 
@@ -36,7 +37,12 @@ def find_comments(text: str) -> list[tuple[int, bool, str]]:
 
 
 def format_expr(e, prec: int = _LOWEST) -> str:
-    """Render an expression, adding parentheses only where precedence needs them."""
+    """Render an expression, adding parentheses only where precedence needs them.
+
+    Chains (``a + b - c``, ``if ... else if ...``, ``- - x``) are written with
+    a loop, so the recursion is only as deep as the nesting
+    (:mod:`mdpdsl.nesting`).
+    """
     t = type(e)
     if t is ast.IntLit:
         return str(e.value)
@@ -55,19 +61,22 @@ def format_expr(e, prec: int = _LOWEST) -> str:
     if t is ast.Tuple:
         return "(" + ", ".join(format_expr(i) for i in e.items) + ")"
     if t is ast.Unary:
+        n, operand = unary_chain(e)
         if e.op == "not":
-            s, own = "not " + format_expr(e.operand, _NOT), _NOT
+            s, own = "not " * n + format_expr(operand, _NOT), _NOT
         else:
-            s, own = "-" + format_expr(e.operand, _NEG), _NEG
+            s, own = "-" * n + format_expr(operand, _NEG), _NEG
         return _wrap(s, own, prec)
     if t is ast.Binary:
         if e.op == "^":
             s = format_expr(e.left, _ATOM) + "^" + format_expr(e.right, _NEG)
             return _wrap(s, _POW, prec)
         own = _BINARY_PREC[e.op]
-        op = "div" if e.op == "//" else e.op
-        s = f"{format_expr(e.left, own)} {op} {format_expr(e.right, own + 1)}"
-        return _wrap(s, own, prec)
+        first, steps = left_chain(e)
+        parts = [format_expr(first, own)]
+        for op, right, _node in steps:
+            parts.append(f"{'div' if op == '//' else op} {format_expr(right, own + 1)}")
+        return _wrap(" ".join(parts), own, prec)
     if t is ast.Compare:
         s = f"{format_expr(e.left, _SUM)} {e.op} {format_expr(e.right, _SUM)}"
         return _wrap(s, _CMP, prec)
@@ -75,8 +84,9 @@ def format_expr(e, prec: int = _LOWEST) -> str:
         s = f"{format_expr(e.item, _SUM)} in {format_set(e.container)}"
         return _wrap(s, _CMP, prec)
     if t is ast.Cond:
-        s = f"if {format_expr(e.test)} then {format_expr(e.then)} else {format_expr(e.orelse)}"
-        return _wrap(s, _LOWEST, prec)
+        conds, last = else_chain(e)
+        s = " else ".join(f"if {format_expr(c.test)} then {format_expr(c.then)}" for c in conds)
+        return _wrap(f"{s} else {format_expr(last)}", _LOWEST, prec)
     if t is ast.Aggregate:
         s = f"{e.kind} {e.var} in {format_set(e.domain)}: {format_expr(e.body)}"
         return _wrap(s, _LOWEST, prec)

@@ -15,8 +15,9 @@ each stage walks a chain with a loop (see :func:`left_chain`,
 n-ary node (:class:`mdpdsl.ir.Sum`, :class:`~mdpdsl.ir.Product`,
 :class:`~mdpdsl.ir.And`, :class:`~mdpdsl.ir.Or`,
 :class:`~mdpdsl.ir.Cases`).  Parentheses that nest (``x + (y * (z - ...))``),
-calls, indices, aggregates, ``^`` and the other operands of an ``if`` each
-add a level.
+including a parenthesised right operand of the same operator
+(``a and (b and c)``), calls, indices, aggregates, ``^`` and the other
+operands of an ``if`` each add a level.
 """
 
 from __future__ import annotations
@@ -108,10 +109,8 @@ def _continues(parent, child) -> bool:
     """Whether ``child`` continues a chain of ``parent`` (so it adds no level)."""
     if isinstance(parent, ast.Binary) and isinstance(child, ast.Binary):
         ops = chain_class(parent.op)
-        if ops is None or child.op not in ops:
-            return False
-        # and/or chains are flattened on both sides, the others along their left operand.
-        return parent.op in ("and", "or") or child is parent.left
+        # Along the left operand only: a parenthesised right operand, a + (b + c), is nesting.
+        return ops is not None and child.op in ops and child is parent.left
     if isinstance(parent, ast.Cond) and isinstance(child, ast.Cond):
         return child is parent.orelse
     if isinstance(parent, ast.Unary) and isinstance(child, ast.Unary):

@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 __all__ = [
     "PROB_TOLERANCE", "model_error", "check_fault", "check_update_domain", "check_probability_sum",
     "check_probability_range", "check_some_action", "check_clock_increases", "check_initial_support",
-    "check_discount_cycles", "check_state_count", "check_reachable_count",
+    "check_discount_cycles", "check_state_count", "check_code_space", "check_reachable_count",
 ]
 
 #: Outcome probabilities of an action must sum to 1 within this tolerance.
@@ -164,6 +164,17 @@ def check_state_count(mir: ir.ModelIR, n_states: int, largest: Sequence[tuple[st
     raise model_error(mir, "E600", f"the model has {n_states:,} states, more than --max-states {max_states:,}",
                       mir.spans.get("model"), notes=(f"largest components: {parts}",),
                       hint="raise --max-states, build --reachable, use a streaming backend (--backend backward) or --bilevel")
+
+
+def check_code_space(mir: ir.ModelIR, n_states: int, largest: Sequence[tuple[str, int]]) -> None:
+    """E600: the product has more states than 64-bit state codes can number (whatever ``--max-states`` says)."""
+    if n_states - 1 <= np.iinfo(np.int64).max:
+        return
+    parts = ", ".join(f"{name} ({n:,})" for name, n in largest[:4])
+    raise model_error(mir, "E600", f"the model has {n_states:,} states, more than 64-bit state codes can number "
+                                   f"(at most {np.iinfo(np.int64).max + 1:,})",
+                      mir.spans.get("model"), notes=(f"largest components: {parts}",),
+                      hint="make the components' domains smaller, or split the model (--bilevel needs state codes too)")
 
 
 def check_reachable_count(mir: ir.ModelIR, n_reachable: int, max_states: Optional[int]) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Callable, Iterator, Optional
 
 import numpy as np
@@ -64,6 +65,7 @@ class Lowering:
         self.order = order
         self.axis = {cid: i for i, cid in enumerate(order)}
         self.shape = tuple(comps[cid].size for cid in order)
+        checks.check_code_space(model_ir, math.prod(self.shape), self.size_report())
         self.specs = [
             ComponentSpec(c.name, c.kind, c.lo, c.size, tuple(c.labels) if c.labels else None, c.tag, c.is_clock, c.family, c.index)
             for c in comps

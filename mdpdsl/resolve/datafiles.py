@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import io
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +22,7 @@ from .. import ast, ir
 from ..errors import suggest
 from ..ir import BOOL, INT, REAL, Ty
 from ..values import format_value
-from .context import EMPTY_SCOPE, Job
+from .context import EMPTY_SCOPE, INT_MAX, Job
 
 __all__ = ["fill_path_params", "PATH_PARAM", "TableData", "DataFileLoader", "shown_path"]
 
@@ -132,6 +133,9 @@ class DataFileLoader(Job):
         header = None
         if not all(_is_cell_value(c) for c in rows[0]):
             header, rows = [c.strip() for c in rows[0]], rows[1:]
+            if not rows:
+                self.ctx.error("E503", f"{path.name} has a header row but no data rows", load.span)
+                return None
         width = {len(r) for r in rows}
         if len(width) > 1:
             self.ctx.error("E503", f"{path.name}: rows have different numbers of columns ({sorted(width)})", load.span)
@@ -140,17 +144,13 @@ class DataFileLoader(Job):
         for i, r in enumerate(rows):
             row = []
             for c in r:
-                c = c.strip()
-                if c.lower() in ("true", "false"):
-                    row.append(1.0 if c.lower() == "true" else 0.0)
-                    continue
-                try:
-                    row.append(float(c))
-                except ValueError:
-                    self.ctx.error("E503", f"{path.name}, row {i + 1 + (header is not None)}: '{c}' is not a number", load.span)
+                value, problem = _cell(c.strip())
+                if problem is not None:
+                    self.ctx.error("E503", f"{path.name}, row {i + 1 + (header is not None)}: {problem}", load.span)
                     return None
+                row.append(value)
             cells.append(row)
-        array = np.array(cells, dtype=np.float64)
+        array = _cells_array(cells)
         if load.column is None:
             return array
         return self.pick_column(array, header, path, load)
@@ -180,13 +180,22 @@ class DataFileLoader(Job):
         return array[first - 1:last]
 
     def as_table(self, array: np.ndarray, rel: str, load: ast.Load, item: ast.ConstDecl, shape: tuple) -> Optional[TableData]:
-        """The values as a table of ``shape``: ints where every value is whole, else reals (or bools)."""
+        """The values as a table of ``shape``: ints where every value is whole (and fits 64 bits), else reals (or bools).
+
+        Values a table cannot hold exactly -- integers beyond 64 bits, NaN and
+        infinities -- are refused (E503), naming the first one.
+        """
+        problem = _unrepresentable(array)
+        if problem is not None:
+            self.ctx.error("E503", f"{rel}: {problem}", load.span,
+                           hint="tables hold 64-bit integers and finite 64-bit reals")
+            return None
         if array.dtype == np.bool_:
             ty = BOOL
         elif np.issubdtype(array.dtype, np.integer):
             ty, array = INT, array.astype(np.int64)
         elif np.issubdtype(array.dtype, np.floating):
-            if np.all(np.isfinite(array)) and np.all(array == np.round(array)):
+            if np.all(array == np.round(array)) and np.all(np.abs(array) < 2.0**63):
                 ty, array = INT, array.astype(np.int64)
             else:
                 ty, array = REAL, array.astype(np.float64)
@@ -206,6 +215,57 @@ class DataFileLoader(Job):
                            load.span, hint="one row per element of the first index set, one column per element of the second")
             return None
         return TableData(array, ty)
+
+
+_INTEGER_CELL = re.compile(r"[-+]?[0-9]+")
+
+
+def _cell(text: str) -> tuple[object, Optional[str]]:
+    """A CSV cell's value (an exact int, a float, or 1/0 for true/false), or what is wrong with it."""
+    low = text.lower()
+    if low in ("true", "false"):
+        return (1 if low == "true" else 0), None
+    if _INTEGER_CELL.fullmatch(text):
+        value = int(text)
+        if not -INT_MAX - 1 <= value <= INT_MAX:
+            return None, f"{_clip(text)} is beyond 64-bit integers (at most {INT_MAX})"
+        return value, None
+    try:
+        value = float(text)
+    except ValueError:
+        return None, f"'{_clip(text)}' is not a number"
+    if not math.isfinite(value):
+        return None, f"'{_clip(text)}' is not a finite number"
+    return value, None
+
+
+def _cells_array(cells: list) -> np.ndarray:
+    """The cells as one array: int64 when every cell is an int (exactly, even beyond 2**53), else float64."""
+    if all(isinstance(v, int) for row in cells for v in row):
+        return np.array(cells, dtype=np.int64).reshape(len(cells), -1)
+    return np.array(cells, dtype=np.float64).reshape(len(cells), -1)
+
+
+def _unrepresentable(array: np.ndarray) -> Optional[str]:
+    """What in ``array`` no table can hold (NaN, infinities, integers beyond int64), or ``None``."""
+    if np.issubdtype(array.dtype, np.floating):
+        bad = ~np.isfinite(array)
+        if bad.any():
+            where = np.unravel_index(int(np.flatnonzero(bad)[0]), array.shape)
+            return f"the value at index {_index_text(where)} is {array[where]}, not a finite number"
+    elif np.issubdtype(array.dtype, np.unsignedinteger) and array.size and array.max() > INT_MAX:
+        where = np.unravel_index(int(np.argmax(array > INT_MAX)), array.shape)
+        return f"the value at index {_index_text(where)} is {array[where]}, beyond 64-bit integers (at most {INT_MAX})"
+    return None
+
+
+def _index_text(where: tuple) -> str:
+    return "(" + ", ".join(str(int(i)) for i in where) + ")" if len(where) != 1 else str(int(where[0]))
+
+
+def _clip(text: str, limit: int = 40) -> str:
+    """``text`` cut to ``limit`` characters (a cell in a message, not the whole of a huge one)."""
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def _is_cell_value(cell: str) -> bool:
