@@ -20,6 +20,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from . import ir
+from .numeric import Bounds, overflow_mask, step_overflow_mask
 
 __all__ = ["Evaluator", "eval_const", "Fault"]
 
@@ -61,6 +62,10 @@ class Evaluator:
         The action id under which ``action == NAME`` tests are evaluated.
     base:
         An evaluator over the same states whose memo serves action-free nodes.
+    bounds:
+        Static value ranges (:class:`~mdpdsl.numeric.Bounds`), which spare the
+        overflow checks of results that cannot leave the numeric range
+        (default: the base's, or ranges known from literals and tables only).
     """
 
     def __init__(
@@ -69,6 +74,7 @@ class Evaluator:
         comp_value: Callable[[int], np.ndarray],
         action: Optional[int] = None,
         base: Optional["Evaluator"] = None,
+        bounds: Optional[Bounds] = None,
     ):
         self.tables = tables
         self.comp_value = comp_value
@@ -77,6 +83,9 @@ class Evaluator:
         self.memo: dict = {}
         self._uses_action: dict = base._uses_action if base is not None else {}
         self._can_fault: dict = base._can_fault if base is not None else {}
+        if bounds is None:
+            bounds = base.bounds if base is not None else Bounds(tables)
+        self.bounds = bounds
 
     # ---------------------------------------------------------------- helpers
     def node_uses_action(self, node: ir.Node) -> bool:
@@ -98,13 +107,14 @@ class Evaluator:
                 or (t is ir.Fn and node.name == "sqrt")
                 or t is ir.Lookup
                 or t is ir.Select
+                or self.bounds.needs_check(node)
             )
             got = own or any(self.can_fault(c) for c in node.children())
             self._can_fault[node] = got
         return got
 
     def with_action(self, action: int) -> "Evaluator":
-        return Evaluator(self.tables, self.comp_value, action=action, base=self)
+        return Evaluator(self.tables, self.comp_value, action=action, base=self, bounds=self.bounds)
 
     # ---------------------------------------------------------------- evaluation
     def value(self, node: ir.Node):
@@ -189,16 +199,18 @@ class Evaluator:
         """A :class:`~mdpdsl.ir.Sum` or :class:`~mdpdsl.ir.Product`: the binary steps, left to right."""
         items = node.items
         tys = ir.chain_types(items, node.ops)
-        out = self.value(items[0])
-        for op, item, ty in zip(node.ops, items[1:], tys[1:], strict=True):
-            out = _apply_binary(op, out, self.value(item), ty)
+        value = self.value
+        out = value(items[0])
+        with np.errstate(all="ignore"):
+            for op, item, ty in zip(node.ops, items[1:], tys[1:], strict=True):
+                out = _binary_op(op, out, value(item), ty)
         return out
 
     def _chain_prefixes(self, node):
         """The value before each step of a chain, and each step's type (for the fault checks)."""
         tys = ir.chain_types(node.items, node.ops)
         before = [self.value(node.items[0])]
-        for op, item, ty in zip(node.ops, node.items[1:-1], tys[1:-1], strict=True):
+        for op, item, ty in zip(node.ops[:-1], node.items[1:-1], tys[1:-1], strict=True):
             before.append(_apply_binary(op, before[-1], self.value(item), ty))
         return before, tys
 
@@ -340,6 +352,30 @@ class Evaluator:
 
     def _own_fault(self, node: ir.Node, cond) -> Optional[Fault]:
         """A fault of ``node`` itself (its operands evaluate cleanly) where ``cond`` holds."""
+        fault = self._operation_fault(node, cond)
+        if fault is None and self.bounds.needs_check(node):
+            fault = self._overflow_fault(node, cond)
+        return fault
+
+    def _overflow_fault(self, node: ir.Node, cond) -> Optional[Fault]:
+        """E407 where ``node``'s result leaves the 64-bit integers or the finite reals (see :mod:`mdpdsl.numeric`)."""
+        if type(node) is ir.Sum or type(node) is ir.Product:
+            before, tys = self._chain_prefixes(node)
+            after = before[1:] + [self.value(node)]
+            for k, (op, item) in enumerate(zip(node.ops, node.items[1:], strict=True)):
+                bad = step_overflow_mask(op, before[k], self.value(item), after[k], tys[k + 1]) & cond
+                if np.any(bad):
+                    return Fault("E407", _overflow_message(tys[k + 1]), node, bad, node.step_span(k))
+            return None
+        bad = overflow_mask(node, [self.value(c) for c in node.children()], self.value(node)) & cond
+        if not np.any(bad):
+            return None
+        if type(node) is ir.Fn and node.name != "abs":
+            return Fault("E407", f"{node.name}() of a value beyond 64-bit integers", node, bad)
+        return Fault("E407", _overflow_message(node.ty), node, bad)
+
+    def _operation_fault(self, node: ir.Node, cond) -> Optional[Fault]:
+        """A division by zero, a bad power or square root, an index out of range, where ``cond`` holds."""
         t = type(node)
         if t is ir.Bin and node.op in ("/", "//", "%"):
             b = self.value(node.right)
@@ -385,31 +421,42 @@ class Evaluator:
         return None
 
 
+def _overflow_message(ty: ir.Ty) -> str:
+    if ty.kind == "real":
+        return "real overflow (a value beyond the 64-bit reals, about ±1.8e308)"
+    return "integer overflow (a value beyond 64-bit integers)"
+
+
 def _apply_binary(op: str, a, b, ty: ir.Ty):
     """``a op b`` on arrays, for a result of type ``ty`` (an integer division by zero gives a placeholder: faults are found apart)."""
     with np.errstate(all="ignore"):
-        if op == "+":
-            return a + b
-        if op == "-":
-            return a - b
-        if op == "*":
-            return a * b
-        if op == "/":
-            return np.true_divide(a, b)
-        if op == "//":
-            if ty.kind == "int":
-                safe = np.where(b == 0, 1, b)
-                return np.floor_divide(a, safe)
-            return np.floor_divide(a, b)
-        if op == "%":
-            if ty.kind == "int":
-                safe = np.where(b == 0, 1, b)
-                return np.mod(a, safe)
-            return np.mod(a, b)
-        if op == "^":
-            if ty.kind == "int":
-                return np.power(a, np.maximum(b, 0))
-            return np.power(np.asarray(a, dtype=np.float64), b)
+        return _binary_op(op, a, b, ty)
+
+
+def _binary_op(op: str, a, b, ty: ir.Ty):
+    """:func:`_apply_binary` without its ``errstate`` (the caller holds one)."""
+    if op == "+":
+        return a + b
+    if op == "-":
+        return a - b
+    if op == "*":
+        return a * b
+    if op == "/":
+        return np.true_divide(a, b)
+    if op == "//":
+        if ty.kind == "int":
+            safe = np.where(b == 0, 1, b)
+            return np.floor_divide(a, safe)
+        return np.floor_divide(a, b)
+    if op == "%":
+        if ty.kind == "int":
+            safe = np.where(b == 0, 1, b)
+            return np.mod(a, safe)
+        return np.mod(a, b)
+    if op == "^":
+        if ty.kind == "int":
+            return np.power(a, np.maximum(b, 0))
+        return np.power(np.asarray(a, dtype=np.float64), b)
     raise TypeError(op)  # pragma: no cover
 
 

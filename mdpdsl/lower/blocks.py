@@ -111,7 +111,7 @@ class Block:
         # Not a bound method: the evaluator (and its memo of block-sized arrays) must not keep the
         # block alive in a reference cycle, or every block would wait for the garbage collector.
         self.comp_value = _CachedValues(values_of)
-        self.ev = Evaluator(lowering.ir.tables, self.comp_value)
+        self.ev = Evaluator(lowering.ir.tables, self.comp_value, bounds=getattr(lowering, "bounds", None))
 
     # ---------------------------------------------------------------- constructors
     @classmethod

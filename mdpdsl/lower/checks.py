@@ -28,6 +28,7 @@ import numpy as np
 
 from .. import ir
 from ..errors import Diagnostic, MdpdslError, Span
+from ..numeric import PROB_TOLERANCE
 from .blocks import Block, first_bad_state
 
 if TYPE_CHECKING:
@@ -36,12 +37,10 @@ if TYPE_CHECKING:
 
 __all__ = [
     "PROB_TOLERANCE", "model_error", "check_fault", "check_update_domain", "check_probability_sum",
-    "check_probability_range", "check_some_action", "check_clock_increases", "check_initial_support",
+    "check_probability_range", "clamp_probability", "check_rewards_finite", "check_some_action", "check_clock_increases", "check_initial_support",
     "check_discount_cycles", "check_state_count", "check_code_space", "check_reachable_count",
 ]
 
-#: Outcome probabilities of an action must sum to 1 within this tolerance.
-PROB_TOLERANCE = 1e-9
 
 
 def model_error(mir: ir.ModelIR, code: str, message: str, span: Optional[Span], example: Optional[dict] = None,
@@ -75,13 +74,33 @@ def check_update_domain(block: Block, comp: ir.Component, where: str, value, dig
 
 
 def check_probability_range(block: Block, outcome: ir.OutcomeIR, where: str, prob, available) -> None:
-    """E402: a state-dependent outcome probability is outside [0, 1] (or NaN) where the action is available."""
+    """E402: a state-dependent outcome probability is outside [0, 1] (or NaN) where the action is available.
+
+    Within :data:`~mdpdsl.numeric.PROB_TOLERANCE` of [0, 1] is rounding, not an error
+    (the caller clamps it, :func:`clamp_probability`).
+    """
     if isinstance(outcome.prob, ir.Lit):
         return  # the resolver checked constant probabilities
-    bad = block.first_bad(available & ((prob < 0) | (prob > 1) | np.isnan(prob)), prob)
+    bad = block.first_bad(available & ((prob < -PROB_TOLERANCE) | (prob > 1 + PROB_TOLERANCE) | np.isnan(prob)), prob)
     if bad is not None:
         raise model_error(block.lowering.ir, "E402", f"the probability of {where} is {float(bad.value):g}, outside [0, 1]",
                           outcome.prob.span or outcome.span, bad.example)
+
+
+def clamp_probability(prob):
+    """A probability within :data:`~mdpdsl.numeric.PROB_TOLERANCE` of [0, 1] moved into it (after :func:`check_probability_range`)."""
+    return np.clip(prob, 0.0, 1.0)
+
+
+def check_rewards_finite(block: Block, action: ir.ActionIR, total, available) -> None:
+    """E407: the reward terms of ``action`` (each finite) add up beyond the 64-bit reals where it is available."""
+    bad = block.first_bad(available & ~np.isfinite(total), total)
+    if bad is None:
+        return
+    mir = block.lowering.ir
+    raise model_error(mir, "E407", f"real overflow: the rewards of action '{action.name}' add up to {float(bad.value)}",
+                      mir.rewards[0].span if mir.rewards else action.span, bad.example,
+                      hint="each reward term is finite, their sum is not: make the terms smaller")
 
 
 def check_probability_sum(block: Block, action: ir.ActionIR, total, available) -> None:

@@ -133,6 +133,7 @@ def evaluate_action(block: Block, action: ir.ActionIR, nonterminal, arrays: Tran
         checks.check_fault(block, ev, outcome.prob, available, f"the probability of {where}")
         prob = np.asarray(ev.value(outcome.prob), dtype=np.float64)
         checks.check_probability_range(block, outcome, where, prob, available)
+        prob = checks.clamp_probability(prob)
         total = total + prob
         relevant = available & (prob > 0)
         if not np.any(relevant):
@@ -186,6 +187,7 @@ def evaluate_rewards(block: Block, available: dict, want_parts: bool) -> tuple[n
                 parts[term.name][aid] = val
             acc = val if acc is None else acc + val
         if acc is not None:
+            checks.check_rewards_finite(block, low.ir.actions[aid], acc, avail)
             R_view[..., aid] = np.where(avail, acc, 0.0) if avail.ndim else (acc if bool(avail) else 0.0)
     return R, parts
 

@@ -9,6 +9,7 @@ import numpy as np
 
 from .. import ir
 from ..model import ComponentSpec, StateCodec
+from ..numeric import Bounds
 from . import checks, initial
 from .assembly import DenseLayer, Layer, csr_rows
 from .blocks import Block
@@ -76,9 +77,16 @@ class Lowering:
         self.layer_size = int(np.prod(self.shape[1:])) if len(self.shape) > 1 else 1
         self.n_actions = len(model_ir.actions)
         self.max_outcomes = max((len(a.outcomes) for a in model_ir.actions), default=1)
+        self.bounds = Bounds(model_ir.tables, self.component_range)
         self.index_dtype = np.int32 if self.n_codes * max(self.n_actions, 1) * self.max_outcomes < 2**31 - 1 else np.int64
 
     # ---------------------------------------------------------------- states
+    def component_range(self, cid: int) -> tuple[int, int]:
+        """The smallest and largest value of component ``cid`` (enums and bools: their digits)."""
+        c = self.ir.components[cid]
+        lo = c.lo if c.kind == "range" else 0
+        return lo, lo + c.size - 1
+
     def state_of_code(self, code: int) -> dict:
         """The named valuation of a state code."""
         return {c.name: spec.value_of((code // int(self.strides[c.cid])) % c.size)

@@ -12,6 +12,7 @@ from typing import Optional
 from .. import ast, ir
 from ..errors import Span, suggest
 from ..ir import ERROR, REAL, Ty
+from ..numeric import PROB_TOLERANCE
 from ..values import format_value
 from .context import Job, Scope, error_node
 from .names import kind_name
@@ -82,7 +83,9 @@ class ActionBuilder(Job):
                 prob = error_node(oc.prob.span)
             elif isinstance(prob, ir.Lit) and prob.ty is not ERROR:
                 p = float(prob.value)
-                if not (0.0 <= p <= 1.0):
+                if -PROB_TOLERANCE <= p < 0.0 or 1.0 < p <= 1.0 + PROB_TOLERANCE:  # rounding, e.g. 0.3 - 3 * 0.1
+                    prob = ir.Lit(min(max(p, 0.0), 1.0), REAL, prob.span)
+                elif not (0.0 <= p <= 1.0):
                     ctx.error("E402", f"probability {format_value(prob.value)} of action '{a.name}' is outside [0, 1]", oc.prob.span,
                               notes=[f"it is a constant: the same in every state where '{a.name}' is available"])
         updates = self.updates(oc.updates, scope, f"action '{a.name}'")
@@ -94,7 +97,7 @@ class ActionBuilder(Job):
         consts = [o.prob for o in outcomes if isinstance(o.prob, ir.Lit) and o.prob.ty is not ERROR]
         if len(consts) == len(outcomes) and outcomes:
             total = sum(float(p.value) for p in consts)
-            if abs(total - 1.0) > 1e-9:
+            if abs(total - 1.0) > PROB_TOLERANCE:
                 self.ctx.error("E401", f"the probabilities of action '{a.name}' sum to {total:.12g}, not 1",
                                item.outcomes[0].span.merge(item.outcomes[-1].span),
                                notes=[f"they are constants: the same in every state where '{a.name}' is available"],

@@ -29,7 +29,7 @@ def parse_param_value(text, ty: Ty):
                 return int(text)
             raise ValueError
         if ty.kind == "real":
-            return float(text)
+            return _finite(float(text))
         raise ValueError
     s = str(text).strip()
     if ty.kind == "bool":
@@ -44,8 +44,15 @@ def parse_param_value(text, ty: Ty):
             return int(s)
         raise ValueError
     if ty.kind == "real":
-        return float(s)
+        return _finite(float(s))
     raise ValueError
+
+
+def _finite(value: float) -> float:
+    """``value`` if it is a finite real; ValueError for NaN and infinities (reals are finite)."""
+    if not math.isfinite(value):
+        raise ValueError(value)
+    return value
 
 
 class Declarations(Job):

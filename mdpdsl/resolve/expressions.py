@@ -11,6 +11,8 @@ out as a node of the error type, which suppresses follow-on errors.
 
 from __future__ import annotations
 
+import math
+
 from .. import ast, ir
 from ..ir import BOOL, ERROR, INT, REAL, Ty
 from . import folding
@@ -108,6 +110,9 @@ class ExpressionResolver(ReferenceRules, OperatorRules, SetRules):
         return ir.Lit(e.value, INT, e.span)
 
     def real_lit(self, e: ast.RealLit, scope: Scope) -> ir.Node:
+        if not math.isfinite(e.value):
+            self.ctx.error("E407", f"number {e.text} is too large (reals are 64-bit: at most about 1.8e308)", e.span)
+            return error_node(e.span)
         return ir.Lit(e.value, REAL, e.span)
 
     def bool_lit(self, e: ast.BoolLit, scope: Scope) -> ir.Node:

@@ -20,6 +20,7 @@ from .. import ir
 from ..errors import Span
 from ..evaluate import eval_const
 from ..ir import BOOL, ERROR
+from ..numeric import constant_problem
 
 __all__ = ["fold", "fold_chain", "fold_cases", "FoldFault"]
 
@@ -88,7 +89,9 @@ def fold(node: ir.Node, tables: Mapping[str, ir.Table]) -> ir.Node:
 def _evaluate(node: ir.Node, tables) -> ir.Lit:
     value, fault = eval_const(node, tables)
     if fault is not None:
-        raise FoldFault(fault.code, fault.message, fault.span or node.span)
+        # An integer overflow is worth its exact value (numpy's has wrapped around).
+        exact = constant_problem(node) if fault.code == "E407" else None
+        raise FoldFault(fault.code, exact or fault.message, fault.span or node.span)
     kind = node.ty.kind
     if kind == "real":
         value = float(value)

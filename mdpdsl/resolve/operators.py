@@ -8,9 +8,12 @@ resolver's ``ctx``, ``node``, ``fold``, ``join_types``, ``set_expr``,
 
 from __future__ import annotations
 
+import math
+
 from .. import ast, ir
 from ..ir import BOOL, ERROR, INT, REAL
 from ..nesting import chain_class, else_chain, left_chain, unary_chain
+from ..numeric import INT_MAX, int_fits
 from . import folding
 from .context import Scope, error_node
 
@@ -32,10 +35,20 @@ def sum_terms(terms: list, ty, span) -> ir.Node:
     """``t1 + t2 + ...`` with the literal terms added up into one (at the end).
 
     Two terms are a :class:`~mdpdsl.ir.Bin`, more one :class:`~mdpdsl.ir.Sum`.
+
+    Raises
+    ------
+    FoldFault
+        ``E407`` when the literal terms add up beyond 64-bit integers (or to an infinite real).
     """
     consts = [t for t in terms if isinstance(t, ir.Lit)]
     rest = [t for t in terms if not isinstance(t, ir.Lit)]
     total = sum(t.value for t in consts) if consts else 0
+    if ty.kind == "int" and not int_fits(int(total)):
+        raise folding.FoldFault("E407", f"integer overflow: the constant terms add up to {int(total)}, beyond 64-bit "
+                                        f"integers (at most {INT_MAX})", span)
+    if ty.kind == "real" and not math.isfinite(float(total)):
+        raise folding.FoldFault("E407", "real overflow: the constant terms add up beyond the 64-bit reals", span)
     if not rest:
         return ir.Lit(float(total) if ty.kind == "real" else int(total), ty, span)
     if total != 0:
@@ -301,7 +314,7 @@ class OperatorRules:
                 return error_node(e.span)
         ty = REAL if any(b.ty.kind == "real" for b in bodies) else INT
         if kind == "sum":
-            return sum_terms(bodies, ty, e.span)
+            return self.summed(bodies, ty, e.span)
         if not bodies:
             self.ctx.error("E411", f"'{kind}' over an empty set", e.span)
             return error_node(e.span)
@@ -319,4 +332,12 @@ class OperatorRules:
         if kind == "forall":
             return self.fold(ir.And(tuple(bodies), span=e.span))
         terms = [self.fold(ir.If(b, ir.Lit(1, INT), ir.Lit(0, INT), INT, e.span)) for b in bodies]
-        return sum_terms(terms, INT, e.span)
+        return self.summed(terms, INT, e.span)
+
+    def summed(self, terms: list, ty, span) -> ir.Node:
+        """:func:`sum_terms`, reporting a constant total out of range."""
+        try:
+            return sum_terms(terms, ty, span)
+        except folding.FoldFault as fault:
+            self.ctx.error(fault.code, fault.message, fault.span)
+            return error_node(span)

@@ -15,6 +15,7 @@ from .. import ast, ir
 from ..errors import suggest
 from ..evaluate import Evaluator
 from ..ir import ERROR, INT, Ty
+from ..numeric import Bounds
 from ..values import format_value
 from .context import EMPTY_SCOPE, Abort, Job, ResolveContext, Scope
 from .datafiles import DataFileLoader, TableData
@@ -216,7 +217,11 @@ class TableBuilder(Job):
             sh[axis] = dom.size
             return vals.reshape(sh)
 
-        ev = Evaluator(self.ctx.tables, axis_values)
+        def axis_range(cid):
+            vals = domains[-cid - 1].values()
+            return min(vals), max(vals)
+
+        ev = Evaluator(self.ctx.tables, axis_values, bounds=Bounds(self.ctx.tables, axis_range))
         fault = ev.find_fault(node, True)
         if fault is not None:
             self.ctx.error(fault.code, f"{fault.message} while computing table '{item.name}'", fault.span or value.span)
