@@ -22,6 +22,7 @@ __all__ = [
     "MdpdslError",
     "render",
     "suggest",
+    "clip",
     "CODES",
 ]
 
@@ -114,6 +115,9 @@ class Diagnostic:
         ``"error"`` or ``"warning"``.
     notes:
         Extra lines of explanation.
+    related:
+        Other places in ``path`` the problem involves, as ``(span, label)``
+        (e.g. the first of two declarations of one name); shown with a caret each.
     """
 
     code: str
@@ -124,6 +128,7 @@ class Diagnostic:
     example_state: Mapping[str, object] | None = None
     severity: str = "error"
     notes: tuple[str, ...] = field(default_factory=tuple)
+    related: tuple[tuple[Span, str], ...] = field(default_factory=tuple)
 
     def location(self) -> str:
         if self.path is None:
@@ -152,6 +157,9 @@ class Diagnostic:
             out["example_state"] = {k: _jsonable(v) for k, v in self.example_state.items()}
         if self.notes:
             out["notes"] = list(self.notes)
+        if self.related:
+            out["related"] = [{"line": sp.line, "column": sp.column, "end_line": sp.end_line, "end_column": sp.end_column,
+                               "message": label} for sp, label in self.related]
         return out
 
 
@@ -203,8 +211,46 @@ def suggest(name: str, candidates: Iterable[str]) -> str | None:
     return "did you mean " + ", ".join(f"'{c}'" for c in close[:-1]) + f" or '{close[-1]}'?"
 
 
+#: Source lines longer than this are shown clipped around the caret, with "..." where text was left out.
+LINE_LIMIT = 160
+
+
+def clip(text: str, limit: int = 60) -> str:
+    """``text`` cut to ``limit`` characters with ``...`` (a piece of source or data quoted in a message)."""
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def _excerpt(src: str, start: int, width: int) -> tuple[str, int, int]:
+    """A source line as shown, the caret's column and width in it: clipped to :data:`LINE_LIMIT` around the caret."""
+    if len(src) <= LINE_LIMIT:
+        return src, start, width
+    lo = max(0, min(start - 1 - LINE_LIMIT // 4, len(src) - LINE_LIMIT))
+    hi = min(len(src), lo + LINE_LIMIT)
+    prefix, suffix = ("..." if lo > 0 else ""), ("..." if hi < len(src) else "")
+    width = max(1, min(width, hi - (start - 1)))
+    return prefix + src[lo:hi] + suffix, start - lo + len(prefix), width
+
+
+def _source_lines(span: Span, src_lines: list[str], label: str = "") -> list[str]:
+    """The gutter, the (clipped) source line and the caret of ``span``."""
+    src = src_lines[span.line - 1].expandtabs(1)
+    gutter = str(span.line)
+    pad = " " * len(gutter)
+    start = max(span.column, 1)
+    if span.end_line == span.line:
+        width = max(span.end_column - span.column, 1)
+    else:
+        width = max(len(src) - start + 1, 1)
+    shown, start, width = _excerpt(src, start, width)
+    return [f" {pad} |", f" {gutter} | {shown}", f" {pad} | " + " " * (start - 1) + "^" * width + (f" {label}" if label else "")]
+
+
 def render(diagnostics: Sequence[Diagnostic], sources: Mapping[str, str] | None = None) -> str:
-    """Render diagnostics in ``file:line:col: error[CODE]: message`` form with carets."""
+    """Render diagnostics in ``file:line:col: error[CODE]: message`` form with carets.
+
+    A source line longer than :data:`LINE_LIMIT` characters is shown clipped
+    around the caret, with ``...`` where text was left out.
+    """
     sources = sources or {}
     blocks = []
     for d in diagnostics:
@@ -213,17 +259,10 @@ def render(diagnostics: Sequence[Diagnostic], sources: Mapping[str, str] | None 
         if d.span is not None and text is not None:
             src_lines = text.splitlines()
             if 1 <= d.span.line <= len(src_lines):
-                src = src_lines[d.span.line - 1].expandtabs(1)
-                gutter = str(d.span.line)
-                pad = " " * len(gutter)
-                lines.append(f" {pad} |")
-                lines.append(f" {gutter} | {src}")
-                start = max(d.span.column, 1)
-                if d.span.end_line == d.span.line:
-                    width = max(d.span.end_column - d.span.column, 1)
-                else:
-                    width = max(len(src) - start + 1, 1)
-                lines.append(f" {pad} | " + " " * (start - 1) + "^" * width)
+                lines += _source_lines(d.span, src_lines)
+                for span, label in d.related:
+                    if 1 <= span.line <= len(src_lines):
+                        lines += _source_lines(span, src_lines, label)
         if d.example_state is not None:
             lines.append(f"  = example state: {format_state(d.example_state)}")
         for note in d.notes:

@@ -19,7 +19,7 @@ from lark import Token, v_args
 from lark.visitors import Transformer_NonRecursive
 
 from . import ast
-from .errors import Diagnostic, MdpdslError, Span
+from .errors import Diagnostic, MdpdslError, Span, clip
 from .nesting import check_nesting
 
 __all__ = ["parse", "grammar_text", "KEYWORDS"]
@@ -613,7 +613,7 @@ def _token_error(exc: lark.exceptions.UnexpectedToken, text: str, path: str) -> 
 
 
 def _describe_token(token: Token) -> str:
-    value = str(token)
+    value = clip(str(token), 40)
     if token.type == "NAME":
         return f"name '{value}'"
     if token.type in ("INT", "FLOAT"):

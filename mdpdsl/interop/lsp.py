@@ -248,6 +248,7 @@ def _lsp_diagnostic(types, d: Diagnostic, lines: list[str], path: str):
     if d.example_state is not None:
         extra.append(f"example state: {format_state(d.example_state)}")
     extra += [f"note: {n}" for n in d.notes]
+    extra += [f"note: {label} (line {sp.line}, column {sp.column})" for sp, label in d.related]
     if d.hint:
         extra.append(f"hint: {d.hint}")
     return types.Diagnostic(

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Iterator, Optional
 
 from .. import ast, ir
-from ..errors import Diagnostic, Span
+from ..errors import Diagnostic, Span, clip
 from ..ir import ERROR, Ty
 from ..nesting import MAX_NESTING, nesting_error
 from .names import NameRegistry
@@ -115,11 +115,12 @@ class ResolveContext:
         self.allow_state = True  # False while resolving a value that must be known when compiling
         self.in_reward = False  # True while resolving a reward's value and condition ('action == NAME' allowed)
 
-    def error(self, code: str, message: str, span: Optional[Span] = None, hint: Optional[str] = None, notes=()) -> None:
+    def error(self, code: str, message: str, span: Optional[Span] = None, hint: Optional[str] = None, notes=(),
+              related=()) -> None:
         """Record a diagnostic (once: the same code at the same span is reported only the first time)."""
         if span is not None and any(d.code == code and d.span == span for d in self.diags):
             return  # the same problem seen again (e.g. once per member of a family)
-        self.diags.append(Diagnostic(code, message, span, self.path, hint=hint, notes=tuple(notes)))
+        self.diags.append(Diagnostic(code, message, span, self.path, hint=hint, notes=tuple(notes), related=tuple(related)))
 
     def has_errors(self) -> bool:
         return any(d.severity == "error" for d in self.diags)
@@ -151,7 +152,7 @@ class ResolveContext:
         """The source text of a one-line span (``"this"`` for a longer one)."""
         lines = self.model.text.splitlines()
         if span.line == span.end_line and 1 <= span.line <= len(lines):
-            return lines[span.line - 1][span.column - 1: span.end_column - 1]
+            return clip(lines[span.line - 1][span.column - 1: span.end_column - 1])
         return "this"
 
     @contextmanager

@@ -28,9 +28,12 @@ class RewardBuilder(Job):
     def __init__(self, ctx: ResolveContext, exprs, actions):
         super().__init__(ctx, exprs)
         self.actions = actions
+        self.declared: dict = {}  # reward name -> the span of its name, where first declared
 
     def reward_decl(self, item: ast.RewardDecl) -> list[ir.RewardTerm]:
         """One reward term per member of the reward's binder."""
+        if self.duplicate(item):
+            return []
         if item.tag is not None and item.tag not in REWARD_TAGS:
             self.ctx.error("E205", f"unknown reward tag '{item.tag}'", item.tag_span,
                            hint=suggest(item.tag, REWARD_TAGS) or "reward tags are 'tgts' and 'obst'")
@@ -43,6 +46,17 @@ class RewardBuilder(Job):
             if term is not None:
                 terms.append(term)
         return terms
+
+    def duplicate(self, item: ast.RewardDecl) -> bool:
+        """E201 if a reward of ``item``'s name was declared before (reward terms are known by name)."""
+        first = self.declared.setdefault(item.name, item.name_span)
+        if first is item.name_span:
+            return False
+        self.ctx.error("E201", f"reward '{item.name}' is declared twice", item.name_span,
+                       related=[(first, "first declared here")],
+                       hint="give each reward its own name (a reward with a binder, reward r[k in S], "
+                            "declares one term per element)")
+        return True
 
     def reward_term(self, item: ast.RewardDecl, m: Member, index_set: Optional[str]) -> Optional[ir.RewardTerm]:
         name = item.name if not m.index else f"{item.name}[{m.index[0]}]"
