@@ -350,6 +350,19 @@ class CompiledModel:
     build_seconds: float = 0.0
     reachable_only: bool = False
     ir: object = field(default=None, repr=False)
+    #: The fingerprint read from a saved model (a model compiled here computes its own from :attr:`ir`).
+    saved_fingerprint: Optional[str] = field(default=None, repr=False)
+
+    def fingerprint(self) -> Optional[str]:
+        """The :func:`~mdpdsl.fingerprint.model_fingerprint` of this model's semantics and shape (``None``: unknown)."""
+        if self.ir is None:
+            return self.saved_fingerprint
+        got = getattr(self, "_fingerprint", None)
+        if got is None:
+            from .fingerprint import model_fingerprint
+
+            got = self._fingerprint = model_fingerprint(self.ir, self.n_states, self.n_actions)
+        return got
 
     # ---------------------------------------------------------------- sizes
     @property
@@ -456,6 +469,7 @@ class CompiledModel:
             "reachable_only": self.reachable_only,
             "reward_parts": self.reward_parts.names,
             "reward_tags": [self.reward_parts.tags.get(n) for n in self.reward_parts.names],
+            "fingerprint": self.fingerprint(),
         }
         arrays = {
             "meta": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
@@ -500,5 +514,5 @@ def load(path: str | os.PathLike) -> CompiledModel:
             mask=z["mask"], terminal=z["terminal"], init_index=z["init_index"], init_prob=z["init_prob"],
             codec=codec, reward_parts=parts, layers=z["layers"] if "layers" in z else None,
             clock=meta.get("clock"), params=meta.get("params", {}), source_path=meta.get("source_path"),
-            reachable_only=meta.get("reachable_only", False),
+            reachable_only=meta.get("reachable_only", False), saved_fingerprint=meta.get("fingerprint"),
         )

@@ -80,6 +80,11 @@ class Policy:
         Upper bound on ``max |V - V*|`` when one is known, else ``None``.
     seconds:
         Wall-clock solve time.
+    model_fingerprint:
+        The :func:`~mdpdsl.fingerprint.model_fingerprint` of the model it was
+        solved for (``None``: unknown, e.g. a file written by an older mdpdsl).
+    model_params:
+        That model's parameter values.
     """
 
     values: np.ndarray
@@ -99,6 +104,8 @@ class Policy:
     init_prob: Optional[np.ndarray] = None
     init_defaults: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+    model_fingerprint: Optional[str] = None
+    model_params: dict = field(default_factory=dict)
 
     # ---------------------------------------------------------------- queries
     @property
@@ -159,6 +166,8 @@ class Policy:
             "codec": self.codec.to_json(),
             "init_defaults": self.init_defaults,
             "info": _jsonable(self.info),
+            "model_fingerprint": self.model_fingerprint,
+            "model_params": _jsonable(self.model_params),
         }
         arrays = {"meta": None, "actions": self.actions}
         layered = getattr(self.values, "layers", None)
@@ -177,6 +186,35 @@ class Policy:
             arrays["init_index"] = self.init_index
             arrays["init_prob"] = self.init_prob
         return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
+
+    def check_fits(self, model, what: str = "the policy") -> Optional[str]:
+        """Check that this policy was solved for ``model`` (a :class:`~mdpdsl.model.CompiledModel`).
+
+        Compares fingerprints of the semantics (a comment or a reformatting of
+        the model is fine; other parameters, an edited model or other data
+        files are not) and the number of states.
+
+        Returns
+        -------
+        str or None
+            A warning when the policy carries no fingerprint (an older file):
+            then only the number of states is checked.
+
+        Raises
+        ------
+        MdpdslError
+            ``E802`` when the policy belongs to another model.
+        """
+        from .fingerprint import policy_mismatch
+
+        if self.n_states != model.n_states:
+            raise MdpdslError(Diagnostic("E802", f"{what} has {self.n_states:,} states; this model has {model.n_states:,}",
+                                         hint="pass the same -p parameters (and --reachable) used when solving"))
+        current = model.fingerprint()
+        if current is None:
+            return None
+        return policy_mismatch(self.model_fingerprint, self.model_params if self.model_fingerprint else None,
+                               current, dict(model.params), what)
 
     def to_csv(self, path: str | os.PathLike, states: Optional[np.ndarray] = None) -> Path:
         """Export ``state components..., action, value`` rows (all states, or ``states``)."""
@@ -232,4 +270,5 @@ def load_policy(path: str | os.PathLike) -> Policy:
             init_index=z["init_index"] if "init_index" in z else None,
             init_prob=z["init_prob"] if "init_prob" in z else None,
             init_defaults=meta.get("init_defaults", {}), info=meta.get("info", {}),
+            model_fingerprint=meta.get("model_fingerprint"), model_params=meta.get("model_params", {}),
         )

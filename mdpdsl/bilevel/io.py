@@ -2,8 +2,9 @@
 
 A mission file (``.npz``, no pickle) holds each low level's matrices, policy
 and option model, and the high level's decision points, values and options,
-plus a fingerprint of the model text and parameters: loading it against a
-different model is refused.  :func:`export_levels` writes every level as a
+plus a fingerprint of the model's semantics (:func:`mdpdsl.fingerprint.ir_fingerprint`:
+the resolved model, its parameters and data, not its text): loading it
+against a different model is refused, a comment or a reformatting is fine.  :func:`export_levels` writes every level as a
 standalone compiled model (``.npz``) with a JSON manifest, for other planners.
 """
 
@@ -18,6 +19,7 @@ import scipy.sparse as sp
 
 from ..errors import Diagnostic, MdpdslError
 from ..files import atomic_write, open_npz
+from ..fingerprint import ir_fingerprint
 from ..lower import Lowering
 from ..model import CompiledModel, RewardParts, StateCodec
 from ..policy import Policy
@@ -27,10 +29,17 @@ from .structure import low_level_ir
 
 __all__ = ["fingerprint", "save_mission", "load_mission", "export_levels"]
 
-FORMAT = 1
+#: 2: the fingerprint is of the semantics; 1 (read too): of the text and parameters.
+FORMAT = 2
 
 
 def fingerprint(model_ir) -> str:
+    """The fingerprint a mission of ``model_ir`` carries (see :func:`mdpdsl.fingerprint.ir_fingerprint`)."""
+    return ir_fingerprint(model_ir)
+
+
+def _text_fingerprint(model_ir) -> str:
+    """What format 1 missions carry: a digest of the model text and parameters."""
     h = hashlib.sha256()
     h.update(model_ir.text.encode())
     h.update(json.dumps({k: (v if not hasattr(v, "item") else v.item()) for k, v in sorted(model_ir.params.items())},
@@ -78,8 +87,12 @@ def load_mission(bl, path) -> None:
 
 
 def _load_into(bl, path, z, meta) -> None:
-    if meta["fingerprint"] != fingerprint(bl.ir):
+    old_format = meta.get("format", 1) < 2
+    if meta["fingerprint"] != (_text_fingerprint(bl.ir) if old_format else fingerprint(bl.ir)):
+        notes = ("it was written by an older mdpdsl, whose fingerprint covers the model's text: "
+                 "any edit, even of a comment, tells it apart",) if old_format else ()
         raise MdpdslError(Diagnostic("E803", f"{path} was solved for a different model or different parameters",
+                                     notes=notes,
                                      hint=f"it belongs to model '{meta['model']}'; pass the same file and -p values, or re-solve"))
     if meta["fidelity"] != bl.fidelity:
         raise MdpdslError(Diagnostic("E803", f"{path} holds a '{meta['fidelity']}' solution, not '{bl.fidelity}'",

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..errors import Diagnostic, MdpdslError
 from .bilevel import simulate_bilevel, solve_bilevel
 from .common import (
     EXIT_NOT_CONVERGED,
@@ -182,9 +181,9 @@ def cmd_simulate(args) -> int:
     model = compile_ir(mir, reachable=args.reachable)
     if args.policy:
         policy = load_policy(args.policy)
-        if policy.n_states != model.n_states:
-            raise MdpdslError(Diagnostic("E802", f"{args.policy} has {policy.n_states:,} states; this model has {model.n_states:,}",
-                                         hint="pass the same -p parameters (and --reachable) used when solving"))
+        warning = policy.check_fits(model, args.policy)
+        if warning:
+            sys.stderr.write(f"mdpdsl: warning: {warning}\n")
     else:
         policy = solve(model, args.backend or "auto", tol=args.tol, max_iter=args.max_iter, seed=args.seed)
     with Progress("simulating") as bar:

@@ -114,7 +114,7 @@ def solve(model: Union[CompiledModel, ModelIR], backend: str = "auto", *, tol: O
     opts = SolveOptions(tol=tol, max_iter=max_iter, seed=seed, progress=progress, extra=extra)
     if isinstance(model, ModelIR):
         if b.streaming:
-            return b.solve_ir(model, opts)
+            return _stamped(b.solve_ir(model, opts), model)
         from ..lower import compile_ir
 
         model = compile_ir(model)
@@ -122,7 +122,20 @@ def solve(model: Union[CompiledModel, ModelIR], backend: str = "auto", *, tol: O
     if reason:
         raise MdpdslError(Diagnostic("E801", f"backend '{b.name}' cannot solve this model: {reason}",
                                      hint=_alternative(b.name, model)))
-    return b.solve_model(model, opts)
+    return _stamped(b.solve_model(model, opts), model)
+
+
+def _stamped(policy: Policy, model: Union[CompiledModel, ModelIR]) -> Policy:
+    """``policy`` with the fingerprint of the model it was solved for (see :mod:`mdpdsl.fingerprint`)."""
+    if isinstance(model, ModelIR):
+        from ..fingerprint import model_fingerprint
+
+        policy.model_fingerprint = model_fingerprint(model, policy.n_states, len(model.actions))
+        policy.model_params = dict(model.params)
+    else:
+        policy.model_fingerprint = model.fingerprint()
+        policy.model_params = dict(model.params)
+    return policy
 
 
 def _alternative(name: str, model: CompiledModel) -> str:
