@@ -35,7 +35,7 @@ __all__ = [
     "EXIT_OK", "EXIT_ERROR", "EXIT_USAGE", "EXIT_NOT_CONVERGED", "EXIT_INTERNAL", "EXIT_INTERRUPTED",
     "COMMANDS", "command", "parse_params", "peak_memory_mb", "emit_json", "emit_diagnostics_json",
     "internal_error_message", "Progress", "add_model_args", "add_executor_args", "add_max_states_arg", "max_states",
-    "fmt_count", "check_solve_memory",
+    "fmt_count", "check_solve_memory", "check_built_memory",
 ]
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_NOT_CONVERGED, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 70, 130
@@ -218,3 +218,15 @@ def check_solve_memory(mir, backend: str, streamed: bool, limit, can_stream: boo
             pass
     alternatives.append("fewer targets or a smaller grid")
     check_memory(est, limit, "try " + ", or ".join(alternatives))
+
+
+def check_built_memory(model, backend: str, limit) -> None:
+    """Refuse (E601) to solve a built model (a ``--reachable`` build) whose estimated peak memory exceeds ``limit``.
+
+    The estimate counts the states really built, not the full product
+    (:func:`mdpdsl.parallel.memory.estimate_built`).
+    """
+    from ..parallel.memory import check_memory, estimate_built, physical_memory
+
+    limit = int(0.8 * physical_memory()) if limit is None else limit
+    check_memory(estimate_built(model, backend), limit, "try fewer reachable states (a smaller model), or --bilevel")

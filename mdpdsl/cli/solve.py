@@ -13,6 +13,7 @@ from .common import (
     add_executor_args,
     add_max_states_arg,
     add_model_args,
+    check_built_memory,
     check_solve_memory,
     command,
     emit_json,
@@ -105,7 +106,8 @@ def cmd_solve(args) -> int:
     name = choose_backend(mir) if args.backend == "auto" else args.backend
     backend = get_backend(name)
     streamed = backend.streaming and not args.reachable
-    check_solve_memory(mir, name, streamed, args.max_memory)
+    if not args.reachable:  # a reachable build is estimated once built: its size is unknown until then
+        check_solve_memory(mir, name, streamed, args.max_memory)
     build_seconds = 0.0
     with Progress(f"solving ({name})") as bar:
         if streamed:
@@ -113,6 +115,8 @@ def cmd_solve(args) -> int:
         else:
             with Progress("compiling") as cbar:
                 model = compile_ir(mir, reachable=args.reachable, max_states=args.max_states, progress=cbar)
+            if args.reachable:
+                check_built_memory(model, name, args.max_memory)
             build_seconds = model.build_seconds
             policy = solve(model, name, tol=args.tol, max_iter=args.max_iter, seed=args.seed, progress=bar)
     return report_solve(args, mir, policy, backend, build_seconds)
@@ -177,8 +181,11 @@ def cmd_simulate(args) -> int:
     mir = check_file(args.file, parse_params(args.param))
     if args.bilevel:  # the controller is simulated on the model text: no flat matrices needed
         return simulate_bilevel(args, mir)
-    check_solve_memory(mir, args.backend or "backward", False, args.max_memory, can_stream=False)
+    if not args.reachable:
+        check_solve_memory(mir, args.backend or "backward", False, args.max_memory, can_stream=False)
     model = compile_ir(mir, reachable=args.reachable)
+    if args.reachable:
+        check_built_memory(model, args.backend or "backward", args.max_memory)
     if args.policy:
         policy = load_policy(args.policy)
         warning = policy.check_fits(model, args.policy)

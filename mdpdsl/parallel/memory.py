@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from ..errors import Diagnostic, MdpdslError
 from ..ir import ModelIR
 
-__all__ = ["Estimate", "estimate", "physical_memory", "check_memory", "parse_size"]
+__all__ = ["Estimate", "estimate", "estimate_built", "physical_memory", "check_memory", "parse_size"]
 
 _BLOCK_ENTRIES = 1 << 23
 
@@ -132,6 +132,32 @@ def estimate(m: ModelIR, backend: str, reachable: bool = False) -> Estimate:
         parts["solver"] = S * A * 8 + S * 8
     else:
         parts["solver"] = S * 8 * 3
+    return Estimate(backend, int(sum(parts.values())), parts)
+
+
+def _solver_bytes(backend: str, S: int, A: int, nnz: int) -> int:
+    """What a backend allocates beyond the model's arrays (values, policy, Q tables, factorisations)."""
+    if backend == "vi":
+        return S * A * 8 * 3 + S * 8 * 3
+    if backend == "pi":
+        return S * A * 8 * 2 + nnz * 8 * 10  # the LU factor: a rough allowance
+    if backend in ("qlearning", "sarsa"):
+        return S * A * 8 + S * 8
+    return S * 8 * 3
+
+
+def estimate_built(model, backend: str) -> Estimate:
+    """Estimated peak memory of solving an already built model (e.g. a reachable-only build) with ``backend``.
+
+    Counts the model's arrays as they are (its transitions, rewards and
+    mask) and what the backend allocates for the states the model really has.
+    """
+    P = model.P
+    parts = {
+        "model (built)": int(P.data.nbytes + P.indices.nbytes + P.indptr.nbytes + model.R.nbytes + model.mask.nbytes
+                             + model.terminal.nbytes),
+        "solver": _solver_bytes(backend, model.n_states, model.n_actions, int(P.nnz)),
+    }
     return Estimate(backend, int(sum(parts.values())), parts)
 
 
