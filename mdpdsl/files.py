@@ -9,6 +9,7 @@ nothing heavy: numpy is imported only when an ``.npz`` file is opened.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from contextlib import contextmanager
@@ -17,7 +18,8 @@ from typing import Callable, Iterable, Optional
 
 from .errors import Diagnostic, MdpdslError
 
-__all__ = ["atomic_write", "atomic_write_text", "ensure_directory", "open_npz", "json_default", "dumps_json"]
+__all__ = ["atomic_write", "atomic_write_text", "ensure_directory", "open_npz", "json_default", "json_safe",
+           "dumps_json"]
 
 
 def atomic_write(path: str | os.PathLike, writer: Callable, mode: str = "wb") -> Path:
@@ -144,6 +146,28 @@ def json_default(o):
     raise TypeError(type(o))
 
 
+def json_safe(obj):
+    """``obj`` with numpy values as Python ones and every non-finite float (NaN, ±inf) as ``None``.
+
+    JSON has no NaN or Infinity (Python's ``json`` would write them, which no
+    other JSON reader accepts): an undefined or unbounded number is ``null``.
+
+    Examples
+    --------
+    >>> json_safe({"residual": float("nan"), "v": [1.0, float("inf")]})
+    {'residual': None, 'v': [1.0, None]}
+    """
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if hasattr(obj, "tolist") and not isinstance(obj, (str, bytes)):  # numpy arrays and scalars
+        return json_safe(obj.tolist())
+    return obj
+
+
 def dumps_json(obj, indent: Optional[int] = 2) -> str:
-    """``obj`` as JSON text, numpy values included (see :func:`json_default`)."""
-    return json.dumps(obj, indent=indent, default=json_default)
+    """``obj`` as JSON text, numpy values included (see :func:`json_default`), NaN and infinities as ``null``."""
+    return json.dumps(json_safe(obj), indent=indent, default=json_default, allow_nan=False)

@@ -137,10 +137,10 @@ class Policy:
         out = {
             "backend": self.backend,
             "iterations": int(self.iterations),
-            "residual": float(self.residual),
+            "residual": _finite_or_none(self.residual),  # None: no residual (model-free learners)
             "converged": bool(self.converged),
             "guarantee": self.guarantee,
-            "error_bound": self.error_bound,
+            "error_bound": _finite_or_none(self.error_bound),
             "solve_seconds": float(self.seconds),
         }
         if self.init_index is not None:
@@ -238,6 +238,14 @@ class Policy:
                 text.truncate()
 
         return atomic_write(path, write)
+
+
+def _finite_or_none(x) -> Optional[float]:
+    """``x`` as a float, or ``None`` if it is ``None``, NaN or infinite (JSON has no such numbers)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if np.isfinite(x) else None
 
 
 def _jsonable(obj):
