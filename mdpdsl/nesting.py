@@ -138,7 +138,7 @@ def check_nesting(model: ast.Model) -> Optional[Diagnostic]:
         stack = [(item, 0, getattr(item, "span", None))]
         while stack:
             node, depth, span = stack.pop()
-            if depth > MAX_NESTING:
+            if depth > MAX_NESTING:  # ``span``: the innermost expression still within the limit, holding ``node``
                 return nesting_error(span, model.path)
             for child in reversed(_children(node)):  # reversed: the leftmost too-deep node is found first
                 if child is None or isinstance(child, (str, int, float, bool, Span)):
@@ -149,5 +149,5 @@ def check_nesting(model: ast.Model) -> Optional[Diagnostic]:
                     step = 1
                 else:
                     step = 0
-                stack.append((child, depth + step, getattr(child, "span", span)))
+                stack.append((child, depth + step, getattr(node, "span", span)))
     return None

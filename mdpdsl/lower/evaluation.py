@@ -185,7 +185,11 @@ def evaluate_rewards(block: Block, available: dict, want_parts: bool) -> tuple[n
             val = np.asarray(ev.value(term.value), dtype=np.float64)
             if want_parts:
                 parts[term.name][aid] = val
-            acc = val if acc is None else acc + val
+            if acc is None:
+                acc = val
+            else:
+                with np.errstate(over="ignore"):  # an infinite total is reported below, not warned about
+                    acc = acc + val
         if acc is not None:
             checks.check_rewards_finite(block, low.ir.actions[aid], acc, avail)
             R_view[..., aid] = np.where(avail, acc, 0.0) if avail.ndim else (acc if bool(avail) else 0.0)
