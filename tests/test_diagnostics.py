@@ -243,3 +243,26 @@ def test_byte_order_mark_and_non_ascii_names():
     mdpdsl.compile("\ufeff" + HEAD + "state x : 0..1\naction a : skip\n")  # was E102 at 1:1
     d = only(HEAD + "state café : 0..1\naction a : skip\n")
     assert d.code == "E102" and d.hint == "names use ASCII letters, digits and '_' only"
+
+
+def test_a_diagnostic_on_a_two_megabyte_line_shows_a_clipped_excerpt():
+    from mdpdsl.errors import LINE_LIMIT, Diagnostic, Span, render
+
+    line = "reward r : " + " " * 1_000_000 + "x + nope + x" + " " * 500_000 + "// " + "#" * 500_000
+    text = "mdp m\ndiscount 0.9\nstate x : 0..3\naction a : skip\n" + line + "\n"
+    with pytest.raises(MdpdslError) as info:
+        mdpdsl.check(text)
+    rendered = str(info.value)
+    head, _bar, src, caret, *_ = rendered.splitlines()
+    assert head.startswith("<string>:5:") and "unknown name 'nope'" in head
+    assert len(rendered) < 1000 and len(src) < LINE_LIMIT + 20
+    assert src.startswith(" 5 | ...") and src.endswith("...")
+    assert src[caret.index("^"):caret.index("^") + 4] == "nope"
+    # Short lines are shown whole, as before; the start and the end of a long line are clipped on one side only.
+    short = render([Diagnostic("E200", "m", Span(1, 3, 1, 4), "f")], {"f": "ab c de"})
+    assert short.splitlines()[2] == " 1 | ab c de"
+    start = render([Diagnostic("E200", "m", Span(1, 1, 1, 2), "f")], {"f": "y" + "x" * 5000})
+    assert start.splitlines()[2].startswith(" 1 | yxx") and start.splitlines()[2].endswith("...")
+    end = render([Diagnostic("E200", "m", Span(1, 5001, 1, 5002), "f")], {"f": "x" * 5000 + "y"})
+    assert end.splitlines()[2].endswith("xy") and end.splitlines()[2].startswith(" 1 | ...")
+    assert end.splitlines()[3].endswith("^")

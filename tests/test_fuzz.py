@@ -1,8 +1,9 @@
 """Property tests: whatever text it is given, the compiler fails only with MdpdslError.
 
 Inputs are the shipped examples mutated at the token level (delete, duplicate,
-swap, insert a token, replace one by a number, cut a stretch out) and random
-text.  Every rejection must render to ``file:line:col: error[CODE]`` text and
+swap, insert a token, replace one by a number, cut a stretch out), random
+text, random streams of the language's tokens, and generated expressions
+with long chains and deep nesting (sometimes past the nesting limit).  Every rejection must render to ``file:line:col: error[CODE]`` text and
 to JSON.  The CLI is driven in-process on mutated files and must exit 0 or 1
 without an internal error.  Deterministic (``derandomize``) and bounded: a few
 seconds.
@@ -20,6 +21,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import mdpdsl
+import mdpdsl.fmt
+import mdpdsl.parse
 from mdpdsl import MdpdslError
 from mdpdsl.cli import main as cli_main
 from mdpdsl.errors import CODES
@@ -140,3 +143,67 @@ def test_cli_never_fails_internally(workdir, capsys, text, command):
     assert "internal error" not in err and "Traceback" not in err
     if rc == 1:
         assert _HEAD.match(err.splitlines()[0]), err
+
+
+# ---------------------------------------------------------------- random token streams
+
+_TOKENS = sorted(mdpdsl.parse.KEYWORDS) + list("()[]{}:,'=+-*/%^<>|") + [
+    "..", "==", "!=", "<=", ">=", "init when", "x", "y", "N", "S", "k", "f", "0", "1", "3", "0.5", "1e3",
+    "1e999", "9223372036854775808", "\n", '"data/case010.csv"',
+]
+
+
+@settings(FUZZ, max_examples=150)
+@given(st.lists(st.sampled_from(_TOKENS), max_size=60), st.booleans())
+def test_random_token_streams_raise_only_mdpdsl_errors(toks, with_header):
+    text = ("mdp m\ndiscount 0.9\nstate x : 0..3\n" if with_header else "") + " ".join(toks)
+    compile_or_reject(text)
+
+
+# ---------------------------------------------------------------- long and deep expressions
+
+_EXPR_HEAD = "mdp m\ndiscount 0.9\nparam N = 3\nstate x : 0..3\nstate b : bool\naction a : x' = min(x + 1, 3)\n"
+_NUM = ["x", "1", "2.5", "N", "(x - 1)", "9223372036854775807", "1e300"]
+_BOOL = ["b", "x > 1", "true", "not b"]
+
+
+@st.composite
+def numeric_expressions(draw, depth=0):
+    """A number-valued expression: long chains, deep nesting (sometimes past the limit), aggregates."""
+    kind = draw(st.sampled_from(["leaf", "chain", "nest", "if", "ifchain", "neg", "agg", "call"] if depth < 160 else ["leaf"]))
+    if kind == "leaf":
+        return draw(st.sampled_from(_NUM))
+    if kind == "chain":
+        n = draw(st.sampled_from([3, 50, 2000]))
+        op = draw(st.sampled_from([" + ", " - ", " * ", " / ", " div ", " % "]))
+        return op.join(draw(st.sampled_from(_NUM)) for _ in range(n))
+    if kind == "nest":  # one more level of parentheses that nest, repeated many times
+        n = draw(st.sampled_from([1, 40, 120]))
+        inner = draw(numeric_expressions(depth=depth + n))
+        return "x + (" * n + inner + ")" * n
+    if kind == "if":
+        return f"if {draw(st.sampled_from(_BOOL))} then ({draw(numeric_expressions(depth=depth + 1))}) else 0"
+    if kind == "ifchain":
+        n = draw(st.sampled_from([2, 300]))
+        return "".join(f"if x == {i % 4} then {i} else " for i in range(n)) + "0"
+    if kind == "neg":
+        return "-" * draw(st.sampled_from([1, 2, 501])) + f"({draw(numeric_expressions(depth=depth + 1))})"
+    if kind == "agg":
+        n = draw(st.sampled_from([1, 100, 3000]))
+        return f"(sum k in 1..{n}: k * {draw(st.sampled_from(_NUM))})"
+    return f"max({draw(numeric_expressions(depth=depth + 1))}, {draw(st.sampled_from(_NUM))})"
+
+
+@settings(FUZZ, max_examples=40)
+@given(numeric_expressions(), st.sampled_from(["reward r : {}", "reward r : 1 when {} > 0", "action c : x' = min(max(floor({}), 0), 3)",
+                                                "formula f = {}\nreward r : f + f"]))
+def test_long_and_deep_expressions_raise_only_mdpdsl_errors(expr, where):
+    text = _EXPR_HEAD + where.format(expr) + "\n"
+    compile_or_reject(text)
+    try:
+        tree = mdpdsl.parse.parse(text)
+    except MdpdslError as exc:
+        assert_clean_rejection(exc)
+        return
+    out = mdpdsl.fmt.format_model(tree)
+    assert mdpdsl.fmt.format_model(mdpdsl.parse.parse(out)) == out

@@ -183,3 +183,19 @@ def test_analysis_keeps_definitions_while_the_text_is_broken():
     assert "value `4`" in good.hover("N")
     assert good.hover("nothing") is None
     assert good.word_at(5, 7) == ("step", 7, 11)
+
+
+def test_long_deep_and_overflowing_documents_get_their_diagnostics_published(client, tmp_path):
+    head = "mdp m\ndiscount 0.9\nstate x : 0..3\naction a : x' = min(x + 1, 3)\n"
+    cases = {
+        "long.mdp": (head + "reward r : " + " + ".join(["x"] * 5000) + "\n"
+                     + "reward q : " + "".join(f"if x == {i % 4} then {i} else " for i in range(1000)) + "0\n", []),
+        "deep.mdp": (head + "reward r : " + "x * (" * 3000 + "x" + ")" * 3000 + "\n", ["E602"]),
+        "chain.mdp": (head + "formula f0 = x\n" + "".join(f"formula f{i} = f{i - 1} + 1\n" for i in range(1, 330))
+                      + "reward r : f329\n", ["E602"]),
+        "power.mdp": (head + "reward r : (x + 10) ^ 40\n", ["E407"]),
+        "huge.mdp": ("mdp m\ndiscount 0.9\nstate s[k in 1..64] : bool\naction a : skip\n", []),
+    }
+    for name, (text, codes) in cases.items():
+        uri = open_doc(client, tmp_path / name, text)
+        assert [d["code"] for d in client.diagnostics(uri, timeout=120)] == codes, name
