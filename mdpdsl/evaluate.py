@@ -20,7 +20,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from . import ir
-from .numeric import Bounds, overflow_mask, step_overflow_mask
+from .numeric import Bounds, Unchecked, overflow_mask, step_overflow_mask
 
 __all__ = ["Evaluator", "eval_const", "Fault"]
 
@@ -86,6 +86,7 @@ class Evaluator:
         if bounds is None:
             bounds = base.bounds if base is not None else Bounds(tables)
         self.bounds = bounds
+        self._checks_overflow = not isinstance(bounds, Unchecked)
 
     # ---------------------------------------------------------------- helpers
     def node_uses_action(self, node: ir.Node) -> bool:
@@ -107,7 +108,7 @@ class Evaluator:
                 or (t is ir.Fn and node.name == "sqrt")
                 or t is ir.Lookup
                 or t is ir.Select
-                or self.bounds.needs_check(node)
+                or (self._checks_overflow and self.bounds.needs_check(node))
             )
             got = own or any(self.can_fault(c) for c in node.children())
             self._can_fault[node] = got
@@ -193,12 +194,14 @@ class Evaluator:
         raise TypeError(f"cannot evaluate {node!r}")  # pragma: no cover
 
     def _binary(self, node: ir.Bin):
-        return _apply_binary(node.op, self.value(node.left), self.value(node.right), node.ty)
+        a, b = self.value(node.left), self.value(node.right)
+        with np.errstate(all="ignore"):
+            return _binary_op(node.op, a, b, node.ty)
 
     def _chain(self, node):
         """A :class:`~mdpdsl.ir.Sum` or :class:`~mdpdsl.ir.Product`: the binary steps, left to right."""
         items = node.items
-        tys = ir.chain_types(items, node.ops)
+        tys = node.step_types()
         value = self.value
         out = value(items[0])
         with np.errstate(all="ignore"):
@@ -208,7 +211,7 @@ class Evaluator:
 
     def _chain_prefixes(self, node):
         """The value before each step of a chain, and each step's type (for the fault checks)."""
-        tys = ir.chain_types(node.items, node.ops)
+        tys = node.step_types()
         before = [self.value(node.items[0])]
         for op, item, ty in zip(node.ops[:-1], node.items[1:-1], tys[1:-1], strict=True):
             before.append(_apply_binary(op, before[-1], self.value(item), ty))
@@ -350,13 +353,6 @@ class Evaluator:
             rest = rest & ~c
         return self._fault(node.default, rest)
 
-    def _own_fault(self, node: ir.Node, cond) -> Optional[Fault]:
-        """A fault of ``node`` itself (its operands evaluate cleanly) where ``cond`` holds."""
-        fault = self._operation_fault(node, cond)
-        if fault is None and self.bounds.needs_check(node):
-            fault = self._overflow_fault(node, cond)
-        return fault
-
     def _overflow_fault(self, node: ir.Node, cond) -> Optional[Fault]:
         """E407 where ``node``'s result leaves the 64-bit integers or the finite reals (see :mod:`mdpdsl.numeric`)."""
         if type(node) is ir.Sum or type(node) is ir.Product:
@@ -374,8 +370,8 @@ class Evaluator:
             return Fault("E407", f"{node.name}() of a value beyond 64-bit integers", node, bad)
         return Fault("E407", _overflow_message(node.ty), node, bad)
 
-    def _operation_fault(self, node: ir.Node, cond) -> Optional[Fault]:
-        """A division by zero, a bad power or square root, an index out of range, where ``cond`` holds."""
+    def _own_fault(self, node: ir.Node, cond) -> Optional[Fault]:
+        """A fault of ``node`` itself (its operands evaluate cleanly) where ``cond`` holds."""
         t = type(node)
         if t is ir.Bin and node.op in ("/", "//", "%"):
             b = self.value(node.right)
@@ -418,7 +414,12 @@ class Evaluator:
             bad = ~ok & cond
             if np.any(bad):
                 return Fault("E406", "index out of range for a state family", node, bad)
+        if self._checks_overflow and self.bounds.needs_check(node):
+            return self._overflow_fault(node, cond)
         return None
+
+
+_UNCHECKED = Unchecked()
 
 
 def _overflow_message(ty: ir.Ty) -> str:
@@ -460,13 +461,17 @@ def _binary_op(op: str, a, b, ty: ir.Ty):
     raise TypeError(op)  # pragma: no cover
 
 
-def eval_const(node: ir.Node, tables: dict):
-    """Evaluate a node without state references; returns (python value, fault)."""
+def eval_const(node: ir.Node, tables: dict, check_overflow: bool = True):
+    """Evaluate a node without state references; returns (python value, fault).
+
+    ``check_overflow=False`` leaves results beyond 64-bit integers or the
+    finite reals to the caller (constant folding checks them exactly).
+    """
 
     def no_state(cid):  # pragma: no cover - resolve only folds state-free nodes
         raise KeyError(cid)
 
-    ev = Evaluator(tables, no_state)
+    ev = Evaluator(tables, no_state, bounds=None if check_overflow else _UNCHECKED)
     fault = ev.find_fault(node, True)
     if fault is not None:
         return None, fault

@@ -158,8 +158,9 @@ def _node(cls):
             return h
 
     def getstate(self):
-        # The cached hash depends on this process's string hashing: never ship it.
-        return {k: v for k, v in self.__dict__.items() if k != "_h"}
+        # Cached values (the hash, which depends on this process's string hashing; a chain's
+        # step types) are not shipped: their names start with "_", no field's does.
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
 
     def setstate(self, state):
         for k, v in state.items():
@@ -276,6 +277,15 @@ class Sum(Node):
         """Where step ``k`` (``... ops[k] items[k + 1]``) is in the source (the whole chain if unknown)."""
         return self.step_spans[k] if k < len(self.step_spans) else self.span
 
+    def step_types(self) -> list[Ty]:
+        """:func:`chain_types` of this chain (computed once)."""
+        try:
+            return object.__getattribute__(self, "_tys")
+        except AttributeError:
+            tys = chain_types(self.items, self.ops)
+            object.__setattr__(self, "_tys", tys)
+            return tys
+
 
 @_node
 class Product(Node):
@@ -298,6 +308,15 @@ class Product(Node):
     def step_span(self, k: int) -> Optional[Span]:
         """Where step ``k`` (``... ops[k] items[k + 1]``) is in the source (the whole chain if unknown)."""
         return self.step_spans[k] if k < len(self.step_spans) else self.span
+
+    def step_types(self) -> list[Ty]:
+        """:func:`chain_types` of this chain (computed once)."""
+        try:
+            return object.__getattribute__(self, "_tys")
+        except AttributeError:
+            tys = chain_types(self.items, self.ops)
+            object.__setattr__(self, "_tys", tys)
+            return tys
 
 
 @_node

@@ -28,7 +28,7 @@ from typing import Optional, Sequence
 from . import ast
 from .errors import Diagnostic, Span
 
-__all__ = ["MAX_NESTING", "SUM_OPS", "PRODUCT_OPS", "chain_class", "left_chain", "else_chain", "unary_chain",
+__all__ = ["MAX_NESTING", "SUM_OPS", "PRODUCT_OPS", "CHAIN_CLASSES", "chain_class", "left_chain", "else_chain", "unary_chain",
            "nesting_error", "check_nesting"]
 
 #: The deepest an expression may nest (E602 beyond), counted in syntax levels after formulas are inlined.
@@ -39,15 +39,14 @@ SUM_OPS = frozenset({"+", "-"})
 PRODUCT_OPS = frozenset({"*", "/", "//", "%"})
 
 
+#: Operator -> the operators that continue a left-associative chain of it.
+CHAIN_CLASSES = {**{op: SUM_OPS for op in SUM_OPS}, **{op: PRODUCT_OPS for op in PRODUCT_OPS},
+                 "and": frozenset({"and"}), "or": frozenset({"or"})}
+
+
 def chain_class(op: str) -> Optional[frozenset]:
     """The operators that continue a left-associative chain of ``op`` (``None`` for ``^``, which nests)."""
-    if op in SUM_OPS:
-        return SUM_OPS
-    if op in PRODUCT_OPS:
-        return PRODUCT_OPS
-    if op in ("and", "or"):
-        return frozenset({op})
-    return None
+    return CHAIN_CLASSES.get(op)
 
 
 def left_chain(e: ast.Binary) -> tuple[object, list[tuple[str, object, ast.Binary]]]:
@@ -118,13 +117,20 @@ def _continues(parent, child) -> bool:
     return False
 
 
+_FIELDS: dict = {}  # AST node class -> the names of its fields that may hold sub-nodes
+
+
 def _children(node):
     """The sub-nodes of an AST node, a tuple (a mapping key) or a list, in field order."""
     if isinstance(node, (list, tuple)):
         return node
-    if dataclasses.is_dataclass(node) and not isinstance(node, (type, Span)):
-        return [getattr(node, f.name) for f in dataclasses.fields(node) if f.name not in ("span", "text", "path")]
-    return ()
+    names = _FIELDS.get(type(node))
+    if names is None:
+        names = ()
+        if dataclasses.is_dataclass(node) and not isinstance(node, (type, Span)):
+            names = tuple(f.name for f in dataclasses.fields(node) if f.name not in ("span", "text", "path"))
+        _FIELDS[type(node)] = names
+    return [getattr(node, name) for name in names]
 
 
 def check_nesting(model: ast.Model) -> Optional[Diagnostic]:

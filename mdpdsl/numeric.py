@@ -27,6 +27,7 @@ import numpy as np
 from . import ir
 
 __all__ = ["INT_MIN", "INT_MAX", "REAL_LIMIT", "PROB_TOLERANCE", "int_fits", "exact_int", "constant_problem", "Bounds",
+           "Unchecked",
            "ARITHMETIC_FUNCTIONS", "overflow_mask", "step_overflow_mask"]
 
 INT_MIN, INT_MAX = -(2**63), 2**63 - 1
@@ -80,29 +81,38 @@ def constant_problem(node: ir.Node) -> Optional[str]:
     if node.ty.kind != "int":
         return None
     exact = _exact_constant(node)
-    if exact is not None and not int_fits(exact):
-        return f"integer overflow: the value is {exact}, beyond 64-bit integers (at most {INT_MAX})"
-    if exact is None and _overflows_unbounded(node):
+    if exact is None or INT_MIN <= exact <= INT_MAX:
+        return None
+    if exact is _TOO_LARGE:
         return f"integer overflow: the value is beyond 64-bit integers (at most {INT_MAX})"
-    return None
+    return f"integer overflow: the value is {exact}, beyond 64-bit integers (at most {INT_MAX})"
 
 
-def _lit_int(node) -> Optional[int]:
-    return int(node.value) if isinstance(node, ir.Lit) and node.ty.kind == "int" else None
+#: The value of a power too large to compute (``2^100000``): certainly beyond 64 bits.
+_TOO_LARGE = 2**64
 
 
 def _exact_constant(node: ir.Node) -> Optional[int]:
     """The exact integer value of an int node whose operands are literals (``None``: not integer arithmetic)."""
     t = type(node)
-    if t is ir.Bin and node.op in ("+", "-", "*", "//", "%", "^"):
-        a, b = _lit_int(node.left), _lit_int(node.right)
-        if a is None or b is None:
+    if t is ir.Bin:
+        a, b = node.left, node.right
+        if not (type(a) is ir.Lit and type(b) is ir.Lit and a.ty.kind == "int" and b.ty.kind == "int"):
             return None
-        return exact_int(node.op, a, b)
-    if t is ir.Un and node.op == "neg":
-        a = _lit_int(node.operand)
-        return None if a is None else -a
-    if t is ir.Fn and node.name in ARITHMETIC_FUNCTIONS and isinstance(node.args[0], ir.Lit):
+        x, y, op = int(a.value), int(b.value), node.op
+        if op == "+":  # the common cases first, inline (this runs for every folded integer)
+            return x + y
+        if op == "-":
+            return x - y
+        if op == "*":
+            return x * y
+        if op == "^" and abs(x) >= 2 and y > 64:
+            return _TOO_LARGE
+        return exact_int(op, x, y) if op != "/" else None
+    if t is ir.Un:
+        a = node.operand
+        return -int(a.value) if node.op == "neg" and type(a) is ir.Lit and a.ty.kind == "int" else None
+    if t is ir.Fn and node.name in ARITHMETIC_FUNCTIONS and type(node.args[0]) is ir.Lit:
         arg = node.args[0]
         if arg.ty.kind == "int":
             return abs(int(arg.value)) if node.name == "abs" else int(arg.value)
@@ -111,12 +121,6 @@ def _exact_constant(node: ir.Node) -> Optional[int]:
             return None
         return {"floor": math.floor, "ceil": math.ceil, "round": round}[node.name](v)
     return None
-
-
-def _overflows_unbounded(node: ir.Node) -> bool:
-    """A power too large to compute (``2^100000``): certainly beyond 64 bits."""
-    return (type(node) is ir.Bin and node.op == "^" and _lit_int(node.left) is not None
-            and abs(_lit_int(node.left)) >= 2 and (_lit_int(node.right) or 0) > 64)
 
 
 # ---------------------------------------------------------------- static bounds
@@ -199,7 +203,7 @@ class Bounds:
         return None
 
     def _chain(self, node) -> Interval:
-        tys = ir.chain_types(node.items, node.ops)
+        tys = node.step_types()
         acc = self.of(node.items[0])
         for op, item, ty in zip(node.ops, node.items[1:], tys[1:], strict=True):
             acc = _in_range(binary_bounds(op, acc, self.of(item), ty, item), ty)
@@ -217,6 +221,16 @@ class Bounds:
                 got = (lo, hi) if not (isinstance(lo, float) and not (math.isfinite(lo) and math.isfinite(hi))) else None
             self._table_range[name] = got
         return got
+
+
+class Unchecked(Bounds):
+    """Bounds that check nothing: for callers that check results themselves (constant folding does, exactly)."""
+
+    def __init__(self):
+        super().__init__({})
+
+    def needs_check(self, node: ir.Node) -> bool:
+        return False
 
 
 def is_arithmetic(node: ir.Node) -> bool:

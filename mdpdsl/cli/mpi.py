@@ -51,8 +51,13 @@ def solve_mpi(args, report: Callable) -> int:
                 emit_diagnostics_json(exc)
             sys.stderr.write(render(exc.diagnostics, exc.sources) + "\n")
         code = EXIT_ERROR
-    except Exception as exc:  # rank 0 failed while reporting: a bug; the others wait below
-        if rank != 0 or os.environ.get("MDPDSL_DEBUG"):
+    except Exception as exc:  # a bug
+        if rank != 0:
+            # The other ranks would wait forever in a collective call: end the whole job here.
+            sys.__stderr__.write(f"[rank {rank}] " + internal_error_message(exc))
+            sys.__stderr__.flush()
+            comm.Abort(EXIT_INTERNAL)
+        if os.environ.get("MDPDSL_DEBUG"):
             raise
         sys.stderr.write(internal_error_message(exc))
         code = EXIT_INTERNAL

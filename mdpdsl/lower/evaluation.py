@@ -187,11 +187,14 @@ def evaluate_rewards(block: Block, available: dict, want_parts: bool) -> tuple[n
                 parts[term.name][aid] = val
             if acc is None:
                 acc = val
-            else:
+            elif low.reward_total_can_overflow(aid):
                 with np.errstate(over="ignore"):  # an infinite total is reported below, not warned about
                     acc = acc + val
+            else:
+                acc = acc + val
         if acc is not None:
-            checks.check_rewards_finite(block, low.ir.actions[aid], acc, avail)
+            if low.reward_total_can_overflow(aid):
+                checks.check_rewards_finite(block, low.ir.actions[aid], acc, avail)
             R_view[..., aid] = np.where(avail, acc, 0.0) if avail.ndim else (acc if bool(avail) else 0.0)
     return R, parts
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from .. import ir
 from ..model import ComponentSpec, StateCodec
-from ..numeric import Bounds
+from ..numeric import REAL_LIMIT, Bounds
 from . import checks, initial
 from .assembly import DenseLayer, Layer, csr_rows
 from .blocks import Block
@@ -86,6 +86,23 @@ class Lowering:
         c = self.ir.components[cid]
         lo = c.lo if c.kind == "range" else 0
         return lo, lo + c.size - 1
+
+    def reward_total_can_overflow(self, aid: int) -> bool:
+        """Whether the reward terms of action ``aid`` might add up beyond the 64-bit reals (else the check is skipped)."""
+        memo = self.__dict__.setdefault("_total_can_overflow", {})
+        got = memo.get(aid)
+        if got is None:
+            total = 0.0
+            for term in self.ir.rewards:
+                if term.actions is not None and aid not in term.actions:
+                    continue
+                b = self.bounds.of(term.value)
+                if b is None:
+                    total = math.inf
+                    break
+                total += max(abs(float(b[0])), abs(float(b[1])))
+            got = memo[aid] = not total <= REAL_LIMIT
+        return got
 
     def state_of_code(self, code: int) -> dict:
         """The named valuation of a state code."""

@@ -19,7 +19,7 @@ from typing import Iterator, Optional
 from .. import ast, ir
 from ..errors import Diagnostic, Span, clip
 from ..ir import ERROR, Ty
-from ..nesting import MAX_NESTING, nesting_error
+from ..nesting import nesting_error
 from .names import NameRegistry
 
 #: Nodes the expansion of families, ``for``, aggregates and formulas may create (E600 beyond).
@@ -110,7 +110,7 @@ class ResolveContext:
         # Expansion bookkeeping.
         self.formula_stack: list[str] = []  # formulas being expanded, outermost first (E203 on a repeat)
         self.unrolled = 0  # IR nodes created so far (E600 past UNROLL_LIMIT)
-        self.depth = 0  # expressions being resolved, one inside the other (E602 past MAX_NESTING)
+        self.depth = 0  # expressions being resolved, one inside the other (E602 past MAX_NESTING, see too_deep)
         # What kind of value is being resolved.
         self.allow_state = True  # False while resolving a value that must be known when compiling
         self.in_reward = False  # True while resolving a reward's value and condition ('action == NAME' allowed)
@@ -133,20 +133,14 @@ class ResolveContext:
                        span, hint="nested aggregates and formulas multiply; compute parts once in a const table")
             raise Abort
 
-    def enter(self, span: Optional[Span]) -> None:
-        """Resolve one more expression inside the current one; E602 and :class:`Abort` past :data:`MAX_NESTING`.
+    def too_deep(self, span: Optional[Span]) -> None:
+        """E602 and :class:`Abort`: expressions nest more than :data:`MAX_NESTING` deep here (``depth`` says how deep).
 
         The parser refused expressions that nest too deeply as written, so
-        only inlined formulas get here: the note names them.
+        only inlined formulas get here: the diagnostic names them.
         """
-        self.depth += 1
-        if self.depth > MAX_NESTING:
-            self.diags.append(nesting_error(span, self.path, self.formula_stack))
-            raise Abort
-
-    def leave(self) -> None:
-        """The expression :meth:`enter` began is resolved."""
-        self.depth -= 1
+        self.diags.append(nesting_error(span, self.path, self.formula_stack))
+        raise Abort
 
     def snippet(self, span: Span) -> str:
         """The source text of a one-line span (``"this"`` for a longer one)."""

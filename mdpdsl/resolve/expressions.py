@@ -15,6 +15,7 @@ import math
 
 from .. import ast, ir
 from ..ir import BOOL, ERROR, INT, REAL, Ty
+from ..nesting import MAX_NESTING
 from . import folding
 from .context import INT_MAX, ResolveContext, Scope, error_node
 from .operators import OperatorRules
@@ -77,11 +78,13 @@ class ExpressionResolver(ReferenceRules, OperatorRules, SetRules):
         rule = self.rules.get(type(e))
         if rule is None:  # pragma: no cover - the parser produces no other expressions
             raise TypeError(e)
-        ctx.enter(e.span)
+        ctx.depth += 1  # ResolveContext.enter, inlined: this runs for every expression node
+        if ctx.depth > MAX_NESTING:
+            ctx.too_deep(e.span)
         try:
             return rule(e, scope)
         finally:
-            ctx.leave()
+            ctx.depth -= 1
 
     def fold(self, node: ir.Node) -> ir.Node:
         """:func:`~mdpdsl.resolve.folding.fold` ``node``, reporting a fault (e.g. a constant division by zero)."""

@@ -14,6 +14,7 @@ literals (:func:`fold_chain`), a :class:`~mdpdsl.ir.Cases` its literal tests
 
 from __future__ import annotations
 
+import math
 from typing import Mapping, Optional
 
 from .. import ir
@@ -87,12 +88,16 @@ def fold(node: ir.Node, tables: Mapping[str, ir.Table]) -> ir.Node:
 
 
 def _evaluate(node: ir.Node, tables) -> ir.Lit:
-    value, fault = eval_const(node, tables)
+    value, fault = eval_const(node, tables, check_overflow=False)
     if fault is not None:
-        # An integer overflow is worth its exact value (numpy's has wrapped around).
-        exact = constant_problem(node) if fault.code == "E407" else None
-        raise FoldFault(fault.code, exact or fault.message, fault.span or node.span)
+        raise FoldFault(fault.code, fault.message, fault.span or node.span)
     kind = node.ty.kind
+    # The numeric rules, checked on the exact value (numpy's integers wrap around past 64 bits).
+    problem = constant_problem(node) if kind == "int" else None
+    if kind == "real" and not math.isfinite(float(value)):
+        problem = "real overflow: the value is beyond the 64-bit reals (about ±1.8e308)"
+    if problem is not None:
+        raise FoldFault("E407", problem, node.span)
     if kind == "real":
         value = float(value)
     elif kind == "int" or kind == "enum":
@@ -115,7 +120,7 @@ def fold_chain(node, tables: Mapping[str, ir.Table]) -> ir.Node:
         When a step of the literal prefix fails (e.g. a division by zero), at that step's span.
     """
     items, ops = list(node.items), list(node.ops)
-    tys = ir.chain_types(node.items, node.ops)
+    tys = node.step_types()
     k = 0  # steps folded into items[0]
     acc = items[0]
     while k < len(ops) and isinstance(acc, ir.Lit) and isinstance(items[k + 1], ir.Lit):

@@ -12,7 +12,7 @@ import math
 
 from .. import ast, ir
 from ..ir import BOOL, ERROR, INT, REAL
-from ..nesting import chain_class, else_chain, left_chain, unary_chain
+from ..nesting import CHAIN_CLASSES, else_chain, left_chain, unary_chain
 from ..numeric import INT_MAX, int_fits
 from . import folding
 from .context import Scope, error_node
@@ -64,7 +64,7 @@ class OperatorRules:
     """Resolution of operators, comparisons, membership and aggregates (a rule group of the expression resolver)."""
 
     def unary(self, e: ast.Unary, scope: Scope) -> ir.Node:
-        if isinstance(e.operand, ast.Unary) and e.operand.op == e.op:
+        if type(e.operand) is ast.Unary and e.operand.op == e.op:
             return self.unary_run(e, scope)
         x = self.node(e.operand, scope)
         if x.ty is ERROR:
@@ -96,7 +96,7 @@ class OperatorRules:
         return self.fold(ir.Un("not" if e.op == "not" else "neg", x, x.ty, e.span))
 
     def cond(self, e: ast.Cond, scope: Scope) -> ir.Node:
-        if isinstance(e.orelse, ast.Cond):
+        if type(e.orelse) is ast.Cond:
             return self.cond_chain(e, scope)
         c = self.node(e.test, scope)
         a = self.node(e.then, scope)
@@ -139,8 +139,8 @@ class OperatorRules:
         op = e.op
         if op in ("and", "or"):
             return self.junction(e, scope)
-        ops = chain_class(op)
-        if ops is not None and isinstance(e.left, ast.Binary) and e.left.op in ops:
+        ops = CHAIN_CLASSES.get(op)
+        if ops is not None and type(e.left) is ast.Binary and e.left.op in ops:
             return self.chain(e, scope)
         a = self.node(e.left, scope)
         b = self.node(e.right, scope)

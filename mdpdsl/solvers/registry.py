@@ -125,8 +125,13 @@ def solve(model: Union[CompiledModel, ModelIR], backend: str = "auto", *, tol: O
     return _stamped(b.solve_model(model, opts), model)
 
 
-def _stamped(policy: Policy, model: Union[CompiledModel, ModelIR]) -> Policy:
-    """``policy`` with the fingerprint of the model it was solved for (see :mod:`mdpdsl.fingerprint`)."""
+def _stamped(policy: Optional[Policy], model: Union[CompiledModel, ModelIR]) -> Optional[Policy]:
+    """``policy`` with the fingerprint of the model it was solved for (see :mod:`mdpdsl.fingerprint`).
+
+    ``None`` stays ``None``: an MPI backend returns the policy on rank 0 only.
+    """
+    if policy is None:
+        return None
     if isinstance(model, ModelIR):
         from ..fingerprint import model_fingerprint
 
