@@ -20,18 +20,24 @@ from typing import Callable, Optional
 import numpy as np
 
 from . import ir
+from .numeric import Bounds, Unchecked, overflow_mask, step_overflow_mask
 
 __all__ = ["Evaluator", "eval_const", "Fault"]
 
 
 class Fault:
-    """Where and why an expression cannot be evaluated."""
+    """Where and why an expression cannot be evaluated.
 
-    def __init__(self, code: str, message: str, node: ir.Node, mask):
+    ``span`` is where to point (default: the node's span; a step of a chain
+    points at that step).
+    """
+
+    def __init__(self, code: str, message: str, node: ir.Node, mask, span=None):
         self.code = code
         self.message = message
         self.node = node
         self.mask = mask
+        self.span = span if span is not None else node.span
 
 
 def _as_array(value, ty: ir.Ty):
@@ -56,6 +62,10 @@ class Evaluator:
         The action id under which ``action == NAME`` tests are evaluated.
     base:
         An evaluator over the same states whose memo serves action-free nodes.
+    bounds:
+        Static value ranges (:class:`~mdpdsl.numeric.Bounds`), which spare the
+        overflow checks of results that cannot leave the numeric range
+        (default: the base's, or ranges known from literals and tables only).
     """
 
     def __init__(
@@ -64,6 +74,7 @@ class Evaluator:
         comp_value: Callable[[int], np.ndarray],
         action: Optional[int] = None,
         base: Optional["Evaluator"] = None,
+        bounds: Optional[Bounds] = None,
     ):
         self.tables = tables
         self.comp_value = comp_value
@@ -72,6 +83,10 @@ class Evaluator:
         self.memo: dict = {}
         self._uses_action: dict = base._uses_action if base is not None else {}
         self._can_fault: dict = base._can_fault if base is not None else {}
+        if bounds is None:
+            bounds = base.bounds if base is not None else Bounds(tables)
+        self.bounds = bounds
+        self._checks_overflow = not isinstance(bounds, Unchecked)
 
     # ---------------------------------------------------------------- helpers
     def node_uses_action(self, node: ir.Node) -> bool:
@@ -88,17 +103,19 @@ class Evaluator:
             t = type(node)
             own = (
                 (t is ir.Bin and node.op in ("/", "//", "%"))
+                or (t is ir.Product and any(op in ("/", "//", "%") for op in node.ops))
                 or (t is ir.Bin and node.op == "^" and node.ty.kind == "real")
                 or (t is ir.Fn and node.name == "sqrt")
                 or t is ir.Lookup
                 or t is ir.Select
+                or (self._checks_overflow and self.bounds.needs_check(node))
             )
             got = own or any(self.can_fault(c) for c in node.children())
             self._can_fault[node] = got
         return got
 
     def with_action(self, action: int) -> "Evaluator":
-        return Evaluator(self.tables, self.comp_value, action=action, base=self)
+        return Evaluator(self.tables, self.comp_value, action=action, base=self, bounds=self.bounds)
 
     # ---------------------------------------------------------------- evaluation
     def value(self, node: ir.Node):
@@ -147,6 +164,10 @@ class Evaluator:
             return ~v if node.op == "not" else -v
         if t is ir.Bin:
             return self._binary(node)
+        if t is ir.Sum or t is ir.Product:
+            return self._chain(node)
+        if t is ir.Cases:
+            return self._cases(node)
         if t is ir.If:
             c = self.value(node.test)
             a, b = self.value(node.then), self.value(node.orelse)
@@ -174,31 +195,39 @@ class Evaluator:
 
     def _binary(self, node: ir.Bin):
         a, b = self.value(node.left), self.value(node.right)
-        op = node.op
         with np.errstate(all="ignore"):
-            if op == "+":
-                return a + b
-            if op == "-":
-                return a - b
-            if op == "*":
-                return a * b
-            if op == "/":
-                return np.true_divide(a, b)
-            if op == "//":
-                if node.ty.kind == "int":
-                    safe = np.where(b == 0, 1, b)
-                    return np.floor_divide(a, safe)
-                return np.floor_divide(a, b)
-            if op == "%":
-                if node.ty.kind == "int":
-                    safe = np.where(b == 0, 1, b)
-                    return np.mod(a, safe)
-                return np.mod(a, b)
-            if op == "^":
-                if node.ty.kind == "int":
-                    return np.power(a, np.maximum(b, 0))
-                return np.power(np.asarray(a, dtype=np.float64), b)
-        raise TypeError(op)  # pragma: no cover
+            return _binary_op(node.op, a, b, node.ty)
+
+    def _chain(self, node):
+        """A :class:`~mdpdsl.ir.Sum` or :class:`~mdpdsl.ir.Product`: the binary steps, left to right."""
+        items = node.items
+        tys = node.step_types()
+        value = self.value
+        out = value(items[0])
+        with np.errstate(all="ignore"):
+            for op, item, ty in zip(node.ops, items[1:], tys[1:], strict=True):
+                out = _binary_op(op, out, value(item), ty)
+        return out
+
+    def _chain_prefixes(self, node):
+        """The value before each step of a chain, and each step's type (for the fault checks)."""
+        tys = node.step_types()
+        before = [self.value(node.items[0])]
+        for op, item, ty in zip(node.ops[:-1], node.items[1:-1], tys[1:-1], strict=True):
+            before.append(_apply_binary(op, before[-1], self.value(item), ty))
+        return before, tys
+
+    def _cases(self, node: ir.Cases):
+        out = self.value(node.default)
+        real = node.ty.kind == "real"
+        if real:
+            out = np.asarray(out, dtype=np.float64)
+        for test, val in zip(reversed(node.tests), reversed(node.values), strict=True):
+            v = self.value(val)
+            if real:
+                v = np.asarray(v, dtype=np.float64)
+            out = np.where(self.value(test), v, out)
+        return out
 
     def _fn(self, node: ir.Fn):
         args = [self.value(a) for a in node.args]
@@ -293,6 +322,8 @@ class Evaluator:
                 or self._fault(node.then, cond & c)
                 or self._fault(node.orelse, cond & ~c)
             )
+        if t is ir.Cases:
+            return self._cases_fault(node, cond)
         if t is ir.And or t is ir.Or:
             acc = cond
             for item in node.items:
@@ -308,6 +339,37 @@ class Evaluator:
                 return f
         return self._own_fault(node, cond)
 
+    def _cases_fault(self, node: ir.Cases, cond) -> Optional[Fault]:
+        """Faults of an ``if``/``else if`` chain: each test where no earlier one held, each value where its test chose it."""
+        rest = cond
+        for test, val in zip(node.tests, node.values, strict=True):
+            f = self._fault(test, rest)
+            if f is not None:
+                return f
+            c = self.value(test)
+            f = self._fault(val, rest & c)
+            if f is not None:
+                return f
+            rest = rest & ~c
+        return self._fault(node.default, rest)
+
+    def _overflow_fault(self, node: ir.Node, cond) -> Optional[Fault]:
+        """E407 where ``node``'s result leaves the 64-bit integers or the finite reals (see :mod:`mdpdsl.numeric`)."""
+        if type(node) is ir.Sum or type(node) is ir.Product:
+            before, tys = self._chain_prefixes(node)
+            after = before[1:] + [self.value(node)]
+            for k, (op, item) in enumerate(zip(node.ops, node.items[1:], strict=True)):
+                bad = step_overflow_mask(op, before[k], self.value(item), after[k], tys[k + 1]) & cond
+                if np.any(bad):
+                    return Fault("E407", _overflow_message(tys[k + 1]), node, bad, node.step_span(k))
+            return None
+        bad = overflow_mask(node, [self.value(c) for c in node.children()], self.value(node)) & cond
+        if not np.any(bad):
+            return None
+        if type(node) is ir.Fn and node.name != "abs":
+            return Fault("E407", f"{node.name}() of a value beyond 64-bit integers", node, bad)
+        return Fault("E407", _overflow_message(node.ty), node, bad)
+
     def _own_fault(self, node: ir.Node, cond) -> Optional[Fault]:
         """A fault of ``node`` itself (its operands evaluate cleanly) where ``cond`` holds."""
         t = type(node)
@@ -316,6 +378,12 @@ class Evaluator:
             bad = (b == 0) & cond
             if np.any(bad):
                 return Fault("E405", "division by zero", node, bad)
+        elif t is ir.Product:
+            for k, (op, item) in enumerate(zip(node.ops, node.items[1:], strict=True)):
+                if op in ("/", "//", "%"):
+                    bad = (self.value(item) == 0) & cond
+                    if np.any(bad):
+                        return Fault("E405", "division by zero", node, bad, node.step_span(k))
         elif t is ir.Bin and node.op == "^" and node.ty.kind == "real":
             a, b = self.value(node.left), self.value(node.right)
             bad = ((a == 0) & (b < 0)) & cond
@@ -346,16 +414,64 @@ class Evaluator:
             bad = ~ok & cond
             if np.any(bad):
                 return Fault("E406", "index out of range for a state family", node, bad)
+        if self._checks_overflow and self.bounds.needs_check(node):
+            return self._overflow_fault(node, cond)
         return None
 
 
-def eval_const(node: ir.Node, tables: dict):
-    """Evaluate a node without state references; returns (python value, fault)."""
+_UNCHECKED = Unchecked()
+
+
+def _overflow_message(ty: ir.Ty) -> str:
+    if ty.kind == "real":
+        return "real overflow (a value beyond the 64-bit reals, about ±1.8e308)"
+    return "integer overflow (a value beyond 64-bit integers)"
+
+
+def _apply_binary(op: str, a, b, ty: ir.Ty):
+    """``a op b`` on arrays, for a result of type ``ty`` (an integer division by zero gives a placeholder: faults are found apart)."""
+    with np.errstate(all="ignore"):
+        return _binary_op(op, a, b, ty)
+
+
+def _binary_op(op: str, a, b, ty: ir.Ty):
+    """:func:`_apply_binary` without its ``errstate`` (the caller holds one)."""
+    if op == "+":
+        return a + b
+    if op == "-":
+        return a - b
+    if op == "*":
+        return a * b
+    if op == "/":
+        return np.true_divide(a, b)
+    if op == "//":
+        if ty.kind == "int":
+            safe = np.where(b == 0, 1, b)
+            return np.floor_divide(a, safe)
+        return np.floor_divide(a, b)
+    if op == "%":
+        if ty.kind == "int":
+            safe = np.where(b == 0, 1, b)
+            return np.mod(a, safe)
+        return np.mod(a, b)
+    if op == "^":
+        if ty.kind == "int":
+            return np.power(a, np.maximum(b, 0))
+        return np.power(np.asarray(a, dtype=np.float64), b)
+    raise TypeError(op)  # pragma: no cover
+
+
+def eval_const(node: ir.Node, tables: dict, check_overflow: bool = True):
+    """Evaluate a node without state references; returns (python value, fault).
+
+    ``check_overflow=False`` leaves results beyond 64-bit integers or the
+    finite reals to the caller (constant folding checks them exactly).
+    """
 
     def no_state(cid):  # pragma: no cover - resolve only folds state-free nodes
         raise KeyError(cid)
 
-    ev = Evaluator(tables, no_state)
+    ev = Evaluator(tables, no_state, bounds=None if check_overflow else _UNCHECKED)
     fault = ev.find_fault(node, True)
     if fault is not None:
         return None, fault

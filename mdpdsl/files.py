@@ -397,10 +397,15 @@ def json_default(o):
 
 
 def json_safe(obj):
-    """``obj`` with numpy values as Python values and every NaN or infinity as ``None``.
+    """``obj`` with numpy values as Python ones and every non-finite float (NaN, ±inf) as ``None``.
 
-    JSON has no NaN or infinity (``json.dumps`` would write the non-standard
-    ``NaN``/``Infinity``); mdpdsl writes ``null`` for them.
+    JSON has no NaN or Infinity (Python's ``json`` would write them, which no
+    other JSON reader accepts): an undefined or unbounded number is ``null``.
+
+    Examples
+    --------
+    >>> json_safe({"residual": float("nan"), "v": [1.0, float("inf")]})
+    {'residual': None, 'v': [1.0, None]}
     """
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None

@@ -42,7 +42,7 @@ __all__ = [
     "internal_error_message", "Progress", "add_model_args", "add_executor_args", "add_max_states_arg", "max_states",
     "fmt_count", "check_solve_memory", "EXIT_TERMINATED", "CommandLineParams", "positive_int", "seed_value",
     "tolerance", "add_force_arg", "check_outputs", "FORCE_HINT", "OUTPUT_RULES", "executor_choice", "refuse_without",
-    "memory_size", "stat_text", "add_data_root_arg", "data_root", "OPTION_RULES",
+    "memory_size", "stat_text", "add_data_root_arg", "data_root", "OPTION_RULES", "check_built_memory",
 ]
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_NOT_CONVERGED, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 70, 130
@@ -399,3 +399,13 @@ def _smaller_model(mir) -> str:
     if mir.params:
         ways.append("parameter values that give fewer states (-p)")
     return " or ".join(ways) if ways else "a model with fewer states"
+def check_built_memory(model, backend: str, limit) -> None:
+    """Refuse (E601) to solve a built model (a ``--reachable`` build) whose estimated peak memory exceeds ``limit``.
+
+    The estimate counts the states really built, not the full product
+    (:func:`mdpdsl.parallel.memory.estimate_built`).
+    """
+    from ..parallel.memory import check_memory, estimate_built, physical_memory
+
+    limit = int(0.8 * physical_memory()) if limit is None else limit
+    check_memory(estimate_built(model, backend), limit, "try fewer reachable states (a smaller model), or --bilevel")

@@ -14,6 +14,7 @@ from .common import (
     add_force_arg,
     add_max_states_arg,
     add_model_args,
+    check_built_memory,
     check_outputs,
     check_solve_memory,
     command,
@@ -115,7 +116,8 @@ def cmd_solve(args) -> int:
         raise MdpdslError(Diagnostic("E804", f"--actions-dir applies to the streamed backward solve only ({why})",
                                      hint="use --backend backward without --reachable, or drop --actions-dir "
                                           "(-o writes the policy with its actions)"))
-    check_solve_memory(mir, name, streamed, args.max_memory)
+    if not args.reachable:  # a reachable build is estimated once built: its size is unknown until then
+        check_solve_memory(mir, name, streamed, args.max_memory)
     build_seconds = 0.0
     with Progress(f"solving ({name})") as bar:
         if streamed:
@@ -123,6 +125,8 @@ def cmd_solve(args) -> int:
         else:
             with Progress("compiling") as cbar:
                 model = compile_ir(mir, reachable=args.reachable, max_states=args.max_states, progress=cbar)
+            if args.reachable:
+                check_built_memory(model, name, args.max_memory)
             build_seconds = model.build_seconds
             policy = solve(model, name, tol=args.tol, max_iter=args.max_iter, seed=args.seed, progress=bar)
     return report_solve(args, mir, policy, backend, build_seconds)
@@ -188,13 +192,16 @@ def cmd_simulate(args) -> int:
     mir = check_file(args.file, parse_params(args.param))
     if args.bilevel:  # the controller is simulated on the model text: no flat matrices needed
         return simulate_bilevel(args, mir)
-    check_solve_memory(mir, args.backend or "backward", False, args.max_memory, can_stream=False)
+    if not args.reachable:
+        check_solve_memory(mir, args.backend or "backward", False, args.max_memory, can_stream=False)
     model = compile_ir(mir, reachable=args.reachable)
+    if args.reachable:
+        check_built_memory(model, args.backend or "backward", args.max_memory)
     if args.policy:
         policy = load_policy(args.policy)
-        if policy.n_states != model.n_states:
-            raise MdpdslError(Diagnostic("E802", f"{args.policy} has {policy.n_states:,} states; this model has {model.n_states:,}",
-                                         hint="pass the same -p parameters (and --reachable) used when solving"))
+        warning = policy.check_fits(model, args.policy)
+        if warning:
+            sys.stderr.write(f"mdpdsl: warning: {warning}\n")
     else:
         policy = solve(model, args.backend or "auto", tol=args.tol, max_iter=args.max_iter, seed=args.seed)
     with Progress("simulating") as bar:

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Callable, Iterator, Optional
 
 import numpy as np
 
 from .. import ir
 from ..model import ComponentSpec, StateCodec
+from ..numeric import REAL_LIMIT, Bounds
 from . import checks, initial
 from .assembly import DenseLayer, Layer, csr_rows
 from .blocks import Block
@@ -64,6 +66,7 @@ class Lowering:
         self.order = order
         self.axis = {cid: i for i, cid in enumerate(order)}
         self.shape = tuple(comps[cid].size for cid in order)
+        checks.check_code_space(model_ir, math.prod(self.shape), self.size_report())
         self.specs = [
             ComponentSpec(c.name, c.kind, c.lo, c.size, tuple(c.labels) if c.labels else None, c.tag, c.is_clock, c.family, c.index)
             for c in comps
@@ -74,9 +77,33 @@ class Lowering:
         self.layer_size = int(np.prod(self.shape[1:])) if len(self.shape) > 1 else 1
         self.n_actions = len(model_ir.actions)
         self.max_outcomes = max((len(a.outcomes) for a in model_ir.actions), default=1)
+        self.bounds = Bounds(model_ir.tables, self.component_range)
         self.index_dtype = np.int32 if self.n_codes * max(self.n_actions, 1) * self.max_outcomes < 2**31 - 1 else np.int64
 
     # ---------------------------------------------------------------- states
+    def component_range(self, cid: int) -> tuple[int, int]:
+        """The smallest and largest value of component ``cid`` (enums and bools: their digits)."""
+        c = self.ir.components[cid]
+        lo = c.lo if c.kind == "range" else 0
+        return lo, lo + c.size - 1
+
+    def reward_total_can_overflow(self, aid: int) -> bool:
+        """Whether the reward terms of action ``aid`` might add up beyond the 64-bit reals (else the check is skipped)."""
+        memo = self.__dict__.setdefault("_total_can_overflow", {})
+        got = memo.get(aid)
+        if got is None:
+            total = 0.0
+            for term in self.ir.rewards:
+                if term.actions is not None and aid not in term.actions:
+                    continue
+                b = self.bounds.of(term.value)
+                if b is None:
+                    total = math.inf
+                    break
+                total += max(abs(float(b[0])), abs(float(b[1])))
+            got = memo[aid] = not total <= REAL_LIMIT
+        return got
+
     def state_of_code(self, code: int) -> dict:
         """The named valuation of a state code."""
         return {c.name: spec.value_of((code // int(self.strides[c.cid])) % c.size)

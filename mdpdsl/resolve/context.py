@@ -17,8 +17,9 @@ from pathlib import Path
 from typing import Iterator, Optional
 
 from .. import ast, ir
-from ..errors import Diagnostic, Span
+from ..errors import Diagnostic, Span, clip
 from ..ir import ERROR, Ty
+from ..nesting import nesting_error
 from .names import NameRegistry
 
 #: Nodes the expansion of families, ``for``, aggregates and formulas may create (E600 beyond).
@@ -119,15 +120,17 @@ class ResolveContext:
         # Expansion bookkeeping.
         self.formula_stack: list[str] = []  # formulas being expanded, outermost first (E203 on a repeat)
         self.unrolled = 0  # IR nodes created so far (E600 past UNROLL_LIMIT)
+        self.depth = 0  # expressions being resolved, one inside the other (E602 past MAX_NESTING, see too_deep)
         # What kind of value is being resolved.
         self.allow_state = True  # False while resolving a value that must be known when compiling
         self.in_reward = False  # True while resolving a reward's value and condition ('action == NAME' allowed)
 
-    def error(self, code: str, message: str, span: Optional[Span] = None, hint: Optional[str] = None, notes=()) -> None:
+    def error(self, code: str, message: str, span: Optional[Span] = None, hint: Optional[str] = None, notes=(),
+              related=()) -> None:
         """Record a diagnostic (once: the same code at the same span is reported only the first time)."""
         if span is not None and any(d.code == code and d.span == span for d in self.diags):
             return  # the same problem seen again (e.g. once per member of a family)
-        self.diags.append(Diagnostic(code, message, span, self.path, hint=hint, notes=tuple(notes)))
+        self.diags.append(Diagnostic(code, message, span, self.path, hint=hint, notes=tuple(notes), related=tuple(related)))
 
     def has_errors(self) -> bool:
         return any(d.severity == "error" for d in self.diags)
@@ -140,11 +143,20 @@ class ResolveContext:
                        span, hint="nested aggregates and formulas multiply; compute parts once in a const table")
             raise Abort
 
+    def too_deep(self, span: Optional[Span]) -> None:
+        """E602 and :class:`Abort`: expressions nest more than :data:`MAX_NESTING` deep here (``depth`` says how deep).
+
+        The parser refused expressions that nest too deeply as written, so
+        only inlined formulas get here: the diagnostic names them.
+        """
+        self.diags.append(nesting_error(span, self.path, self.formula_stack))
+        raise Abort
+
     def snippet(self, span: Span) -> str:
         """The source text of a one-line span (``"this"`` for a longer one)."""
         lines = self.model.text.splitlines()
         if span.line == span.end_line and 1 <= span.line <= len(lines):
-            return lines[span.line - 1][span.column - 1: span.end_column - 1]
+            return clip(lines[span.line - 1][span.column - 1: span.end_column - 1])
         return "this"
 
     @contextmanager

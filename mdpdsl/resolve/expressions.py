@@ -11,8 +11,11 @@ out as a node of the error type, which suppresses follow-on errors.
 
 from __future__ import annotations
 
+import math
+
 from .. import ast, ir
 from ..ir import BOOL, ERROR, INT, REAL, Ty
+from ..nesting import MAX_NESTING
 from . import folding
 from .context import INT_MAX, ResolveContext, Scope, error_node
 from .operators import OperatorRules
@@ -70,11 +73,18 @@ class ExpressionResolver(ReferenceRules, OperatorRules, SetRules):
 
     def node(self, e, scope: Scope) -> ir.Node:
         """Resolve one expression node in the current flags (the rules recurse through here)."""
-        self.ctx.count_node(e.span)
+        ctx = self.ctx
+        ctx.count_node(e.span)
         rule = self.rules.get(type(e))
         if rule is None:  # pragma: no cover - the parser produces no other expressions
             raise TypeError(e)
-        return rule(e, scope)
+        ctx.depth += 1  # ResolveContext.enter, inlined: this runs for every expression node
+        if ctx.depth > MAX_NESTING:
+            ctx.too_deep(e.span)
+        try:
+            return rule(e, scope)
+        finally:
+            ctx.depth -= 1
 
     def fold(self, node: ir.Node) -> ir.Node:
         """:func:`~mdpdsl.resolve.folding.fold` ``node``, reporting a fault (e.g. a constant division by zero)."""
@@ -103,6 +113,9 @@ class ExpressionResolver(ReferenceRules, OperatorRules, SetRules):
         return ir.Lit(e.value, INT, e.span)
 
     def real_lit(self, e: ast.RealLit, scope: Scope) -> ir.Node:
+        if not math.isfinite(e.value):
+            self.ctx.error("E407", f"number {e.text} is too large (reals are 64-bit: at most about 1.8e308)", e.span)
+            return error_node(e.span)
         return ir.Lit(e.value, REAL, e.span)
 
     def bool_lit(self, e: ast.BoolLit, scope: Scope) -> ir.Node:

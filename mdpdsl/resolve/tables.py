@@ -15,6 +15,7 @@ from .. import ast, ir
 from ..errors import suggest
 from ..evaluate import Evaluator
 from ..ir import ERROR, INT, Ty
+from ..numeric import Bounds
 from ..values import format_value
 from .context import EMPTY_SCOPE, Abort, Job, ResolveContext, Scope
 from .datafiles import DataFileLoader, TableData
@@ -216,10 +217,14 @@ class TableBuilder(Job):
             sh[axis] = dom.size
             return vals.reshape(sh)
 
-        ev = Evaluator(self.ctx.tables, axis_values)
+        def axis_range(cid):
+            vals = domains[-cid - 1].values()
+            return min(vals), max(vals)
+
+        ev = Evaluator(self.ctx.tables, axis_values, bounds=Bounds(self.ctx.tables, axis_range))
         fault = ev.find_fault(node, True)
         if fault is not None:
-            self.ctx.error(fault.code, f"{fault.message} while computing table '{item.name}'", fault.node.span or value.span)
+            self.ctx.error(fault.code, f"{fault.message} while computing table '{item.name}'", fault.span or value.span)
             return None
         out = np.broadcast_to(ev.value(node), shape).astype(dtype_for(node.ty))
         return TableData(np.ascontiguousarray(out), node.ty)

@@ -119,7 +119,7 @@ def solve(model: Union[CompiledModel, ModelIR], backend: str = "auto", *, tol: O
     opts = SolveOptions(tol=tol, max_iter=max_iter, seed=seed, progress=progress, extra=extra)
     if isinstance(model, ModelIR):
         if b.streaming:
-            return b.solve_ir(model, opts)
+            return _stamped(b.solve_ir(model, opts), model)
         from ..lower import compile_ir
 
         model = compile_ir(model)
@@ -127,7 +127,25 @@ def solve(model: Union[CompiledModel, ModelIR], backend: str = "auto", *, tol: O
     if reason:
         raise MdpdslError(Diagnostic("E801", f"backend '{b.name}' cannot solve this model: {reason}",
                                      hint=_alternative(b.name, model)))
-    return b.solve_model(model, opts)
+    return _stamped(b.solve_model(model, opts), model)
+
+
+def _stamped(policy: Optional[Policy], model: Union[CompiledModel, ModelIR]) -> Optional[Policy]:
+    """``policy`` with the fingerprint of the model it was solved for (see :mod:`mdpdsl.fingerprint`).
+
+    ``None`` stays ``None``: an MPI backend returns the policy on rank 0 only.
+    """
+    if policy is None:
+        return None
+    if isinstance(model, ModelIR):
+        from ..fingerprint import model_fingerprint
+
+        policy.model_fingerprint = model_fingerprint(model, policy.n_states, len(model.actions))
+        policy.model_params = dict(model.params)
+    else:
+        policy.model_fingerprint = model.fingerprint()
+        policy.model_params = dict(model.params)
+    return policy
 
 
 def check_options(tol, max_iter, seed) -> None:
