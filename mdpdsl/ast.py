@@ -118,7 +118,26 @@ class Tuple:
     span: Span
 
 
-Expr = Union[Name, IntLit, RealLit, BoolLit, ActionVar, Call, Index, Unary, Binary, Compare, Member, Cond, Aggregate, Tuple]
+@dataclass
+class StrLit:
+    """A string literal ``"..."`` (compile-time text: string parameters, comparisons)."""
+
+    value: str
+    span: Span
+
+
+@dataclass
+class Primed:
+    """``x'`` or ``visited[k]'`` in an expression: the component's value in the successor state (rewards only)."""
+
+    name: str
+    args: list["Expr"]
+    span: Span
+    name_span: Span
+
+
+Expr = Union[Name, IntLit, RealLit, BoolLit, ActionVar, Call, Index, Unary, Binary, Compare, Member, Cond, Aggregate, Tuple,
+             StrLit, Primed]
 
 # --------------------------------------------------------------------- set expressions
 
@@ -173,14 +192,35 @@ class Param:
 @dataclass
 class SetDecl:
     name: str
-    value: SetExpr
+    value: Union[SetExpr, "Load"]  # a Load: the elements come from a data file's column
     span: Span
     name_span: Span
 
 
+class ElseKey:
+    """The key of a mapping's default entry, ``else: EXPR`` (one instance, :data:`ELSE`)."""
+
+    _instance = None
+
+    def __new__(cls):
+        if cls._instance is None:
+            cls._instance = super().__new__(cls)
+        return cls._instance
+
+    def __repr__(self) -> str:
+        return "else"
+
+    def __reduce__(self):
+        return (ElseKey, ())
+
+
+#: The key of ``else: EXPR`` in a mapping.
+ELSE = ElseKey()
+
+
 @dataclass
 class MapEntry:
-    key: object  # str | int | tuple
+    key: object  # str | int | tuple | ELSE
     value: Expr
     span: Span
 
@@ -272,10 +312,21 @@ Update = Union[Assign, ForUpdate, Skip]
 
 
 @dataclass
+class FamilyVar:
+    """One variable of an outcome family: ``r in SET``."""
+
+    var: str
+    domain: SetExpr
+    span: Span
+
+
+@dataclass
 class Outcome:
     prob: Optional[Expr]
     updates: list[Update]
     span: Span
+    #: An outcome family ``for r in S, ...: PROB : UPDATES`` has its variables here (one outcome per combination).
+    family: list[FamilyVar] = field(default_factory=list)
 
 
 @dataclass
@@ -310,6 +361,17 @@ class RewardDecl:
     value: Expr
     guard: Optional[Expr]
     on: list[ActionRef]
+    span: Span
+    name_span: Span
+
+
+@dataclass
+class LabelDecl:
+    """``label NAME = EXPR`` or ``label NAME[k in S] = EXPR``: a named set of states, for exports and the API."""
+
+    name: str
+    binder: Optional[Binder]
+    expr: Expr
     span: Span
     name_span: Span
 
@@ -357,7 +419,7 @@ class HeuristicArrive:
 Item = Union[
     Discount, Param, SetDecl, ConstDecl, Formula, StateDecl, InitDecl, ActionDecl,
     TerminalDecl, RewardDecl, GoalDecl, HeuristicDiscount, HeuristicReward,
-    HeuristicLeg, HeuristicFinish, HeuristicArrive,
+    HeuristicLeg, HeuristicFinish, HeuristicArrive, LabelDecl,
 ]
 
 

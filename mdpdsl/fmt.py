@@ -80,6 +80,10 @@ def format_expr(e, prec: int = _LOWEST) -> str:
     if t is ast.Aggregate:
         s = f"{e.kind} {e.var} in {format_set(e.domain)}: {format_expr(e.body)}"
         return _wrap(s, _LOWEST, prec)
+    if t is ast.StrLit:
+        return f'"{e.value}"'
+    if t is ast.Primed:
+        return e.name + (f"[{', '.join(format_expr(a) for a in e.args)}]" if e.args else "") + "'"
     raise TypeError(e)  # pragma: no cover
 
 
@@ -113,6 +117,8 @@ def _updates(us) -> str:
 
 
 def _key(k) -> str:
+    if k is ast.ELSE:
+        return "else"
     if isinstance(k, tuple):
         return "(" + ", ".join(_key(x) for x in k) + ")"
     return str(k)
@@ -122,6 +128,15 @@ def _array(a) -> str:
     return "[" + ", ".join(_array(x) if isinstance(x, ast.ArrayLit) else format_expr(x) for x in a.items) + "]"
 
 
+def _load(v) -> str:
+    return f'load "{v.path}"' + (f" column {v.column}" if v.column else "") + (f" rows {format_set(v.rows)}" if v.rows is not None else "")
+
+
+def _outcome(o) -> str:
+    family = f"for {', '.join(f'{v.var} in {format_set(v.domain)}' for v in o.family)}: " if o.family else ""
+    return family + (f"{format_expr(o.prob)} : " if o.prob is not None else "") + _updates(o.updates)
+
+
 def format_item(item) -> str:
     t = type(item)
     if t is ast.Discount:
@@ -129,7 +144,9 @@ def format_item(item) -> str:
     if t is ast.Param:
         return f"param {item.name} = {format_expr(item.expr)}"
     if t is ast.SetDecl:
-        return f"set {item.name} = {format_set(item.value)}"
+        return f"set {item.name} = {_load(item.value) if isinstance(item.value, ast.Load) else format_set(item.value)}"
+    if t is ast.LabelDecl:
+        return f"label {item.name}{_binder(item.binder)} = {format_expr(item.expr)}"
     if t is ast.ConstDecl:
         doms = ""
         if item.domains:
@@ -140,7 +157,7 @@ def format_item(item) -> str:
         elif isinstance(v, ast.ArrayLit):
             body = _array(v)
         elif isinstance(v, ast.Load):
-            body = f'load "{v.path}"' + (f" column {v.column}" if v.column else "") + (f" rows {format_set(v.rows)}" if v.rows is not None else "")
+            body = _load(v)
         else:
             body = format_expr(v)
         return f"const {item.name}{doms} = {body}"
@@ -163,9 +180,7 @@ def format_item(item) -> str:
         head = f"action {item.name}{_binder(item.binder)}"
         if item.guard is not None:
             head += f" when {format_expr(item.guard)}"
-        outs = []
-        for o in item.outcomes:
-            outs.append((f"{format_expr(o.prob)} : " if o.prob is not None else "") + _updates(o.updates))
+        outs = [_outcome(o) for o in item.outcomes]
         if len(outs) == 1:
             return f"{head} : {outs[0]}"
         return head + " :\n      " + "\n    | ".join(outs)
@@ -198,6 +213,7 @@ _GROUPS = {
     ast.Discount: 0, ast.Param: 1, ast.SetDecl: 2, ast.ConstDecl: 2, ast.Formula: 3, ast.StateDecl: 4,
     ast.InitDecl: 4, ast.ActionDecl: 5, ast.RewardDecl: 6, ast.TerminalDecl: 7, ast.GoalDecl: 8,
     ast.HeuristicDiscount: 9, ast.HeuristicReward: 9, ast.HeuristicLeg: 9, ast.HeuristicFinish: 9, ast.HeuristicArrive: 9,
+    ast.LabelDecl: 10,
 }
 
 

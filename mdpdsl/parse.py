@@ -25,7 +25,7 @@ __all__ = ["parse", "grammar_text", "KEYWORDS"]
 KEYWORDS = frozenset(
     """mdp discount param set const load column formula state bool clock init when action
     terminal reward on goal heuristic leg finish arrive if then else and or not in for skip
-    true false sum exists forall count min max rows div""".split()
+    true false sum exists forall count min max rows div label""".split()
 )
 
 
@@ -77,6 +77,16 @@ class _ToAst(Transformer):
 
     def action_var(self, meta, children):
         return ast.ActionVar(_span_of(meta))
+
+    def str_lit(self, meta, children):
+        return ast.StrLit(str(children[0])[1:-1], _span_of(meta))
+
+    def primed(self, meta, children):
+        return ast.Primed(str(children[0]), [], _span_of(meta), _tok_span(children[0]))
+
+    def primed_index(self, meta, children):
+        name, args = children
+        return ast.Primed(str(name), args, _span_of(meta), _tok_span(name))
 
     def args(self, meta, children):
         return list(children)
@@ -158,6 +168,8 @@ class _ToAst(Transformer):
         name, value = children
         return ast.SetDecl(str(name), value, _span_of(meta), _tok_span(name))
 
+    set_load = set_decl
+
     def index_domain(self, meta, children):
         var, dom = children
         return (str(var) if var is not None else None, dom)
@@ -175,6 +187,9 @@ class _ToAst(Transformer):
     def map_entry(self, meta, children):
         key, value = children
         return ast.MapEntry(key, value, _span_of(meta))
+
+    def map_default(self, meta, children):
+        return ast.MapEntry(ast.ELSE, children[0], _span_of(meta))
 
     def key_name(self, meta, children):
         return str(children[0])
@@ -252,6 +267,25 @@ class _ToAst(Transformer):
         updates = body if isinstance(body, list) else [body]
         return ast.ForUpdate(str(var), dom, updates, _span_of(meta))
 
+    def bare_for_update(self, meta, children):
+        head, assignment = children
+        # for a in S, b in T: u  is  for a in S: (for b in T: u)
+        out = assignment
+        for var in reversed(head):
+            out = ast.ForUpdate(var.var, var.domain, [out], _span_of(meta))
+        return out
+
+    def for_head(self, meta, children):
+        return list(children)
+
+    def family_var(self, meta, children):
+        var, dom = children
+        return ast.FamilyVar(str(var), dom, _span_of(meta))
+
+    def family_outcome(self, meta, children):
+        head, prob, updates = children
+        return ast.Outcome(prob, updates, _span_of(meta), family=head)
+
     def skip(self, meta, children):
         return ast.Skip(_span_of(meta))
 
@@ -273,6 +307,10 @@ class _ToAst(Transformer):
 
     def terminal_decl(self, meta, children):
         return ast.TerminalDecl(children[0], _span_of(meta))
+
+    def label_decl(self, meta, children):
+        name, binder, expr = children
+        return ast.LabelDecl(str(name), binder, expr, _span_of(meta), _tok_span(name))
 
     def action_ref(self, meta, children):
         name, args = children
@@ -337,9 +375,10 @@ _TERMINAL_NAMES = {
     "$END": "the end of the file",
 }
 
-_DECL_STARTS = ["param", "set", "const", "formula", "state", "init", "action", "terminal", "reward", "goal", "heuristic", "discount"]
+_DECL_STARTS = ["param", "set", "const", "formula", "state", "init", "action", "terminal", "reward", "goal", "heuristic", "discount",
+                "label"]
 # Terminals that can start an expression, and the binary operators.
-_EXPR_STARTS = {"INT", "FLOAT", "NAME", "LPAR", "MINUS", "TRUE", "FALSE", "IF", "NOT", "AGGREGATE", "MINMAX", "ACTION"}
+_EXPR_STARTS = {"INT", "FLOAT", "NAME", "LPAR", "MINUS", "TRUE", "FALSE", "IF", "NOT", "AGGREGATE", "MINMAX", "ACTION", "STRING"}
 _OPERATORS = {"ADD_OP", "MUL_OP", "DIV", "CIRCUMFLEX", "COMPARE", "AND", "OR", "IN"}
 _DECL_TERMINALS = {d.upper() for d in _DECL_STARTS} | {"_INIT_WHEN"}
 _DECLARATION = "a declaration (param, set, const, formula, state, action, reward, terminal, ...)"
@@ -580,8 +619,26 @@ def _acceptable(exc, fallback) -> set[str]:
         except Exception:  # pragma: no cover - best effort; fall back to lark's own list
             got = set()
         if got:
-            return got
+            return _without_successor_prime(ip, got)
     return set(fallback or ())
+
+
+def _without_successor_prime(ip, got: set[str]) -> set[str]:
+    """``got`` without the prime when it could only make a successor read (``x'`` in a reward), not an update.
+
+    After any name in an expression a prime is grammatical (rewards read ``x'``),
+    but suggesting it there would mislead: only an update (``x' = ...``) is worth naming.
+    """
+    if "QUOTE" not in got:
+        return got
+    try:
+        after = ip.copy()
+        after.feed_token(Token("QUOTE", "'"))
+        if "EQUAL" in set(after.accepts()):
+            return got
+    except Exception:  # pragma: no cover - best effort, as in _acceptable
+        return got
+    return got - {"QUOTE"}
 
 
 def _token_error(exc: lark.exceptions.UnexpectedToken, text: str, path: str) -> MdpdslError:

@@ -24,11 +24,12 @@ from pygments.token import (
 __all__ = ["MdpLexer"]
 
 _DECLARATIONS = ("mdp", "discount", "param", "set", "const", "formula", "state", "init", "action", "terminal",
-                 "reward", "goal", "heuristic")
+                 "reward", "goal", "heuristic", "label")
 _CONSTANTS = ("true", "false")
 _WORD_OPERATORS = ("and", "or", "not", "in")
 _TAGS = ("telemetry", "tracking", "tgts", "obst", "clock")
-_BUILTINS = ("min", "max", "abs", "sqrt", "floor", "ceil", "round", "real", "sum", "exists", "forall", "count", "load")
+_BUILTINS = ("min", "max", "abs", "sqrt", "floor", "ceil", "round", "real", "exp", "log", "pow", "poisson_pmf",
+             "poisson_sf", "binomial_pmf", "binomial_sf", "sum", "exists", "forall", "count", "load")
 
 
 def _other_keywords() -> tuple[str, ...]:
