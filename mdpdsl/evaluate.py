@@ -35,6 +35,8 @@ class Fault:
 
 
 def _as_array(value, ty: ir.Ty):
+    if ty.kind == "string":
+        return np.asarray(value)
     if ty.kind == "bool":
         return np.asarray(value, dtype=np.bool_)
     if ty.kind == "real":
@@ -56,6 +58,10 @@ class Evaluator:
         The action id under which ``action == NAME`` tests are evaluated.
     base:
         An evaluator over the same states whose memo serves action-free nodes.
+    state_ndim:
+        The number of axes of the states' arrays (``comp_value``'s arrays have
+        at most this many).  An outcome family's variables
+        (:class:`~mdpdsl.ir.FamilyVar`) are laid out on extra axes in front of them.
     """
 
     def __init__(
@@ -64,11 +70,13 @@ class Evaluator:
         comp_value: Callable[[int], np.ndarray],
         action: Optional[int] = None,
         base: Optional["Evaluator"] = None,
+        state_ndim: int = 0,
     ):
         self.tables = tables
         self.comp_value = comp_value
         self.action = action
         self.base = base
+        self.state_ndim = base.state_ndim if base is not None else state_ndim
         self.memo: dict = {}
         self._uses_action: dict = base._uses_action if base is not None else {}
         self._can_fault: dict = base._can_fault if base is not None else {}
@@ -89,7 +97,7 @@ class Evaluator:
             own = (
                 (t is ir.Bin and node.op in ("/", "//", "%"))
                 or (t is ir.Bin and node.op == "^" and node.ty.kind == "real")
-                or (t is ir.Fn and node.name == "sqrt")
+                or (t is ir.Fn and node.name in _FN_WITH_FAULTS)
                 or t is ir.Lookup
                 or t is ir.Select
             )
@@ -99,6 +107,12 @@ class Evaluator:
 
     def with_action(self, action: int) -> "Evaluator":
         return Evaluator(self.tables, self.comp_value, action=action, base=self)
+
+    def family_values(self, node: ir.FamilyVar) -> np.ndarray:
+        """The values of an outcome family's variable on its own axis, in front of the states' axes."""
+        shape = [1] * (node.n_axes + self.state_ndim)
+        shape[node.axis] = len(node.values)
+        return _as_array(node.values, node.ty).reshape(shape)
 
     # ---------------------------------------------------------------- evaluation
     def value(self, node: ir.Node):
@@ -170,6 +184,8 @@ class Evaluator:
             return self._in_values(node)
         if t is ir.ActionIs:
             return np.asarray(self.action in node.actions)
+        if t is ir.FamilyVar:
+            return self.family_values(node)
         raise TypeError(f"cannot evaluate {node!r}")  # pragma: no cover
 
     def _binary(self, node: ir.Bin):
@@ -226,14 +242,17 @@ class Evaluator:
                 return np.round(args[0]).astype(np.int64)
         if name == "real":
             return np.asarray(args[0], dtype=np.float64)
-        raise TypeError(name)  # pragma: no cover
+        return special_function(name, args)
 
     def _positions(self, node: ir.Lookup):
         table = self.tables[node.table]
         pos, bad = [], None
         for arg, dom in zip(node.args, table.domains, strict=True):
             v = self.value(arg)
-            p = v - dom.lo if dom.kind == "range" else v
+            if dom.kind == "values":
+                p = _subset_positions(dom, v)
+            else:
+                p = v - dom.lo if dom.kind == "range" else v
             p = np.asarray(p, dtype=np.int64)
             out = (p < 0) | (p >= dom.size)
             if out.any():
@@ -331,6 +350,8 @@ class Evaluator:
             bad = (a < 0) & cond
             if np.any(bad):
                 return Fault("E407", "square root of a negative number", node, bad)
+        elif t is ir.Fn and node.name in _FN_WITH_FAULTS:
+            return _function_fault(node, [self.value(a) for a in node.args], cond)
         elif t is ir.Lookup:
             _, bad = self._lookup(node)
             if bad is not None:
@@ -347,6 +368,87 @@ class Evaluator:
             if np.any(bad):
                 return Fault("E406", "index out of range for a state family", node, bad)
         return None
+
+
+def _subset_positions(dom: ir.FiniteSet, v) -> np.ndarray:
+    """Positions in a subset index set (integers, or an enumeration's ordinals) of the values ``v``; -1 where ``v`` is no member."""
+    members = np.asarray(dom.elements, dtype=np.int64)
+    lo = int(members.min()) if members.size else 0
+    lut = np.full(int(members.max()) - lo + 1 if members.size else 1, -1, dtype=np.int64)
+    lut[members - lo] = np.arange(members.size)
+    off = np.asarray(v, dtype=np.int64) - lo
+    inside = (off >= 0) & (off < lut.size)
+    return np.where(inside, lut[np.clip(off, 0, lut.size - 1)], -1)
+
+
+#: Builtins whose arguments can be outside their domain (checked by :func:`_function_fault`).
+_FN_WITH_FAULTS = frozenset({"sqrt", "exp", "log", "poisson_pmf", "poisson_sf", "binomial_pmf", "binomial_sf"})
+
+#: exp(x) is beyond the largest float for x above this.
+_EXP_MAX = float(np.log(np.finfo(np.float64).max))
+
+
+def _function_fault(node: ir.Fn, args: list, cond) -> Optional[Fault]:
+    """A domain error of a builtin (``sqrt`` is handled by its caller) where ``cond`` holds."""
+    name = node.name
+    checks = []
+    if name == "exp":
+        checks.append((args[0] > _EXP_MAX, f"exp overflows (its argument is above {_EXP_MAX:.6g})"))
+    elif name == "log":
+        checks.append((~(args[0] > 0), "logarithm of a number that is not positive"))
+    elif name in ("poisson_pmf", "poisson_sf"):
+        checks.append((~(args[1] >= 0), f"{name}: the Poisson rate must be >= 0"))
+    elif name in ("binomial_pmf", "binomial_sf"):
+        checks.append((args[1] < 0, f"{name}: the number of trials must be >= 0"))
+        checks.append((~((args[2] >= 0) & (args[2] <= 1)), f"{name}: the success probability must be in [0, 1]"))
+    for flagged, message in checks:
+        bad = flagged & cond
+        if np.any(bad):
+            return Fault("E407", message, node, bad)
+    return None
+
+
+def special_function(name: str, args: list) -> np.ndarray:
+    """``exp``, ``log`` and the probability helpers, elementwise over broadcasting arguments.
+
+    ``poisson_pmf(k, lam)`` is P(X = k) and ``poisson_sf(k, lam)`` is P(X >= k)
+    for X ~ Poisson(lam); ``binomial_pmf(k, n, p)`` and ``binomial_sf(k, n, p)``
+    the same for X ~ Binomial(n, p).  Note ``_sf`` is P(X >= k) (the mass
+    from ``k`` up, what a truncated distribution puts on its last value),
+    not scipy's P(X > k).  Outside their domains (checked before) the values
+    are unspecified.
+    """
+    with np.errstate(all="ignore"):
+        if name == "exp":
+            return np.exp(np.asarray(args[0], dtype=np.float64))
+        if name == "log":
+            return np.log(np.asarray(args[0], dtype=np.float64))
+        from scipy import special  # imported where used: scipy costs start-up time
+
+        k = np.asarray(args[0], dtype=np.int64)
+        if name == "poisson_pmf":
+            lam = np.asarray(args[1], dtype=np.float64)
+            kf = k.astype(np.float64)
+            out = np.exp(special.xlogy(kf, lam) - lam - special.gammaln(kf + 1.0))
+            return np.where(k >= 0, out, 0.0)
+        if name == "poisson_sf":
+            lam = np.asarray(args[1], dtype=np.float64)
+            return np.where(k <= 0, 1.0, special.pdtrc(np.maximum(k - 1, 0), lam))
+        n = np.asarray(args[1], dtype=np.int64)
+        p = np.asarray(args[2], dtype=np.float64)
+        if name == "binomial_pmf":
+            kf, nf = k.astype(np.float64), n.astype(np.float64)
+            inside = (k >= 0) & (k <= n)
+            kc = np.where(inside, kf, 0.0)
+            log_comb = special.gammaln(nf + 1.0) - special.gammaln(kc + 1.0) - special.gammaln(nf - kc + 1.0)
+            out = np.exp(log_comb + special.xlogy(kc, p) + special.xlog1py(nf - kc, -p))
+            return np.where(inside, out, 0.0)
+        if name == "binomial_sf":
+            nn = np.maximum(n, 1)
+            kk = np.clip(k - 1, 0, nn - 1)
+            tail = special.bdtrc(kk, nn, p)
+            return np.where(k <= 0, 1.0, np.where(k > n, 0.0, tail))
+    raise TypeError(name)  # pragma: no cover
 
 
 def eval_const(node: ir.Node, tables: dict):

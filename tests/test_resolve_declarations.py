@@ -74,7 +74,7 @@ def test_a_bad_override_keeps_the_default_and_is_e501():
 def test_parameters_are_constants_of_a_plain_type():
     ctx, _ = declare("set c = {a, b}\nparam N = 2\nparam M = N * 3 + 1\nparam P = b\n")
     assert ctx.params == {"N": 2, "M": 7}
-    assert messages(ctx) == [("E300", "parameter 'P' must be an int, real or bool, not element of c")]
+    assert messages(ctx) == [("E300", "parameter 'P' must be an int, real, bool or string, not element of c")]
     assert "P" in ctx.names.broken and ctx.names.get("P") is None
 
 

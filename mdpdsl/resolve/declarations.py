@@ -15,10 +15,15 @@ from ..errors import suggest
 from ..ir import ERROR, Ty
 from ..values import format_value
 from .context import EMPTY_SCOPE, INT_MAX, Job
+from .datafiles import DataFileLoader
 
 
 def parse_param_value(text, ty: Ty):
     """Convert a command-line parameter value to a parameter's type; raises ValueError."""
+    if ty.kind == "string":
+        if isinstance(text, str):
+            return text
+        raise ValueError
     if isinstance(text, bool):
         if ty.kind == "bool":
             return text
@@ -57,7 +62,7 @@ class Declarations(Job):
         for item in self.ctx.model.items:
             name = getattr(item, "name", None)
             nspan = getattr(item, "name_span", None)
-            if name is None or isinstance(item, (ast.ActionDecl, ast.RewardDecl)):
+            if name is None or isinstance(item, (ast.ActionDecl, ast.RewardDecl, ast.LabelDecl)):
                 continue
             if name in names.later:
                 self.ctx.error("E201", f"'{name}' is declared twice", nspan,
@@ -78,8 +83,8 @@ class Declarations(Job):
         if node.ty is ERROR:
             ctx.names.declare(item.name, "param", (0, ERROR), item.name_span)
             return
-        if node.ty.kind not in ("int", "real", "bool"):
-            ctx.error("E300", f"parameter '{item.name}' must be an int, real or bool, not {node.ty}", item.expr.span)
+        if node.ty.kind not in ("int", "real", "bool", "string"):
+            ctx.error("E300", f"parameter '{item.name}' must be an int, real, bool or string, not {node.ty}", item.expr.span)
             ctx.names.broken.add(item.name)
             return
         value, ty = node.value, node.ty
@@ -108,6 +113,9 @@ class Declarations(Job):
     def set_decl(self, item: ast.SetDecl) -> None:
         ctx = self.ctx
         value = item.value
+        if isinstance(value, ast.Load):
+            self.loaded_set(item)
+            return
         if isinstance(value, ast.SetLiteral) and all(
                 isinstance(e, ast.Name) and ctx.names.kind(e.ident) not in ("param", "element", "table", "scalar")
                 for e in value.items):
@@ -120,6 +128,25 @@ class Declarations(Job):
         fs = ir.FiniteSet(item.name, fs.kind, fs.elements, fs.lo, span=item.span, elem_ty=fs.elem_ty)
         if ctx.names.declare(item.name, "set", fs, item.name_span):
             ctx.sets[item.name] = fs
+
+    def loaded_set(self, item: ast.SetDecl) -> None:
+        """``set S = load "FILE.csv" column COL``: an enumeration of the column's names (or a set of its integers)."""
+        ctx = self.ctx
+        elements = DataFileLoader(ctx, self.exprs).load_elements(item)
+        if elements is None:
+            ctx.names.broken.add(item.name)
+            return
+        if isinstance(elements[0], int):
+            fs = ir.FiniteSet(item.name, "values", elements, span=item.span, elem_ty=ir.INT)
+            if ctx.names.declare(item.name, "set", fs, item.name_span):
+                ctx.sets[item.name] = fs
+            return
+        fs = ir.FiniteSet(item.name, "enum", elements, span=item.span)
+        if not ctx.names.declare(item.name, "set", fs, item.name_span):
+            return
+        ctx.sets[item.name] = fs
+        for i, label in enumerate(elements):
+            ctx.names.declare(label, "element", (item.name, i), item.value.span)
 
     def enumeration(self, item: ast.SetDecl, value: ast.SetLiteral) -> None:
         """``set S = {a, b, c}`` of new names: an enumeration, whose elements are declared too."""

@@ -12,9 +12,9 @@ out as a node of the error type, which suppresses follow-on errors.
 from __future__ import annotations
 
 from .. import ast, ir
-from ..ir import BOOL, ERROR, INT, REAL, Ty
+from ..ir import BOOL, ERROR, INT, REAL, STR, Ty
 from . import folding
-from .context import INT_MAX, ResolveContext, Scope, error_node
+from .context import INT_MAX, NeedsExpansion, ResolveContext, Scope, error_node
 from .operators import OperatorRules
 from .references import ReferenceRules
 from .sets import SetRules
@@ -36,7 +36,8 @@ class ExpressionResolver(ReferenceRules, OperatorRules, SetRules):
             ast.IntLit: self.int_lit, ast.RealLit: self.real_lit, ast.BoolLit: self.bool_lit, ast.Name: self.name,
             ast.Index: self.index, ast.Call: self.call, ast.Unary: self.unary, ast.Binary: self.binary,
             ast.Compare: self.compare, ast.Member: self.member, ast.Cond: self.cond, ast.Aggregate: self.aggregate,
-            ast.Tuple: self.tuple_expr, ast.ActionVar: self.action_var,
+            ast.Tuple: self.tuple_expr, ast.ActionVar: self.action_var, ast.StrLit: self.str_lit,
+            ast.Primed: self.primed,
         }
 
     # ---------------------------------------------------------------- entry points
@@ -55,6 +56,8 @@ class ExpressionResolver(ReferenceRules, OperatorRules, SetRules):
         node = self.expr(e, scope, allow_state=False)
         if node.ty is ERROR:
             return node
+        if not isinstance(node, ir.Lit) and self.ctx.symbolic_family and ir.uses_family_var(node):
+            raise NeedsExpansion
         if not isinstance(node, ir.Lit):
             self.ctx.error("E300", f"{what} must be known when compiling (it may not depend on the state)", e.span)
             return error_node(e.span)
@@ -107,6 +110,9 @@ class ExpressionResolver(ReferenceRules, OperatorRules, SetRules):
 
     def bool_lit(self, e: ast.BoolLit, scope: Scope) -> ir.Node:
         return ir.Lit(e.value, BOOL, e.span)
+
+    def str_lit(self, e: ast.StrLit, scope: Scope) -> ir.Node:
+        return ir.Lit(e.value, STR, e.span)
 
     def tuple_expr(self, e: ast.Tuple, scope: Scope) -> ir.Node:
         self.ctx.error("E300", "a tuple can only appear on the left of 'in', as in (x, y) in {(1, 2)}", e.span)

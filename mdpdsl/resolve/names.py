@@ -13,7 +13,8 @@ from typing import Callable, Optional
 from ..errors import Span, suggest
 
 #: Builtin functions; a formula of the same name takes precedence.
-BUILTINS = frozenset({"min", "max", "abs", "sqrt", "floor", "ceil", "round", "real"})
+BUILTINS = frozenset({"min", "max", "abs", "sqrt", "floor", "ceil", "round", "real", "exp", "log", "pow",
+                      "poisson_pmf", "poisson_sf", "binomial_pmf", "binomial_sf"})
 
 _KIND_NAMES = {"param": "parameter", "scalar": "constant", "table": "table", "set": "set", "element": "set element",
                "state": "state component", "family": "state family", "formula": "formula"}

@@ -70,7 +70,11 @@ class OperatorRules:
         ty = self.join_types(a.ty, b.ty, e.span)
         if ty is ERROR:
             return error_node(e.span)
-        return self.fold(ir.If(c, a, b, ty, e.span))
+        node = self.fold(ir.If(c, a, b, ty, e.span))
+        if ty.kind == "string" and not isinstance(node, ir.Lit):
+            self.ctx.error("E300", "a string must be known when compiling (its 'if' may not depend on the state)", e.span)
+            return error_node(e.span)
+        return node
 
     def binary(self, e: ast.Binary, scope: Scope) -> ir.Node:
         op = e.op

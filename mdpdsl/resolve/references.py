@@ -17,7 +17,15 @@ from .context import Abort, Scope, error_node
 from .names import BUILTINS, kind_name
 
 # Result types of the one-argument builtins other than abs (which keeps its argument's type).
-_BUILTIN_TYPES = {"sqrt": REAL, "floor": INT, "ceil": INT, "round": INT, "real": REAL}
+_BUILTIN_TYPES = {"sqrt": REAL, "floor": INT, "ceil": INT, "round": INT, "real": REAL, "exp": REAL, "log": REAL}
+
+# The probability helpers: their parameters ("int" or "number") and what they are called in diagnostics.
+_DISTRIBUTIONS = {
+    "poisson_pmf": (("k", "int"), ("lambda", "number")),
+    "poisson_sf": (("k", "int"), ("lambda", "number")),
+    "binomial_pmf": (("k", "int"), ("n", "int"), ("p", "number")),
+    "binomial_sf": (("k", "int"), ("n", "int"), ("p", "number")),
+}
 
 
 class ReferenceRules:
@@ -91,22 +99,40 @@ class ReferenceRules:
             error("E202", f"table '{e.name}' takes {len(table.domains)} index(es), got {len(args)}", e.span)
             return error_node(e.span)
         for a, dom, src in zip(args, table.domains, e.args, strict=True):
-            if dom.kind == "enum" and not (a.ty.kind == "enum" and a.ty.enum == dom.name):
-                error("E300", f"table '{e.name}' is indexed by elements of '{dom.name}', not {a.ty}", src.span)
+            want = dom.index_ty
+            if want.kind == "enum" and not (a.ty.kind == "enum" and a.ty.enum == want.enum):
+                error("E300", f"table '{e.name}' is indexed by elements of '{want.enum}', not {a.ty}", src.span)
                 return error_node(e.span)
-            if dom.kind == "range" and a.ty.kind != "int":
+            if want.kind == "int" and a.ty.kind != "int":
                 error("E300", f"table '{e.name}' is indexed by integers here, not {a.ty}", src.span)
                 return error_node(e.span)
         if not all(isinstance(a, ir.Lit) for a in args):
             return ir.Lookup(e.name, tuple(args), table.ty, e.span)
         pos = []
         for a, dom, src in zip(args, table.domains, e.args, strict=True):
-            p = dom.position(a.value)
+            if dom.kind == "values":
+                p = dom.elements.index(a.value) if a.value in dom.elements else -1
+            else:
+                p = dom.position(a.value)
             if not 0 <= p < dom.size:
-                error("E406", f"index {format_value(a.value)} is out of range for table '{e.name}' ({dom.lo}..{dom.lo + dom.size - 1})", src.span)
+                error("E406", f"index {self.index_text(a)} is out of range for table '{e.name}' ({self.domain_text(dom)})", src.span)
                 return error_node(e.span)
             pos.append(p)
         return ir.Lit(table.array[tuple(pos)].item(), table.ty, e.span)
+
+    def index_text(self, idx: ir.Lit) -> str:
+        """An index value as the model writes it (an element's name, a number)."""
+        if idx.ty.kind == "enum" and idx.ty.enum in self.ctx.sets:
+            return self.ctx.sets[idx.ty.enum].elements[idx.value]
+        return format_value(idx.value)
+
+    def domain_text(self, dom: ir.FiniteSet) -> str:
+        """A table's index set as diagnostics name it: ``lo..hi``, the set's name, or its elements."""
+        if dom.kind == "range":
+            return f"{dom.lo}..{dom.lo + dom.size - 1}"
+        if dom.name:
+            return f"the elements of '{dom.name}'"
+        return "{" + ", ".join(self.index_text(ir.Lit(v, dom.index_ty)) for v in dom.values()) + "}"
 
     def family_member(self, e: ast.Index, payload, args: list) -> ir.Node:
         cids, fs, _ty = payload
@@ -142,6 +168,41 @@ class ReferenceRules:
             self.ctx.error("E406", f"index {format_value(idx.value)} is outside the members of '{fam}'", span)
             return None
         return vals.index(idx.value)
+
+    # ---------------------------------------------------------------- x' and v[k]' (successor values)
+    def primed(self, e: ast.Primed, scope: Scope) -> ir.Node:
+        """``x'``/``v[k]'`` in a reward: the component's value in the successor state (a :class:`~mdpdsl.ir.Next`)."""
+        ctx = self.ctx
+        written = f"{e.name}{'[...]' if e.args else ''}'"
+        if not ctx.in_reward:
+            ctx.error("E206", f"{written} (a value after the step) can only be read in a reward", e.span,
+                      hint="a reward may depend on the successor state, as in reward win : 1 when x' == GOAL; "
+                           "guards, probabilities, updates and conditions see the current state")
+            return error_node(e.span)
+        entry = None if scope.get(e.name) is not None else self.entries.get(e.name)
+        if entry is None or entry[0] not in ("state", "family"):
+            if scope.get(e.name) is not None:
+                ctx.error("E206", f"'{e.name}' is a local variable; only state components have a value after the step", e.name_span)
+            elif entry is None:
+                self.ctx.names.unknown(e.name, e.name_span, kinds=("state", "family"))
+            else:
+                ctx.error("E206", f"'{e.name}' is a {kind_name(entry[0])}; only state components have a value after the step",
+                          e.name_span)
+            return error_node(e.span)
+        if entry[0] == "state" and e.args:
+            ctx.error("E202", f"'{e.name}' is not a family; it takes no index", e.span)
+            return error_node(e.span)
+        if entry[0] == "family" and not e.args:
+            ctx.error("E202", f"'{e.name}' is a state family; index it, as in {e.name}[k]'", e.span)
+            return error_node(e.span)
+        now = self.node(ast.Index(e.name, e.args, e.span, e.name_span) if e.args else ast.Name(e.name, e.span), scope)
+        if now.ty is ERROR:
+            return now
+        if isinstance(now, ir.Comp):
+            return ir.Next(now.cid, now.ty, e.span)
+        # A member chosen by a state-dependent index: the index is read now, the member after the step.
+        options = tuple(ir.Next(o.cid, o.ty) for o in now.options)
+        return ir.Select(options, now.positions, now.index, now.ty, e.span)
 
     # ---------------------------------------------------------------- name(...)
     def call(self, e: ast.Call, scope: Scope) -> ir.Node:
@@ -186,6 +247,8 @@ class ReferenceRules:
     def builtin(self, e: ast.Call, args: list) -> ir.Node:
         fn = e.fn
         error = self.ctx.error
+        if fn in _DISTRIBUTIONS or fn == "pow":
+            return self.builtin_with_parameters(e, args)
         if fn in ("min", "max"):
             if not args:
                 error("E202", f"{fn}() needs at least one argument", e.span)
@@ -206,6 +269,28 @@ class ReferenceRules:
             return error_node(e.span)
         ty = a.ty if fn == "abs" else _BUILTIN_TYPES[fn]
         return self.fold(ir.Fn(fn, (a,), ty, e.span))
+
+    def builtin_with_parameters(self, e: ast.Call, args: list) -> ir.Node:
+        """``pow(a, b)`` (the same as ``a ^ b``) and the probability helpers (``poisson_pmf(k, lambda)``, ...)."""
+        fn = e.fn
+        error = self.ctx.error
+        params = _DISTRIBUTIONS.get(fn, (("a", "number"), ("b", "number")))
+        if len(args) != len(params):
+            error("E202", f"{fn}() takes {len(params)} arguments ({', '.join(p for p, _ in params)}), got {len(args)}", e.span)
+            return error_node(e.span)
+        for a, src, (pname, kind) in zip(args, e.args, params, strict=True):
+            if kind == "int" and a.ty.kind != "int":
+                error("E300", f"{fn}(): '{pname}' must be an integer, not {a.ty}", src.span,
+                      hint="use floor(...), round(...) or ceil(...) to turn a real into an integer" if a.ty.kind == "real" else None)
+                return error_node(e.span)
+            if not a.ty.numeric:
+                error("E300", f"{fn}(): '{pname}' must be a number, not {a.ty}", src.span)
+                return error_node(e.span)
+        if fn == "pow":
+            a, b = args
+            ty = INT if (a.ty.kind == "int" and b.ty.kind == "int" and isinstance(b, ir.Lit) and b.value >= 0) else REAL
+            return self.fold(ir.Bin("^", a, b, ty, e.span))
+        return self.fold(ir.Fn(fn, tuple(args), REAL, e.span))
 
     # ---------------------------------------------------------------- actions
     def action_ref(self, ref: ast.ActionRef, scope: Scope) -> Optional[set]:
