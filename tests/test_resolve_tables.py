@@ -92,7 +92,8 @@ def test_a_fault_while_computing_a_table_names_it():
 
 @pytest.mark.parametrize("decl, expected", [
     ("const t = {1: 2}", ("E503", "constant 't' has a table value but no index domain")),
-    ("const t[{1, 2}] = [1, 2]", ("E204", "table index domains must be named sets or integer ranges")),
+    ("const t[{1.5, 2.5}] = [1, 2]", ("E204", "'{1.5, 2.5}' cannot index a table: it holds real values")),
+    ("const t[{true}] = [1]", ("E204", "'{true}' cannot index a table: it holds bool values")),
 ])
 def test_bad_table_declarations(decl, expected):
     ctx = build(decl + "\n")

@@ -65,20 +65,25 @@ class TableData:
     ty: Ty
 
 
+@dataclass(frozen=True)
+class ElementCells:
+    """CSV cells that name elements of the enumeration ``enum``: their ordinals."""
+
+    array: np.ndarray
+    enum: str
+
+
 class DataFileLoader(Job):
     """Loads the data files of ``const`` declarations (``exprs`` resolves ``rows a..b``)."""
 
-    def load(self, item: ast.ConstDecl, shape: tuple, load: ast.Load) -> Optional[TableData]:
-        """The table ``item`` loads, of ``shape``; ``None`` (reported) if it cannot."""
-        rel = fill_path_params(load.path, self.ctx.params, lambda name: self.ctx.error(
-            "E502", f"'{{{name}}}' in the path of '{item.name}' is not a parameter", load.span,
-            hint=suggest(name, self.ctx.params)))
-        path = (self.ctx.base_dir / rel) if not Path(rel).is_absolute() else Path(rel)
-        if not path.is_file():
-            self.report_missing(path, rel, load)
+    def load(self, item: ast.ConstDecl, shape: tuple, load: ast.Load, domains: Optional[list] = None) -> Optional[TableData]:
+        """The table ``item`` loads, of ``shape`` (over ``domains``); ``None`` (reported) if it cannot."""
+        found = self.locate(item.name, load)
+        if found is None:
             return None
+        path, rel = found
         try:
-            array = self.read(path, rel, load, item)
+            array = self.read(path, rel, load, item, domains)
         except (OSError, ValueError, EOFError) as exc:  # EOFError: a truncated or empty .npy file
             self.ctx.error("E503", f"cannot read {rel}: {exc or type(exc).__name__}", load.span)
             return None
@@ -90,6 +95,75 @@ class DataFileLoader(Job):
                 return None
         return self.as_table(array, rel, load, item, shape)
 
+    def locate(self, owner: str, load: ast.Load) -> Optional[tuple[Path, str]]:
+        """``(path, path as written with its parameters filled in)`` of the file ``owner`` loads; ``None`` (reported) if it is missing."""
+        rel = fill_path_params(load.path, self.ctx.params, lambda name: self.ctx.error(
+            "E502", f"'{{{name}}}' in the path of '{owner}' is not a parameter", load.span,
+            hint=suggest(name, self.ctx.params)))
+        path = (self.ctx.base_dir / rel) if not Path(rel).is_absolute() else Path(rel)
+        if not path.is_file():
+            self.report_missing(path, rel, load)
+            return None
+        return path, rel
+
+    def load_elements(self, item: ast.SetDecl) -> Optional[list]:
+        """The elements of ``set NAME = load "FILE.csv" column COL [rows a..b]``: the column's names, or its integers.
+
+        ``None`` (reported) if the file cannot be read or a cell is neither a
+        valid element name nor an integer (all cells must be of one kind).
+        """
+        load = item.value
+        if load.column is None:
+            self.ctx.error("E503", f"set '{item.name}' needs the column that holds its elements, e.g. load \"{load.path}\" column name",
+                           load.span)
+            return None
+        found = self.locate(item.name, load)
+        if found is None:
+            return None
+        path, rel = found
+        if path.suffix.lower() not in (".csv", ".txt"):
+            self.ctx.error("E503", f"a set is loaded from a column of a .csv file, not a '{path.suffix}' file", load.span)
+            return None
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            self.ctx.error("E503", f"cannot read {rel}: {exc}", load.span)
+            return None
+        self.record(load, rel, path, hashlib.sha256(data).hexdigest())
+        grid = self.csv_grid(path, io.TextIOWrapper(io.BytesIO(data), encoding="utf-8-sig").read(), load)
+        col = None if grid is None else self.column_index(grid[0], path, load)
+        if col is None:
+            return None
+        cells = np.array([r[col] for r in grid[1]], dtype=object)
+        if load.rows is not None:
+            cells = self.select_rows(cells, rel, load)
+            if cells is None:
+                return None
+        return self.element_names(item, [str(c) for c in cells], path, load)
+
+    def element_names(self, item: ast.SetDecl, cells: list, path: Path, load: ast.Load) -> Optional[list]:
+        """The cells of a set's column as elements: all integers, or all valid, distinct names."""
+        if not cells:
+            self.ctx.error("E411", f"set '{item.name}' is empty: {path.name} has no rows in column '{load.column}'", load.span)
+            return None
+        if all(re.fullmatch(r"[-+]?\d+", c) for c in cells):
+            return list(dict.fromkeys(int(c) for c in cells))
+        from ..parse import KEYWORDS
+
+        for c in cells:
+            if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", c) or c in KEYWORDS:
+                why = "a reserved word" if c in KEYWORDS else "not a name (letters, digits and '_', not starting with a digit)"
+                self.ctx.error("E503", f"{path.name}, column '{load.column}': '{c}' cannot be an element of '{item.name}': it is {why}",
+                               load.span,
+                               hint="element names are written in the model, so they must be valid names")
+                return None
+        dup = next((c for i, c in enumerate(cells) if c in cells[:i]), None)
+        if dup is not None:
+            self.ctx.error("E503", f"{path.name}: '{dup}' appears twice in column '{load.column}'", load.span,
+                           hint="the elements of a set are distinct")
+            return None
+        return cells
+
     def report_missing(self, path: Path, rel: str, load: ast.Load) -> None:
         notes = [f"the path is '{load.path}' with its parameters filled in"] if rel != load.path else []
         if shown_path(path) != rel:
@@ -98,7 +172,7 @@ class DataFileLoader(Job):
         self.ctx.error("E502", f"data file {what}: {rel}", load.span,
                        notes=notes, hint="paths are relative to the directory of the .mdp file")
 
-    def read(self, path: Path, rel: str, load: ast.Load, item: ast.ConstDecl) -> Optional[np.ndarray]:
+    def read(self, path: Path, rel: str, load: ast.Load, item: ast.ConstDecl, domains: Optional[list] = None):
         """The file's values as read (``None`` if reported); records the file on the context."""
         suffix = path.suffix.lower()
         if suffix == ".npy":
@@ -116,46 +190,116 @@ class DataFileLoader(Job):
             self.record(load, rel, path, hashlib.sha256(data).hexdigest())
             # Decoded exactly as Path.read_text does (universal newlines), from the bytes recorded.
             text = io.TextIOWrapper(io.BytesIO(data), encoding="utf-8-sig").read()
-            return self.read_csv(path, text, load)
+            return self.read_csv(path, text, load, domains)
         self.ctx.error("E503", f"unsupported data file type '{path.suffix}' (use .csv or .npy)", load.span)
         return None
 
     def record(self, load: ast.Load, rel: str, path: Path, sha256: str) -> None:
         self.ctx.data_files[rel] = ir.DataFileRecord(load.path, rel, str(path.resolve()), sha256)
 
-    def read_csv(self, path: Path, text: str, load: ast.Load) -> Optional[np.ndarray]:
-        """Numbers (``true``/``false`` as 1/0) of a CSV file with an optional header row; ``column`` picks one."""
-        rows = [r for r in csv.reader(io.StringIO(text)) if r and any(c.strip() for c in r)]
+    def read_csv(self, path: Path, text: str, load: ast.Load, domains: Optional[list] = None):
+        """Numbers (``true``/``false`` as 1/0) or element names of a CSV file with an optional header row; ``column`` picks one.
+
+        Returns a float array, :class:`ElementCells` when every cell names an
+        element of one enumeration, or ``None`` (reported).
+        """
+        grid = self.csv_grid(path, text, load)
+        if grid is None:
+            return None
+        header, rows = grid
+        if load.column is None:
+            if header is not None and domains is not None and not self.header_matches(header, domains, path, load):
+                return None
+        else:
+            col = self.column_index(header, path, load)
+            if col is None:
+                return None
+            rows = [[r[col]] for r in rows]
+        return self.cell_values(rows, header is not None, path, load, squeeze=load.column is not None)
+
+    def csv_grid(self, path: Path, text: str, load: ast.Load) -> Optional[tuple]:
+        """``(header or None, data rows)`` of a CSV file, cells stripped; ``None`` (reported) if empty or ragged."""
+        rows = [[c.strip() for c in r] for r in csv.reader(io.StringIO(text)) if r and any(c.strip() for c in r)]
         if not rows:
             self.ctx.error("E503", f"{path.name} is empty", load.span)
             return None
         header = None
         if not all(_is_cell_value(c) for c in rows[0]):
-            header, rows = [c.strip() for c in rows[0]], rows[1:]
+            header, rows = rows[0], rows[1:]
         width = {len(r) for r in rows}
         if len(width) > 1:
             self.ctx.error("E503", f"{path.name}: rows have different numbers of columns ({sorted(width)})", load.span)
             return None
-        cells = []
+        return header, rows
+
+    def cell_values(self, rows: list, has_header: bool, path: Path, load: ast.Load, squeeze: bool):
+        """The cells as floats, or as :class:`ElementCells` when every one names an element of one enumeration."""
+        cells, names = [], []
         for i, r in enumerate(rows):
             row = []
             for c in r:
-                c = c.strip()
                 if c.lower() in ("true", "false"):
                     row.append(1.0 if c.lower() == "true" else 0.0)
                     continue
                 try:
                     row.append(float(c))
                 except ValueError:
-                    self.ctx.error("E503", f"{path.name}, row {i + 1 + (header is not None)}: '{c}' is not a number", load.span)
-                    return None
+                    names.append((i, c))
+                    row.append(0.0)
             cells.append(row)
+        total = sum(len(r) for r in rows)
+        if names and len(names) == total:
+            return self.element_cells(rows, has_header, path, load, squeeze)
+        if names:
+            i, c = names[0]
+            self.ctx.error("E503", f"{path.name}, row {i + 1 + has_header}: '{c}' is not a number", load.span)
+            return None
         array = np.array(cells, dtype=np.float64)
-        if load.column is None:
-            return array
-        return self.pick_column(array, header, path, load)
+        return array[:, 0] if squeeze else array
 
-    def pick_column(self, array: np.ndarray, header: Optional[list], path: Path, load: ast.Load) -> Optional[np.ndarray]:
+    def element_cells(self, rows: list, has_header: bool, path: Path, load: ast.Load, squeeze: bool) -> Optional[ElementCells]:
+        """Cells that all name elements: their ordinals, if every one is an element of the same enumeration."""
+        names = self.ctx.names
+        owner, out = None, []
+        for i, r in enumerate(rows):
+            row = []
+            for c in r:
+                kind, payload = names.get(c) or (None, None)
+                if kind != "element":
+                    self.ctx.error("E503", f"{path.name}, row {i + 1 + has_header}: '{c}' is neither a number nor an element of an enumeration",
+                                   load.span, hint=suggest(c, names.named(("element",))))
+                    return None
+                if owner is not None and payload[0] != owner:
+                    self.ctx.error("E503", f"{path.name}, row {i + 1 + has_header}: '{c}' is an element of '{payload[0]}', "
+                                           f"the cells before it of '{owner}'", load.span,
+                                   hint="a table holds elements of one enumeration")
+                    return None
+                owner = payload[0]
+                row.append(payload[1])
+            out.append(row)
+        array = np.array(out, dtype=np.int64)
+        return ElementCells(array[:, 0] if squeeze else array, owner)
+
+    def header_matches(self, header: list, domains: list, path: Path, load: ast.Load) -> bool:
+        """A 2-D table's header must name the second index set's elements, in order, when that set is an enumeration."""
+        if len(domains) != 2 or domains[1].index_ty.kind != "enum":
+            return True  # numbered columns: the header is only a caption
+        second = domains[1]
+        labels = self.ctx.sets[second.index_ty.enum].elements
+        want = [labels[v] for v in second.values()]
+        if header == want:
+            return True
+        which = f"'{second.name}'" if second.name else "the second index set"
+        diff = next((j for j, (a, b) in enumerate(zip(header, want, strict=False)) if a != b), min(len(header), len(want)))
+        got = f"'{header[diff]}'" if diff < len(header) else "nothing"
+        expect = f"'{want[diff]}'" if diff < len(want) else "no more columns"
+        self.ctx.error("E503", f"the header of {path.name} does not match the elements of {which}: column {diff + 1} is {got}, "
+                               f"expected {expect}", load.span,
+                       notes=[f"header: {', '.join(header)}", f"{which}: {', '.join(want)}"],
+                       hint="the columns must name the second index set's elements in its order (the rows follow the first)")
+        return False
+
+    def column_index(self, header: Optional[list], path: Path, load: ast.Load) -> Optional[int]:
         if header is None:
             self.ctx.error("E503", f"{path.name} has no header row, so 'column {load.column}' cannot be found", load.span)
             return None
@@ -163,10 +307,13 @@ class DataFileLoader(Job):
             self.ctx.error("E503", f"{path.name} has no column '{load.column}'", load.span,
                            hint=suggest(load.column, header) or f"its columns are: {', '.join(header)}")
             return None
-        return array[:, header.index(load.column)]
+        return header.index(load.column)
 
-    def select_rows(self, array: np.ndarray, rel: str, load: ast.Load) -> Optional[np.ndarray]:
-        """``rows a..b`` (1-based, inclusive) of the file's data rows."""
+    def select_rows(self, array, rel: str, load: ast.Load):
+        """``rows a..b`` (1-based, inclusive) of the file's data rows (a float array or :class:`ElementCells`)."""
+        if isinstance(array, ElementCells):
+            got = self.select_rows(array.array, rel, load)
+            return None if got is None else ElementCells(got, array.enum)
         fs = self.exprs.set_expr(load.rows, EMPTY_SCOPE, what="the rows to load")
         if fs is None:
             return None
@@ -179,9 +326,11 @@ class DataFileLoader(Job):
             return None
         return array[first - 1:last]
 
-    def as_table(self, array: np.ndarray, rel: str, load: ast.Load, item: ast.ConstDecl, shape: tuple) -> Optional[TableData]:
-        """The values as a table of ``shape``: ints where every value is whole, else reals (or bools)."""
-        if array.dtype == np.bool_:
+    def as_table(self, array, rel: str, load: ast.Load, item: ast.ConstDecl, shape: tuple) -> Optional[TableData]:
+        """The values as a table of ``shape``: ints where every value is whole, else reals (or bools, or elements)."""
+        if isinstance(array, ElementCells):
+            ty, array = ir.enum_ty(array.enum), array.array
+        elif array.dtype == np.bool_:
             ty = BOOL
         elif np.issubdtype(array.dtype, np.integer):
             ty, array = INT, array.astype(np.int64)

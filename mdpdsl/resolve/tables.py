@@ -14,7 +14,7 @@ import numpy as np
 from .. import ast, ir
 from ..errors import suggest
 from ..evaluate import Evaluator
-from ..ir import ERROR, INT, Ty
+from ..ir import ERROR, Ty
 from ..values import format_value
 from .context import EMPTY_SCOPE, Abort, Job, ResolveContext, Scope
 from .datafiles import DataFileLoader, TableData
@@ -52,7 +52,7 @@ class TableBuilder(Job):
         elif isinstance(value, ast.ArrayLit):
             data = self.from_array(item, shape, value)
         elif isinstance(value, ast.Load):
-            data = self.files.load(item, shape, value)
+            data = self.files.load(item, shape, value, domains)
         else:
             data = self.from_expr(item, domains, [var for var, _ in item.domains], value)
         if data is None:
@@ -77,22 +77,40 @@ class TableBuilder(Job):
         ctx.names.declare(item.name, "scalar", (node.value, node.ty), item.name_span)
 
     def index_domains(self, item: ast.ConstDecl) -> Optional[list[ir.FiniteSet]]:
-        """The table's index sets (named sets or ranges); ``None`` (reported) if one fails."""
+        """The table's index sets (enumerations, ranges, subsets of either); ``None`` (reported) if one fails."""
         domains = []
         for _var, dom in item.domains:
             fs = self.exprs.set_expr(dom, EMPTY_SCOPE, what=f"an index domain of '{item.name}'")
             if fs is None:
                 return None
-            if fs.kind == "values":
-                self.ctx.error("E204", "table index domains must be named sets or integer ranges", dom.span)
+            if not (fs.indexes_tables and all(isinstance(v, int) and not isinstance(v, bool) for v in fs.values())):
+                what = f"'{fs.name}'" if fs.name else f"'{self.ctx.snippet(dom.span)}'"
+                self.ctx.error("E204", f"{what} cannot index a table: it holds {fs.index_ty} values", dom.span,
+                               hint="index tables by an enumeration, an integer range, or a set of integers or of one enumeration's elements")
                 return None
             domains.append(fs)
         return domains
+
+    def element_label(self, dom: ir.FiniteSet, value) -> str:
+        """How a diagnostic names the element ``value`` (an IR value) of an index set."""
+        ty = dom.index_ty
+        if ty.kind == "enum" and ty.enum in self.ctx.sets:
+            return self.ctx.sets[ty.enum].elements[value]
+        return format_value(value)
+
+    def check_value_type(self, item: ast.ConstDecl, ty: Ty, span) -> bool:
+        """Tables hold numbers, bools or elements of one enumeration (E300 otherwise)."""
+        if ty.kind in ("int", "real", "bool", "enum"):
+            return True
+        self.ctx.error("E300", f"table '{item.name}' must hold numbers, bools or elements of an enumeration, not {ty}", span)
+        return False
 
     # ---------------------------------------------------------------- mappings
     def key_position(self, key, dom: ir.FiniteSet, span) -> Optional[int]:
         """The position in ``dom`` of one part of a mapping key; ``None`` (reported) if it is not an element."""
         ctx = self.ctx
+        if dom.kind == "values":
+            return self.subset_key_position(key, dom, span)
         if dom.kind == "enum":
             if not isinstance(key, str) or key not in dom.elements:
                 ctx.error("E504", f"'{format_value(key)}' is not an element of '{dom.name}'", span,
@@ -112,12 +130,47 @@ class TableBuilder(Job):
             return None
         return pos
 
+    def subset_key_position(self, key, dom: ir.FiniteSet, span) -> Optional[int]:
+        """The position of a mapping key in a subset (``{crater, delta}`` of ``sites``, or ``{1, 3, 5}``)."""
+        ctx = self.ctx
+        name = f"'{dom.name}'" if dom.name else "the index set"
+        ty = dom.index_ty
+        if ty.kind == "enum":
+            kind, payload = (ctx.names.get(key) or (None, None)) if isinstance(key, str) else (None, None)
+            if kind == "element" and payload[0] == ty.enum and payload[1] in dom.elements:
+                return dom.elements.index(payload[1])
+            labels = [self.element_label(dom, v) for v in dom.elements]
+            ctx.error("E504", f"'{format_value(key)}' is not an element of {name}", span,
+                      hint=suggest(str(key), labels) or f"its elements are: {', '.join(labels)}")
+            return None
+        if isinstance(key, str):
+            kind, payload = ctx.names.get(key) or (None, None)
+            key = payload[0] if kind in ("param", "scalar") and isinstance(payload[0], int) else key
+        if isinstance(key, int) and not isinstance(key, bool) and key in dom.elements:
+            return dom.elements.index(key)
+        ctx.error("E504", f"key {format_value(key)} is not an element of {name} ({', '.join(map(format_value, dom.elements))})", span)
+        return None
+
     def from_mapping(self, item: ast.ConstDecl, domains: list, mapping: ast.Mapping) -> Optional[TableData]:
-        """``{key: value, ...}``: every element of the index domains needs exactly one entry."""
+        """``{key: value, ..., else: value}``: every element of the index domains needs exactly one entry (or the default)."""
         ctx = self.ctx
         values, seen = {}, set()
         ty, ok = None, True
+        default = None
         for entry in mapping.entries:
+            if entry.key is ast.ELSE:
+                if default is not None:
+                    ctx.error("E504", f"'{item.name}' has two 'else' entries", entry.span,
+                              notes=[f"the first is on line {default[1].line}"])
+                    ok = False
+                    continue
+                node = self.exprs.const_expr(entry.value, EMPTY_SCOPE, f"the 'else' entry of '{item.name}'")
+                if node.ty is ERROR:
+                    ok = False
+                    continue
+                ty = self.exprs.join_types(ty, node.ty, entry.value.span) if ty is not None else node.ty
+                default = (node.value, entry.span)
+                continue
             key = entry.key if isinstance(entry.key, tuple) else (entry.key,)
             if len(key) != len(domains):
                 ctx.error("E504", f"key {entry.key!r} has {len(key)} part(s); '{item.name}' has {len(domains)} index domain(s)", entry.span)
@@ -138,18 +191,24 @@ class TableBuilder(Job):
                 continue
             ty = self.exprs.join_types(ty, node.ty, entry.value.span) if ty is not None else node.ty
             values[pos] = node.value
-        if not ok or ty is None or ty is ERROR:
+        if not ok or ty is None or ty is ERROR or not self.check_value_type(item, ty, mapping.span):
             return None
-        return self.complete_mapping(item, domains, mapping, values, ty)
+        return self.complete_mapping(item, domains, mapping, values, ty, None if default is None else default[0])
 
-    def complete_mapping(self, item, domains: list, mapping: ast.Mapping, values: dict, ty: Ty) -> Optional[TableData]:
+    def complete_mapping(self, item, domains: list, mapping: ast.Mapping, values: dict, ty: Ty,
+                         default=None) -> Optional[TableData]:
         shape = tuple(d.size for d in domains)
+        if default is not None:
+            array = np.full(shape, default, dtype=dtype_for(ty))
+            for p, v in values.items():
+                array[p] = v
+            return TableData(array, ty)
         missing = [p for p in np.ndindex(*shape) if p not in values]
         if missing:
-            labels = [", ".join(d.label(d.values()[i]) for d, i in zip(domains, p, strict=True)) for p in missing[:5]]
+            labels = [", ".join(self.element_label(d, d.values()[i]) for d, i in zip(domains, p, strict=True)) for p in missing[:5]]
             more = f" (and {len(missing) - 5} more)" if len(missing) > 5 else ""
             self.ctx.error("E504", f"'{item.name}' has no entry for {'; '.join(labels)}{more}", mapping.span,
-                           hint="every element of the index domain needs a value")
+                           hint="every element of the index domain needs a value (or write a default entry, else: 0)")
             return None
         array = np.empty(shape, dtype=dtype_for(ty))
         for p, v in values.items():
@@ -187,7 +246,7 @@ class TableBuilder(Job):
                 return None
             ty = self.exprs.join_types(ty, n.ty, node.span) if ty is not None else n.ty
             vals.append(n.value)
-        if ty is ERROR:
+        if ty is ERROR or not self.check_value_type(item, ty, arr.span):
             return None
         return TableData(np.array(vals, dtype=dtype_for(ty)).reshape(shape), ty)
 
@@ -198,12 +257,9 @@ class TableBuilder(Job):
         for axis, (var, dom) in enumerate(zip(binders, domains, strict=True)):
             if var is not None:
                 # Axis k is read as the pseudo-component -(k + 1), which the evaluator broadcasts along axis k.
-                scope_names[var] = ir.Comp(-(axis + 1), dom.ty if dom.kind == "enum" else INT)
+                scope_names[var] = ir.Comp(-(axis + 1), dom.index_ty)
         node = self.exprs.expr(value, Scope(scope_names), allow_state=False)
-        if node.ty is ERROR:
-            return None
-        if node.ty.kind not in ("int", "real", "bool"):
-            self.ctx.error("E300", f"table '{item.name}' must hold numbers or bools, not {node.ty}", value.span)
+        if node.ty is ERROR or not self.check_value_type(item, node.ty, value.span):
             return None
         shape = tuple(d.size for d in domains)
         nd = len(domains)
