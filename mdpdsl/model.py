@@ -330,6 +330,10 @@ class CompiledModel:
     layers:
         With a clock: ``layers[i]:layers[i+1]`` are the state indices of the
         ``i``-th clock value; ``None`` otherwise.
+    labels:
+        The model's labels (``label NAME = ...``): name -> ``(S,)`` boolean
+        array of the states where it holds, in declaration order (a family's
+        members as ``sampled[crater]``); empty when the model declares none.
     """
 
     name: str
@@ -350,6 +354,7 @@ class CompiledModel:
     build_seconds: float = 0.0
     reachable_only: bool = False
     ir: object = field(default=None, repr=False)
+    labels: dict = field(default_factory=dict)
 
     # ---------------------------------------------------------------- sizes
     @property
@@ -456,6 +461,7 @@ class CompiledModel:
             "reachable_only": self.reachable_only,
             "reward_parts": self.reward_parts.names,
             "reward_tags": [self.reward_parts.tags.get(n) for n in self.reward_parts.names],
+            "labels": list(self.labels),
         }
         arrays = {
             "meta": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
@@ -475,6 +481,8 @@ class CompiledModel:
             arrays["codes"] = self.codec.codes
         for i, n in enumerate(self.reward_parts.names):
             arrays[f"part_{i}"] = self.reward_parts[n]
+        for i, states in enumerate(self.labels.values()):
+            arrays[f"label_{i}"] = np.asarray(states, dtype=np.bool_)
         return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
@@ -501,4 +509,5 @@ def load(path: str | os.PathLike) -> CompiledModel:
             codec=codec, reward_parts=parts, layers=z["layers"] if "layers" in z else None,
             clock=meta.get("clock"), params=meta.get("params", {}), source_path=meta.get("source_path"),
             reachable_only=meta.get("reachable_only", False),
+            labels={n: z[f"label_{i}"] for i, n in enumerate(meta.get("labels", []))},
         )

@@ -69,6 +69,7 @@ def _compile_full(low: Lowering, progress: Progress) -> CompiledModel:
         if progress is not None:
             progress(i + 1, len(ranges))
     block_parts = [lay.parts for lay in layers]
+    labels = join_labels(mir, [lay.labels for lay in layers])
     P, R, mask, terminal = join_layers(layers, S, A, low.index_dtype)
     codes = np.concatenate(init_codes) if init_codes else np.zeros(0, dtype=np.int64)
     checks.check_initial_support(mir, codes)
@@ -85,8 +86,14 @@ def _compile_full(low: Lowering, progress: Progress) -> CompiledModel:
         name=mir.name, discount=mir.discount, action_names=[a.name for a in mir.actions], P=P, R=R, mask=mask,
         terminal=terminal, init_index=codes, init_prob=np.full(codes.size, 1.0 / codes.size), codec=low.codec,
         reward_parts=parts, layers=layer_bounds, clock=clock.name if clock is not None else None,
-        params=dict(mir.params), source_path=mir.path, ir=mir,
+        params=dict(mir.params), source_path=mir.path, ir=mir, labels=labels,
     )
+
+
+def join_labels(mir: ir.ModelIR, per_block: list) -> dict:
+    """Label name -> ``(S,)`` over the whole model, from each block's labels in state order."""
+    return {lab.name: np.concatenate([b[lab.name] for b in per_block]) if per_block else np.zeros(0, dtype=np.bool_)
+            for lab in mir.labels}
 
 
 def _batch_size(low: Lowering) -> int:
@@ -136,11 +143,12 @@ def _compile_reachable(low: Lowering, max_states: Optional[int], progress: Progr
     terminal = np.empty(S, dtype=np.bool_)
     parts = RewardParts([t.name for t in mir.rewards], [t.tag for t in mir.rewards], S, A)
     part_cols: dict[str, list] = {t.name: [np.zeros(S) for _ in range(A)] for t in mir.rewards}
-    pieces = []
+    pieces, block_labels = [], []
     chunk = _batch_size(low)
     for s in range(0, S, chunk):
         block = low.batch_block(codes[s:s + chunk])
         res = low.evaluate(block)
+        block_labels.append(res.labels)
         pieces.append(low.csr_rows(res, S, remap=codec.index_of_code))
         R[s:s + block.n] = res.R
         mask[s:s + block.n] = res.mask
@@ -164,6 +172,7 @@ def _compile_reachable(low: Lowering, max_states: Optional[int], progress: Progr
         terminal=terminal, init_index=init_index, init_prob=np.full(init_index.size, 1.0 / init_index.size),
         codec=codec, reward_parts=parts, layers=layer_bounds, clock=clock.name if clock is not None else None,
         params=dict(mir.params), source_path=mir.path, reachable_only=True, ir=mir,
+        labels=join_labels(mir, block_labels),
     )
 
 

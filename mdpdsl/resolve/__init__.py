@@ -9,7 +9,7 @@ reported together.
 The package's modules follow the resolver's jobs: :mod:`.context` (what the
 jobs share), :mod:`.names` (the namespace), :mod:`.declarations`,
 :mod:`.tables` and :mod:`.datafiles` (constants), :mod:`.state`,
-:mod:`.actions`, :mod:`.rewards`, the expression rules (:mod:`.expressions`,
+:mod:`.actions`, :mod:`.rewards`, :mod:`.labels`, the expression rules (:mod:`.expressions`,
 :mod:`.references`, :mod:`.operators`, :mod:`.sets`), :mod:`.folding`, and
 :mod:`.resolver`, which runs the passes in order.
 """

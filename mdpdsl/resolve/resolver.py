@@ -5,7 +5,7 @@
 3. state components, then the clock claim;
 4. actions are registered (so that rewards can name any action);
 5. everything else in file order: discount, actions' guards and outcomes,
-   terminal and init conditions, rewards, goals, heuristics.
+   terminal and init conditions, rewards, goals, heuristics, labels.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from .actions import ActionBuilder
 from .context import EMPTY_SCOPE, Abort, ResolveContext
 from .declarations import Declarations
 from .expressions import ExpressionResolver
+from .labels import LabelBuilder
 from .rewards import Goals, RewardBuilder
 from .state import StateBuilder
 from .tables import TableBuilder
@@ -40,6 +41,7 @@ class ModelParts:
     goal_span: Optional[Span] = None
     heuristic: Optional[ir.HeuristicIR] = None
     spans: dict = field(default_factory=dict)
+    labels: list = field(default_factory=list)
 
 
 class Resolver:
@@ -53,6 +55,7 @@ class Resolver:
         self.state = StateBuilder(ctx, exprs)
         self.actions = ActionBuilder(ctx, exprs)
         self.rewards = RewardBuilder(ctx, exprs, self.actions)
+        self.labels = LabelBuilder(ctx, exprs)
 
     def run(self) -> ir.ModelIR:
         """The model's IR; raises :class:`~mdpdsl.errors.MdpdslError` with every error found."""
@@ -125,6 +128,8 @@ class Resolver:
         elif isinstance(item, _HEURISTIC_ITEMS):
             parts.heuristic = parts.heuristic or ir.HeuristicIR()
             self.rewards.heuristic(item, parts.heuristic)
+        elif isinstance(item, ast.LabelDecl):
+            parts.labels.extend(self.labels.label_decl(item))
 
     def check_complete(self, parts: ModelParts) -> None:
         """A model needs a discount, and (if nothing else is wrong) state components and actions."""
@@ -166,6 +171,7 @@ class Resolver:
             families=dict(ctx.families),
             spans=spans,
             data_files=dict(ctx.data_files),
+            labels=parts.labels,
         )
 
 
