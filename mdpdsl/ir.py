@@ -13,7 +13,7 @@ formula inlining duplicates.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from typing import Optional
 
 import numpy as np
@@ -47,6 +47,7 @@ class Ty:
 INT = Ty("int")
 REAL = Ty("real")
 BOOL = Ty("bool")
+STR = Ty("string")  # compile-time text only: string parameters, literals, comparisons
 ERROR = Ty("error")  # already reported; suppresses follow-on errors
 
 
@@ -84,6 +85,18 @@ class FiniteSet:
         if self.kind == "range":
             return INT
         return Ty("values")
+
+    @property
+    def index_ty(self) -> Ty:
+        """The type of the elements as values: an enum's elements, ``int`` for a range, the elements' type otherwise."""
+        if self.kind == "values":
+            return self.elem_ty if self.elem_ty is not None else INT
+        return self.ty
+
+    @property
+    def indexes_tables(self) -> bool:
+        """Whether a table can be indexed by this set: an enumeration, a range, or a set of integers or of one enumeration's elements."""
+        return self.kind != "values" or (self.elem_ty is not None and self.elem_ty.kind in ("int", "enum"))
 
     def values(self) -> list:
         """The elements as IR values (ordinals for enums)."""
@@ -314,6 +327,39 @@ class InValues(Node):
 
 
 @_node
+class FamilyVar(Node):
+    """The variable of an outcome family (``for r in S: ...``), evaluated for every member at once.
+
+    It takes each of ``values`` (IR values) along its own array axis: axis
+    ``axis`` of the ``n_axes`` leading axes an outcome family adds in front of
+    the states' axes (see :mod:`mdpdsl.lower.evaluation`).  Two variables with
+    the same values on the same axis are the same node, so memoised
+    evaluation can share them.
+    """
+
+    name: str
+    values: tuple
+    axis: int
+    n_axes: int
+    ty: Ty
+    span: Optional[Span] = field(default=None, compare=False, repr=False)
+
+
+@_node
+class Next(Node):
+    """``x'`` in a reward: the value of state component ``cid`` in the successor state.
+
+    Lowering replaces it, outcome by outcome, by the outcome's update of the
+    component (or the component itself when the outcome keeps it), see
+    :func:`successor_substitute`.
+    """
+
+    cid: int
+    ty: Ty
+    span: Optional[Span] = field(default=None, compare=False, repr=False)
+
+
+@_node
 class ActionIs(Node):
     """True when the action being taken is one of ``actions`` (reward context only)."""
 
@@ -340,6 +386,61 @@ def components_read(node: Optional[Node]) -> frozenset[int]:
 
 def uses_action(node: Optional[Node]) -> bool:
     return node is not None and any(isinstance(n, ActionIs) for n in walk(node))
+
+
+def reads_successor(node: Optional[Node]) -> bool:
+    """Whether an expression reads a successor value (``x'``, :class:`Next`)."""
+    return node is not None and any(isinstance(n, Next) for n in walk(node))
+
+
+def uses_family_var(node: Optional[Node]) -> bool:
+    """Whether an expression reads an outcome family's variable (:class:`FamilyVar`)."""
+    return node is not None and any(isinstance(n, FamilyVar) for n in walk(node))
+
+
+def rebuild(node: Node, replace_leaf, memo: Optional[dict] = None) -> Node:
+    """``node`` with every sub-node ``n`` for which ``replace_leaf(n)`` is not ``None`` replaced by that value.
+
+    Nodes are rebuilt bottom-up (unchanged sub-trees are kept as they are);
+    ``memo`` (node -> rebuilt node) shares work between calls.
+    """
+    memo = {} if memo is None else memo
+    got = memo.get(node)
+    if got is not None:
+        return got
+    out = replace_leaf(node)
+    if out is None:
+        changes = {}
+        for f in fields(node):
+            if not f.compare:
+                continue
+            v = getattr(node, f.name)
+            if isinstance(v, Node):
+                nv = rebuild(v, replace_leaf, memo)
+                if nv is not v:
+                    changes[f.name] = nv
+            elif isinstance(v, tuple) and v and all(isinstance(x, Node) for x in v):
+                nv = tuple(rebuild(x, replace_leaf, memo) for x in v)
+                if any(a is not b for a, b in zip(nv, v, strict=True)):
+                    changes[f.name] = nv
+        out = replace(node, **changes) if changes else node
+    memo[node] = out
+    return out
+
+
+def successor_substitute(node: Node, updates: dict, memo: Optional[dict] = None) -> Node:
+    """``node`` with each successor read ``Next(cid)`` replaced by ``updates[cid]`` (else by ``Comp(cid)``).
+
+    ``updates`` are an outcome's ``{cid: new value}``; the result is an
+    expression of the current state (and the outcome family's variables).
+    """
+    def leaf(n):
+        if type(n) is Next:
+            new = updates.get(n.cid)
+            return new if new is not None else Comp(n.cid, n.ty, n.span)
+        return None
+
+    return rebuild(node, leaf, memo)
 
 
 # --------------------------------------------------------------------- model
@@ -372,11 +473,45 @@ class Component(ValueDomain):
     ty: Ty = INT
 
 
+@dataclass(frozen=True)
+class OutcomeFamily:
+    """The variables of an outcome family ``for r in R, q in Q: PROB : UPDATES``, outermost first.
+
+    The family has one member per combination of the variables' values
+    (``size`` in all), in row-major order of :attr:`shape`.
+    """
+
+    vars: tuple  # of FamilyVar, vars[i].axis == i
+
+    @property
+    def shape(self) -> tuple:
+        return tuple(len(v.values) for v in self.vars)
+
+    @property
+    def size(self) -> int:
+        n = 1
+        for v in self.vars:
+            n *= len(v.values)
+        return n
+
+
 @dataclass
 class OutcomeIR:
     prob: Node
     updates: dict  # cid -> Node (new value)
     span: Optional[Span]
+    #: An outcome family: ``prob`` and ``updates`` read its :class:`FamilyVar` nodes (``None``: one outcome).
+    family: Optional[OutcomeFamily] = None
+
+    @property
+    def count(self) -> int:
+        """How many outcomes this stands for (the members of a family, else 1)."""
+        return 1 if self.family is None else self.family.size
+
+
+def outcome_slots(action: "ActionIR") -> int:
+    """The number of outcomes of an action, each family member counted (the width of its successor arrays)."""
+    return sum(o.count for o in action.outcomes)
 
 
 @dataclass
@@ -403,6 +538,23 @@ class RewardTerm:
     index_set: Optional[str]
     value: Node  # already multiplied by its guard
     actions: Optional[frozenset]  # None = every action
+    span: Optional[Span]
+
+
+@dataclass
+class LabelIR:
+    """One label: a named set of states (``label NAME = EXPR``; one per member of a family ``label NAME[k in S]``).
+
+    ``name`` is the member's name (``sampled[crater]``), ``family`` the declared
+    name, ``node`` the boolean condition.
+    """
+
+    name: str
+    family: str
+    index: tuple
+    index_value: tuple
+    index_set: Optional[str]
+    node: Node
     span: Optional[Span]
 
 
@@ -463,6 +615,8 @@ class ModelIR:
     spans: dict = field(default_factory=dict)  # misc spans: "discount", "terminal", "init", goals
     #: The data files read while resolving: path after ``{param}`` substitution -> :class:`DataFileRecord`.
     data_files: dict = field(default_factory=dict)
+    #: The labels, in declaration order (family members in set order).
+    labels: list = field(default_factory=list)
 
     @property
     def clock(self) -> Optional[Component]:

@@ -240,16 +240,20 @@ def test_discount_one_needs_finite_runs():
     assert "discount 1\n" in text
     m = mdpdsl.compile(text, params={"N": 4, "T": 5, "EX": 4, "EY": 4})
     assert m.discount == 1.0
-    # ... but without a clock only if no run can cycle: Puterman's a21 keeps s2 forever.
+    # ... but without a clock only if no policy can stay forever among non-terminal states:
+    # Puterman's a21 keeps s2 forever.
     with pytest.raises(mdpdsl.MdpdslError) as exc:
         mdpdsl.compile_file(path("puterman.mdp"), params={"GAMMA": 1})
-    assert exc.value.diagnostics[0].code == "E409"
+    d = exc.value.diagnostics[0]
+    assert d.code == "E409" and d.example_state == {"s": "s2"} and "'a21'" in d.notes[0]
     acyclic = open(path("puterman.mdp")).read().replace("action a21 when s == s2 : s' = s2", "terminal when s == s2")
     assert "terminal when s == s2" in acyclic
-    # With s2 terminal, a11 (s1 -> s1 w.p. 1/2) still cycles; without a11 every run ends.
-    with pytest.raises(mdpdsl.MdpdslError):
-        mdpdsl.compile(acyclic.replace("reward r21 : -1 on a21", ""), params={"GAMMA": 1})
-    no_loop = acyclic.replace("action a11 when s == s1 : 0.5 : s' = s1 | 0.5 : s' = s2", "").replace(
-        "reward r11 : 5 on a11", "").replace("reward r21 : -1 on a21", "")
-    m = mdpdsl.compile(no_loop, params={"GAMMA": 1})
-    assert m.discount == 1.0 and m.action_names == ["a12"]
+    # With s2 terminal, a11 (s1 -> s1 w.p. 1/2) cycles, but leaves s1 with probability 1: every run ends.
+    m = mdpdsl.compile(acyclic.replace("reward r21 : -1 on a21", ""), params={"GAMMA": 1})
+    assert m.discount == 1.0 and m.action_names == ["a11", "a12"]
+    # A sure self-loop is an end component of its own.
+    looping = acyclic.replace("reward r21 : -1 on a21", "").replace("0.5 : s' = s1 | 0.5 : s' = s2", "s' = s1")
+    with pytest.raises(mdpdsl.MdpdslError) as exc:
+        mdpdsl.compile(looping, params={"GAMMA": 1})
+    d = exc.value.diagnostics[0]
+    assert d.code == "E409" and d.example_state == {"s": "s1"} and "action 'a11' of this state" in d.notes[0]

@@ -8,7 +8,7 @@ consecutive states are joined by concatenation, so no COO sort is needed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable, Optional, Sequence
 
 import numpy as np
@@ -35,6 +35,7 @@ class Layer:
     mask: np.ndarray
     terminal: np.ndarray
     parts: dict  # term name -> list over actions of compact arrays (or None)
+    labels: dict = field(default_factory=dict)  # label name -> (stop-start,) bool
 
 
 @dataclass
@@ -72,12 +73,33 @@ def canonical_outcomes(cols: np.ndarray, probs: np.ndarray, entries: np.ndarray)
     cols = np.take_along_axis(key, order, axis=-1)
     probs = np.take_along_axis(np.where(entries, probs, 0.0), order, axis=-1)
     entries = np.take_along_axis(entries, order, axis=-1)
+    if cols.shape[-1] > _MERGE_BY_COLUMN:
+        return cols, *_merge_runs(cols, probs, entries)
     for j in range(cols.shape[-1] - 1, 0, -1):
         dup = entries[..., j] & entries[..., j - 1] & (cols[..., j] == cols[..., j - 1])
         if dup.any():
             probs[..., j - 1] += np.where(dup, probs[..., j], 0.0)
             entries[..., j] &= ~dup
     return cols, probs, entries
+
+
+#: Rows of at most this many outcome slots are merged column by column; wider ones (outcome families) in one pass.
+_MERGE_BY_COLUMN = 16
+
+
+def _merge_runs(cols: np.ndarray, probs: np.ndarray, entries: np.ndarray):
+    """``probs, entries`` of sorted rows with each run of equal valid successors summed into its first entry."""
+    same = np.zeros(cols.shape, dtype=np.bool_)
+    same[..., 1:] = entries[..., 1:] & entries[..., :-1] & (cols[..., 1:] == cols[..., :-1])
+    if not same.any():
+        return probs, entries
+    flat_same = same.reshape(-1)
+    run = np.cumsum(~flat_same) - 1  # every entry's run; a run starts where an entry differs from the one before
+    sums = np.bincount(run, weights=probs.reshape(-1), minlength=int(run[-1]) + 1)
+    firsts = ~flat_same
+    merged = np.zeros(probs.size)
+    merged[firsts] = sums
+    return merged.reshape(probs.shape), entries & ~same
 
 
 def csr_rows(result: BlockResult, n_cols: int, index_dtype, remap: Optional[Callable] = None) -> sp.csr_array:

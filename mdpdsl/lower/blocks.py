@@ -75,10 +75,31 @@ def first_bad_state(flagged, shape: tuple, state_at: Callable[[int], dict], valu
     flagged = np.asarray(flagged)
     if not flagged.any():
         return None
+    lead = flagged.ndim - len(shape)
+    if lead > 0:  # an outcome family's members on leading axes: the first state with a flagged member
+        return _first_bad_member(flagged, lead, shape, state_at, value)
     position = int(np.flatnonzero(np.broadcast_to(flagged, shape).reshape(-1))[0])
     got = None
     if value is not None:
         got = np.broadcast_to(np.asarray(value), shape)[np.unravel_index(position, shape)]
+    return BadState(position, state_at(position), got)
+
+
+def _first_bad_member(flagged: np.ndarray, lead: int, shape: tuple, state_at, value) -> BadState:
+    """:func:`first_bad_state` for arrays with ``lead`` family axes in front: the first state, and its first flagged member's value."""
+    states = flagged.any(axis=tuple(range(lead)))
+    position = int(np.flatnonzero(np.broadcast_to(states, shape).reshape(-1))[0])
+    where = np.unravel_index(position, shape)
+    got = None
+    if value is not None:
+        v = np.asarray(value)
+        if v.ndim - len(shape) == lead:
+            members = np.broadcast_shapes(v.shape[:lead], flagged.shape[:lead])
+            column = np.broadcast_to(flagged, members + shape)[(Ellipsis,) + where]
+            member = np.unravel_index(int(np.flatnonzero(column.reshape(-1))[0]), members)
+            got = np.broadcast_to(v, members + shape)[member + where]
+        else:  # the value is the same for every member
+            got = np.broadcast_to(v, shape)[where]
     return BadState(position, state_at(position), got)
 
 
@@ -111,7 +132,7 @@ class Block:
         # Not a bound method: the evaluator (and its memo of block-sized arrays) must not keep the
         # block alive in a reference cycle, or every block would wait for the garbage collector.
         self.comp_value = _CachedValues(values_of)
-        self.ev = Evaluator(lowering.ir.tables, self.comp_value)
+        self.ev = Evaluator(lowering.ir.tables, self.comp_value, state_ndim=len(shape))
 
     # ---------------------------------------------------------------- constructors
     @classmethod

@@ -15,7 +15,7 @@ E403      a non-terminal state has no available action
 E404      a ``clock`` component does not strictly increase
 E405-407  evaluation faults (division by zero, table index, sqrt, ...)
 E408      the initial distribution is empty
-E409      discount 1 with a cycle among non-terminal states
+E409      discount 1 where a policy can stay among non-terminal states forever
 E600      too many states (``--max-states``)
 ========  ==========================================================
 """
@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 __all__ = [
     "PROB_TOLERANCE", "model_error", "check_fault", "check_update_domain", "check_probability_sum",
     "check_probability_range", "check_some_action", "check_clock_increases", "check_initial_support",
-    "check_discount_cycles", "check_state_count", "check_reachable_count",
+    "check_discount_cycles", "end_component_actions", "check_state_count", "check_reachable_count",
 ]
 
 #: Outcome probabilities of an action must sum to 1 within this tolerance.
@@ -86,7 +86,7 @@ def check_probability_range(block: Block, outcome: ir.OutcomeIR, where: str, pro
 
 def check_probability_sum(block: Block, action: ir.ActionIR, total, available) -> None:
     """E401: the outcome probabilities of ``action`` (their sum ``total``) are not 1 where it is available."""
-    if len(action.outcomes) <= 1 and all(isinstance(o.prob, ir.Lit) for o in action.outcomes):
+    if ir.outcome_slots(action) <= 1 and all(isinstance(o.prob, ir.Lit) for o in action.outcomes):
         return  # one constant outcome: the resolver checked it
     bad = block.first_bad(available & (np.abs(total - 1.0) > PROB_TOLERANCE), total)
     if bad is None:
@@ -135,25 +135,65 @@ def check_initial_support(mir: ir.ModelIR, codes: np.ndarray) -> None:
 
 
 def check_discount_cycles(mir: ir.ModelIR, model: CompiledModel) -> None:
-    """E409: with discount 1 and no clock, non-terminal states must not cycle (every run must end)."""
+    """E409: with discount 1 and no clock, no policy may stay forever among non-terminal states.
+
+    That is, the MDP restricted to its non-terminal states has no end
+    component (as probabilistic model checkers decide it: maximal end
+    components, by repeated strongly connected components).  Then every
+    policy ends every run with probability 1, so undiscounted values are
+    finite.  The diagnostic names the first state of such a component and
+    the actions that keep the run inside it.
+    """
     if mir.discount < 1.0 or mir.clock is not None:
         return
+    staying = end_component_actions(model)
+    bad = first_bad_state(staying.any(axis=1), (model.n_states,), model.codec.state)
+    if bad is None:
+        return
+    names = [f"'{model.action_names[a]}'" for a in np.flatnonzero(staying[bad.position])]
+    if len(names) > 6:
+        names = names[:5] + [f"{len(names) - 5} more"]
+    shown = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+    n = int(staying.any(axis=1).sum())
+    raise model_error(mir, "E409", "discount 1 needs every run to end, but a policy can stay forever among non-terminal states",
+                      mir.spans.get("discount"), bad.example,
+                      notes=(f"{'action' if len(names) == 1 else 'actions'} {shown} of this state never leave a set of "
+                             f"{n:,} non-terminal state{'s' if n != 1 else ''}; a policy that keeps choosing such actions "
+                             "never ends the run",),
+                      hint="use a discount below 1, add a clock, or make a state of that set terminal")
+
+
+def end_component_actions(model: CompiledModel) -> np.ndarray:
+    """``(S, A)``: the actions that belong to an end component of the non-terminal states.
+
+    An action of state ``s`` is kept while all its successors are non-terminal
+    states in ``s``'s strongly connected component (of the graph of the
+    actions kept so far) that still have a kept action; repeated until
+    nothing changes (each round is one vectorised SCC decomposition).  The
+    actions left can keep the run among non-terminal states forever with
+    probability 1; none are left exactly when every policy ends every run.
+    """
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
     S, A = model.n_states, model.n_actions
-    G = model.P.tocoo()
-    src = G.row // A
-    keep = ~model.terminal[src] & ~model.terminal[G.col] if model.terminal.any() else np.ones(G.nnz, dtype=bool)
-    adj = sp.csr_array((np.ones(int(keep.sum())), (src[keep], G.col[keep])), shape=(S, S))
-    ncomp, labels = connected_components(adj, directed=True, connection="strong")
-    sizes = np.bincount(labels, minlength=ncomp)
-    loops = adj.diagonal() > 0
-    bad = first_bad_state((sizes[labels] > 1) | loops, (S,), model.codec.state)
-    if bad is not None:
-        raise model_error(mir, "E409", "discount 1 needs every run to end, but non-terminal states can cycle",
-                          mir.spans.get("discount"), bad.example,
-                          hint="use a discount below 1, add a clock, or make the cycle's states terminal")
+    P = model.P.tocoo()
+    positive = P.data > 0
+    row, dst = P.row[positive].astype(np.int64), P.col[positive].astype(np.int64)
+    src = row // A
+    terminal = np.asarray(model.terminal, dtype=np.bool_)
+    alive = np.asarray(model.mask, dtype=np.bool_).reshape(-1) & ~np.repeat(terminal, A)
+    # An action that can reach a terminal state is in no end component of the non-terminal part.
+    alive[row[terminal[dst]]] = False
+    while True:
+        state_alive = alive.reshape(S, A).any(axis=1)
+        edge = alive[row] & state_alive[dst]
+        graph = sp.csr_array((np.ones(int(edge.sum())), (src[edge], dst[edge])), shape=(S, S))
+        _n, comp = connected_components(graph, directed=True, connection="strong")
+        leaves = alive[row] & (~state_alive[dst] | (comp[src] != comp[dst]))
+        if not leaves.any():
+            return alive.reshape(S, A)
+        alive[row[leaves]] = False
 
 
 def check_state_count(mir: ir.ModelIR, n_states: int, largest: Sequence[tuple[str, int]], max_states: Optional[int]) -> None:

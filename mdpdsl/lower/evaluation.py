@@ -10,7 +10,7 @@ these steps together and returns a :class:`BlockResult`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
@@ -20,7 +20,8 @@ from . import checks
 from .blocks import Block
 
 __all__ = ["BlockResult", "TransitionArrays", "is_deterministic", "evaluate_terminal", "evaluate_action",
-           "evaluate_rewards", "clock_successors"]
+           "evaluate_rewards", "expected_successor_reward", "evaluate_labels", "family_sum", "family_slots",
+           "clock_successors"]
 
 
 @dataclass
@@ -47,6 +48,8 @@ class BlockResult:
         Reward term name -> per action, the term's compact array over the
         block (broadcastable to its shape), or ``None`` where the term pays
         nothing; all ``None`` when evaluated without parts.
+    labels:
+        Label name -> ``(n,)`` the states where the label holds.
     """
 
     terminal: np.ndarray
@@ -56,12 +59,41 @@ class BlockResult:
     entries: Optional[np.ndarray]
     R: np.ndarray
     parts: dict
+    labels: dict = field(default_factory=dict)
 
 
 def is_deterministic(mir: ir.ModelIR) -> bool:
     """Every action has one outcome of constant probability 1 (then ``probs`` is not stored)."""
-    return all(len(a.outcomes) == 1 and isinstance(a.outcomes[0].prob, ir.Lit) and float(a.outcomes[0].prob.value) == 1.0
-               for a in mir.actions)
+    return all(len(a.outcomes) == 1 and a.outcomes[0].family is None and isinstance(a.outcomes[0].prob, ir.Lit)
+               and float(a.outcomes[0].prob.value) == 1.0 for a in mir.actions)
+
+
+def family_sum(arr, family: Optional[ir.OutcomeFamily], state_ndim: int):
+    """The sum over an outcome family's members of a compact array (members on its leading axes).
+
+    An array with no more axes than the states' does not depend on the
+    family: every member contributes it.  Along a leading axis of length 1
+    (the array does not read that variable) each of the variable's values does.
+    """
+    arr = np.asarray(arr)
+    if family is None:
+        return arr
+    if arr.ndim <= state_ndim:
+        return arr * family.size
+    lead = len(family.vars)
+    covered = int(np.prod(arr.shape[:lead]))
+    out = arr.sum(axis=tuple(range(lead)))
+    return out * (family.size // covered) if covered != family.size else out
+
+
+def family_slots(arr, family: ir.OutcomeFamily, shape: tuple) -> np.ndarray:
+    """A compact array over an outcome family's members and a block's states, as ``shape + (members,)``."""
+    lead = len(family.vars)
+    arr = np.asarray(arr)
+    if arr.ndim <= len(shape):
+        arr = arr.reshape((1,) * lead + (1,) * (len(shape) - arr.ndim) + arr.shape)
+    full = np.broadcast_to(arr, family.shape + shape).reshape((family.size,) + shape)
+    return np.moveaxis(full, 0, -1)
 
 
 class TransitionArrays:
@@ -97,14 +129,25 @@ class TransitionArrays:
     def set_available(self, aid: int, available) -> None:
         self._mask[..., aid] = available
 
-    def set_outcome(self, aid: int, j: int, delta, prob, relevant) -> None:
-        """Outcome ``j`` of action ``aid``: successor ``code + delta`` with ``prob`` where ``relevant``."""
+    def set_outcome(self, aid: int, j: int, delta, prob, relevant, family: Optional[ir.OutcomeFamily] = None) -> None:
+        """Outcome slot ``j`` of action ``aid``: successor ``code + delta`` with ``prob`` where ``relevant``.
+
+        An outcome family fills the slots ``j .. j + family.size - 1``, one per
+        member (``delta``, ``prob`` and ``relevant`` carry the members on their leading axes).
+        """
         if self.cols is None:
             return
-        np.add(self._base, delta, out=self._cols[..., aid, j], casting="unsafe")
-        if not self.deterministic:
-            self._probs[..., aid, j] = prob
-            self._entries[..., aid, j] = relevant
+        if family is None:
+            np.add(self._base, delta, out=self._cols[..., aid, j], casting="unsafe")
+            if not self.deterministic:
+                self._probs[..., aid, j] = prob
+                self._entries[..., aid, j] = relevant
+            return
+        shape = self._base.shape
+        k = slice(j, j + family.size)
+        np.add(self._base[..., None], family_slots(delta, family, shape), out=self._cols[..., aid, k], casting="unsafe")
+        self._probs[..., aid, k] = family_slots(prob, family, shape)
+        self._entries[..., aid, k] = family_slots(relevant, family, shape)
 
 
 def evaluate_terminal(block: Block):
@@ -114,6 +157,15 @@ def evaluate_terminal(block: Block):
         return np.asarray(False)
     checks.check_fault(block, block.ev, mir.terminal, True, "the terminal condition")
     return block.ev.value(mir.terminal)
+
+
+def evaluate_labels(block: Block) -> dict:
+    """Label name -> ``(n,)`` the block's states where the label holds."""
+    out = {}
+    for label in block.lowering.ir.labels:
+        checks.check_fault(block, block.ev, label.node, True, f"label '{label.name}'")
+        out[label.name] = block.flat(block.ev.value(label.node), np.bool_).copy()
+    return out
 
 
 def evaluate_action(block: Block, action: ir.ActionIR, nonterminal, arrays: TransitionArrays):
@@ -128,17 +180,18 @@ def evaluate_action(block: Block, action: ir.ActionIR, nonterminal, arrays: Tran
         return None
     arrays.set_available(action.aid, available)
     total = 0.0
+    slot = 0
     for j, outcome in enumerate(action.outcomes):
         where = f"action '{action.name}'" + (f", outcome {j + 1}" if len(action.outcomes) > 1 else "")
         checks.check_fault(block, ev, outcome.prob, available, f"the probability of {where}")
         prob = np.asarray(ev.value(outcome.prob), dtype=np.float64)
         checks.check_probability_range(block, outcome, where, prob, available)
-        total = total + prob
+        total = total + family_sum(prob, outcome.family, len(block.shape))
         relevant = available & (prob > 0)
-        if not np.any(relevant):
-            continue
-        delta = _outcome_delta(block, outcome, where, relevant)
-        arrays.set_outcome(action.aid, j, delta, prob, relevant)
+        if np.any(relevant):
+            delta = _outcome_delta(block, outcome, where, relevant)
+            arrays.set_outcome(action.aid, slot, delta, prob, relevant, outcome.family)
+        slot += outcome.count
     checks.check_probability_sum(block, action, total, available)
     return available
 
@@ -175,19 +228,44 @@ def evaluate_rewards(block: Block, available: dict, want_parts: bool) -> tuple[n
     for aid, avail in available.items():
         ev = block.ev.with_action(aid)
         acc = None
-        for term in rewards:
+        for i, term in enumerate(rewards):
             if term.actions is not None and aid not in term.actions:
                 continue
             if isinstance(term.value, ir.Lit) and term.value.value == 0:
                 continue
-            checks.check_fault(block, ev, term.value, avail, f"reward '{term.name}'")
-            val = np.asarray(ev.value(term.value), dtype=np.float64)
+            successors = low.successor_rewards.get((i, aid))
+            if successors is not None:
+                val = expected_successor_reward(block, ev, term, successors, avail)
+            else:
+                checks.check_fault(block, ev, term.value, avail, f"reward '{term.name}'")
+                val = np.asarray(ev.value(term.value), dtype=np.float64)
             if want_parts:
                 parts[term.name][aid] = val
             acc = val if acc is None else acc + val
         if acc is not None:
             R_view[..., aid] = np.where(avail, acc, 0.0) if avail.ndim else (acc if bool(avail) else 0.0)
     return R, parts
+
+
+def expected_successor_reward(block: Block, ev, term: ir.RewardTerm, successors: list, available) -> np.ndarray:
+    """``sum over outcomes of p * r(s, s')`` for a reward that reads the successor (``x'``), over the block.
+
+    ``successors`` are ``(outcome, value)`` pairs: the reward with each
+    outcome's updates in place of its successor reads (an outcome family's
+    members on leading axes, summed over here).
+    """
+    base = block.ev
+    ndim = len(block.shape)
+    total = np.asarray(0.0)
+    for outcome, node in successors:
+        prob = np.asarray(base.value(outcome.prob), dtype=np.float64)
+        relevant = available & (prob > 0)
+        if not np.any(relevant):
+            continue
+        checks.check_fault(block, ev, node, relevant, f"reward '{term.name}'")
+        value = np.asarray(ev.value(node), dtype=np.float64)
+        total = total + family_sum(np.where(relevant, prob * value, 0.0), outcome.family, ndim)
+    return total
 
 
 def clock_successors(block: Block, t: int) -> np.ndarray:

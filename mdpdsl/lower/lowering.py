@@ -16,6 +16,7 @@ from .evaluation import (
     TransitionArrays,
     clock_successors,
     evaluate_action,
+    evaluate_labels,
     evaluate_rewards,
     evaluate_terminal,
 )
@@ -27,6 +28,24 @@ __all__ = ["Lowering", "BLOCK_ENTRIES"]
 
 #: Target number of (state, action, outcome) entries materialised per block.
 BLOCK_ENTRIES = 1 << 23
+
+
+def successor_rewards(model_ir: ir.ModelIR) -> dict:
+    """``(reward index, action id) -> [(outcome, value)]`` for the rewards that read the successor (``x'``).
+
+    Each value is the reward with the outcome's updates in place of its
+    successor reads, an expression of the current state (and of the
+    outcome family's variables), so that lowering can take the expectation
+    over the outcomes exactly.
+    """
+    out = {}
+    for i, term in enumerate(model_ir.rewards):
+        if not ir.reads_successor(term.value):
+            continue
+        for a in model_ir.actions:
+            if term.actions is None or a.aid in term.actions:
+                out[(i, a.aid)] = [(o, ir.successor_substitute(term.value, o.updates)) for o in a.outcomes]
+    return out
 
 
 class Lowering:
@@ -73,7 +92,8 @@ class Lowering:
         self.n_codes = self.codec.n_codes
         self.layer_size = int(np.prod(self.shape[1:])) if len(self.shape) > 1 else 1
         self.n_actions = len(model_ir.actions)
-        self.max_outcomes = max((len(a.outcomes) for a in model_ir.actions), default=1)
+        self.max_outcomes = max((ir.outcome_slots(a) for a in model_ir.actions), default=1)
+        self.successor_rewards = successor_rewards(model_ir)
         self.index_dtype = np.int32 if self.n_codes * max(self.n_actions, 1) * self.max_outcomes < 2**31 - 1 else np.int64
 
     # ---------------------------------------------------------------- states
@@ -144,8 +164,9 @@ class Lowering:
                 any_available = any_available | avail
         checks.check_some_action(block, nonterminal, any_available)
         R, parts = evaluate_rewards(block, available, want_parts)
+        labels = evaluate_labels(block) if self.ir.labels else {}
         return BlockResult(block.flat(terminal, np.bool_).copy(), arrays.mask, arrays.cols, arrays.probs,
-                           arrays.entries, R, parts)
+                           arrays.entries, R, parts, labels)
 
     def csr_rows(self, result: BlockResult, n_cols: int, remap: Optional[Callable] = None) -> sp.csr_array:
         """CSR rows (state-major) of an evaluated block (see :func:`mdpdsl.lower.assembly.csr_rows`)."""
@@ -155,7 +176,7 @@ class Lowering:
         """The rows of an evaluated grid block, with global column indices."""
         start = int(block.base[0]) if block.n else 0
         return Layer(start, start + block.n, self.csr_rows(result, self.n_codes), result.R, result.mask,
-                     result.terminal, result.parts)
+                     result.terminal, result.parts, result.labels)
 
     def layer(self, lo: int, hi: Optional[int] = None) -> Layer:
         """Build the rows of outermost-digit values ``lo..hi-1`` (clock layers, if there is a clock)."""

@@ -7,13 +7,15 @@ further down; their guards and outcomes are resolved in a second pass.
 
 from __future__ import annotations
 
+import itertools
+import math
 from typing import Optional
 
 from .. import ast, ir
 from ..errors import Span, suggest
 from ..ir import ERROR, REAL, Ty
 from ..values import format_value
-from .context import Job, Scope, error_node
+from .context import UNROLL_LIMIT, Job, NeedsExpansion, Scope, error_node
 from .names import kind_name
 
 
@@ -65,10 +67,60 @@ class ActionBuilder(Job):
                 a.guard = self.exprs.bool_expr(item.guard, member.scope, f"the guard of action '{a.name}'")
                 if isinstance(a.guard, ir.Lit) and a.guard.value is True:
                     a.guard = None
-            a.outcomes = [self.outcome(a, item, oc, member.scope) for oc in item.outcomes]
+            a.outcomes = [o for oc in item.outcomes for o in self.outcomes_of(a, item, oc, member.scope)]
             self.check_constant_sum(a, item)
 
-    def outcome(self, a: ir.ActionIR, item: ast.ActionDecl, oc: ast.Outcome, scope: Scope) -> ir.OutcomeIR:
+    def outcomes_of(self, a: ir.ActionIR, item: ast.ActionDecl, oc: ast.Outcome, scope: Scope) -> list[ir.OutcomeIR]:
+        """The IR of one written outcome: itself, or an outcome family (one node, or its members one by one)."""
+        if not oc.family:
+            return [self.outcome(a, item, oc, scope)]
+        bounds = self.family_bounds(oc, scope)
+        if bounds is None:
+            return []
+        ctx = self.ctx
+        n = len(bounds)
+        family = ir.OutcomeFamily(tuple(
+            ir.FamilyVar(fv.var, tuple(lit.value for _, lit in b.elements), i, n, b.elements[0][1].ty, fv.span)
+            for i, (fv, b) in enumerate(bounds)))
+        diags, flag = len(ctx.diags), ctx.symbolic_family
+        ctx.symbolic_family = True
+        try:
+            return [self.outcome(a, item, oc, scope.child({v.name: v for v in family.vars}), family)]
+        except NeedsExpansion:
+            del ctx.diags[diags:]  # found again, member by member
+        finally:
+            ctx.symbolic_family = flag
+        members = []
+        for combo in itertools.product(*(b.elements for _, b in bounds)):
+            inner = scope.child({fv.var: lit for (fv, _), (_, lit) in zip(bounds, combo, strict=True)})
+            members.append(self.outcome(a, item, oc, inner))
+        return members
+
+    def family_bounds(self, oc: ast.Outcome, scope: Scope) -> Optional[list]:
+        """``[(FamilyVar AST, Bound)]`` of an outcome family; ``None`` (reported) if a set fails, is empty or the family too large."""
+        ctx = self.ctx
+        bounds, seen = [], set()
+        for fv in oc.family:
+            if fv.var in seen:
+                ctx.error("E201", f"'{fv.var}' is bound twice in one outcome family", fv.span)
+                return None
+            seen.add(fv.var)
+            bound = self.exprs.binder_elements(ast.Binder(fv.var, fv.domain, fv.span), scope)
+            if bound is None:
+                return None
+            if not bound.elements:
+                ctx.error("E411", f"the outcome family ranges over an empty set ('{fv.var}')", fv.domain.span)
+                return None
+            bounds.append((fv, bound))
+        size = math.prod(len(b.elements) for _, b in bounds)
+        if size > UNROLL_LIMIT:
+            ctx.error("E600", f"the outcome family has {size:,} members (at most {UNROLL_LIMIT:,})", oc.span,
+                      hint="compute a distribution over fewer values, e.g. put the tail mass on the last value")
+            return None
+        return bounds
+
+    def outcome(self, a: ir.ActionIR, item: ast.ActionDecl, oc: ast.Outcome, scope: Scope,
+                family: Optional[ir.OutcomeFamily] = None) -> ir.OutcomeIR:
         ctx = self.ctx
         if oc.prob is None:
             if len(item.outcomes) > 1:
@@ -86,14 +138,14 @@ class ActionBuilder(Job):
                     ctx.error("E402", f"probability {format_value(prob.value)} of action '{a.name}' is outside [0, 1]", oc.prob.span,
                               notes=[f"it is a constant: the same in every state where '{a.name}' is available"])
         updates = self.updates(oc.updates, scope, f"action '{a.name}'")
-        return ir.OutcomeIR(prob, updates, oc.span)
+        return ir.OutcomeIR(prob, updates, oc.span, family)
 
     def check_constant_sum(self, a: ir.ActionIR, item: ast.ActionDecl) -> None:
         """E401 now if every probability of ``a`` is a constant and they do not sum to 1 (else lowering checks per state)."""
         outcomes = a.outcomes
-        consts = [o.prob for o in outcomes if isinstance(o.prob, ir.Lit) and o.prob.ty is not ERROR]
+        consts = [o for o in outcomes if isinstance(o.prob, ir.Lit) and o.prob.ty is not ERROR]
         if len(consts) == len(outcomes) and outcomes:
-            total = sum(float(p.value) for p in consts)
+            total = sum(float(o.prob.value) * o.count for o in consts)
             if abs(total - 1.0) > 1e-9:
                 self.ctx.error("E401", f"the probabilities of action '{a.name}' sum to {total:.12g}, not 1",
                                item.outcomes[0].span.merge(item.outcomes[-1].span),
@@ -165,6 +217,8 @@ class ActionBuilder(Job):
         idx = self.exprs.expr(u.target_args[0], scope)
         if idx.ty is ERROR:
             return None
+        if not isinstance(idx, ir.Lit) and ctx.symbolic_family and ir.uses_family_var(idx):
+            raise NeedsExpansion
         if not isinstance(idx, ir.Lit):
             ctx.error("E300", f"the member of '{u.target}' to update must be known when compiling", u.target_args[0].span,
                       hint=f"use (for k in {fs.name or 'S'}: {u.target}[k]' = ...) to update every member")

@@ -33,6 +33,15 @@ class Abort(Exception):
     """Stop resolving: the errors collected so far make going on pointless."""
 
 
+class NeedsExpansion(Exception):
+    """An outcome family's variable reached a place that needs a value known when compiling.
+
+    Raised only while an outcome family is resolved symbolically
+    (:attr:`ResolveContext.symbolic_family`); the family is then resolved
+    member by member instead.
+    """
+
+
 class Scope:
     """Local names: binder variables and formula arguments (name -> IR node)."""
 
@@ -112,6 +121,7 @@ class ResolveContext:
         # What kind of value is being resolved.
         self.allow_state = True  # False while resolving a value that must be known when compiling
         self.in_reward = False  # True while resolving a reward's value and condition ('action == NAME' allowed)
+        self.symbolic_family = False  # True while an outcome family is resolved with its variables as FamilyVar nodes
 
     def error(self, code: str, message: str, span: Optional[Span] = None, hint: Optional[str] = None, notes=()) -> None:
         """Record a diagnostic (once: the same code at the same span is reported only the first time)."""
