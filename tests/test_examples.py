@@ -38,6 +38,18 @@ EXPECTED = {
     # bi-level split; compiled here with 3 targets on 12x12, T=24: 12*12*25*2^3,
     # non-terminal 12*12*24*8 states x 4 moves.
     "rover_targets.mdp": (28_800, 4, 110_592),
+    # s 0..100, bet[1..50]; s = 1..99 allows min(s, 100 - s) bets (2 * (1 + ... + 49) + 50 = 2500),
+    # each with two successors s + a != s - a.
+    "gambler.mdp": (101, 50, 2 * 2500),
+    # 21 x 21 states, move[-5..5]; move a is available when a <= n1 and -a <= n2, so state
+    # (n1, n2) has min(5, n1) + min(5, n2) + 1 of them (sum over states: 21*90 + 21*90 + 441 =
+    # 4221), each reaching all 21 x 21 evening counts (a Poisson day can end with any count).
+    "jack_car_rental.mdp": (441, 11, 4221 * 441),
+    # 4 sites x 2^2 sampled flags; 12 states are not terminal (not both sampled).  From base
+    # each of 3 flights has 2 successors (the site, or base after an abort); from another site
+    # fly[base] has 1 and the 2 other flights 2 each: per flag setting 6 + 3 * 5 = 21, times 3.
+    # sample[rock] at crater and sample[fan] at delta where not yet sampled: 2 + 2.
+    "site_survey.mdp": (16, 6, 3 * 21 + 4),
 }
 
 # Examples whose defaults are too large to compile whole in a test.

@@ -120,6 +120,19 @@ def _find_target_set(m: ir.ModelIR) -> str:
           hint="declare 'goal[k in TARGETS] : ...' to name the target set")
 
 
+def _check_supported(m: ir.ModelIR) -> None:
+    """E703 for constructs the decomposition does not analyse yet: outcome families and successor rewards."""
+    for a in m.actions:
+        for o in a.outcomes:
+            if o.family is not None:
+                _fail(m, "E703", f"the bi-level decomposition does not handle outcome families yet (action '{a.name}')",
+                      o.span, hint="solve the flat model (without --bilevel)")
+    for r in m.rewards:
+        if ir.reads_successor(r.value):
+            _fail(m, "E703", f"the bi-level decomposition does not handle rewards that read the successor state yet "
+                             f"(reward '{r.name}')", r.span, hint="solve the flat model (without --bilevel)")
+
+
 def derive_structure(m: ir.ModelIR) -> Decomposition:
     """Derive and check the decomposition of a resolved model.
 
@@ -130,6 +143,7 @@ def derive_structure(m: ir.ModelIR) -> Decomposition:
         ``E205`` a component or reward without a tag, ``E701`` an unsound
         low level (naming the expression and the foreign component read).
     """
+    _check_supported(m)
     target_set = _find_target_set(m)
     fs = m.sets.get(target_set)
     if fs is None:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..files import atomic_write_text
-from .explicit import Choices, valuation_texts
+from .explicit import Choices, label_words, valuation_texts
 from .naming import (
     REWARD_NAME,
     TERMINAL_LABEL,
@@ -45,7 +45,8 @@ def export_drn(model, path: str | os.PathLike) -> Path:
     Reward models: ``reward`` (the total ``R(s, a)``) first, then one per
     reward term (``visit_1``, ``hazard``, ...), all as action rewards; state
     rewards are not used.  Labels: ``init`` on the initial support,
-    ``terminal`` on terminal states.  Each state is followed by a comment line
+    ``terminal`` on terminal states, and the model's own labels
+    (:attr:`~mdpdsl.model.CompiledModel.labels`).  Each state is followed by a comment line
     ``//[x=1 & y=2 & ...]`` with its valuation (Storm ignores it).  Check the
     discounted optimum with :func:`~mdpdsl.interop.naming.storm_property`::
 
@@ -84,9 +85,10 @@ def _state_blocks(model, ch: Choices, rew_text: list[str]):
     term = np.asarray(model.terminal, dtype=bool)
     vals = valuation_texts(model, "\t& ", "{n}={v}")
     start = ch.start.tolist()
+    own = label_words(model)
     buf = io.StringIO()
     for s in range(S):
-        ls = (" init" if init[s] else "") + (f" {TERMINAL_LABEL}" if term[s] else "")
+        ls = (" init" if init[s] else "") + (f" {TERMINAL_LABEL}" if term[s] else "") + "".join(" " + w for w in own[s])
         buf.write(f"state {s}{ls}\n//[{vals[s]}]\n")
         for c in range(start[s], start[s + 1]):
             buf.write(f"\taction {labels[c]} {rew_text[c]}\n")

@@ -14,11 +14,12 @@ from .naming import (
     TERMINAL_LABEL,
     action_labels,
     digit_texts,
+    label_names,
     reward_names,
     variable_names,
 )
 
-__all__ = ["Choices", "valuation_texts"]
+__all__ = ["Choices", "valuation_texts", "label_words"]
 
 
 def valuation_texts(model, sep: str, template: str) -> list[str]:
@@ -35,6 +36,15 @@ def valuation_texts(model, sep: str, template: str) -> list[str]:
         for row in zip(*cols, strict=True):
             out.append(sep.join(template.format(n=n, v=v) for n, v in zip(names, row, strict=True)))
     return out
+
+
+def label_words(model) -> list[list[str]]:
+    """Per state, the export names of the model's own labels (``model.labels``) that hold there, in declaration order."""
+    words: list[list[str]] = [[] for _ in range(model.n_states)]
+    for name, states in zip(label_names(model), (getattr(model, "labels", {}) or {}).values(), strict=True):
+        for s in np.flatnonzero(np.asarray(states, dtype=bool)).tolist():
+            words[s].append(name)
+    return words
 
 
 def _check_choices(model, mask: np.ndarray, terminal: np.ndarray) -> None:

@@ -8,9 +8,10 @@ Needs the ``lsp`` extra (``pip install 'mdpdsl[lsp]'``).  Features:
   domains, probabilities, dead ends, clock claims) for models of at most
   :data:`VALIDATE_MAX_STATES` states;
 - **hover** on a name: its declaration, and for a state component its domain,
-  tags and initial values, plus the model's state count;
+  tags and initial values, for a label its members, plus the model's state
+  count; on a builtin (``poisson_sf``, ...) or ``label``: what it means;
 - **go to definition** of parameters, sets, constants, formulas, state
-  components, actions and reward terms.
+  components, actions, reward terms and labels.
 
 The analysis (:class:`Analysis`) is plain Python and independent of pygls, so
 it is usable by other editor integrations too.
@@ -28,12 +29,35 @@ from .. import ast
 from ..errors import Diagnostic, MdpdslError, Span
 from ..values import format_state, format_value
 
-__all__ = ["Analysis", "analyse", "build_server", "serve", "VALIDATE_MAX_STATES"]
+__all__ = ["Analysis", "analyse", "build_server", "serve", "VALIDATE_MAX_STATES", "WORD_DOCS"]
 
 #: Models up to this many states also get the per-state model checks on every edit.
 VALIDATE_MAX_STATES = 2_000_000
 
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+#: Hover text of the builtins and of the keywords whose use is not obvious: word -> (signature, meaning).
+WORD_DOCS = {
+    "min": ("min(a, b, ...)", "The smallest argument (`real` if any argument is)."),
+    "max": ("max(a, b, ...)", "The largest argument (`real` if any argument is)."),
+    "abs": ("abs(x)", "Absolute value, of the same type."),
+    "sqrt": ("sqrt(x)", "Square root (`real`); a negative `x` is error E407."),
+    "floor": ("floor(x)", "The largest integer <= x (`int`)."),
+    "ceil": ("ceil(x)", "The smallest integer >= x (`int`)."),
+    "round": ("round(x)", "The nearest integer, halves to even (`int`)."),
+    "real": ("real(x)", "`x` as a `real`."),
+    "exp": ("exp(x)", "e to the power x (`real`); overflow is error E407."),
+    "log": ("log(x)", "Natural logarithm (`real`); x <= 0 is error E407."),
+    "pow": ("pow(a, b)", "`a ^ b`."),
+    "poisson_pmf": ("poisson_pmf(k, lambda)", "P(X = k) for X ~ Poisson(lambda) (0 for k < 0); lambda < 0 is error E407."),
+    "poisson_sf": ("poisson_sf(k, lambda)", "P(X >= k) for X ~ Poisson(lambda): the mass from k up (1 for k <= 0). "
+                   "Note: scipy's `sf` is P(X > k)."),
+    "binomial_pmf": ("binomial_pmf(k, n, p)", "P(X = k) for X ~ Binomial(n, p) (0 outside 0..n); n < 0 or p outside [0, 1] is error E407."),
+    "binomial_sf": ("binomial_sf(k, n, p)", "P(X >= k) for X ~ Binomial(n, p) (1 for k <= 0, 0 for k > n). "
+                    "Note: scipy's `sf` is P(X > k)."),
+    "label": ("label NAME = CONDITION\nlabel NAME[k in S] = CONDITION",
+              "A named set of states: in `model.labels` and in every export (DRN, PRISM `.lab`, PRISM language)."),
+}
 
 
 @dataclass
@@ -41,7 +65,7 @@ class Definition:
     """A declared name: what it is and where."""
 
     name: str
-    kind: str  # param | set | const | formula | state | action | reward
+    kind: str  # param | set | const | formula | state | action | reward | label
     span: Span  # the name itself
     decl_span: Span  # the whole declaration
 
@@ -96,7 +120,8 @@ class Analysis:
         """Markdown hover text for ``name`` (``None`` if it names nothing)."""
         d = self.definitions.get(name)
         if d is None:
-            return None
+            doc = WORD_DOCS.get(name)
+            return None if doc is None else f"```mdp\n{doc[0]}\n```\n\n{doc[1]}"
         lines = []
         mir = self.model_ir
         if d.kind == "state" and mir is not None:
@@ -125,6 +150,8 @@ class Analysis:
             if d.kind == "set" and mir is not None and name in mir.sets:
                 s = mir.sets[name]
                 lines.append(f"{s.size} element{'s' if s.size != 1 else ''}")
+            if d.kind == "label" and mir is not None:
+                lines.append(_label_facts(mir, name))
         if self.n_states is not None:
             lines.append(f"model `{mir.name}`: {self.n_states:,} states (full product), "
                          f"{len(mir.actions)} action{'s' if len(mir.actions) != 1 else ''}")
@@ -139,9 +166,18 @@ class Analysis:
         return text if len(text) < 600 else text[:600] + " ..."
 
 
+def _label_facts(mir, name: str) -> str:
+    """What the hover says of a label: its members, and where it goes."""
+    members = [lab.name for lab in mir.labels if lab.family == name]
+    head = (f"label `{name}`" if members == [name] else
+            f"{len(members)} label{'s' if len(members) != 1 else ''}: " + ", ".join(f"`{m}`" for m in members[:6])
+            + (", ..." if len(members) > 6 else ""))
+    return head + " (in `model.labels` and every export, e.g. Storm's `Pmax=? [F \"...\"]`)"
+
+
 def _definitions(model: ast.Model) -> dict[str, Definition]:
     kinds = {ast.Param: "param", ast.SetDecl: "set", ast.ConstDecl: "const", ast.Formula: "formula",
-             ast.StateDecl: "state", ast.ActionDecl: "action", ast.RewardDecl: "reward"}
+             ast.StateDecl: "state", ast.ActionDecl: "action", ast.RewardDecl: "reward", ast.LabelDecl: "label"}
     out: dict[str, Definition] = {}
     for item in model.items:
         kind = kinds.get(type(item))

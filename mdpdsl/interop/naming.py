@@ -33,6 +33,8 @@ __all__ = [
     "number_texts",
     "digit_texts",
     "storm_property",
+    "BUILTIN_LABELS",
+    "label_names",
 ]
 
 #: Label of terminal states and of their self-loop choice.
@@ -148,3 +150,16 @@ def storm_property(model, reward: str = REWARD_NAME) -> str:
         For example ``R{"reward"}max=? [ Cdiscount=0.95 ]``.
     """
     return f'R{{"{reward}"}}max=? [ Cdiscount={number_text(model.discount)} ]'
+
+
+#: Labels the exports write themselves; the model's own labels never take these names.
+BUILTIN_LABELS = ("init", "deadlock", TERMINAL_LABEL, "goal")
+
+
+def label_names(model) -> list[str]:
+    """Names of the model's labels (:attr:`~mdpdsl.model.CompiledModel.labels`) in every export.
+
+    Sanitised like variables (``sampled[crater]`` -> ``sampled_crater``),
+    unique, and never one of :data:`BUILTIN_LABELS`.
+    """
+    return checker_names(getattr(model, "labels", {}) or {}, BUILTIN_LABELS)

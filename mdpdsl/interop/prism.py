@@ -15,10 +15,11 @@ import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
 from ..files import atomic_write_text, ensure_directory
-from .explicit import Choices, valuation_texts
+from .explicit import Choices, label_words, valuation_texts
 from .naming import (
     TERMINAL_LABEL,
     action_labels,
+    label_names,
     number_text,
     number_texts,
     prism_identifier,
@@ -66,8 +67,9 @@ def export_prism(model, directory: str | os.PathLike, *, rewards: str = "transit
 
     - ``.tra``: ``S C T`` then ``src choice dst prob action`` per transition;
     - ``.sta``: ``(v1,...,vn)`` then ``i:(x1,...,xn)`` per state;
-    - ``.lab``: ``0="init" 1="deadlock" 2="terminal"`` then ``i: l1 l2``;
-      ``deadlock`` is declared for PRISM's sake and never used;
+    - ``.lab``: ``0="init" 1="deadlock" 2="terminal"`` and the model's own
+      labels (``3="sampled_all"`` ...), then ``i: l1 l2``; ``deadlock`` is
+      declared for PRISM's sake and never used;
     - ``.trew``: ``S C N`` then ``src choice dst r`` per nonzero reward;
     - ``.srew``: ``S N`` then ``i r`` per nonzero reward.
 
@@ -130,9 +132,12 @@ def _lab_lines(model):
     init = np.zeros(model.n_states, dtype=bool)
     init[np.asarray(model.init_index, dtype=np.int64)] = True
     term = np.asarray(model.terminal, dtype=bool)
-    yield f'0="init" 1="deadlock" 2="{TERMINAL_LABEL}"\n'
-    for s in np.flatnonzero(init | term).tolist():
-        ls = (["0"] if init[s] else []) + (["2"] if term[s] else [])
+    own = label_words(model)
+    number = {name: str(3 + i) for i, name in enumerate(label_names(model))}
+    yield f'0="init" 1="deadlock" 2="{TERMINAL_LABEL}"' + "".join(f' {k}="{n}"' for n, k in number.items()) + "\n"
+    labelled = init | term | np.array([bool(w) for w in own], dtype=bool)
+    for s in np.flatnonzero(labelled).tolist():
+        ls = (["0"] if init[s] else []) + (["2"] if term[s] else []) + [number[w] for w in own[s]]
         yield f"{s}: {' '.join(ls)}\n"
 
 

@@ -36,6 +36,7 @@ import numpy as np
 
 from .. import ir
 from ..errors import Diagnostic, MdpdslError
+from ..expand import expanded_outcomes, expected_reward
 from ..files import atomic_write_text
 from ..model import CompiledModel
 from .naming import (
@@ -43,6 +44,7 @@ from .naming import (
     TERMINAL_LABEL,
     action_labels,
     checker_names,
+    label_names,
     number_text,
     reward_names,
     storm_property,
@@ -177,12 +179,10 @@ class _Translator:
             dom = table.domains[dim]
             out = build(dim + 1, prefix + (dom.size - 1,))
             for p in range(dom.size - 2, -1, -1):
-                v = dom.lo + p if dom.kind == "range" else p
+                v = dom.lo + p if dom.kind == "range" else (dom.elements[p] if dom.kind == "values" else p)
                 out = f"({args[dim]} = {_int(v)} ? {build(dim + 1, prefix + (p,))} : {out})"
             return out
 
-        if any(d.kind not in ("range", "enum") for d in table.domains):
-            raise _fail(f"table {node.table} is indexed by a set of values", node, self.mir.path)
         return build(0, ())
 
 
@@ -259,6 +259,7 @@ def prism_program(model: CompiledModel) -> str:
     out.append(f"init {_init_predicate(mir, tr)} endinit")
     out.append("")
     out.append(f'label "{TERMINAL_LABEL}" = {term if term is not None else "false"};')
+    out += [f'label "{n}" = {tr.expr(lab.node)};' for n, lab in zip(label_names(model), mir.labels, strict=True)]
     out.append("")
     out += _reward_lines(mir, tr, labels)
     return "\n".join(out)
@@ -288,10 +289,11 @@ def _command_lines(mir: ir.ModelIR, tr: _Translator, labels: list[str], term: Op
         if a.guard is not None:
             guard.append(tr.expr(a.guard))
         outcomes = []
-        for o in a.outcomes:
+        members = expanded_outcomes(a, mir.tables)  # an outcome family's members one by one
+        for o in members:
             ups = [f"({tr.names[cid]}' = {tr.expr(node)})" for cid, node in sorted(o.updates.items())]
             upd = " & ".join(ups) if ups else "true"
-            if len(a.outcomes) == 1 and isinstance(o.prob, ir.Lit) and float(o.prob.value) == 1.0:
+            if len(members) == 1 and isinstance(o.prob, ir.Lit) and float(o.prob.value) == 1.0:
                 outcomes.append(upd)
             else:
                 outcomes.append(f"{tr.expr(o.prob)} : {upd}")
@@ -313,7 +315,8 @@ def _reward_lines(mir: ir.ModelIR, tr: _Translator, labels: list[str]) -> list[s
                     continue
                 if isinstance(rt.value, ir.Lit) and float(rt.value.value) == 0:
                     continue
-                vals.append(tr.expr(rt.value, action=a.aid))
+                # A reward that reads the successor (x') becomes its expectation over the outcomes.
+                vals.append(tr.expr(expected_reward(rt.value, a, mir.tables), action=a.aid))
             if vals:
                 lines.append(f"  [{lab}] true : {' + '.join(vals)};")
         return lines

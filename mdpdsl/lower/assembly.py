@@ -68,13 +68,13 @@ def canonical_outcomes(cols: np.ndarray, probs: np.ndarray, entries: np.ndarray)
         successor reached by several outcomes kept once with their summed
         probability (``cols`` as ``int64``; invalid entries sort last).
     """
+    if cols.shape[-1] > _MERGE_BY_COLUMN:
+        return _canonical_wide(cols, probs, entries)
     key = np.where(entries, cols.astype(np.int64), np.iinfo(np.int64).max)
     order = np.argsort(key, axis=-1, kind="stable")
     cols = np.take_along_axis(key, order, axis=-1)
     probs = np.take_along_axis(np.where(entries, probs, 0.0), order, axis=-1)
     entries = np.take_along_axis(entries, order, axis=-1)
-    if cols.shape[-1] > _MERGE_BY_COLUMN:
-        return cols, *_merge_runs(cols, probs, entries)
     for j in range(cols.shape[-1] - 1, 0, -1):
         dup = entries[..., j] & entries[..., j - 1] & (cols[..., j] == cols[..., j - 1])
         if dup.any():
@@ -85,6 +85,21 @@ def canonical_outcomes(cols: np.ndarray, probs: np.ndarray, entries: np.ndarray)
 
 #: Rows of at most this many outcome slots are merged column by column; wider ones (outcome families) in one pass.
 _MERGE_BY_COLUMN = 16
+
+
+def _canonical_wide(cols: np.ndarray, probs: np.ndarray, entries: np.ndarray):
+    """:func:`canonical_outcomes` for wide rows (outcome families): one sort of narrow keys, runs merged in one pass."""
+    O = cols.shape[-1]
+    small = cols.dtype.itemsize <= 4 or (cols.size and int(cols.max()) < np.iinfo(np.int32).max)
+    kdt = np.int32 if small else np.int64
+    key = np.where(entries, cols.astype(kdt, copy=False), np.iinfo(kdt).max)
+    order = np.argsort(key, axis=-1)  # equal successors are merged, so their order does not matter
+    flat = (order.reshape(-1, O) + (np.arange(order.size // O, dtype=np.int64) * O)[:, None]).reshape(-1)
+    cols = key.reshape(-1)[flat].reshape(key.shape).astype(np.int64)
+    entries = entries.reshape(-1)[flat].reshape(key.shape)
+    probs = np.where(entries, probs.reshape(-1)[flat].reshape(key.shape), 0.0)
+    cols[~entries] = np.iinfo(np.int64).max
+    return cols, *_merge_runs(cols, probs, entries)
 
 
 def _merge_runs(cols: np.ndarray, probs: np.ndarray, entries: np.ndarray):

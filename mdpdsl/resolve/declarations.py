@@ -130,7 +130,8 @@ class Declarations(Job):
             ctx.sets[item.name] = fs
 
     def loaded_set(self, item: ast.SetDecl) -> None:
-        """``set S = load "FILE.csv" column COL``: an enumeration of the column's names (or a set of its integers)."""
+        """``set S = load "FILE.csv" column COL``: a new enumeration of the column's names, a subset of an enumeration
+        whose elements they all are, or a set of integers."""
         ctx = self.ctx
         elements = DataFileLoader(ctx, self.exprs).load_elements(item)
         if elements is None:
@@ -138,6 +139,23 @@ class Declarations(Job):
             return
         if isinstance(elements[0], int):
             fs = ir.FiniteSet(item.name, "values", elements, span=item.span, elem_ty=ir.INT)
+            if ctx.names.declare(item.name, "set", fs, item.name_span):
+                ctx.sets[item.name] = fs
+            return
+        owners = {ctx.names.get(label)[1][0] if ctx.names.kind(label) == "element" else None for label in elements}
+        if len(owners) > 1:
+            known = [label for label in elements if ctx.names.kind(label) == "element"]
+            new = [label for label in elements if ctx.names.kind(label) != "element"]
+            ctx.error("E503", f"set '{item.name}' mixes elements of other sets ({', '.join(known[:3])}) with new names "
+                              f"({', '.join(new[:3])})" if new else
+                      f"set '{item.name}' mixes elements of several enumerations", item.value.span,
+                      hint="a loaded set is a new enumeration (all names new) or a subset of one (all names its elements)")
+            ctx.names.broken.add(item.name)
+            return
+        owner = owners.pop()
+        if owner is not None:  # the names are elements of one enumeration: a subset of it, like {a, b}
+            fs = ir.FiniteSet(item.name, "values", [ctx.names.get(label)[1][1] for label in elements], span=item.span,
+                              elem_ty=ir.enum_ty(owner))
             if ctx.names.declare(item.name, "set", fs, item.name_span):
                 ctx.sets[item.name] = fs
             return
