@@ -18,6 +18,7 @@ CASES = cases()
 WITH_EXAMPLE_STATE = {
     "update_out_of_domain", "probabilities_not_one", "probability_negative", "no_available_action",
     "false_clock", "division_by_zero", "table_index_out_of_range", "sqrt_negative", "discount_one_with_cycles",
+    "log_nonpositive", "family_out_of_domain", "family_probabilities_not_one", "subset_index_out_of_range",
 }
 _HEAD = re.compile(r"^(?P<file>[^\s:]+\.mdp):(?P<line>\d+):(?P<col>\d+): error\[(?P<code>E\d{3})\]: \S", re.M)
 _CARET = re.compile(r"^ +\| +\^+$", re.M)

@@ -157,7 +157,8 @@ def check_discount_cycles(mir: ir.ModelIR, model: CompiledModel) -> None:
     n = int(staying.any(axis=1).sum())
     raise model_error(mir, "E409", "discount 1 needs every run to end, but a policy can stay forever among non-terminal states",
                       mir.spans.get("discount"), bad.example,
-                      notes=(f"{'action' if len(names) == 1 else 'actions'} {shown} of this state never leave a set of "
+                      notes=(f"{'action' if len(names) == 1 else 'actions'} {shown} of this state "
+                             f"{'never leaves' if len(names) == 1 else 'never leave'} a set of "
                              f"{n:,} non-terminal state{'s' if n != 1 else ''}; a policy that keeps choosing such actions "
                              "never ends the run",),
                       hint="use a discount below 1, add a clock, or make a state of that set terminal")
