@@ -65,7 +65,12 @@ def test_there_is_an_example_for_every_construct():
                       "skip", "(for k in", "terminal when", "reward tgts", "reward obst", " on ", "action ==",
                       "goal[", "heuristic discount", "heuristic reward", "heuristic leg", "heuristic finish",
                       "heuristic arrive", "sum k", "exists k", "forall k", "count k", "max k", "min(", "abs(",
-                      "sqrt(", "floor(", "ceil(", "round(", "real(", "^", "%", "if ", "(x, y) in", "//", "#"]:
+                      "sqrt(", "floor(", "ceil(", "round(", "real(", "^", "%", "if ", "(x, y) in", "//", "#",
+                      # issue 14
+                      "for r in cars:", "for a in 0..2, b in 0..2:", "else: 0", "label sampled_all", "label at[s in sites]",
+                      "s' == GOAL", "(s - s')", 'param CASE = "', '{CASE}', 'CASE == "', "set sites = load", "column site",
+                      "const value[science]", "const site_of[targets]", "exp(", "log(", "pow(", "poisson_pmf(",
+                      "poisson_sf(", "binomial_pmf(", "binomial_sf(", "discount 1"]:
         assert construct in seen, construct
 
 
