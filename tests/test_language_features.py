@@ -494,3 +494,22 @@ def test_fmt_round_trip_keeps_the_meaning(text):
     assert (a.P != b.P).nnz == 0 and np.array_equal(a.R, b.R) and list(a.labels) == list(b.labels)
     for name in a.labels:
         assert np.array_equal(a.labels[name], b.labels[name])
+
+
+def test_the_family_benchmark_model_compiles():
+    """bench/family_441.mdp (bench/family_bench.py times it): a 441-outcome family on 441 states x 6 actions."""
+    from indep import ROOT
+
+    m = mdpdsl.compile_file(f"{ROOT}/bench/family_441.mdp")
+    assert (m.n_states, m.n_actions, m.n_transitions) == (441, 6, 441 * 441 * 6)
+    assert abs(m.P.sum(axis=1) - 1).max() < 1e-12
+
+    def step(d, i):
+        return math.comb(20, i) * (d / 7) ** i * (1 - d / 7) ** (20 - i)
+
+    s = m.state_index({"x": 3, "y": 17})
+    row = m.transition("push[2]").toarray()[s]
+    to = m.state_index({"x": (3 + 5) % 21, "y": (17 + 9) % 21})
+    assert row[to] == pytest.approx(step(2, 5) * step(5, 9), rel=1e-12)
+    # The successor reward pays where the push wraps to (0, 0): i = 18, j = 4.
+    assert m.R[s, m.action_index("push[2]")] == pytest.approx(step(2, 18) * step(5, 4), rel=1e-12)

@@ -14,7 +14,7 @@ import os
 from dataclasses import dataclass, field
 
 from ..errors import Diagnostic, MdpdslError
-from ..ir import ModelIR
+from ..ir import ModelIR, outcome_slots
 
 __all__ = ["Estimate", "estimate", "physical_memory", "check_memory", "parse_size"]
 
@@ -75,8 +75,8 @@ def _sizes(m: ModelIR):
     for c in m.components:
         S *= c.size
     A = len(m.actions)
-    outs = sum(len(a.outcomes) for a in m.actions)
-    O = max((len(a.outcomes) for a in m.actions), default=1)
+    outs = sum(outcome_slots(a) for a in m.actions)  # an outcome family counts its members
+    O = max((outcome_slots(a) for a in m.actions), default=1)
     clock = m.clock
     layers = clock.size if clock is not None else 1
     return S, A, outs, O, layers
