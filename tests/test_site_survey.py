@@ -151,3 +151,31 @@ def test_prism_explicit_and_language_exports_carry_the_labels(tmp_path):
     text = (export(m, "prism-lang", tmp_path / "s.prism")["prism"]).read_text()
     assert 'label "sampled_all" = (sampled_rock & sampled_fan);' in text
     assert 'label "at_crater" = (pos = 1);' in text
+
+
+def test_prism_language_export_expands_families_and_successor_rewards(tmp_path):
+    """Storm builds the PRISM-language export of a model with an outcome family and a reward on s'; same optimum."""
+    stormpy = pytest.importorskip("stormpy", reason="stormpy is not installed (pip install 'mdpdsl[storm]')")
+    from ecosystem_helpers import storm_values
+
+    from mdpdsl.interop.naming import storm_property
+    from mdpdsl.solvers import solve
+
+    # The probability helpers have no PRISM counterpart: with a state-dependent argument they go in tables.
+    m = mdpdsl.compile("mdp rental\ndiscount 0.9\nparam MAXC = 6\nset cars = 0..MAXC\nstate n : cars init 3\n"
+                       "const pmf[r in cars] = poisson_pmf(r, 2)\nconst tail[r in cars] = poisson_sf(r, 2)\n"
+                       "action rent : for r in cars: (if r < n then pmf[r] else if r == n then tail[n] "
+                       "else 0) : n' = n - min(r, n)\n"
+                       "action restock : 0.1 : skip | for a in 0..2: 0.9 * binomial_pmf(a, 2, 0.5) : n' = min(n + a, MAXC)\n"
+                       "reward income : 10 * (n - n') on rent\nreward full : 1 when n' == MAXC\n"
+                       "label empty = n == 0\n")
+    program = stormpy.parse_prism_program(str(export(m, "prism-lang", tmp_path / "r.prism")["prism"]))
+    opts = stormpy.BuilderOptions()
+    opts.set_build_all_reward_models()
+    opts.set_build_all_labels()
+    sm = stormpy.build_model(program, options=opts)
+    start = list(sm.initial_states)[0]
+    V = solve(m, backend="pi").values
+    assert storm_values(sm, storm_property(m))[start] == pytest.approx(V[m.state_index({"n": 3})], abs=1e-8)
+    assert storm_values(sm, 'Pmax=? [F "empty"]')[start] == pytest.approx(1.0, abs=1e-9)
+    assert m.ir.actions[0].outcomes[0].family is not None  # one IR outcome, spelled out only for PRISM

@@ -177,6 +177,9 @@ class _Translator:
             if dim == len(args):
                 return self.const(table.array[prefix].item(), table.ty)
             dom = table.domains[dim]
+            fixed = node.args[dim]
+            if isinstance(fixed, ir.Lit) and fixed.value in dom.values():  # a constant index: no conditional
+                return build(dim + 1, prefix + (dom.values().index(fixed.value),))
             out = build(dim + 1, prefix + (dom.size - 1,))
             for p in range(dom.size - 2, -1, -1):
                 v = dom.lo + p if dom.kind == "range" else (dom.elements[p] if dom.kind == "values" else p)
