@@ -181,7 +181,7 @@ def format_item(item) -> str:
         if item.guard is not None:
             head += f" when {format_expr(item.guard)}"
         outs = [_outcome(o) for o in item.outcomes]
-        if len(outs) == 1:
+        if len(outs) == 1 and not item.outcomes[0].family:  # a family is long: it gets a line of its own
             return f"{head} : {outs[0]}"
         return head + " :\n      " + "\n    | ".join(outs)
     if t is ast.TerminalDecl:
