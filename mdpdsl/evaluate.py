@@ -108,6 +108,17 @@ class Evaluator:
     def with_action(self, action: int) -> "Evaluator":
         return Evaluator(self.tables, self.comp_value, action=action, base=self)
 
+    def forget_family_values(self) -> None:
+        """Drop the memoised values that carry an outcome family's axes.
+
+        They are the largest arrays a block makes (members times states);
+        once an action's outcomes are written they are not needed again, so
+        the memory of a block stays that of its successor arrays.
+        """
+        nd = self.state_ndim
+        for key in [k for k, v in self.memo.items() if np.ndim(v) > nd]:
+            del self.memo[key]
+
     def family_values(self, node: ir.FamilyVar) -> np.ndarray:
         """The values of an outcome family's variable on its own axis, in front of the states' axes."""
         shape = [1] * (node.n_axes + self.state_ndim)

@@ -86,6 +86,13 @@ def family_sum(arr, family: Optional[ir.OutcomeFamily], state_ndim: int):
     return out * (family.size // covered) if covered != family.size else out
 
 
+def _members_first(slots: np.ndarray, family: ir.OutcomeFamily) -> np.ndarray:
+    """A view of ``(*states, members)`` slots as ``(*family.shape, *states)``, where compact family arrays broadcast."""
+    view = slots.reshape(slots.shape[:-1] + family.shape)  # the member axis is a plain slice: no copy
+    lead = len(family.shape)
+    return np.moveaxis(view, tuple(range(view.ndim - lead, view.ndim)), tuple(range(lead)))
+
+
 def family_slots(arr, family: ir.OutcomeFamily, shape: tuple) -> np.ndarray:
     """A compact array over an outcome family's members and a block's states, as ``shape + (members,)``."""
     lead = len(family.vars)
@@ -143,11 +150,10 @@ class TransitionArrays:
                 self._probs[..., aid, j] = prob
                 self._entries[..., aid, j] = relevant
             return
-        shape = self._base.shape
         k = slice(j, j + family.size)
-        np.add(self._base[..., None], family_slots(delta, family, shape), out=self._cols[..., aid, k], casting="unsafe")
-        self._probs[..., aid, k] = family_slots(prob, family, shape)
-        self._entries[..., aid, k] = family_slots(relevant, family, shape)
+        np.add(self._base, delta, out=_members_first(self._cols[..., aid, k], family), casting="unsafe")
+        _members_first(self._probs[..., aid, k], family)[...] = prob
+        _members_first(self._entries[..., aid, k], family)[...] = relevant
 
 
 def evaluate_terminal(block: Block):
@@ -193,6 +199,8 @@ def evaluate_action(block: Block, action: ir.ActionIR, nonterminal, arrays: Tran
             arrays.set_outcome(action.aid, slot, delta, prob, relevant, outcome.family)
         slot += outcome.count
     checks.check_probability_sum(block, action, total, available)
+    if slot > len(action.outcomes):
+        ev.forget_family_values()
     return available
 
 
@@ -265,6 +273,9 @@ def expected_successor_reward(block: Block, ev, term: ir.RewardTerm, successors:
         checks.check_fault(block, ev, node, relevant, f"reward '{term.name}'")
         value = np.asarray(ev.value(node), dtype=np.float64)
         total = total + family_sum(np.where(relevant, prob * value, 0.0), outcome.family, ndim)
+        if outcome.family is not None:
+            base.forget_family_values()
+            ev.forget_family_values()
     return total
 
 
