@@ -183,3 +183,20 @@ def test_analysis_keeps_definitions_while_the_text_is_broken():
     assert "value `4`" in good.hover("N")
     assert good.hover("nothing") is None
     assert good.word_at(5, 7) == ("step", 7, 11)
+
+
+def test_hover_on_labels_and_builtins():
+    from mdpdsl.interop.lsp import WORD_DOCS
+    from mdpdsl.resolve.names import BUILTINS
+
+    text = (GOOD + "label high = x >= 3\nlabel at[k in 1..N] = x == k\n"
+            "reward tail : poisson_sf(x, 2)\n")
+    an = analyse(text)
+    assert an.diagnostics == [] and an.definitions["at"].kind == "label"
+    assert "4 labels: `at[1]`, `at[2]`, `at[3]`, `at[4]`" in an.hover("at")
+    assert "label `high`" in an.hover("high") and "label high = x >= 3" in an.hover("high")
+    line = text.splitlines().index("reward tail : poisson_sf(x, 2)")
+    word = an.word_at(line, len("reward tail : pois"))
+    assert word[0] == "poisson_sf" and "P(X >= k)" in an.hover(word[0])
+    assert "label NAME = CONDITION" in an.hover("label")
+    assert set(BUILTINS) <= set(WORD_DOCS)  # every builtin has a hover

@@ -49,3 +49,15 @@ def test_every_grammar_keyword_is_highlighted_as_a_keyword():
     for kw in sorted(KEYWORDS):
         tok = [t for t, v in MdpLexer().get_tokens(kw) if v == kw]
         assert tok and (tok[0] in Keyword or tok[0] in Name.Builtin or tok[0] in Operator.Word), kw
+
+
+def test_new_constructs_are_highlighted():
+    text = ('label done = x == 3\nparam CASE = "a"\n'
+            "action a : for r in 0..3: poisson_pmf(r, 2) + binomial_sf(r, 3, 0.5) : x' = r\n"
+            "reward w : exp(1) + log(2) + pow(x', 2) + poisson_sf(1, 2) + binomial_pmf(1, 2, 0.5)\n")
+    toks = [(t, v) for t, v in MdpLexer().get_tokens(text) if v.strip()]
+    kinds = dict((v, t) for t, v in toks)
+    assert kinds["label"] in Keyword and kinds["for"] in Keyword
+    for fn in ("poisson_pmf", "poisson_sf", "binomial_pmf", "binomial_sf", "exp", "log", "pow"):
+        assert kinds[fn] in Name.Builtin, fn
+    assert not [v for t, v in toks if t is Error]
