@@ -2,7 +2,13 @@
 
 Every guard, probability, update and reward is one numpy expression over
 the block's compact component arrays; the ``(n, A, O)`` successor arrays are
-written outcome by outcome, broadcasting only there.  Model checks run on the
+written outcome by outcome, broadcasting only there.  An outcome family
+(``for r in S: PROB : UPDATES``) is evaluated once for all its members: its
+variables are extra axes in front of the states' axes
+(:class:`~mdpdsl.ir.FamilyVar`), and it fills one outcome slot per member.
+A reward that reads the successor (``x'``) is the expectation over the
+outcomes of the reward with each outcome's updates put in
+(:func:`expected_successor_reward`), computed in the same pass.  Model checks run on the
 way (:mod:`mdpdsl.lower.checks`), in a fixed order, so the first error found
 is the same for every build.  :meth:`mdpdsl.lower.Lowering.evaluate` strings
 these steps together and returns a :class:`BlockResult`.

@@ -185,8 +185,12 @@ class ActionBuilder(Job):
                       if value.ty.kind == "real" and comp.kind == "range" else None)
             return
         if cid in out:
+            again = spans[cid] == u.span  # the same assignment, once per element of a 'for'
             ctx.error("E410", f"'{comp.name}' is assigned twice in one outcome of {owner}", u.span,
-                      notes=[f"first assigned at line {spans[cid].line}, column {spans[cid].column}"])
+                      notes=[f"first assigned at line {spans[cid].line}, column {spans[cid].column}"] if not again else
+                      ["a 'for' update assigns it once for every element of its set"],
+                      hint=(f"one outcome per value is an outcome family, which needs a probability: "
+                            f"for r in S: PROB : {comp.name}' = ..." if again else None))
             return
         out[cid] = value
         spans[cid] = u.span
