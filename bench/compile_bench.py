@@ -99,9 +99,10 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--against", type=Path, help="another checkout with its own .venv, to compare build times with")
     ap.add_argument("--only-compare", action="store_true", help="with --against: skip the throughput table")
+    ap.add_argument("--rounds", type=int, default=3, help="with --against: rounds of the two checkouts in turn")
     args = ap.parse_args()
     if args.against is not None and args.only_compare:
-        compare(args.against.resolve(), args.repeat)
+        compare(args.against.resolve(), args.repeat, args.rounds)
         return
     print(f"# compile benchmark ({load_note()})")
     rows = []
@@ -139,7 +140,7 @@ def main() -> None:
           f"'import mdpdsl.cli' {imports - bare:.3f} s above a bare interpreter ({bare:.3f} s)")
     print(f"\n50x50 visit model: warm {visit['warm']:.3f} s, cold {visit['cold']:.3f} s — {verdict} the 0.3 s target (warm)")
     if args.against is not None:
-        compare(args.against.resolve(), args.repeat)
+        compare(args.against.resolve(), args.repeat, args.rounds)
 
 
 if __name__ == "__main__":

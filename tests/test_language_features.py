@@ -513,3 +513,12 @@ def test_the_family_benchmark_model_compiles():
     assert row[to] == pytest.approx(step(2, 5) * step(5, 9), rel=1e-12)
     # The successor reward pays where the push wraps to (0, 0): i = 18, j = 4.
     assert m.R[s, m.action_index("push[2]")] == pytest.approx(step(2, 18) * step(5, 4), rel=1e-12)
+
+
+def test_a_csv_with_a_header_and_no_rows_is_a_shape_error(tmp_path):
+    # Used to end in an internal error (an IndexError) when a column was picked.
+    (tmp_path / "h.csv").write_text("x,y\n")
+    with pytest.raises(mdpdsl.MdpdslError) as exc:
+        mdpdsl.check(HEAD + 'const a[1..2] = load "h.csv" column x\nstate s : 0..1\naction go : skip\n', base_dir=tmp_path)
+    d = exc.value.diagnostics[0]
+    assert d.code == "E503" and d.message == "h.csv gives 0 value(s), but 'a' needs 2, one per element of its index set"

@@ -26,7 +26,7 @@ from . import checks
 from .blocks import Block
 
 __all__ = ["BlockResult", "TransitionArrays", "is_deterministic", "evaluate_terminal", "evaluate_action",
-           "evaluate_rewards", "expected_successor_reward", "evaluate_labels", "family_sum", "family_slots",
+           "evaluate_rewards", "expected_successor_reward", "evaluate_labels", "family_sum",
            "clock_successors"]
 
 
@@ -97,16 +97,6 @@ def _members_first(slots: np.ndarray, family: ir.OutcomeFamily) -> np.ndarray:
     view = slots.reshape(slots.shape[:-1] + family.shape)  # the member axis is a plain slice: no copy
     lead = len(family.shape)
     return np.moveaxis(view, tuple(range(view.ndim - lead, view.ndim)), tuple(range(lead)))
-
-
-def family_slots(arr, family: ir.OutcomeFamily, shape: tuple) -> np.ndarray:
-    """A compact array over an outcome family's members and a block's states, as ``shape + (members,)``."""
-    lead = len(family.vars)
-    arr = np.asarray(arr)
-    if arr.ndim <= len(shape):
-        arr = arr.reshape((1,) * lead + (1,) * (len(shape) - arr.ndim) + arr.shape)
-    full = np.broadcast_to(arr, family.shape + shape).reshape((family.size,) + shape)
-    return np.moveaxis(full, 0, -1)
 
 
 class TransitionArrays:
@@ -278,7 +268,9 @@ def expected_successor_reward(block: Block, ev, term: ir.RewardTerm, successors:
             continue
         checks.check_fault(block, ev, node, relevant, f"reward '{term.name}'")
         value = np.asarray(ev.value(node), dtype=np.float64)
-        total = total + family_sum(np.where(relevant, prob * value, 0.0), outcome.family, ndim)
+        with np.errstate(invalid="ignore", over="ignore"):  # where the outcome cannot happen, value may be anything
+            paid = np.where(relevant, prob * value, 0.0)
+        total = total + family_sum(paid, outcome.family, ndim)
         if outcome.family is not None:
             base.forget_family_values()
             ev.forget_family_values()

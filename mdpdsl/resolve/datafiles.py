@@ -234,6 +234,8 @@ class DataFileLoader(Job):
 
     def cell_values(self, rows: list, has_header: bool, path: Path, load: ast.Load, squeeze: bool):
         """The cells as floats, or as :class:`ElementCells` when every one names an element of one enumeration."""
+        if not rows:  # a header and no data: the shape check says what is missing
+            return np.zeros((0,) if squeeze else (0, 0))
         cells, names = [], []
         for i, r in enumerate(rows):
             row = []
