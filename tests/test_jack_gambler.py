@@ -112,11 +112,11 @@ def test_jack_is_the_books_size_in_few_lines_without_written_outcomes():
 def test_jack_matches_independent_policy_iteration(jack):
     m, V, moved, ref_V, ref_pi, ref_Q = jack
     assert np.max(np.abs(V - ref_V)) < 1e-8
-    # The same policy wherever the best move is not a (numerical) tie.
+    # The best move is never a near tie (the smallest gap to the second best is about 7e-4),
+    # so the policies must agree in every state.
     Qs = np.sort(ref_Q, axis=1)
-    clear = (Qs[:, -1] - Qs[:, -2] > 1e-6).reshape(MAXC + 1, MAXC + 1)
-    assert clear.mean() > 0.95
-    np.testing.assert_array_equal(moved[clear], ref_pi[clear])
+    assert np.min(Qs[:, -1] - Qs[:, -2]) > 1e-5
+    np.testing.assert_array_equal(moved, ref_pi)
 
 
 def test_jack_policy_has_the_books_shape(jack):
