@@ -408,3 +408,20 @@ def test_long_deep_and_overflowing_documents_get_their_diagnostics_published(cli
     for name, (text, codes) in cases.items():
         uri = open_doc(client, tmp_path / name, text)
         assert [d["code"] for d in client.diagnostics(uri, timeout=120)] == codes, name
+
+
+def test_hover_on_labels_and_builtins():
+    from mdpdsl.interop.lsp import WORD_DOCS
+    from mdpdsl.resolve.names import BUILTINS
+
+    text = (GOOD + "label high = x >= 3\nlabel at[k in 1..N] = x == k\n"
+            "reward tail : poisson_sf(x, 2)\n")
+    an = analyse(text)
+    assert an.diagnostics == [] and an.definitions["at"].kind == "label"
+    assert "4 labels: `at[1]`, `at[2]`, `at[3]`, `at[4]`" in an.hover("at")
+    assert "label `high`" in an.hover("high") and "label high = x >= 3" in an.hover("high")
+    line = text.splitlines().index("reward tail : poisson_sf(x, 2)")
+    word = an.word_at(line, len("reward tail : pois"))
+    assert word[0] == "poisson_sf" and "P(X >= k)" in an.hover(word[0])
+    assert "label NAME = CONDITION" in an.hover("label")
+    assert set(BUILTINS) <= set(WORD_DOCS)  # every builtin has a hover

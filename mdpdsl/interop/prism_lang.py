@@ -36,6 +36,7 @@ import numpy as np
 
 from .. import ir
 from ..errors import Diagnostic, MdpdslError
+from ..expand import expanded_outcomes, expected_reward
 from ..files import atomic_write_text
 from ..model import CompiledModel
 from .labels import state_labels
@@ -188,14 +189,15 @@ class _Translator:
             if dim == len(args):
                 return self.const(table.array[prefix].item(), table.ty)
             dom = table.domains[dim]
+            fixed = node.args[dim]
+            if isinstance(fixed, ir.Lit) and fixed.value in dom.values():  # a constant index: no conditional
+                return build(dim + 1, prefix + (dom.values().index(fixed.value),))
             out = build(dim + 1, prefix + (dom.size - 1,))
             for p in range(dom.size - 2, -1, -1):
-                v = dom.lo + p if dom.kind == "range" else p
+                v = dom.lo + p if dom.kind == "range" else (dom.elements[p] if dom.kind == "values" else p)
                 out = f"({args[dim]} = {_int(v)} ? {build(dim + 1, prefix + (p,))} : {out})"
             return out
 
-        if any(d.kind not in ("range", "enum") for d in table.domains):
-            raise _fail(f"table {node.table} is indexed by a set of values", node, self.mir.path)
         return build(0, ())
 
 
@@ -318,10 +320,11 @@ def _command_lines(mir: ir.ModelIR, tr: _Translator, labels: list[str], term: Op
         if a.guard is not None:
             guard.append(tr.expr(a.guard))
         outcomes = []
-        for o in a.outcomes:
+        members = expanded_outcomes(a, mir.tables)  # an outcome family's members one by one
+        for o in members:
             ups = [f"({tr.names[cid]}' = {tr.expr(node)})" for cid, node in sorted(o.updates.items())]
             upd = " & ".join(ups) if ups else "true"
-            if len(a.outcomes) == 1 and isinstance(o.prob, ir.Lit) and float(o.prob.value) == 1.0:
+            if len(members) == 1 and isinstance(o.prob, ir.Lit) and float(o.prob.value) == 1.0:
                 outcomes.append(upd)
             else:
                 outcomes.append(f"{tr.expr(o.prob)} : {upd}")
@@ -343,7 +346,8 @@ def _reward_lines(mir: ir.ModelIR, tr: _Translator, labels: list[str]) -> list[s
                     continue
                 if isinstance(rt.value, ir.Lit) and float(rt.value.value) == 0:
                     continue
-                vals.append(tr.expr(rt.value, action=a.aid))
+                # A reward that reads the successor (x') becomes its expectation over the outcomes.
+                vals.append(tr.expr(expected_reward(rt.value, a, mir.tables), action=a.aid))
             if vals:
                 lines.append(f"  [{lab}] true : {' + '.join(vals)};")
         return lines

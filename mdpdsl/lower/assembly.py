@@ -8,7 +8,7 @@ consecutive states are joined by concatenation, so no COO sort is needed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable, Optional, Sequence
 
 import numpy as np
@@ -35,6 +35,7 @@ class Layer:
     mask: np.ndarray
     terminal: np.ndarray
     parts: dict  # term name -> list over actions of compact arrays (or None)
+    labels: dict = field(default_factory=dict)  # label name -> (stop-start,) bool
 
 
 @dataclass
@@ -67,6 +68,8 @@ def canonical_outcomes(cols: np.ndarray, probs: np.ndarray, entries: np.ndarray)
         successor reached by several outcomes kept once with their summed
         probability (``cols`` as ``int64``; invalid entries sort last).
     """
+    if cols.shape[-1] > _MERGE_BY_COLUMN:
+        return _canonical_wide(cols, probs, entries)
     key = np.where(entries, cols.astype(np.int64), np.iinfo(np.int64).max)
     order = np.argsort(key, axis=-1, kind="stable")
     cols = np.take_along_axis(key, order, axis=-1)
@@ -78,6 +81,40 @@ def canonical_outcomes(cols: np.ndarray, probs: np.ndarray, entries: np.ndarray)
             probs[..., j - 1] += np.where(dup, probs[..., j], 0.0)
             entries[..., j] &= ~dup
     return cols, probs, entries
+
+
+#: Rows of at most this many outcome slots are merged column by column; wider ones (outcome families) in one pass.
+_MERGE_BY_COLUMN = 16
+
+
+def _canonical_wide(cols: np.ndarray, probs: np.ndarray, entries: np.ndarray):
+    """:func:`canonical_outcomes` for wide rows (outcome families): one sort of narrow keys, runs merged in one pass."""
+    O = cols.shape[-1]
+    small = cols.dtype.itemsize <= 4 or (cols.size and int(cols.max()) < np.iinfo(np.int32).max)
+    kdt = np.int32 if small else np.int64
+    key = np.where(entries, cols.astype(kdt, copy=False), np.iinfo(kdt).max)
+    order = np.argsort(key, axis=-1)  # equal successors are merged, so their order does not matter
+    flat = (order.reshape(-1, O) + (np.arange(order.size // O, dtype=np.int64) * O)[:, None]).reshape(-1)
+    cols = key.reshape(-1)[flat].reshape(key.shape).astype(np.int64)
+    entries = entries.reshape(-1)[flat].reshape(key.shape)
+    probs = np.where(entries, probs.reshape(-1)[flat].reshape(key.shape), 0.0)
+    cols[~entries] = np.iinfo(np.int64).max
+    return cols, *_merge_runs(cols, probs, entries)
+
+
+def _merge_runs(cols: np.ndarray, probs: np.ndarray, entries: np.ndarray):
+    """``probs, entries`` of sorted rows with each run of equal valid successors summed into its first entry."""
+    same = np.zeros(cols.shape, dtype=np.bool_)
+    same[..., 1:] = entries[..., 1:] & entries[..., :-1] & (cols[..., 1:] == cols[..., :-1])
+    if not same.any():
+        return probs, entries
+    flat_same = same.reshape(-1)
+    run = np.cumsum(~flat_same) - 1  # every entry's run; a run starts where an entry differs from the one before
+    sums = np.bincount(run, weights=probs.reshape(-1), minlength=int(run[-1]) + 1)
+    firsts = ~flat_same
+    merged = np.zeros(probs.size)
+    merged[firsts] = sums
+    return merged.reshape(probs.shape), entries & ~same
 
 
 def csr_rows(result: BlockResult, n_cols: int, index_dtype, remap: Optional[Callable] = None) -> sp.csr_array:

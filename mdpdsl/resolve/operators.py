@@ -109,7 +109,11 @@ class OperatorRules:
         ty = self.join_types(a.ty, b.ty, e.span)
         if ty is ERROR:
             return error_node(e.span)
-        return self.fold(ir.If(c, a, b, ty, e.span))
+        node = self.fold(ir.If(c, a, b, ty, e.span))
+        if ty.kind == "string" and not isinstance(node, ir.Lit):
+            self.ctx.error("E300", "a string must be known when compiling (its 'if' may not depend on the state)", e.span)
+            return error_node(e.span)
+        return node
 
     def cond_chain(self, e: ast.Cond, scope: Scope) -> ir.Node:
         """``if ... then ... else if ...``: one :class:`~mdpdsl.ir.Cases`, resolved with a loop.
