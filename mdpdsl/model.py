@@ -19,7 +19,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterable, Mapping, Optional, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -255,11 +255,14 @@ class RewardParts:
     """The reward split by term (``tgts``/``obst`` tags kept), without storing S×A per term.
 
     Full-product builds keep each term in its compact broadcast form (only the
-    axes it reads); reachable builds keep one column per action.
+    axes it reads); reachable builds keep one column per action.  A build may
+    instead give a ``loader``: ``loader(name)`` returns a term's per-action
+    compact arrays, computed on first use of the term.
     """
 
     def __init__(self, names: Sequence[str], tags: Sequence[Optional[str]], n_states: int, n_actions: int,
-                 grid_shape: Optional[tuple] = None, mask: Optional[np.ndarray] = None):
+                 grid_shape: Optional[tuple] = None, mask: Optional[np.ndarray] = None,
+                 loader: Optional[Callable[[str], list]] = None):
         self.names = list(names)
         self.tags = dict(zip(names, tags, strict=True))
         self.n_states = n_states
@@ -267,11 +270,20 @@ class RewardParts:
         self.grid_shape = grid_shape
         self.mask = mask  # (S, A) availability; compact arrays are not masked, __getitem__ is
         self._parts: dict[str, list] = {n: [None] * n_actions for n in names}
+        self._pending = set(self._parts) if loader is not None else set()
+        self._loader = loader
+
+    def _load(self, name: str) -> None:
+        if name in self._pending:
+            self._parts[name] = list(self._loader(name))
+            self._pending.discard(name)
 
     def set(self, name: str, action: int, array) -> None:
+        self._load(name)
         self._parts[name][action] = array
 
     def raw(self, name: str) -> list:
+        self._load(name)
         return self._parts[name]
 
     def __iter__(self):
@@ -286,7 +298,7 @@ class RewardParts:
     def __getitem__(self, name: str) -> np.ndarray:
         """The ``(S, A)`` contribution of one reward term."""
         out = np.zeros((self.n_states, self.n_actions), dtype=np.float64)
-        for a, arr in enumerate(self._parts[name]):
+        for a, arr in enumerate(self.raw(name)):
             if arr is None:
                 continue
             if self.grid_shape is not None:

@@ -95,7 +95,8 @@ class Block:
     shape:
         The block's array shape; ``n`` states in all.
     base:
-        The states' codes, flat (``(n,)``, in the order of ``shape``).
+        The states' codes, flat (``(n,)``, in the order of ``shape``); for a block of
+        consecutive codes (``start`` given) computed on first use only.
     comp_value:
         ``comp_value(cid)``: the IR values of component ``cid`` over the block
         (compact, broadcastable to :attr:`shape`; computed once).
@@ -103,24 +104,31 @@ class Block:
         An :class:`~mdpdsl.evaluate.Evaluator` over the block's component values.
     """
 
-    def __init__(self, lowering, shape: tuple, values_of: Callable[[int], np.ndarray], base: np.ndarray):
+    def __init__(self, lowering, shape: tuple, values_of: Callable[[int], np.ndarray], base: Optional[np.ndarray],
+                 start: Optional[int] = None):
         self.lowering = lowering
         self.shape = shape
         self.n = int(np.prod(shape)) if shape else 1
-        self.base = base
+        self._base = base
+        self.start = start  # the first code, when the codes are consecutive
         # Not a bound method: the evaluator (and its memo of block-sized arrays) must not keep the
         # block alive in a reference cycle, or every block would wait for the garbage collector.
         self.comp_value = _CachedValues(values_of)
         self.ev = Evaluator(lowering.ir.tables, self.comp_value)
+
+    @property
+    def base(self) -> np.ndarray:
+        if self._base is None:  # consecutive codes: a full-size array that many uses of a block never need
+            self._base = np.arange(self.start, self.start + self.n, dtype=np.int64)
+        return self._base
 
     # ---------------------------------------------------------------- constructors
     @classmethod
     def grid(cls, lowering, lo: int, hi: int) -> "Block":
         """The states whose outermost digit is ``lo..hi-1`` (whole clock layers, with a clock)."""
         prefixes = np.arange(lo, hi, dtype=np.int64)
-        start = lo * lowering.layer_size
-        base = np.arange(start, start + (hi - lo) * lowering.layer_size, dtype=np.int64)
-        return cls(lowering, (hi - lo,) + tuple(lowering.shape[1:]), _box_values(lowering, prefixes, 1), base)
+        return cls(lowering, (hi - lo,) + tuple(lowering.shape[1:]), _box_values(lowering, prefixes, 1), None,
+                   start=lo * lowering.layer_size)
 
     @classmethod
     def box(cls, lowering, prefixes: np.ndarray, k: int) -> "Block":
@@ -156,6 +164,8 @@ class Block:
 
     def state_at(self, position: int) -> dict:
         """The named valuation of the block's state at flat ``position``."""
+        if self._base is None:
+            return self.lowering.state_of_code(self.start + int(position))
         return self.lowering.state_of_code(int(self.base[position]))
 
     def first_bad(self, flagged, value=None) -> Optional[BadState]:

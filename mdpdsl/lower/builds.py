@@ -27,7 +27,7 @@ Progress = Optional[Callable[[int, int], None]]
 
 
 def compile_ir(model_ir: ir.ModelIR, *, reachable: bool = False, max_states: Optional[int] = DEFAULT_MAX_STATES,
-               progress: Progress = None) -> CompiledModel:
+               progress: Progress = None, kernels: Optional[str] = None) -> CompiledModel:
     """Lower a resolved model to sparse matrices.
 
     Parameters
@@ -40,6 +40,10 @@ def compile_ir(model_ir: ir.ModelIR, *, reachable: bool = False, max_states: Opt
         Refuse full-product builds above this many states (``None``: no limit).
     progress:
         Called as ``progress(done, total)`` after each block.
+    kernels:
+        ``"auto"``, ``"always"`` or ``"never"``: evaluate with generated
+        kernels (:mod:`mdpdsl.lower.jit`; default ``$MDPDSL_KERNELS`` or
+        ``auto``).  Both ways give identical models and diagnostics.
     """
     # ``build_seconds`` measures the build, not loading scipy.sparse (~0.25 s once per process).
     import scipy.sparse  # noqa: F401
@@ -50,10 +54,26 @@ def compile_ir(model_ir: ir.ModelIR, *, reachable: bool = False, max_states: Opt
         model = _compile_reachable(low, max_states, progress)
     else:
         low.check_size(max_states)
-        model = _compile_full(low, progress)
+        model = _kernel_build(low, kernels, progress) or _compile_full(low, progress)
     model.build_seconds = time.perf_counter() - t0
     checks.check_discount_cycles(model_ir, model)
     return model
+
+
+def _kernels(low: Lowering, kernels: Optional[str]):
+    """The model's generated kernels when they should be used (``None``: use the numpy evaluator)."""
+    from . import jit
+
+    return jit.load(low) if jit.wanted(low, kernels) else None
+
+
+def _kernel_build(low: Lowering, kernels: Optional[str], progress: Progress) -> Optional[CompiledModel]:
+    kern = _kernels(low, kernels)
+    if kern is None:
+        return None
+    from .kernelbuild import compile_full
+
+    return compile_full(low, kern, progress)
 
 
 def _compile_full(low: Lowering, progress: Progress) -> CompiledModel:
@@ -167,8 +187,9 @@ def _compile_reachable(low: Lowering, max_states: Optional[int], progress: Progr
     )
 
 
-def validate(model_ir: ir.ModelIR, *, max_states: Optional[int] = DEFAULT_MAX_STATES, progress: Progress = None) -> None:
-    """Run every model check of a full build without assembling matrices.
+def validate(model_ir: ir.ModelIR, *, max_states: Optional[int] = DEFAULT_MAX_STATES, progress: Progress = None,
+             kernels: Optional[str] = None) -> None:
+    """Run every model check of a full build without assembling matrices (``kernels``: see :func:`compile_ir`).
 
     Raises
     ------
@@ -178,8 +199,14 @@ def validate(model_ir: ir.ModelIR, *, max_states: Optional[int] = DEFAULT_MAX_ST
     low = Lowering(model_ir)
     low.check_size(max_states)
     if model_ir.discount >= 1.0 and model_ir.clock is None:
-        compile_ir(model_ir, max_states=max_states)  # the γ = 1 check needs the transition graph
+        compile_ir(model_ir, max_states=max_states, kernels=kernels)  # the γ = 1 check needs the transition graph
         return
+    kern = _kernels(low, kernels)
+    if kern is not None:
+        from .kernelbuild import validate as kernel_validate
+
+        if kernel_validate(low, kern, progress):
+            return
     ranges = list(low.block_ranges())
     for i, (lo, hi) in enumerate(ranges):
         low.evaluate(low.grid_block(lo, hi), want_parts=False, want_cols=False)

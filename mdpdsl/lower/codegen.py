@@ -1,0 +1,1035 @@
+"""Generated kernels: a lowered model translated to numba source, one scalar pass per state.
+
+:func:`generate` turns a model's IR (terminal condition, guards, outcome
+probabilities, updates, rewards) into the source of a Python module whose
+functions, compiled by numba (:mod:`mdpdsl.lower.jit`), walk a range of state
+codes and, per state, evaluate every action family's section in declaration
+order: its guard, its outcomes' probabilities and successor codes (sorted,
+equal successors merged, exactly as :func:`~mdpdsl.lower.assembly.canonical_outcomes`
+stores CSR rows) and its reward.  There are no full-size temporaries: each
+state's values live in registers, and a mode's only memory traffic is its
+outputs.  The modes (one function each):
+
+``count``   terminal, availability, rewards, the number of transitions;
+``fill``    the CSR rows (``indptr``, ``indices``, ``data``) at a given offset;
+``check``   the model checks only;
+``backup``  the Bellman backup of the states from successor values in a
+            buffer of clock layers (matrix-free backward induction);
+``sweep``   one Jacobi value-iteration sweep (matrix-free, clock-free models).
+
+The arithmetic is the numpy evaluator's (:mod:`mdpdsl.evaluate`), operation by
+operation and in the same order, so both give identical matrices.  The model
+checks (E400-E407) are *flags*: a function that meets a fault or a violated
+check stores the state's code in ``bad`` and returns ``-1``, and the caller
+re-evaluates that block with the numpy evaluator, which produces the
+diagnostic (or, if the flag was over-cautious, the block's rows).  A
+sub-expression that can fault is evaluated only where numpy's fault search
+looks at it (``if``/``and``/``or`` guard their operands), so the kernel never
+misses a fault and flags clean states only where the numpy search would too.
+
+The generator declines (:class:`Unsupported`) anything it does not know: an
+unknown IR node, operator, function or field, or a fault rule of the numpy
+evaluator it does not mirror.  The numpy evaluator, the reference
+implementation, is then used instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Iterator, Optional
+
+import numpy as np
+
+from .. import ir
+from ..evaluate import Evaluator
+from .checks import PROB_TOLERANCE
+
+__all__ = ["GENERATOR_VERSION", "MODES", "Unsupported", "KernelSource", "generate"]
+
+#: Bumped whenever the generated code changes meaning (it is part of every kernel's cache key).
+GENERATOR_VERSION = 1
+
+#: The generated functions, by mode (see the module docstring).
+MODES = ("count", "fill", "check", "backup", "sweep")
+
+#: ``in {...}`` with more integer members than this is a binary search in a sorted key array.
+_INLINE_MEMBERS = 16
+
+#: Fields of the IR dataclasses whose meaning the generator knows.  A field it does not know
+#: that carries a value makes it decline: a construct added later must not be compiled wrongly.
+_KNOWN_FIELDS = {
+    ir.ModelIR: {"name", "path", "text", "discount", "params", "sets", "tables", "components", "actions", "rewards",
+                 "terminal", "init_predicate", "goals", "goal_set", "heuristic", "families", "spans", "data_files"},
+    ir.Component: {"cid", "name", "family", "index", "index_value", "index_set", "kind", "lo", "size", "enum_set",
+                   "labels", "tag", "is_clock", "init", "span", "ty"},
+    ir.ActionIR: {"aid", "name", "family", "index", "index_value", "index_set", "guard", "outcomes", "span",
+                  "guard_span"},
+    ir.OutcomeIR: {"prob", "updates", "span"},
+    ir.RewardTerm: {"name", "tag", "family", "index", "index_value", "index_set", "value", "actions", "span"},
+}
+
+
+class Unsupported(Exception):
+    """The model uses something the generator does not translate; the numpy evaluator is used instead."""
+
+
+@dataclass(frozen=True)
+class KernelSource:
+    """A generated kernel module and what its functions need.
+
+    Attributes
+    ----------
+    source:
+        The module's Python source.
+    key:
+        Hex SHA-256 of the source: the name of its cache file.
+    data:
+        Constant arrays (tables, membership keys) passed to every function
+        right after ``lo, hi``.
+    n_actions, max_outcomes:
+        ``A`` and the most outcomes of an action (the scratch size).
+    deterministic:
+        Every action has one outcome of probability 1 (each row has at most one entry).
+    """
+
+    source: str
+    key: str
+    data: tuple
+    n_actions: int
+    max_outcomes: int
+    deterministic: bool
+
+
+# --------------------------------------------------------------------- checks of the IR
+
+
+def _is_empty(value) -> bool:
+    if value is None or value is False:
+        return True
+    if isinstance(value, np.ndarray):
+        return value.size == 0
+    try:
+        return len(value) == 0
+    except TypeError:
+        return False
+
+
+def _check_fields(obj) -> None:
+    known = _KNOWN_FIELDS[type(obj)]
+    for f in dataclasses.fields(obj):
+        if f.name not in known and not _is_empty(getattr(obj, f.name)):
+            raise Unsupported(f"{type(obj).__name__}.{f.name} is not supported by the kernel generator")
+
+
+def _check_model(mir: ir.ModelIR) -> None:
+    for obj in [mir, *mir.components, *mir.actions, *(o for a in mir.actions for o in a.outcomes), *mir.rewards]:
+        if type(obj) not in _KNOWN_FIELDS:
+            raise Unsupported(f"{type(obj).__name__} is not supported by the kernel generator")
+        _check_fields(obj)
+    for c in mir.components:
+        if c.kind not in ("range", "bool", "enum"):
+            raise Unsupported(f"component kind {c.kind!r}")
+    for a in mir.actions:
+        for o in a.outcomes:
+            for cid, node in o.updates.items():
+                comp = mir.components[cid]
+                want = {"bool": "bool", "enum": "enum", "range": "int"}[comp.kind]
+                if node.ty.kind != want and not (want == "enum" and node.ty.kind == "int"):
+                    raise Unsupported(f"update of {comp.name} has type {node.ty}")
+
+
+_OWN_FAULT = {
+    ir.Bin: lambda n: n.op in ("/", "//", "%") or (n.op == "^" and n.ty.kind == "real"),
+    ir.Fn: lambda n: n.name == "sqrt",
+    ir.Lookup: lambda n: True,
+    ir.Select: lambda n: True,
+}
+
+
+class _Faults:
+    """Which nodes can fault — by the generator's own rules, checked against the numpy evaluator's."""
+
+    def __init__(self, tables: dict):
+        self.memo: dict = {}
+        self.numpy = Evaluator(tables, _no_state)
+
+    def faulty(self, node: ir.Node) -> bool:
+        got = self.memo.get(node)
+        if got is None:
+            rule = _OWN_FAULT.get(type(node))
+            got = bool(rule is not None and rule(node)) or any(self.faulty(c) for c in node.children())
+            self.memo[node] = got
+        return got
+
+    def verify(self, node: ir.Node) -> None:
+        """Decline when the numpy evaluator knows a fault of ``node`` that the generator does not mirror."""
+        if self.numpy.can_fault(node) and not self.faulty(node):
+            raise Unsupported("the numpy evaluator checks a fault the kernel generator does not know")
+
+
+def _no_state(cid):  # pragma: no cover - the fault analysis never evaluates
+    raise KeyError(cid)
+
+
+# --------------------------------------------------------------------- the model's plan
+
+
+class _Plan:
+    """Model-wide facts the emitters share: layout, constant arrays, which nodes can fault."""
+
+    def __init__(self, low):
+        mir = low.ir
+        self.low = low
+        self.mir = mir
+        self.comps = mir.components
+        self.order = list(low.order)  # outermost first
+        self.strides = [int(s) for s in low.strides]
+        self.A = low.n_actions
+        self.O = max(low.max_outcomes, 1)
+        self.faults = _Faults(mir.tables)
+        self.data: list[np.ndarray] = []
+        self.data_names: list[str] = []
+        self.table_arg: dict[str, str] = {}
+        self.keys_arg: dict[ir.Node, str] = {}
+        self.roots = self._roots()
+        for root in self.roots:
+            self.faults.verify(root)
+            self._register(root)
+
+    def _roots(self) -> list[ir.Node]:
+        mir = self.mir
+        roots = [mir.terminal] if mir.terminal is not None else []
+        for a in mir.actions:
+            if a.guard is not None:
+                roots.append(a.guard)
+            for o in a.outcomes:
+                roots.append(o.prob)
+                roots.extend(o.updates.values())
+        roots.extend(t.value for t in mir.rewards)
+        return roots
+
+    def _register(self, root: ir.Node) -> None:
+        for node in ir.walk(root):
+            t = type(node)
+            if t is ir.Lookup and node.table not in self.table_arg:
+                table = self.mir.tables[node.table]
+                arr = np.ascontiguousarray(table.array)
+                want = {"int": "i", "enum": "i", "real": "f", "bool": "b"}.get(node.ty.kind)
+                if arr.ndim != len(table.domains) or want is None or arr.dtype.kind != want:
+                    raise Unsupported(f"table {node.table} of dtype {arr.dtype} read as {node.ty}")
+                if want == "i" and arr.dtype != np.int64:
+                    raise Unsupported(f"table {node.table} of dtype {arr.dtype}")
+                self.table_arg[node.table] = self._add(arr)
+            elif t is ir.InValues and node not in self.keys_arg and _keyed(node):
+                self.keys_arg[node] = self._add(_member_keys(node)[0])
+
+    def _add(self, arr: np.ndarray) -> str:
+        name = f"data{len(self.data)}"
+        self.data.append(arr)
+        self.data_names.append(name)
+        return name
+
+
+def _keyed(node: ir.InValues) -> bool:
+    members = node.members
+    return len(members) > _INLINE_MEMBERS and all(
+        isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for m in members for v in m)
+
+
+def _member_keys(node: ir.InValues):
+    """Sorted mixed-radix keys of an integer membership set, with each position's ``lo`` and span."""
+    cols = np.array(sorted(node.members), dtype=np.int64).reshape(len(node.members), len(node.items))
+    lo, hi = cols.min(axis=0), cols.max(axis=0)
+    span = hi - lo + 1
+    keys = np.zeros(len(cols), dtype=np.int64)
+    for j in range(cols.shape[1]):
+        keys = keys * span[j] + (cols[:, j] - lo[j])
+    return np.unique(keys), lo, span
+
+
+# --------------------------------------------------------------------- literals and types
+
+
+def _literal(value, ty: ir.Ty) -> str:
+    kind = ty.kind
+    if kind == "bool":
+        if not isinstance(value, (bool, np.bool_, int, np.integer)):
+            raise Unsupported(f"bool literal {value!r}")
+        return "True" if bool(value) else "False"
+    if kind in ("int", "enum"):
+        if isinstance(value, (float, np.floating)):
+            if not float(value).is_integer():
+                raise Unsupported(f"int literal {value!r}")
+            value = int(value)
+        if not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_)):
+            raise Unsupported(f"int literal {value!r}")
+        v = int(value)
+        if not -(2**63) <= v < 2**63:
+            raise Unsupported(f"int literal {v} out of int64 range")
+        return f"({v})" if v < 0 else str(v)
+    if kind == "real":
+        if not isinstance(value, (int, float, np.integer, np.floating)) or isinstance(value, (bool, np.bool_)):
+            raise Unsupported(f"real literal {value!r}")
+        return _float_literal(float(value))
+    raise Unsupported(f"literal of type {ty}")
+
+
+def _float_literal(x: float) -> str:
+    if math.isnan(x):
+        return "np.nan"
+    if math.isinf(x):
+        return "np.inf" if x > 0 else "(-np.inf)"
+    text = repr(x)
+    return f"({text})" if text.startswith("-") else text
+
+
+def _number(ty: ir.Ty) -> bool:
+    return ty.kind in ("int", "real")
+
+
+def _within(node: ir.Node, comp: ir.Component, comps) -> bool:
+    """Whether an update's value is in its component's domain in every state (so it needs no check)."""
+    got = _interval(node, comps)
+    return got is not None and comp.lo <= got[0] and got[1] <= comp.lo + comp.size - 1
+
+
+def _interval(node: ir.Node, comps) -> Optional[tuple[int, int]]:
+    """Bounds of an integer expression over every state, when simple interval arithmetic finds them."""
+    t = type(node)
+    if node.ty.kind not in ("int", "enum"):
+        return None
+    if t is ir.Lit:
+        v = node.value
+        return (int(v), int(v)) if isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) else None
+    if t is ir.Comp:
+        c = comps[node.cid]
+        return (c.lo, c.lo + c.size - 1) if c.kind in ("range", "enum") else None
+    if t is ir.If:
+        a, b = _interval(node.then, comps), _interval(node.orelse, comps)
+        return None if a is None or b is None else (min(a[0], b[0]), max(a[1], b[1]))
+    if t is ir.Fn and node.name in ("min", "max") and node.args:
+        got = [_interval(a, comps) for a in node.args]
+        if any(g is None for g in got):
+            return None
+        pick = min if node.name == "min" else max
+        return (pick(g[0] for g in got), pick(g[1] for g in got))
+    if t is ir.Bin and node.op in ("+", "-"):
+        a, b = _interval(node.left, comps), _interval(node.right, comps)
+        if a is None or b is None:
+            return None
+        return (a[0] + b[0], a[1] + b[1]) if node.op == "+" else (a[0] - b[1], a[1] - b[0])
+    return None
+
+
+# --------------------------------------------------------------------- expressions
+
+
+class _Emitter:
+    """Statements of one kernel function: expressions with scoped memoisation, checks as flags."""
+
+    def __init__(self, plan: _Plan, mode: str):
+        self.plan = plan
+        self.mode = mode
+        self.lines: list[str] = []
+        self.depth = 0
+        self.scopes: list[dict] = [{}]
+        self.action: Optional[int] = None  # reward context: the action ActionIs tests
+        self.pending = False  # a check was emitted since the last settle()
+        self.checked = False  # any check was emitted for this state
+        self.n_tmp = 0
+
+    # ---------------------------------------------------------------- text
+    def w(self, text: str) -> None:
+        self.lines.append("    " * self.depth + text)
+
+    @contextmanager
+    def block(self, header: str) -> Iterator[None]:
+        self.w(header)
+        self.depth += 1
+        self.scopes.append({})
+        try:
+            yield
+        finally:
+            self.scopes.pop()
+            self.depth -= 1
+
+    def tmp(self) -> str:
+        self.n_tmp += 1
+        return f"_t{self.n_tmp}"
+
+    def fail_if(self, cond: str) -> None:
+        """A model check: flag the state where ``cond`` (branch-free) holds.
+
+        Checks are combined into the state's flag ``f`` and tested at the next
+        :meth:`settle`, so a state takes one branch for all of them; whatever
+        a flagged state computes meanwhile is memory-safe and thrown away.
+        """
+        self.w(f"f = f | ({cond})")
+        self.pending = self.checked = True
+
+    def fail(self) -> None:
+        """Flag the state unconditionally (where this statement is reached)."""
+        self.w("f = True")
+        self.pending = self.checked = True
+
+    def settle(self, force: bool = False) -> None:
+        """Give up a flagged state here (before anything that needs valid values)."""
+        if self.pending or (force and self.checked):
+            with self.block("if f:"):
+                self.w("return _flag(bad, code, 1)")
+            self.pending = False
+
+    # ---------------------------------------------------------------- values
+    def key(self, node: ir.Node):
+        return (node, self.action) if ir.uses_action(node) else node
+
+    def val(self, node: ir.Node) -> str:
+        """An expression (a name or a literal) for ``node``'s value, emitting what it needs first."""
+        t = type(node)
+        if t is ir.Lit:
+            return _literal(node.value, node.ty)
+        if t is ir.Comp:
+            return f"v{node.cid}"
+        if t is ir.ActionIs:
+            return "True" if self.action is not None and self.action in node.actions else "False"
+        key = self.key(node)
+        for scope in reversed(self.scopes):
+            got = scope.get(key)
+            if got is not None:
+                return got
+        handler = _HANDLERS.get(t)
+        if handler is None:
+            raise Unsupported(f"IR node {t.__name__}")
+        expr = handler(self, node)
+        name = self.tmp()
+        self.w(f"{name} = {expr}")
+        self.scopes[-1][key] = name
+        return name
+
+    def as_ty(self, expr: str, ty: ir.Ty) -> str:
+        return f"float({expr})" if ty.kind == "real" else expr
+
+    def faulty(self, node: ir.Node) -> bool:
+        return self.plan.faults.faulty(node)
+
+
+def _cmp(e: _Emitter, n: ir.Cmp) -> str:
+    if n.op not in ("==", "!=", "<", "<=", ">", ">="):
+        raise Unsupported(f"comparison {n.op}")
+    return f"({e.val(n.left)} {n.op} {e.val(n.right)})"
+
+
+def _logic(e: _Emitter, n) -> str:
+    """``and`` / ``or``: short-circuit statements when an operand can fault (numpy looks at item i only
+    where the items before it let it matter), else the values of all items combined."""
+    if any(i.ty.kind != "bool" for i in n.items):
+        raise Unsupported("and/or of non-bool operands")
+    word = "and" if type(n) is ir.And else "or"
+    if not e.faulty(n):  # no operand can fault: combine all values without branches, as numpy does
+        return "(" + (" & " if word == "and" else " | ").join(e.val(i) for i in n.items) + ")"
+    res = e.tmp()
+    e.w(f"{res} = {e.val(n.items[0])}")
+    opened = 0
+    for item in n.items[1:]:
+        e.w(f"if {res}:" if word == "and" else f"if not {res}:")
+        e.depth += 1
+        e.scopes.append({})
+        opened += 1
+        e.w(f"{res} = {e.val(item)}")
+    for _ in range(opened):
+        e.scopes.pop()
+        e.depth -= 1
+    return res
+
+
+def _un(e: _Emitter, n: ir.Un) -> str:
+    if n.op == "not":
+        if n.operand.ty.kind != "bool":
+            raise Unsupported("not of a non-bool")
+        return f"(not {e.val(n.operand)})"
+    if n.op == "neg":
+        if not _number(n.operand.ty):
+            raise Unsupported("negation of a non-number")
+        return f"(-{e.val(n.operand)})"
+    raise Unsupported(f"unary {n.op}")
+
+
+def _bin(e: _Emitter, n: ir.Bin) -> str:
+    if not (_number(n.left.ty) and _number(n.right.ty)):
+        raise Unsupported(f"arithmetic {n.op} on {n.left.ty} and {n.right.ty}")
+    a, b = e.val(n.left), e.val(n.right)
+    op = n.op
+    integer = n.ty.kind == "int"
+    if integer and (n.left.ty.kind != "int" or n.right.ty.kind != "int"):
+        raise Unsupported("integer arithmetic on reals")
+    if op in ("+", "-", "*"):
+        return f"({a} {op} {b})"
+    if op in ("/", "//", "%"):
+        e.fail_if(f"{b} == 0")  # E405: division by zero
+        return f"({a} {op} {b})"
+    if op == "^":
+        if integer:
+            return f"_ipow({a}, {b})"
+        fa, fb = e.tmp(), e.tmp()
+        e.w(f"{fa} = float({a})")
+        e.w(f"{fb} = float({b})")
+        e.fail_if(f"({fa} == 0.0) & ({fb} < 0.0)")  # E405: 0 to a negative power
+        e.fail_if(f"({fa} < 0.0) & (({fb} % 1.0) != 0.0)")  # E407: negative to a fractional power
+        return f"({fa} ** {fb})"
+    raise Unsupported(f"operator {op}")
+
+
+def _if(e: _Emitter, n: ir.If) -> str:
+    if n.test.ty.kind != "bool":
+        raise Unsupported("if of a non-bool test")
+    if not e.faulty(n):
+        then, orelse = e.as_ty(e.val(n.then), n.ty), e.as_ty(e.val(n.orelse), n.ty)
+        return f"({then} if {e.val(n.test)} else {orelse})"
+    test = e.val(n.test)
+    res = e.tmp()
+    with e.block(f"if {test}:"):
+        e.w(f"{res} = {e.as_ty(e.val(n.then), n.ty)}")
+    with e.block("else:"):
+        e.w(f"{res} = {e.as_ty(e.val(n.orelse), n.ty)}")
+    return res
+
+
+def _fn(e: _Emitter, n: ir.Fn) -> str:
+    name = n.name
+    args = [e.val(a) for a in n.args]
+    if name in ("min", "max"):
+        if not args or not all(_number(a.ty) for a in n.args):
+            raise Unsupported(f"{name} of non-numbers")
+        real = n.ty.kind == "real"
+        if not real and any(a.ty.kind != "int" for a in n.args):
+            raise Unsupported(f"integer {name} of reals")
+        pick = ("_fmin" if name == "min" else "_fmax") if real else name
+        out = e.as_ty(args[0], n.ty)
+        for a in args[1:]:
+            out = f"{pick}({out}, {e.as_ty(a, n.ty)})"
+        return out
+    if len(args) != 1 or not _number(n.args[0].ty):
+        raise Unsupported(f"function {name}")
+    x = args[0]
+    if name == "abs":
+        return f"abs({x})"
+    if name == "sqrt":
+        e.fail_if(f"{x} < 0")  # E407: square root of a negative number
+        return f"np.sqrt(float({x}))"
+    if name in ("floor", "ceil", "round") and n.args[0].ty.kind == "int":
+        return x  # numpy keeps integers as they are
+    if name in ("floor", "ceil"):
+        return f"np.int64(np.{name}({x}))"
+    if name == "round":
+        return f"np.int64(np.rint({x}))"
+    if name == "real":
+        return f"float({x})"
+    raise Unsupported(f"function {name}")
+
+
+def _lookup(e: _Emitter, n: ir.Lookup) -> str:
+    table = e.plan.mir.tables[n.table]
+    positions = []
+    for arg, dom in zip(n.args, table.domains, strict=True):
+        if arg.ty.kind not in ("int", "enum"):
+            raise Unsupported(f"table index of type {arg.ty}")
+        if dom.kind not in ("range", "enum"):
+            raise Unsupported(f"table domain {dom.kind}")
+        v = e.val(arg)
+        p = e.tmp()
+        e.w(f"{p} = {v} - {int(dom.lo)}" if dom.kind == "range" else f"{p} = {v}")
+        e.fail_if(f"({p} < 0) | ({p} >= {int(dom.size)})")  # E406: table index out of range
+        e.w(f"{p} = min(max({p}, 0), {int(dom.size) - 1})")  # a flagged state still reads inside the table
+        positions.append(p)
+    return f"{e.plan.table_arg[n.table]}[{', '.join(positions)}]"
+
+
+def _select(e: _Emitter, n: ir.Select) -> str:
+    if n.index.ty.kind not in ("int", "enum", "bool"):
+        raise Unsupported(f"family index of type {n.index.ty}")
+    idx = e.val(n.index)
+    # numpy evaluates (and checks) every option under the same condition: so does the kernel.
+    options = [e.as_ty(e.val(o), n.ty) for o in n.options]
+    res = e.tmp()
+    first = True
+    for pos, opt in zip(n.positions, options, strict=True):
+        with e.block(f"{'if' if first else 'elif'} {idx} == {_position(pos)}:"):
+            e.w(f"{res} = {opt}")
+        first = False
+    with e.block("else:"):
+        e.fail()  # E406: no member of the family has this index
+        e.w(f"{res} = {options[0]}")
+    return res
+
+
+def _position(pos) -> str:
+    if isinstance(pos, (bool, np.bool_)):
+        return "True" if pos else "False"
+    if isinstance(pos, (int, np.integer)):
+        return str(int(pos)) if pos >= 0 else f"({int(pos)})"
+    raise Unsupported(f"family position {pos!r}")
+
+
+def _in_range(e: _Emitter, n: ir.InRange) -> str:
+    if not _number(n.item.ty):
+        raise Unsupported("range test of a non-number")
+    x = e.val(n.item)
+    return f"({x} >= {int(n.lo)} and {x} <= {int(n.hi)})"
+
+
+def _in_values(e: _Emitter, n: ir.InValues) -> str:
+    items = [e.val(i) for i in n.items]
+    members = sorted(n.members, key=repr)
+    if not members:
+        return "False"
+    for m in members:
+        if len(m) != len(items):
+            raise Unsupported("membership tuple of another length")
+        for v in m:
+            if isinstance(v, (bool, np.bool_, int, np.integer, float, np.floating)):
+                continue
+            raise Unsupported(f"membership value {v!r}")
+    if n in e.plan.keys_arg:
+        _, lo, span = _member_keys(n)
+        inside = " and ".join(f"{x} >= {int(lo[j])} and {x} <= {int(lo[j] + span[j] - 1)}" for j, x in enumerate(items))
+        key = "0"
+        for j, x in enumerate(items):
+            key = f"({key}) * {int(span[j])} + ({x} - {int(lo[j])})"
+        return f"(({inside}) and _member({e.plan.keys_arg[n]}, {key}))"
+    if len(members) > 4 * _INLINE_MEMBERS:
+        raise Unsupported("a large non-integer membership set")
+    terms = []
+    for m in members:
+        eqs = [f"{x} == {_member_literal(v)}" for x, v in zip(items, m, strict=True)]
+        terms.append("(" + " and ".join(eqs) + ")" if eqs else "True")
+    return "(" + " or ".join(terms) + ")"
+
+
+def _member_literal(v) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return "True" if v else "False"
+    if isinstance(v, (int, np.integer)):
+        return f"({int(v)})" if v < 0 else str(int(v))
+    return _float_literal(float(v))
+
+
+_HANDLERS = {
+    ir.Cmp: _cmp, ir.And: _logic, ir.Or: _logic, ir.Un: _un, ir.Bin: _bin, ir.If: _if, ir.Fn: _fn,
+    ir.Lookup: _lookup, ir.Select: _select, ir.InRange: _in_range, ir.InValues: _in_values,
+}
+
+
+# --------------------------------------------------------------------- the per-state body
+
+
+def _postorder(roots) -> list[ir.Node]:
+    """Every node of ``roots`` once, children before parents (iterative: IR trees can be deep)."""
+    seen: set = set()
+    out: list[ir.Node] = []
+    for root in roots:
+        stack = [(root, False)]
+        while stack:
+            node, expanded = stack.pop()
+            if expanded:
+                if node not in seen:
+                    seen.add(node)
+                    out.append(node)
+                continue
+            if node in seen:
+                continue
+            stack.append((node, True))
+            stack.extend((c, False) for c in reversed(node.children()))
+    return out
+
+
+def _applies(term: ir.RewardTerm, aid: int) -> bool:
+    if term.actions is not None and aid not in term.actions:
+        return False
+    return not (isinstance(term.value, ir.Lit) and term.value.value == 0)
+
+
+def _mode_roots(plan: _Plan, mode: str) -> list[ir.Node]:
+    """The expressions a mode evaluates, a reward term once per action it applies to."""
+    roots: list[ir.Node] = []
+    rewards = mode in ("count", "check", "backup", "sweep")
+    for a in plan.mir.actions:
+        if a.guard is not None:
+            roots.append(a.guard)
+        successors = mode != "count" or len(a.outcomes) > 1
+        for o in a.outcomes:
+            roots.append(o.prob)
+            if successors:
+                roots.extend(o.updates.values())
+        if rewards:
+            roots.extend(t.value for t in plan.mir.rewards if _applies(t, a.aid))
+    return roots
+
+
+def _hoist(e: _Emitter, mode: str) -> None:
+    """Evaluate, once per state, the fault-free action-independent sub-expressions used more than once."""
+    roots = _mode_roots(e.plan, mode)
+    uses: dict = {}
+    for root in roots:
+        for node in ir.walk(root):
+            uses[node] = uses.get(node, 0) + 1
+    for node in _postorder(roots):
+        if (uses[node] >= 2 and type(node) not in (ir.Lit, ir.Comp, ir.ActionIs) and not e.faulty(node)
+                and not ir.uses_action(node)):
+            e.val(node)
+
+
+def _terminal(e: _Emitter, mode: str) -> None:
+    mir, A = e.plan.mir, e.plan.A
+    term = e.val(mir.terminal) if mir.terminal is not None else "False"
+    if mode == "count":
+        e.w(f"terminal[i] = {term}")
+    if term == "False":
+        return
+    with e.block(f"if {term}:"):
+        e.settle(force=True)
+        for a in range(A):
+            if mode == "count":
+                e.w(f"mask[i, {a}] = False")
+                e.w(f"R[i, {a}] = 0.0")
+            elif mode == "fill":
+                e.w(f"indptr[i * {A} + {a}] = pos")
+        if mode in ("backup", "sweep"):
+            e.w("V_out[i] = 0.0")
+            e.w("pol_out[i] = -1")
+        if mode == "sweep":
+            e.w("res = max(res, abs(0.0 - V_in[code]))")
+        e.w("continue")
+
+
+def _successor(e: _Emitter, outcome: ir.OutcomeIR) -> str:
+    """The successor code of an outcome (its updates checked against their domains and the clock)."""
+    plan = e.plan
+    clock = plan.mir.clock
+    terms = []
+    new_clock = None
+    for cid, node in outcome.updates.items():
+        comp = plan.comps[cid]
+        value = e.val(node)
+        digit = e.tmp()
+        if comp.kind == "bool":
+            e.w(f"{digit} = 1 if {value} else 0")
+        else:
+            e.w(f"{digit} = {value} - {int(comp.lo)}" if comp.kind == "range" else f"{digit} = {value}")
+            if not _within(node, comp, plan.comps):
+                e.fail_if(f"({digit} < 0) | ({digit} >= {int(comp.size)})")  # E400: the update leaves the domain
+        terms.append(f"({digit} - d{cid}) * {plan.strides[cid]}")
+        if clock is not None and cid == clock.cid:
+            new_clock = value
+    if clock is not None:
+        if new_clock is None:
+            e.fail()  # E404: the clock keeps its value
+        else:
+            e.fail_if(f"not ({new_clock} > v{clock.cid})")  # E404: the clock does not increase
+    succ = e.tmp()
+    e.w(f"{succ} = code + " + (" + ".join(terms) if terms else "0"))
+    return succ
+
+
+def _entry(e: _Emitter, mode: str, succ: str, prob: str) -> None:
+    """What a mode does with one (merged) transition entry."""
+    if mode == "count":
+        e.w("cnt += 1")
+    elif mode == "fill":
+        e.w(f"indices[pos] = {succ}")
+        e.w(f"vals[pos] = {prob}")
+        e.w("pos += 1")
+    elif mode == "backup":
+        layer, at, L = e.tmp(), e.tmp(), int(e.plan.low.layer_size)
+        e.w(f"{layer} = {succ} // {L}")
+        e.w(f"{at} = base[{layer}]")
+        e.settle()
+        with e.block(f"if {at} < 0:"):
+            e.w("return _flag(bad, code, 2)")  # a successor in a layer the buffer does not hold
+        e.w(f"acc += {prob} * buf[{at} + {succ} - {layer} * {L}]")
+    elif mode == "sweep":
+        e.settle()
+        e.w(f"acc += {prob} * V_in[{succ}]")
+
+
+def _outcomes(e: _Emitter, action: ir.ActionIR, mode: str) -> None:
+    """An available action's outcomes: probabilities (checked), successors, entries in CSR order."""
+    outs = action.outcomes
+    multi = len(outs) > 1
+    successors = mode != "count" or multi
+    check_sum = not (len(outs) <= 1 and all(isinstance(o.prob, ir.Lit) for o in outs))
+    if check_sum:
+        e.w("tot = 0.0")
+    if multi and successors:
+        e.w("n = 0")
+    if mode in ("backup", "sweep"):
+        e.w("acc = 0.0")
+    for o in outs:
+        prob = e.tmp()
+        e.w(f"{prob} = {e.as_ty(e.val(o.prob), ir.REAL)}")
+        if not isinstance(o.prob, ir.Lit):
+            e.fail_if(f"({prob} < 0.0) | ({prob} > 1.0) | ({prob} != {prob})")  # E402
+        if check_sum:
+            e.w(f"tot = tot + {prob}")
+        if isinstance(o.prob, ir.Lit) and not float(o.prob.value) > 0:
+            continue  # never a transition
+        header = "if True:" if isinstance(o.prob, ir.Lit) else f"if {prob} > 0.0:"
+        with e.block(header):
+            if not successors:
+                e.w("cnt += 1")
+                continue
+            succ = _successor(e, o)
+            if multi:
+                e.w(f"sb[n] = {succ}")
+                e.w(f"pb[n] = {prob}")
+                e.w("n += 1")
+            else:
+                _entry(e, mode, succ, prob)
+    if check_sum:
+        e.fail_if(f"abs(tot - 1.0) > {PROB_TOLERANCE!r}")  # E401
+    if multi and successors:
+        e.w("m = _canon(sb, pb, n)")
+        if mode == "count":
+            e.w("cnt += m")
+        elif mode != "check":
+            with e.block("for k in range(m):"):
+                _entry(e, mode, "sb[k]", "pb[k]")
+
+
+def _reward(e: _Emitter, aid: int) -> str:
+    """The expected immediate reward of action ``aid`` (terms summed in declaration order, as numpy does)."""
+    e.action = aid
+    acc = None
+    for term in e.plan.mir.rewards:
+        if not _applies(term, aid):
+            continue
+        value = e.as_ty(e.val(term.value), ir.REAL)
+        if acc is None:
+            acc = e.tmp()
+            e.w(f"{acc} = {value}")
+        else:
+            e.w(f"{acc} = {acc} + {value}")
+    e.action = None
+    return acc or "0.0"
+
+
+def _action(e: _Emitter, action: ir.ActionIR, mode: str) -> None:
+    """One action family member's section of the state body."""
+    aid, A = action.aid, e.plan.A
+    guard = e.val(action.guard) if action.guard is not None else "True"
+    with e.block(f"if {guard}:"):
+        e.w("anyav = True")
+        _outcomes(e, action, mode)
+        if mode == "count":
+            e.w(f"mask[i, {aid}] = True")
+            e.w(f"R[i, {aid}] = {_reward(e, aid)}")
+        elif mode == "fill":
+            e.w(f"indptr[i * {A} + {aid}] = pos")
+        elif mode == "check":
+            _reward(e, aid)
+        else:
+            e.w(f"q = {_reward(e, aid)} + gamma * acc")
+            with e.block("if q > best:"):
+                e.w("best = q")
+                e.w(f"arg = {aid}")
+    if guard == "True" or mode not in ("count", "fill"):
+        return
+    with e.block("else:"):
+        if mode == "count":
+            e.w(f"mask[i, {aid}] = False")
+            e.w(f"R[i, {aid}] = 0.0")
+        else:
+            e.w(f"indptr[i * {A} + {aid}] = pos")
+
+
+def _state_body(plan: _Plan, mode: str) -> list[str]:
+    e = _Emitter(plan, mode)
+    e.depth = 2
+    e.w("f = False")
+    _terminal(e, mode)
+    _hoist(e, mode)
+    e.w("anyav = False")
+    if mode in ("backup", "sweep"):
+        e.w("best = -np.inf")
+        e.w("arg = -1")
+    for action in plan.mir.actions:
+        _action(e, action, mode)
+    e.fail_if("not anyav")  # E403: a non-terminal state without an available action
+    e.settle(force=True)
+    if mode in ("backup", "sweep"):
+        e.w("V_out[i] = best")
+        e.w("pol_out[i] = arg")
+    if mode == "sweep":
+        e.w("res = max(res, abs(best - V_in[code]))")
+    return e.lines
+
+
+# --------------------------------------------------------------------- the module
+
+
+def _value_line(comp: ir.Component) -> str:
+    if comp.kind == "range":
+        return f"v{comp.cid} = d{comp.cid} + {int(comp.lo)}"
+    if comp.kind == "bool":
+        return f"v{comp.cid} = d{comp.cid} != 0"
+    return f"v{comp.cid} = d{comp.cid}"
+
+
+def _decode(plan: _Plan) -> list[str]:
+    """Digits and values of state ``lo``, the innermost digit one short (the loop advances it first)."""
+    lines = ["r = lo"]
+    for cid in reversed(plan.order):
+        size = int(plan.comps[cid].size)
+        lines += [f"d{cid} = r % {size}", f"r = r // {size}"]
+    if plan.order:
+        lines.append(f"d{plan.order[-1]} -= 1")
+    lines += [_value_line(plan.comps[cid]) for cid in plan.order]
+    return lines
+
+
+def _advance(plan: _Plan) -> list[str]:
+    """Advance the digits (an odometer, innermost first) and the values that changed."""
+    inner_first = list(reversed(plan.order))
+    lines: list[str] = []
+
+    def emit(k: int, depth: int) -> None:
+        cid = inner_first[k]
+        pad = "    " * depth
+        lines.append(f"{pad}d{cid} += 1")
+        if k + 1 < len(inner_first):
+            lines.append(f"{pad}if d{cid} == {int(plan.comps[cid].size)}:")
+            lines.append(f"{pad}    d{cid} = 0")
+            emit(k + 1, depth + 1)
+        lines.append(pad + _value_line(plan.comps[cid]))
+
+    if inner_first:
+        emit(0, 0)
+    return lines
+
+
+_SIGNATURES = {
+    "count": ("terminal, mask, R, bad", "cnt = 0", "return cnt"),
+    "fill": ("pos, indptr, indices, vals, bad", "", "return pos"),
+    "check": ("bad", "", "return 0"),
+    "backup": ("gamma, buf, base, V_out, pol_out, bad", "", "return 0"),
+    "sweep": ("gamma, V_in, V_out, pol_out, bad", "res = 0.0", "return res"),
+}
+
+
+def _function(plan: _Plan, mode: str) -> str:
+    args, pre, post = _SIGNATURES[mode]
+    data = "".join(f"{d}, " for d in plan.data_names)
+    lines = ["@njit(**_JIT)", f"def {mode}(lo, hi, {data}{args}):"]
+    body = [pre] if pre else []
+    if any(len(a.outcomes) > 1 for a in plan.mir.actions):
+        body += [f"sb = np.empty({plan.O}, np.int64)", f"pb = np.empty({plan.O}, np.float64)"]
+    body += _decode(plan)
+    lines += ["    " + line for line in body]
+    lines.append("    for code in range(lo, hi):")
+    lines += ["        " + line for line in _advance(plan)]
+    lines.append("        i = code - lo")
+    lines += _state_body(plan, mode)
+    lines.append("    " + post)
+    return "\n".join(lines) + "\n"
+
+
+_PRELUDE = '''
+import numpy as np
+from numba import njit
+
+_JIT = dict(cache=True, nogil=True, error_model="numpy", boundscheck=False)
+
+
+@njit(**_JIT)
+def _flag(bad, code, kind):
+    bad[0] = code
+    bad[1] = kind
+    return -1
+
+
+@njit(**_JIT)
+def _ipow(a, b):
+    out = 1
+    while b > 0:
+        if b & 1:
+            out *= a
+        a *= a
+        b >>= 1
+    return out
+
+
+@njit(**_JIT)
+def _fmin(a, b):
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a <= b else b
+
+
+@njit(**_JIT)
+def _fmax(a, b):
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a >= b else b
+
+
+@njit(**_JIT)
+def _member(keys, key):
+    j = np.searchsorted(keys, key)
+    return j < keys.size and keys[j] == key
+
+
+@njit(**_JIT)
+def _canon(sb, pb, n):
+    # Stable sort by successor, then merge equal successors right to left (canonical_outcomes).
+    for k in range(1, n):
+        s = sb[k]
+        p = pb[k]
+        j = k - 1
+        while j >= 0 and sb[j] > s:
+            sb[j + 1] = sb[j]
+            pb[j + 1] = pb[j]
+            j -= 1
+        sb[j + 1] = s
+        pb[j + 1] = p
+    m = 0
+    k = 0
+    while k < n:
+        last = k
+        while last + 1 < n and sb[last + 1] == sb[k]:
+            last += 1
+        acc = pb[last]
+        for j in range(last - 1, k - 1, -1):
+            acc = pb[j] + acc
+        sb[m] = sb[k]
+        pb[m] = acc
+        m += 1
+        k = last + 1
+    return m
+'''
+
+
+def generate(low) -> KernelSource:
+    """The kernel module of a :class:`~mdpdsl.lower.Lowering`'s model.
+
+    Raises
+    ------
+    Unsupported
+        If the model uses something the generator does not translate.
+    """
+    from .evaluation import is_deterministic
+
+    mir = low.ir
+    _check_model(mir)
+    plan = _Plan(low)
+    header = (f"# Generated by mdpdsl (kernel generator {GENERATOR_VERSION}) for model {mir.name!r}.\n"
+              f"# Do not edit: the file name is the hash of this text.\n")
+    source = header + _PRELUDE + "".join("\n\n" + _function(plan, mode) for mode in MODES)
+    key = hashlib.sha256(source.encode("utf-8")).hexdigest()
+    return KernelSource(source, key, tuple(plan.data), plan.A, plan.O, is_deterministic(mir))

@@ -1,0 +1,254 @@
+"""Generated kernels at run time: when to use them, the on-disk cache, and running them on threads.
+
+A model's kernel module (:mod:`mdpdsl.lower.codegen`) is written to the cache
+directory as ``<hash>.py``, the hash being that of its source (which is a
+function of the IR), and imported from there; numba compiles its functions
+with ``cache=True``, so their machine code is cached next to it in
+``__pycache__`` and a later process (or another model with the same IR) loads
+it instead of compiling.  The directory is ``$MDPDSL_CACHE_DIR``, else
+``$XDG_CACHE_HOME/mdpdsl/kernels``, else ``~/.cache/mdpdsl/kernels``.  Files
+are written to a temporary name and linked into place, so processes that
+race to write the same kernel are safe: the first one's file stays, the same
+bytes, and numba's own cache files are written atomically too.
+
+``MDPDSL_KERNELS`` chooses: ``auto`` (default) uses kernels for models with
+at least :data:`KERNEL_MIN_ENTRIES` (state, action, outcome) entries — below
+that, importing numba and loading the cached code costs more than the numpy
+evaluator takes —, ``always`` for every model the generator supports (the
+tests use it), ``never`` for none.  ``MDPDSL_THREADS`` sets how many threads
+run a kernel over a range of states (default: the CPUs this process may use).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+import tempfile
+import threading
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+
+from . import codegen
+
+__all__ = ["KERNEL_MIN_ENTRIES", "Kernels", "setting", "wanted", "load", "cache_dir", "threads", "split",
+           "run_chunks", "declined", "new_bad"]
+
+#: In ``auto`` mode, models with fewer (state, action, outcome) entries than this use the numpy evaluator.
+KERNEL_MIN_ENTRIES = 1 << 20
+
+_SETTINGS = ("auto", "always", "never")
+_LOCK = threading.Lock()
+_LOADED: dict[str, tuple] = {}  # key -> (module, path)
+_DECLINED: dict[str, str] = {}
+_POOL = None
+_POOL_SIZE = 0
+
+
+def setting(explicit: Optional[str] = None) -> str:
+    """``auto``, ``always`` or ``never``: ``explicit`` if given, else ``$MDPDSL_KERNELS`` (default ``auto``)."""
+    value = (explicit if explicit is not None else os.environ.get("MDPDSL_KERNELS", "auto")).strip().lower()
+    if value in ("1", "true", "yes", "on"):
+        value = "always"
+    elif value in ("0", "false", "no", "off"):
+        value = "never"
+    if value not in _SETTINGS:
+        raise ValueError(f"kernels must be one of {', '.join(_SETTINGS)}, not {value!r}")
+    return value
+
+
+def wanted(low, explicit: Optional[str] = None) -> bool:
+    """Whether a :class:`~mdpdsl.lower.Lowering` should be evaluated with generated kernels."""
+    mode = setting(explicit)
+    if mode == "never":
+        return False
+    if mode == "always":
+        return True
+    entries = low.n_codes * max(low.n_actions, 1) * max(low.max_outcomes, 1)
+    return entries >= KERNEL_MIN_ENTRIES
+
+
+def cache_dir() -> Path:
+    """Where generated kernel modules (and numba's cache of them) are kept."""
+    explicit = os.environ.get("MDPDSL_CACHE_DIR")
+    if explicit:
+        return Path(explicit).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "mdpdsl" / "kernels"
+
+
+def threads() -> int:
+    """Threads that run a kernel over a range of states (``$MDPDSL_THREADS``, else the usable CPUs)."""
+    env = os.environ.get("MDPDSL_THREADS")
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            pass
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class Kernels:
+    """The compiled functions of one model's kernel module, with its constant arrays bound.
+
+    Each mode of :data:`~mdpdsl.lower.codegen.MODES` is a method
+    ``mode(lo, hi, *args)`` over the state codes ``lo..hi-1``.
+    """
+
+    def __init__(self, module, source: codegen.KernelSource, path: Path):
+        self.module = module
+        self.source = source
+        self.path = path
+        self.n_actions = source.n_actions
+        self.max_outcomes = source.max_outcomes
+        self.deterministic = source.deterministic
+        data = source.data
+        for mode in codegen.MODES:
+            fn = getattr(module, mode)
+            setattr(self, mode, _bind(fn, data))
+
+
+def _bind(fn, data: tuple) -> Callable:
+    def call(lo, hi, *args):
+        return fn(lo, hi, *data, *args)
+
+    call.__name__ = fn.__name__
+    return call
+
+
+def declined(low) -> Optional[str]:
+    """Why the generator declines this model (``None`` if it does not)."""
+    try:
+        codegen.generate(low)
+    except codegen.Unsupported as exc:
+        return str(exc)
+    return None
+
+
+def load(low) -> Optional[Kernels]:
+    """The kernels of a :class:`~mdpdsl.lower.Lowering`'s model; ``None`` if the generator declines it."""
+    try:
+        src = codegen.generate(low)
+    except codegen.Unsupported as exc:
+        _DECLINED[low.ir.name] = str(exc)
+        return None
+    with _LOCK:
+        got = _LOADED.get(src.key)
+        if got is None:
+            path = _write(src)
+            got = _LOADED[src.key] = (_import(path, src.key), path)
+    module, path = got
+    return Kernels(module, src, path)  # the same code may serve models with other tables: bind this one's
+
+
+def _write(src: codegen.KernelSource) -> Path:
+    """The kernel's file in the cache directory (written once, atomically; a private directory if it is not writable)."""
+    for directory in (cache_dir(), None):
+        if directory is None:
+            directory = Path(tempfile.mkdtemp(prefix="mdpdsl-kernels-"))
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+            path = directory / f"k{src.key[:32]}.py"
+            if _intact(path, src.source):
+                return path
+            _publish(directory, path, src.source)
+            return path
+        except OSError:
+            continue
+    raise OSError("cannot write generated kernels anywhere")  # pragma: no cover
+
+
+def _intact(path: Path, text: str) -> bool:
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest() == hashlib.sha256(text.encode("utf-8")).hexdigest()
+    except OSError:
+        return False
+
+
+def _publish(directory: Path, path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=".py")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        try:
+            os.link(tmp, path)  # fails if another process got there first: its file has the same bytes
+        except FileExistsError:
+            if not _intact(path, text):  # a damaged file: replace it
+                os.replace(tmp, path)
+                tmp = None
+        except OSError:  # no hard links on this file system
+            os.replace(tmp, path)
+            tmp = None
+    finally:
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+
+
+def _import(path: Path, key: str):
+    name = f"mdpdsl_kernel_{key[:32]}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        sys.modules.pop(name, None)
+        raise
+    return module
+
+
+# --------------------------------------------------------------------- running over ranges of states
+
+
+def split(lo: int, hi: int, pieces: int, align: int = 1) -> list[tuple[int, int]]:
+    """``lo..hi`` in at most ``pieces`` consecutive ranges, boundaries multiples of ``align`` (but the ends)."""
+    n = hi - lo
+    if n <= 0:
+        return []
+    pieces = max(1, min(pieces, n // max(align, 1) or 1))
+    cuts = [lo]
+    for k in range(1, pieces):
+        c = lo + (n * k) // pieces
+        c -= (c - lo) % align
+        if c > cuts[-1]:
+            cuts.append(c)
+    cuts.append(hi)
+    return [(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]
+
+
+def run_chunks(fn: Callable, ranges: Sequence[tuple[int, int]], n_threads: Optional[int] = None) -> list:
+    """``[fn(lo, hi) for lo, hi in ranges]``, on a pool of threads when there are several (the kernels release the GIL)."""
+    n_threads = threads() if n_threads is None else n_threads
+    if n_threads <= 1 or len(ranges) <= 1:
+        return [fn(lo, hi) for lo, hi in ranges]
+    pool = _pool(n_threads)
+    futures = [pool.submit(fn, lo, hi) for lo, hi in ranges]
+    return [f.result() for f in futures]
+
+
+def _pool(n_threads: int):
+    global _POOL, _POOL_SIZE
+    with _LOCK:
+        if _POOL is None or _POOL_SIZE < n_threads:
+            from concurrent.futures import ThreadPoolExecutor
+
+            _POOL = ThreadPoolExecutor(max_workers=n_threads, thread_name_prefix="mdpdsl-kernel")
+            _POOL_SIZE = n_threads
+        return _POOL
+
+
+def new_bad(n: int = 1) -> np.ndarray:
+    """``(n, 2)`` flag records for kernel calls: the first flagged code (``-1``: none) and its kind."""
+    out = np.empty((n, 2), dtype=np.int64)
+    out[:, 0] = -1
+    out[:, 1] = 0
+    return out
