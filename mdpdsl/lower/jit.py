@@ -35,7 +35,7 @@ import numpy as np
 from . import codegen
 
 __all__ = ["KERNEL_MIN_ENTRIES", "Kernels", "setting", "wanted", "load", "cache_dir", "threads", "split",
-           "run_chunks", "declined", "new_bad"]
+           "run_chunks", "run_flagged", "declined", "new_bad"]
 
 #: In ``auto`` mode, models with fewer (state, action, outcome) entries than this use the numpy evaluator.
 KERNEL_MIN_ENTRIES = 1 << 20
@@ -252,3 +252,24 @@ def new_bad(n: int = 1) -> np.ndarray:
     out[:, 0] = -1
     out[:, 1] = 0
     return out
+
+
+def run_flagged(call: Callable, ranges: Sequence[tuple[int, int]]) -> tuple[list, Optional[int], int]:
+    """Run ``call(lo, hi, bad)`` over ``ranges`` (:func:`run_chunks`), each with its own flag record.
+
+    Returns
+    -------
+    results, code, kind
+        The calls' results, the first flagged state code over all ranges
+        (``None``: none) and the kind of its flag (1: a model check, 2: a
+        successor outside the value buffer).
+    """
+    bads = new_bad(len(ranges))
+    jobs = [(lo, hi, bads[k]) for k, (lo, hi) in enumerate(ranges)]
+    by_range = {(lo, hi): bad for lo, hi, bad in jobs}
+    results = run_chunks(lambda lo, hi: call(lo, hi, by_range[(lo, hi)]), ranges)
+    hit = bads[:, 0] >= 0
+    if not hit.any():
+        return results, None, 0
+    k = int(np.flatnonzero(hit)[np.argmin(bads[hit, 0])])
+    return results, int(bads[k, 0]), int(bads[k, 1])

@@ -29,7 +29,7 @@ from ..model import CompiledModel, RewardParts
 from . import checks, jit
 from .lowering import Lowering
 
-__all__ = ["compile_full", "validate", "numpy_verdict", "chunks", "reward_loader"]
+__all__ = ["compile_full", "validate", "numpy_verdict", "chunks", "reward_loader", "initial_codes"]
 
 Progress = Optional[Callable[[int, int], None]]
 
@@ -68,11 +68,6 @@ def numpy_verdict(low: Lowering, code: int, *, init_first: bool, reverse: bool =
             low.initial_support(low.grid_block(lo, hi))
 
 
-def _flagged(bads: np.ndarray) -> Optional[int]:
-    hit = bads[:, 0] >= 0
-    return int(bads[hit, 0].min()) if hit.any() else None
-
-
 def compile_full(low: Lowering, kern: jit.Kernels, progress: Progress = None) -> Optional[CompiledModel]:
     """The full-product model, built by the kernels; ``None`` when the numpy evaluator should build it.
 
@@ -87,16 +82,10 @@ def compile_full(low: Lowering, kern: jit.Kernels, progress: Progress = None) ->
     terminal = np.empty(S, dtype=np.bool_)
     mask = np.empty((S, A), dtype=np.bool_)
     R = np.empty((S, A), dtype=np.float64)
-    bads = jit.new_bad(len(ranges))
-    index = {r: k for k, r in enumerate(ranges)}
-
-    def count(lo, hi):
-        return kern.count(lo, hi, terminal[lo:hi], mask[lo:hi], R[lo:hi], bads[index[(lo, hi)]])
-
-    counts = jit.run_chunks(count, ranges)
+    counts, code, _ = jit.run_flagged(
+        lambda lo, hi, bad: kern.count(lo, hi, terminal[lo:hi], mask[lo:hi], R[lo:hi], bad), ranges)
     if progress is not None:
         progress(1, 2)
-    code = _flagged(bads)
     if code is not None:
         numpy_verdict(low, code, init_first=True)
         return None
@@ -108,14 +97,11 @@ def compile_full(low: Lowering, kern: jit.Kernels, progress: Progress = None) ->
     indices = np.empty(nnz, dtype=idx_dtype)
     data = np.empty(nnz, dtype=np.float64)
 
-    def fill(lo, hi):
-        k = index[(lo, hi)]
-        return kern.fill(lo, hi, int(offsets[k]), indptr[1 + lo * A: 1 + hi * A], indices, data, bads[k])
-
-    ends = jit.run_chunks(fill, ranges)
+    start = {lo: int(offsets[k]) for k, (lo, _hi) in enumerate(ranges)}
+    ends, code, _ = jit.run_flagged(
+        lambda lo, hi, bad: kern.fill(lo, hi, start[lo], indptr[1 + lo * A: 1 + hi * A], indices, data, bad), ranges)
     if progress is not None:
         progress(2, 2)
-    code = _flagged(bads)
     if code is not None:
         numpy_verdict(low, code, init_first=True)
         return None
@@ -124,7 +110,7 @@ def compile_full(low: Lowering, kern: jit.Kernels, progress: Progress = None) ->
     return _model(low, mir, indptr, indices, data, R, mask, terminal)
 
 
-def _initial_codes(low: Lowering) -> np.ndarray:
+def initial_codes(low: Lowering) -> np.ndarray:
     """The initial support, with the checks (and diagnostics) of the numpy build."""
     if low.ir.init_predicate is None:
         return low.initial_codes()  # the product of the init sets, as the blocks would give it
@@ -141,7 +127,7 @@ def _model(low: Lowering, mir: ir.ModelIR, indptr, indices, data, R, mask, termi
     import scipy.sparse as sp
 
     S, A = low.n_codes, low.n_actions
-    codes = _initial_codes(low)
+    codes = initial_codes(low)
     P = sp.csr_array((data, indices, indptr), shape=(S * A, S))
     parts = RewardParts([t.name for t in mir.rewards], [t.tag for t in mir.rewards], S, A, grid_shape=low.shape,
                         mask=mask, loader=reward_loader(low))
@@ -187,13 +173,9 @@ def validate(low: Lowering, kern: jit.Kernels, progress: Progress = None) -> boo
     MdpdslError
         At the first model error, as the numpy checks report it.
     """
-    ranges = chunks(low)
-    bads = jit.new_bad(len(ranges))
-    index = {r: k for k, r in enumerate(ranges)}
-    jit.run_chunks(lambda lo, hi: kern.check(lo, hi, bads[index[(lo, hi)]]), ranges)
+    _, code, _ = jit.run_flagged(lambda lo, hi, bad: kern.check(lo, hi, bad), chunks(low))
     if progress is not None:
         progress(1, 1)
-    code = _flagged(bads)
     if code is not None:
         numpy_verdict(low, code, init_first=False)
         return False

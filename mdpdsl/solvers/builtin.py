@@ -5,6 +5,6 @@ from __future__ import annotations
 
 def builtin_backends() -> tuple:
     """The built-in :class:`~mdpdsl.solvers.base.Backend` classes, in the order ``mdpdsl backends`` lists them."""
-    from . import exact, mpi, td  # mpi4py itself is imported only when an MPI backend runs
+    from . import exact, matrixfree, mpi, td  # mpi4py itself is imported only when an MPI backend runs
 
-    return exact.BACKENDS + td.BACKENDS + mpi.BACKENDS
+    return exact.BACKENDS + matrixfree.BACKENDS + td.BACKENDS + mpi.BACKENDS

@@ -82,9 +82,16 @@ def get_backend(name: str) -> Backend:
 
 
 def choose_backend(model: Union[CompiledModel, ModelIR]) -> str:
-    """The default backend: exact backward induction when the model has a clock, else ``vi``."""
-    has_clock = model.clock is not None
-    return "backward" if has_clock else "vi"
+    """The default backend.
+
+    Given the model text (a :class:`~mdpdsl.ir.ModelIR`): ``matrixfree``, which
+    never builds the transition matrix (backward induction over the clock
+    layers, else value iteration).  Given a compiled model: exact backward
+    induction on its matrices when it has a clock, else ``vi``.
+    """
+    if isinstance(model, ModelIR):
+        return "matrixfree"
+    return "backward" if model.clock is not None else "vi"
 
 
 def solve(model: Union[CompiledModel, ModelIR], backend: str = "auto", *, tol: Optional[float] = None,
@@ -97,7 +104,7 @@ def solve(model: Union[CompiledModel, ModelIR], backend: str = "auto", *, tol: O
         A compiled model, or (for streaming backends such as ``backward``) a
         resolved model IR that is then built one clock layer at a time.
     backend:
-        Backend name, or ``"auto"``: ``backward`` when the model has a clock, ``vi`` otherwise.
+        Backend name, or ``"auto"`` (see :func:`choose_backend`).
     tol, max_iter, seed, progress:
         See :class:`SolveOptions`.
     **extra:
