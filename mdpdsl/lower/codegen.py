@@ -705,12 +705,13 @@ def _terminal(e: _Emitter, mode: str) -> None:
         e.w("continue")
 
 
-def _successor(e: _Emitter, outcome: ir.OutcomeIR) -> str:
-    """The successor code of an outcome (its updates checked against their domains and the clock)."""
+def _successor(e: _Emitter, outcome: ir.OutcomeIR) -> tuple[str, Optional[str]]:
+    """The successor code of an outcome (its updates checked against their domains and the clock),
+    and the name of its clock digit (the successor's clock layer) if the clock is updated."""
     plan = e.plan
     clock = plan.mir.clock
     terms = []
-    new_clock = None
+    new_clock = layer = None
     for cid, node in outcome.updates.items():
         comp = plan.comps[cid]
         value = e.val(node)
@@ -723,7 +724,7 @@ def _successor(e: _Emitter, outcome: ir.OutcomeIR) -> str:
                 e.fail_if(f"({digit} < 0) | ({digit} >= {int(comp.size)})")  # E400: the update leaves the domain
         terms.append(f"({digit} - d{cid}) * {plan.strides[cid]}")
         if clock is not None and cid == clock.cid:
-            new_clock = value
+            new_clock, layer = value, digit
     if clock is not None:
         if new_clock is None:
             e.fail()  # E404: the clock keeps its value
@@ -731,11 +732,11 @@ def _successor(e: _Emitter, outcome: ir.OutcomeIR) -> str:
             e.fail_if(f"not ({new_clock} > v{clock.cid})")  # E404: the clock does not increase
     succ = e.tmp()
     e.w(f"{succ} = code + " + (" + ".join(terms) if terms else "0"))
-    return succ
+    return succ, layer
 
 
-def _entry(e: _Emitter, mode: str, succ: str, prob: str) -> None:
-    """What a mode does with one (merged) transition entry."""
+def _entry(e: _Emitter, mode: str, succ: str, prob: str, layer: Optional[str] = None) -> None:
+    """What a mode does with one (merged) transition entry (``layer``: the successor's clock digit, if known)."""
     if mode == "count":
         e.w("cnt += 1")
     elif mode == "fill":
@@ -743,8 +744,10 @@ def _entry(e: _Emitter, mode: str, succ: str, prob: str) -> None:
         e.w(f"vals[pos] = {prob}")
         e.w("pos += 1")
     elif mode == "backup":
-        layer, at, L = e.tmp(), e.tmp(), int(e.plan.low.layer_size)
-        e.w(f"{layer} = {succ} // {L}")
+        at, L = e.tmp(), int(e.plan.low.layer_size)
+        if layer is None:
+            layer = e.tmp()
+            e.w(f"{layer} = {succ} // {L}")
         e.w(f"{at} = base[{layer}]")
         e.settle()
         with e.block(f"if {at} < 0:"):
@@ -781,13 +784,13 @@ def _outcomes(e: _Emitter, action: ir.ActionIR, mode: str) -> None:
             if not successors:
                 e.w("cnt += 1")
                 continue
-            succ = _successor(e, o)
+            succ, layer = _successor(e, o)
             if multi:
                 e.w(f"sb[n] = {succ}")
                 e.w(f"pb[n] = {prob}")
                 e.w("n += 1")
             else:
-                _entry(e, mode, succ, prob)
+                _entry(e, mode, succ, prob, layer)
     if check_sum:
         e.fail_if(f"abs(tot - 1.0) > {PROB_TOLERANCE!r}")  # E401
     if multi and successors:
@@ -847,7 +850,7 @@ def _action(e: _Emitter, action: ir.ActionIR, mode: str) -> None:
 
 def _state_body(plan: _Plan, mode: str) -> list[str]:
     e = _Emitter(plan, mode)
-    e.depth = 2
+    e.depth = 3
     e.w("f = False")
     _terminal(e, mode)
     _hoist(e, mode)
@@ -879,33 +882,31 @@ def _value_line(comp: ir.Component) -> str:
 
 
 def _decode(plan: _Plan) -> list[str]:
-    """Digits and values of state ``lo``, the innermost digit one short (the loop advances it first)."""
-    lines = ["r = lo"]
-    for cid in reversed(plan.order):
+    """Digits and values of the outer components (all but the innermost) of state ``lo``."""
+    lines = [f"r = lo // {int(plan.comps[plan.order[-1]].size)}"] if plan.order else []
+    for cid in reversed(plan.order[:-1]):
         size = int(plan.comps[cid].size)
         lines += [f"d{cid} = r % {size}", f"r = r // {size}"]
-    if plan.order:
-        lines.append(f"d{plan.order[-1]} -= 1")
-    lines += [_value_line(plan.comps[cid]) for cid in plan.order]
+    lines += [_value_line(plan.comps[cid]) for cid in plan.order[:-1]]
     return lines
 
 
 def _advance(plan: _Plan) -> list[str]:
-    """Advance the digits (an odometer, innermost first) and the values that changed."""
-    inner_first = list(reversed(plan.order))
+    """Advance the outer digits to the next row (an odometer, innermost first) and the values that changed."""
+    outer = list(reversed(plan.order[:-1]))
     lines: list[str] = []
 
     def emit(k: int, depth: int) -> None:
-        cid = inner_first[k]
+        cid = outer[k]
         pad = "    " * depth
         lines.append(f"{pad}d{cid} += 1")
-        if k + 1 < len(inner_first):
+        if k + 1 < len(outer):
             lines.append(f"{pad}if d{cid} == {int(plan.comps[cid].size)}:")
             lines.append(f"{pad}    d{cid} = 0")
             emit(k + 1, depth + 1)
         lines.append(pad + _value_line(plan.comps[cid]))
 
-    if inner_first:
+    if outer:
         emit(0, 0)
     return lines
 
@@ -920,18 +921,24 @@ _SIGNATURES = {
 
 
 def _function(plan: _Plan, mode: str) -> str:
+    """One mode's function: rows of the innermost component (its loop inside, so that everything the
+    other components decide is computed once per row), the state body inside that loop."""
     args, pre, post = _SIGNATURES[mode]
     data = "".join(f"{d}, " for d in plan.data_names)
+    inner = plan.order[-1]
+    n0 = int(plan.comps[inner].size)
     lines = ["@njit(**_JIT)", f"def {mode}(lo, hi, {data}{args}):"]
     body = [pre] if pre else []
     if any(len(a.outcomes) > 1 for a in plan.mir.actions):
         body += [f"sb = np.empty({plan.O}, np.int64)", f"pb = np.empty({plan.O}, np.float64)"]
     body += _decode(plan)
+    body += ["code = lo", "while code < hi:", f"    first = code % {n0}", "    row = code - first",
+             f"    last = min({n0}, first + hi - code)", f"    for d{inner} in range(first, last):",
+             f"        code = row + d{inner}", "        i = code - lo",
+             "        " + _value_line(plan.comps[inner])]
     lines += ["    " + line for line in body]
-    lines.append("    for code in range(lo, hi):")
-    lines += ["        " + line for line in _advance(plan)]
-    lines.append("        i = code - lo")
     lines += _state_body(plan, mode)
+    lines += ["        " + line for line in ["code = row + last"] + _advance(plan)]
     lines.append("    " + post)
     return "\n".join(lines) + "\n"
 

@@ -270,7 +270,7 @@ class _LayerStore:
         L = self.L
         if t in self.wanted:
             self.kept[t] = self.values[self.base[t]:self.base[t] + L].copy()
-        for u in self.frees_after.get(t, ()) + ([t] if t in self.unread else []):
+        for u in list(self.frees_after.get(t, ())) + ([t] if t in self.unread else []):
             if self.base[u] >= 0:
                 self.slots_free.append(int(self.base[u]) // L)
                 self.base[u] = -1
