@@ -21,8 +21,6 @@ import time
 from typing import Optional
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from ..errors import Diagnostic, MdpdslError
 from ..ir import ModelIR
@@ -179,23 +177,27 @@ class BackwardInduction(Backend):
         t0 = time.perf_counter()
         S, A, gamma = model.n_states, model.n_actions, model.discount
         P = model.P
-        small = layerops.use_numpy(P.nnz)
-        if not small:
-            from . import kernels
         V = np.zeros(S)
-        pol = np.full(S, -1, dtype=np.int64)
         L = model.layers
         n_layers = L.size - 1
-        for k, i in enumerate(range(n_layers - 1, -1, -1)):
-            lo, hi = int(L[i]), int(L[i + 1])
-            if hi > lo:
-                if small:
-                    V[lo:hi], pol[lo:hi] = layerops.backup_csr(P[lo * A: hi * A], model.R[lo:hi], model.mask[lo:hi], gamma, V)
-                else:
-                    kernels.backup_block(P.indptr[lo * A: hi * A + 1], P.indices, P.data, model.R[lo:hi],
-                                         model.mask[lo:hi], gamma, V, V[lo:hi], pol[lo:hi])
+        if not layerops.use_numpy(P.nnz):
+            from . import kernels
+
+            # One call for every layer: no per-layer dispatch, each layer's states in parallel.
+            pol = np.empty(S, dtype=np.int8 if A < 127 else (np.int16 if A < 32767 else np.int32))
+            kernels.backward_layers(P.indptr, P.indices, P.data, model.R, model.mask, gamma,
+                                    np.ascontiguousarray(L, dtype=np.int64), V, pol)
             if opts.progress is not None:
-                opts.progress(k + 1, n_layers)
+                opts.progress(n_layers, n_layers)
+        else:
+            pol = np.full(S, -1, dtype=np.int64)
+            for k, i in enumerate(range(n_layers - 1, -1, -1)):
+                lo, hi = int(L[i]), int(L[i + 1])
+                if hi > lo:
+                    V[lo:hi], pol[lo:hi] = layerops.backup_csr(P[lo * A: hi * A], model.R[lo:hi], model.mask[lo:hi],
+                                                               gamma, V)
+                if opts.progress is not None:
+                    opts.progress(k + 1, n_layers)
         return make_policy(model, V, pol, backend=self.name, iterations=n_layers, residual=0.0, converged=True,
                            guarantee="exact (backward induction over clock layers)", error_bound=0.0,
                            seconds=time.perf_counter() - t0)
@@ -227,6 +229,9 @@ class PolicyIteration(Backend):
         return None
 
     def solve_model(self, model: CompiledModel, opts: SolveOptions):
+        import scipy.sparse as sp  # imported here: the other backends do not need it (start-up time)
+        import scipy.sparse.linalg as spla
+
         t0 = time.perf_counter()
         max_iter = 1000 if opts.max_iter is None else opts.max_iter
         S, A, gamma = model.n_states, model.n_actions, model.discount

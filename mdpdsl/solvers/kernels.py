@@ -303,3 +303,22 @@ def backup_dense_layered(cols, probs, entries, R, mask, gamma, buf, base, L, uni
             best = 0.0
         V_out[i] = best
         pol_out[i] = arg
+
+
+@njit(cache=True, parallel=True, nogil=True)
+def backward_layers(indptr, indices, data, R, mask, gamma, bounds, V, pol):
+    """Backward induction over every clock layer in one call: layers last first, each layer's states in parallel.
+
+    ``bounds[i]:bounds[i+1]`` are the states of layer ``i``; ``pol`` may be
+    any integer type (the policy's ``int8`` is written directly).
+    """
+    A = R.shape[1]
+    for k in range(bounds.size - 2, -1, -1):
+        lo = bounds[k]
+        n = bounds[k + 1] - lo
+        nchunks = min(max(n // 2048, 1), 64)
+        for c in prange(nchunks):
+            for s in range(lo + (n * c) // nchunks, lo + (n * (c + 1)) // nchunks):
+                v, a = _backup(s, A, indptr, indices, data, R, mask, gamma, V)
+                V[s] = v
+                pol[s] = a

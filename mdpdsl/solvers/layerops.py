@@ -10,6 +10,8 @@ actions.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 __all__ = ["NUMPY_MAX_ENTRIES", "use_numpy", "backup_csr", "backup_dense"]
@@ -17,8 +19,14 @@ __all__ = ["NUMPY_MAX_ENTRIES", "use_numpy", "backup_csr", "backup_dense"]
 #: Below this many (state, action, outcome) entries in a whole solve, use numpy.
 NUMPY_MAX_ENTRIES = 1 << 25
 
+#: ... unless numba is loaded already (e.g. the model was built by its kernels) and there are at least this many.
+NUMBA_LOADED_MIN_ENTRIES = 1 << 16
+
 
 def use_numpy(total_entries: int) -> bool:
+    """Whether a solve of ``total_entries`` (state, action, outcome) entries should back up with numpy."""
+    if "numba" in sys.modules and total_entries >= NUMBA_LOADED_MIN_ENTRIES:
+        return False  # the start-up cost is paid already
     return total_entries < NUMPY_MAX_ENTRIES
 
 
