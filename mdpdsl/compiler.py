@@ -14,7 +14,6 @@ from .errors import Diagnostic, MdpdslError
 from .ir import ModelIR
 from .lower import DEFAULT_MAX_STATES, compile_ir
 from .model import CompiledModel
-from .parse import parse
 from .resolve import resolve
 
 __all__ = ["check", "check_file", "compile", "compile_file", "read_source"]
@@ -53,14 +52,19 @@ def check(text: str, *, path: str = "<string>", params: Optional[Mapping[str, ob
     MdpdslError
         With every syntax or semantic error found.
     """
+    from .parse import parse  # imported here: lark costs start-up time, and check_file may not need it
+
     model = parse(text, path)
     return resolve(model, dict(params or {}), Path(base_dir) if base_dir is not None else None)
 
 
 def check_file(path: str | os.PathLike, params: Optional[Mapping[str, object]] = None) -> ModelIR:
-    """:func:`check` a file (data files resolve relative to it)."""
+    """:func:`check` a file (data files resolve relative to it; its parse is cached, see :mod:`mdpdsl.parsecache`)."""
+    from .parsecache import parse_file_text
+
     text = read_source(path)
-    return check(text, path=str(path), params=params, base_dir=Path(path).resolve().parent)
+    model = parse_file_text(text, str(path))
+    return resolve(model, dict(params or {}), Path(path).resolve().parent)
 
 
 def compile(text: str, *, path: str = "<string>", params: Optional[Mapping[str, object]] = None,

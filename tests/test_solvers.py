@@ -230,7 +230,7 @@ def test_cli_solve_json_and_exit_codes(cli, tmp_path):
     out = json.loads(r.stdout)
     for key in ("backend", "value_at_init", "solve_seconds", "iterations", "residual", "value", "action"):
         assert key in out
-    assert out["backend"] == "backward"
+    assert out["backend"] == "matrixfree"  # the default for a model file (issue 17)
     r = cli("solve", EXAMPLES / "rover_visit.mdp", "--backend", "vi", "--max-iter", "3")
     assert r.returncode == 3 and "warning" in r.stderr and "residual" in r.stderr
     r = cli("solve", EXAMPLES / "rover_visit.mdp", "--backend", "nope")

@@ -204,7 +204,8 @@ def check_solve_memory(mir, backend: str, streamed: bool, limit, can_stream: boo
     from ..parallel.memory import check_memory, estimate, physical_memory
 
     limit = int(0.8 * physical_memory()) if limit is None else limit
-    kind = "backward-streamed" if streamed else ("bilevel" if backend == "bilevel" else backend)
+    kind = ("matrixfree" if backend == "matrixfree" else "backward-streamed") if streamed else (
+        "bilevel" if backend == "bilevel" else backend)
     est = estimate(mir, kind)
     if est.bytes <= limit:
         return

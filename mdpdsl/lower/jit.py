@@ -1,15 +1,16 @@
 """Generated kernels at run time: when to use them, the on-disk cache, and running them on threads.
 
-A model's kernel module (:mod:`mdpdsl.lower.codegen`) is written to the cache
-directory as ``<hash>.py``, the hash being that of its source (which is a
-function of the IR), and imported from there; numba compiles its functions
-with ``cache=True``, so their machine code is cached next to it in
-``__pycache__`` and a later process (or another model with the same IR) loads
-it instead of compiling.  The directory is ``$MDPDSL_CACHE_DIR``, else
-``$XDG_CACHE_HOME/mdpdsl/kernels``, else ``~/.cache/mdpdsl/kernels``.  Files
-are written to a temporary name and linked into place, so processes that
-race to write the same kernel are safe: the first one's file stays, the same
-bytes, and numba's own cache files are written atomically too.
+A model's kernel module (:mod:`mdpdsl.lower.codegen`) is written to the
+``kernels`` directory of the cache (:mod:`mdpdsl.cache`: ``$MDPDSL_CACHE_DIR``,
+else ``~/.cache/mdpdsl``) as ``k<hash>.py``, the hash being that of its source
+(which is a function of the IR), and imported from there; numba compiles its
+functions with ``cache=True``, so their machine code is cached next to it in
+``__pycache__`` and a later process (or another model with the same IR)
+loads it instead of compiling.  Files are written to a temporary name and
+linked into place, so processes that race to write the same kernel are safe:
+the first one's file stays, the same bytes, and numba's own cache files are
+written atomically too.  Without a usable cache directory the kernels are
+written to a private temporary directory (and compiled in every process).
 
 ``MDPDSL_KERNELS`` chooses: ``auto`` (default) uses kernels for models with
 at least :data:`KERNEL_MIN_ENTRIES` (state, action, outcome) entries — below
@@ -28,13 +29,16 @@ import sys
 import tempfile
 import threading
 from pathlib import Path
-from typing import Callable, Optional, Sequence
+from typing import TYPE_CHECKING, Callable, Optional, Sequence
 
 import numpy as np
 
-from . import codegen
+from .. import cache
 
-__all__ = ["KERNEL_MIN_ENTRIES", "Kernels", "setting", "wanted", "load", "cache_dir", "threads", "split",
+if TYPE_CHECKING:
+    from . import codegen
+
+__all__ = ["KERNEL_MIN_ENTRIES", "Kernels", "setting", "wanted", "load", "threads", "split",
            "run_chunks", "run_flagged", "declined", "new_bad"]
 
 #: In ``auto`` mode, models with fewer (state, action, outcome) entries than this use the numpy evaluator.
@@ -71,15 +75,6 @@ def wanted(low, explicit: Optional[str] = None) -> bool:
     return entries >= KERNEL_MIN_ENTRIES
 
 
-def cache_dir() -> Path:
-    """Where generated kernel modules (and numba's cache of them) are kept."""
-    explicit = os.environ.get("MDPDSL_CACHE_DIR")
-    if explicit:
-        return Path(explicit).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "mdpdsl" / "kernels"
-
-
 def threads() -> int:
     """Threads that run a kernel over a range of states (``$MDPDSL_THREADS``, else the usable CPUs)."""
     env = os.environ.get("MDPDSL_THREADS")
@@ -101,7 +96,9 @@ class Kernels:
     ``mode(lo, hi, *args)`` over the state codes ``lo..hi-1``.
     """
 
-    def __init__(self, module, source: codegen.KernelSource, path: Path):
+    def __init__(self, module, source: "codegen.KernelSource", path: Path):
+        from . import codegen
+
         self.module = module
         self.source = source
         self.path = path
@@ -124,6 +121,8 @@ def _bind(fn, data: tuple) -> Callable:
 
 def declined(low) -> Optional[str]:
     """Why the generator declines this model (``None`` if it does not)."""
+    from . import codegen
+
     try:
         codegen.generate(low)
     except codegen.Unsupported as exc:
@@ -133,6 +132,8 @@ def declined(low) -> Optional[str]:
 
 def load(low) -> Optional[Kernels]:
     """The kernels of a :class:`~mdpdsl.lower.Lowering`'s model; ``None`` if the generator declines it."""
+    from . import codegen
+
     try:
         src = codegen.generate(low)
     except codegen.Unsupported as exc:
@@ -147,50 +148,26 @@ def load(low) -> Optional[Kernels]:
     return Kernels(module, src, path)  # the same code may serve models with other tables: bind this one's
 
 
-def _write(src: codegen.KernelSource) -> Path:
-    """The kernel's file in the cache directory (written once, atomically; a private directory if it is not writable)."""
-    for directory in (cache_dir(), None):
-        if directory is None:
-            directory = Path(tempfile.mkdtemp(prefix="mdpdsl-kernels-"))
-        try:
-            directory.mkdir(parents=True, exist_ok=True)
-            path = directory / f"k{src.key[:32]}.py"
-            if _intact(path, src.source):
-                return path
-            _publish(directory, path, src.source)
+def _write(src: "codegen.KernelSource") -> Path:
+    """The kernel's file in the cache (written once, atomically), else in a private temporary directory."""
+    name = f"k{src.key[:32]}.py"
+    data = src.source.encode("utf-8")
+    directory = cache.directory("kernels")
+    if directory is not None:
+        path = directory / name
+        intact = _intact(path, data)
+        if intact or cache.publish(path, lambda f: f.write(data), replace=path.exists()):
             return path
-        except OSError:
-            continue
-    raise OSError("cannot write generated kernels anywhere")  # pragma: no cover
+    path = Path(tempfile.mkdtemp(prefix="mdpdsl-kernels-")) / name
+    path.write_bytes(data)
+    return path
 
 
-def _intact(path: Path, text: str) -> bool:
+def _intact(path: Path, data: bytes) -> bool:
     try:
-        return hashlib.sha256(path.read_bytes()).hexdigest() == hashlib.sha256(text.encode("utf-8")).hexdigest()
+        return hashlib.sha256(path.read_bytes()).digest() == hashlib.sha256(data).digest()
     except OSError:
         return False
-
-
-def _publish(directory: Path, path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=".py")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        try:
-            os.link(tmp, path)  # fails if another process got there first: its file has the same bytes
-        except FileExistsError:
-            if not _intact(path, text):  # a damaged file: replace it
-                os.replace(tmp, path)
-                tmp = None
-        except OSError:  # no hard links on this file system
-            os.replace(tmp, path)
-            tmp = None
-    finally:
-        if tmp is not None:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
 
 
 def _import(path: Path, key: str):

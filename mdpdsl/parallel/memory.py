@@ -105,6 +105,14 @@ def estimate(m: ModelIR, backend: str, reachable: bool = False) -> Estimate:
         parts["high level (typical)"] = total // 2
         parts["build buffers"] = block
         return Estimate("bilevel", int(sum(parts.values())), parts)
+    if backend == "matrixfree":
+        L = max(S // max(n_layers, 1), 1)
+        if m.clock is None:
+            parts = {"values": 2 * S * 8, "policy": S * 8}
+        else:
+            # keep_values "auto": every state's value up to 50 M states, else the live layers only.
+            parts = {"values": S * 8 if S <= 50_000_000 else 4 * L * 8, "actions": S * 1}
+        return Estimate(backend, int(sum(parts.values())), parts)
     if backend == "backward-streamed":
         L = max(S // max(n_layers, 1), 1)
         per_block = L * max(1, _BLOCK_ENTRIES // max(L * A * O, 1))  # block_ranges() joins small layers

@@ -1,10 +1,15 @@
 """The registry of solver backends: built-in ones, ``mdpdsl.backends`` entry-point plugins, and
-:func:`solve`, which dispatches a model to a backend by name."""
+:func:`solve`, which dispatches a model to a backend by name.
+
+Plugins add backends under new names (one named like a built-in backend is
+ignored and reported as broken).  Asking for a built-in backend does not scan
+the installed packages' entry points: that scan (``importlib.metadata``) costs
+a short command a noticeable part of its start-up.
+"""
 
 from __future__ import annotations
 
 import threading
-from importlib import metadata
 from typing import Optional, Union
 
 from ..errors import Diagnostic, MdpdslError, suggest
@@ -17,6 +22,7 @@ __all__ = ["register", "get_backend", "backends", "choose_backend", "solve"]
 
 
 _REGISTRY: dict[str, Backend] = {}
+_BUILTIN_NAMES: set[str] = set()
 _ENTRY_POINTS_LOADED = False
 _BUILTINS_LOADED = False
 _LOADING = threading.RLock()
@@ -37,13 +43,19 @@ def _load_entry_points() -> None:
         if _ENTRY_POINTS_LOADED:
             return
         _ENTRY_POINTS_LOADED = True
+        from importlib import metadata
+
         try:
             eps = metadata.entry_points(group="mdpdsl.backends")
         except Exception:  # pragma: no cover - broken metadata
             return
         for ep in eps:
             try:
-                register(ep.load())
+                backend = ep.load()
+                name = getattr(backend, "name", None)
+                if name in _BUILTIN_NAMES:
+                    raise ValueError(f"it is named like the built-in backend '{name}'")
+                register(backend)
             except Exception as exc:  # a broken plugin must not break mdpdsl
                 _BROKEN[ep.name] = f"{type(exc).__name__}: {exc}"
 
@@ -67,11 +79,15 @@ def _load_builtins() -> None:
 
         for backend in builtin_backends():
             _REGISTRY.setdefault(backend.name, backend())
+            _BUILTIN_NAMES.add(backend.name)
         _BUILTINS_LOADED = True
 
 
 def get_backend(name: str) -> Backend:
     """The backend called ``name``; ``MdpdslError`` (E800) with suggestions if unknown."""
+    _load_builtins()
+    if name in _BUILTIN_NAMES:
+        return _REGISTRY[name]
     reg = backends()
     if name in reg:
         return reg[name]
