@@ -49,7 +49,7 @@ def _register_solve(sub) -> None:
                                    "Exit 3 if an iterative backend stops at its iteration cap before its tolerance.")
     add_model_args(p)
     p.add_argument("--backend", default="auto",
-                   help="solver backend (default: backward when the model has a clock, else vi); see 'mdpdsl backends'")
+                   help="solver backend (default: matrixfree, which never builds P); see 'mdpdsl backends'")
     p.add_argument("--tol", type=float, default=None, help="stopping tolerance (meaning per backend; see 'mdpdsl backends')")
     p.add_argument("--max-iter", type=int, default=None, help="iteration cap (episodes for qlearning/sarsa)")
     p.add_argument("--seed", type=int, default=0, help="seed for model-free backends")

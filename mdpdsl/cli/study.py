@@ -27,7 +27,7 @@ def register(sub) -> None:
                    help="a parameter and its values (repeatable: the points are the cartesian product), e.g. --vary N=10,20,30")
     p.add_argument("-p", "--param", action="append", metavar="NAME=VALUE", default=[],
                    help="a parameter fixed for every point (repeatable)")
-    p.add_argument("--backend", default="auto", help="solver backend for every point (default: backward with a clock, else vi)")
+    p.add_argument("--backend", default="auto", help="solver backend for every point (default: matrixfree, which never builds P)")
     p.add_argument("--tol", type=float, default=None, help="stopping tolerance (meaning per backend)")
     p.add_argument("--max-iter", type=int, default=None, help="iteration cap")
     p.add_argument("--seed", type=int, default=0, help="seed for model-free backends")
