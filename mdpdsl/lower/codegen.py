@@ -157,6 +157,10 @@ class _Faults:
         self.memo: dict = {}
         self.numpy = Evaluator(tables, _no_state)
 
+    def uses_action(self, node: ir.Node) -> bool:
+        """Whether ``node`` reads ``action`` (memoised: the emitters ask for every node they meet)."""
+        return self.numpy.node_uses_action(node)
+
     def faulty(self, node: ir.Node) -> bool:
         got = self.memo.get(node)
         if got is None:
@@ -385,7 +389,7 @@ class _Emitter:
 
     # ---------------------------------------------------------------- values
     def key(self, node: ir.Node):
-        return (node, self.action) if ir.uses_action(node) else node
+        return (node, self.action) if self.plan.faults.uses_action(node) else node
 
     def val(self, node: ir.Node) -> str:
         """An expression (a name or a literal) for ``node``'s value, emitting what it needs first."""
@@ -678,7 +682,7 @@ def _hoist(e: _Emitter, mode: str) -> None:
             uses[node] = uses.get(node, 0) + 1
     for node in _postorder(roots):
         if (uses[node] >= 2 and type(node) not in (ir.Lit, ir.Comp, ir.ActionIs) and not e.faulty(node)
-                and not ir.uses_action(node)):
+                and not e.plan.faults.uses_action(node)):
             e.val(node)
 
 

@@ -28,6 +28,7 @@ import os
 import sys
 import tempfile
 import threading
+import weakref
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Optional, Sequence
 
@@ -48,6 +49,7 @@ _SETTINGS = ("auto", "always", "never")
 _LOCK = threading.Lock()
 _LOADED: dict[str, tuple] = {}  # key -> (module, path)
 _DECLINED: dict[str, str] = {}
+_SOURCES: dict[int, tuple] = {}  # id(ModelIR) -> (weak reference, KernelSource or Unsupported)
 _POOL = None
 _POOL_SIZE = 0
 
@@ -124,10 +126,38 @@ def declined(low) -> Optional[str]:
     from . import codegen
 
     try:
-        codegen.generate(low)
+        _source(low)
     except codegen.Unsupported as exc:
         return str(exc)
     return None
+
+
+def _source(low) -> "codegen.KernelSource":
+    """The generated source of a Lowering's model, generated once per model object (it is immutable)."""
+    from . import codegen
+
+    mir = low.ir
+    got = _SOURCES.get(id(mir))
+    if got is not None and got[0]() is mir:
+        if isinstance(got[1], codegen.Unsupported):
+            raise got[1]
+        return got[1]
+    try:
+        src = codegen.generate(low)
+    except codegen.Unsupported as exc:
+        src = exc
+    key = id(mir)
+    _SOURCES[key] = (weakref.ref(mir, _forget(key)), src)
+    if isinstance(src, codegen.Unsupported):
+        raise src
+    return src
+
+
+def _forget(key: int) -> Callable:
+    def forget(_ref) -> None:
+        _SOURCES.pop(key, None)
+
+    return forget
 
 
 def load(low) -> Optional[Kernels]:
@@ -135,7 +165,7 @@ def load(low) -> Optional[Kernels]:
     from . import codegen
 
     try:
-        src = codegen.generate(low)
+        src = _source(low)
     except codegen.Unsupported as exc:
         _DECLINED[low.ir.name] = str(exc)
         return None
