@@ -1,7 +1,7 @@
 """Generate examples/data/targets_{K}.csv for rover_targets.mdp (run once; the files are committed).
 
 15 targets are placed uniformly at random (fixed seed) on the 50x50 grid, away
-from the rocks and the exit; the files for K = 3, 5, 8, 10 are the first K rows
+from the rocks and the exit; the files for K = 3, 5, 8, 10, 12 are the first K rows
 of the same draw, so the instances are nested.
 """
 
@@ -26,7 +26,7 @@ def main(out_dir: Path) -> None:
             continue
         cells.append((x, y))
     values = rng.integers(2, 11, size=15) * 5  # 10 .. 50 in steps of 5
-    for k in (3, 5, 8, 10, 15):
+    for k in (3, 5, 8, 10, 12, 15):
         path = out_dir / f"targets_{k}.csv"
         with path.open("w", newline="") as f:
             w = csv.writer(f)

@@ -1,21 +1,28 @@
-"""Solver throughput (not a test): each backend's seconds and backups/s, pymdptoolbox beside them,
-and the memory-bandwidth bound.
+"""Solver throughput (not a test): each backend's seconds and backups/s, pymdptoolbox and Storm beside
+them, and the memory-bandwidth bound.
 
-    python bench/solve_bench.py [--skip-16m] [--skip-toolbox]
+    python bench/solve_bench.py [--skip-16m] [--skip-toolbox] [--skip-storm] [--smoke]
 
 For each model: every exact backend (and the model-free ones at a fixed
 episode budget), pymdptoolbox's ``ValueIteration.run()`` on the same matrices
 (measured in the same run; only ``run()`` is timed — its constructor is
 quadratic on sparse input), and the bandwidth bound: the bytes one Bellman
-sweep must read and write divided by a streaming rate measured here.
+sweep must read and write divided by a streaming rate measured here.  The
+exact one-pass solves (``backward`` on the matrices, ``matrixfree`` from the
+model text) are timed several times, medians reported.  ``matrixfree`` reads
+no matrix: its bound counts the values it writes and reads and the actions.
+Storm (stormpy, where installed) model-checks the discounted property on the
+30x30 rover, exported to DRN (export and parse timed apart).
 End to end (fresh process, ``mdpdsl solve``): targets (issue #3) are the
 50x50 visit model compiled and solved exactly in under 0.5 s, and the 16 M
-state measurement model (rover_measure N=50 T=100 K=3) in under 4 s.
+state measurement model (rover_measure N=50 T=100 K=3) in under 4 s; issue
+17: the flat exact solve within 3x of the memory floor on both.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
 
@@ -41,6 +48,12 @@ def streaming_rate() -> float:
         dt = time.perf_counter() - t0
         best = max(best, 2 * a.nbytes / dt)
     return best
+
+
+def matrixfree_bytes(m) -> int:
+    """What a matrix-free backward induction must move: each value written once and read once (the
+    successor layers), the int8 actions."""
+    return m.n_states * (8 + 8 + 1)
 
 
 def sweep_bytes(m) -> int:
@@ -74,21 +87,47 @@ def toolbox(m, iterations: int):
     return time.perf_counter() - t0, np.asarray(vi.V), vi.iter
 
 
-def bench_model(name, params, rate, exact, free_budget, with_toolbox):
+def one_pass(m, rate, repeat: int) -> list[dict]:
+    """``backward`` on the matrices and ``matrixfree`` from the text: median of ``repeat`` runs, in turn."""
+    mir = m.ir
+    ref = solve(m, "backward")
+    solve(mir, "matrixfree")  # load its kernels
+    times = {"backward": [], "matrixfree": []}
+    for _ in range(repeat):
+        for b in times:
+            t0 = time.perf_counter()
+            pol = solve(m, b) if b == "backward" else solve(mir, b)
+            times[b].append(time.perf_counter() - t0)
+            assert np.array_equal(np.asarray(pol.values), ref.values)
+    rows = []
+    for b, ts in times.items():
+        bound = (sweep_bytes(m) if b == "backward" else matrixfree_bytes(m)) / rate
+        med = statistics.median(ts)
+        rows.append({"solver": b if b == "backward" else "matrixfree (from the text, no P)", "seconds": med,
+                     "best": min(ts), "sweeps": 1, "backups/s": m.n_states * m.n_actions / med, "bound s": bound,
+                     "x bound": med / bound, "max |V - V*|": 0.0})
+        print(f"  {b:<10} {med:8.4f} s median of {repeat} (best {min(ts):.4f})  {med / bound:6.2f}x its bandwidth bound "
+              f"({bound:.4f} s)", flush=True)
+    return rows
+
+
+def bench_model(name, params, rate, exact, free_budget, with_toolbox, repeat=5):
     m = mdpdsl.compile_file(EXAMPLES / name, params, max_states=None)
     S, A = m.n_states, m.n_actions
     print(f"\n## {name} {params}: {S:,} states, {A} actions, {m.n_transitions:,} transitions "
           f"(compiled in {m.build_seconds:.3f} s)", flush=True)
     ref = solve(m, "backward")
     bound_sweep = sweep_bytes(m) / rate
-    rows = []
+    rows = one_pass(m, rate, repeat)
     for b in exact:
+        if b == "backward":
+            continue  # timed by one_pass
         opts = {"tol": 1e-12, "max_iter": 10_000} if b == "gs" else {}
         solve(m, b, **opts)  # warm the kernels (JIT cache load)
         t0 = time.perf_counter()
         pol = solve(m, b, **opts)
         dt = time.perf_counter() - t0
-        sweeps = pol.iterations if b != "backward" else 1
+        sweeps = pol.iterations
         backups = sweeps * S * A
         err = float(np.max(np.abs(pol.values - ref.values)))
         rows.append({"solver": b, "seconds": dt, "sweeps": sweeps, "backups/s": backups / dt,
@@ -119,6 +158,40 @@ def bench_model(name, params, rate, exact, free_budget, with_toolbox):
     return rows
 
 
+def storm(name, params) -> None:
+    """Storm's discounted value iteration on the model, from a DRN export (export and parse timed apart)."""
+    try:
+        import stormpy
+    except ImportError:
+        print("\nStorm: stormpy is not installed")
+        return
+    import tempfile
+
+    from mdpdsl.export import export, storm_property
+
+    m = mdpdsl.compile_file(EXAMPLES / name, params)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        files = export(m, "drn", tmp)
+        t1 = time.perf_counter()
+        sm = stormpy.build_model_from_drn(str(files["drn"]))
+        t2 = time.perf_counter()
+    env = stormpy.Environment()
+    env.solver().min_max().precision = stormpy.Rational(1e-12)
+    prop = stormpy.parse_properties(storm_property(m))[0]
+    t3 = time.perf_counter()
+    res = stormpy.model_checking(sm, prop, environment=env)
+    t4 = time.perf_counter()
+    ours = solve(m.ir, "matrixfree")
+    t5 = time.perf_counter()
+    ours = solve(m.ir, "matrixfree")
+    t6 = time.perf_counter()
+    del res, ours
+    print(f"\nStorm on {name} {params} ({m.n_states:,} states): model checking {t4 - t3:.3f} s "
+          f"(DRN export {t1 - t0:.1f} s, Storm parse {t2 - t1:.1f} s) against mdpdsl's matrixfree solve "
+          f"{t6 - t5:.3f} s from the text (first call {t5 - t4:.3f} s): ratio {(t6 - t5) / (t4 - t3):.3f}", flush=True)
+
+
 def end_to_end(name, params, target):
     pargs = [x for k, v in params.items() for x in ("-p", f"{k}={v}")]
     runs = [cli_json("solve", EXAMPLES / name, *pargs, "--max-states", "none") for _ in range(3)]
@@ -130,14 +203,22 @@ def end_to_end(name, params, target):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--skip-16m", action="store_true")
     ap.add_argument("--skip-toolbox", action="store_true")
+    ap.add_argument("--skip-storm", action="store_true")
+    ap.add_argument("--smoke", action="store_true", help="small models only (the CI run)")
     args = ap.parse_args()
     print(f"# solve benchmark ({load_note()})")
     rate = streaming_rate()
     print(f"measured streaming rate: {rate / 1e9:.1f} GB/s (numpy copy, 512 MiB)")
     all_exact = ["backward", "numba", "vi", "gs", "pi"]
+    if args.smoke:
+        bench_model("rover_visit.mdp", {"N": 12}, rate, all_exact, 200, not args.skip_toolbox, repeat=2)
+        end_to_end("rover_visit.mdp", {}, 0.5)
+        if not args.skip_storm:
+            storm("rover_visit.mdp", {})
+        return
     bench_model("rover_visit.mdp", {"N": 50, "T": 100}, rate, all_exact, 20_000, not args.skip_toolbox)
     bench_model("rover_measure.mdp", {"N": 30, "T": 60}, rate, all_exact, 20_000, not args.skip_toolbox)
     print()
@@ -145,6 +226,10 @@ def main() -> None:
     if not args.skip_16m:
         bench_model("rover_measure.mdp", {"N": 50, "T": 100, "K": 3}, rate, ["backward", "numba"], 2_000, False)
         end_to_end("rover_measure.mdp", {"N": 50, "T": 100, "K": 3}, 4.0)
+    if not args.skip_storm:
+        storm("rover_visit.mdp", {"N": 30, "T": 60})
+    rate_after = streaming_rate()
+    print(f"\nstreaming rate again at the end: {rate_after / 1e9:.1f} GB/s ({load_note()})")
 
 
 if __name__ == "__main__":

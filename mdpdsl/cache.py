@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 import stat
-import tempfile
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -47,6 +46,8 @@ def publish(path: Path, write: Callable, replace: bool = False) -> bool:
 
     Returns ``False`` if it could not be written (the caller goes on without the cache).
     """
+    import tempfile  # only when writing: reading an entry should cost a process nothing more
+
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
     except OSError:

@@ -23,10 +23,8 @@ run a kernel over a range of states (default: the CPUs this process may use).
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import os
 import sys
-import tempfile
 import threading
 import weakref
 from pathlib import Path
@@ -188,6 +186,8 @@ def _write(src: "codegen.KernelSource") -> Path:
         intact = _intact(path, data)
         if intact or cache.publish(path, lambda f: f.write(data), replace=path.exists()):
             return path
+    import tempfile
+
     path = Path(tempfile.mkdtemp(prefix="mdpdsl-kernels-")) / name
     path.write_bytes(data)
     return path
@@ -201,6 +201,8 @@ def _intact(path: Path, data: bytes) -> bool:
 
 
 def _import(path: Path, key: str):
+    import importlib.util
+
     name = f"mdpdsl_kernel_{key[:32]}"
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
