@@ -342,6 +342,9 @@ class _Emitter:
         self.depth = 0
         self.scopes: list[dict] = [{}]
         self.action: Optional[int] = None  # reward context: the action ActionIs tests
+        self.shared: Optional[str] = None  # the successor code's part every outcome shares (_shared_delta)
+        self.shared_layer: Optional[str] = None  # ... its clock digit, if the clock is among it
+        self.shared_cids: set = set()
         self.pending = False  # a check was emitted since the last settle()
         self.checked = False  # any check was emitted for this state
         self.n_tmp = 0
@@ -709,31 +712,75 @@ def _terminal(e: _Emitter, mode: str) -> None:
         e.w("continue")
 
 
+def _common_updates(plan: _Plan) -> list[tuple[int, ir.Node]]:
+    """The updates ``(cid, node)`` that every outcome of every action makes (fault-free ones only): their
+    share of the successor code is computed once per state, not once per outcome."""
+    outcomes = [o for a in plan.mir.actions for o in a.outcomes]
+    if len(outcomes) < 2:
+        return []
+    first = outcomes[0].updates
+    return [(cid, node) for cid, node in first.items()
+            if all(o.updates.get(cid) == node for o in outcomes[1:]) and not plan.faults.faulty(node)]
+
+
+def _update_term(e: _Emitter, cid: int, node: ir.Node) -> tuple[str, str, str]:
+    """``(term, value, digit)`` of one update: its share of the successor code (domain checked)."""
+    plan = e.plan
+    comp = plan.comps[cid]
+    value = e.val(node)
+    digit = e.tmp()
+    if comp.kind == "bool":
+        e.w(f"{digit} = 1 if {value} else 0")
+    else:
+        e.w(f"{digit} = {value} - {int(comp.lo)}" if comp.kind == "range" else f"{digit} = {value}")
+        if not _within(node, comp, plan.comps):
+            e.fail_if(f"({digit} < 0) | ({digit} >= {int(comp.size)})")  # E400: the update leaves the domain
+    return f"({digit} - d{cid}) * {plan.strides[cid]}", value, digit
+
+
+def _clock_check(e: _Emitter, new_clock: Optional[str]) -> None:
+    clock = e.plan.mir.clock
+    if new_clock is None:
+        e.fail()  # E404: the clock keeps its value
+    else:
+        e.fail_if(f"not ({new_clock} > v{clock.cid})")  # E404: the clock does not increase
+
+
+def _shared_delta(e: _Emitter) -> None:
+    """The part of the successor code every outcome shares (see :func:`_common_updates`), once per state."""
+    common = _common_updates(e.plan)
+    if not common:
+        return
+    clock = e.plan.mir.clock
+    terms, e.shared_layer, e.shared_cids = [], None, {cid for cid, _ in common}
+    for cid, node in common:
+        term, value, digit = _update_term(e, cid, node)
+        terms.append(term)
+        if clock is not None and cid == clock.cid:
+            _clock_check(e, value)
+            e.shared_layer = digit
+    e.shared = e.tmp()
+    e.w(f"{e.shared} = " + " + ".join(terms))
+
+
 def _successor(e: _Emitter, outcome: ir.OutcomeIR) -> tuple[str, Optional[str]]:
     """The successor code of an outcome (its updates checked against their domains and the clock),
     and the name of its clock digit (the successor's clock layer) if the clock is updated."""
-    plan = e.plan
-    clock = plan.mir.clock
-    terms = []
-    new_clock = layer = None
+    clock = e.plan.mir.clock
+    shared = e.shared
+    terms = [shared] if shared is not None else []
+    skip = e.shared_cids
+    new_clock = None
+    layer = e.shared_layer
     for cid, node in outcome.updates.items():
-        comp = plan.comps[cid]
-        value = e.val(node)
-        digit = e.tmp()
-        if comp.kind == "bool":
-            e.w(f"{digit} = 1 if {value} else 0")
-        else:
-            e.w(f"{digit} = {value} - {int(comp.lo)}" if comp.kind == "range" else f"{digit} = {value}")
-            if not _within(node, comp, plan.comps):
-                e.fail_if(f"({digit} < 0) | ({digit} >= {int(comp.size)})")  # E400: the update leaves the domain
-        terms.append(f"({digit} - d{cid}) * {plan.strides[cid]}")
+        if cid in skip:
+            continue
+        term, value, digit = _update_term(e, cid, node)
+        terms.append(term)
         if clock is not None and cid == clock.cid:
             new_clock, layer = value, digit
-    if clock is not None:
-        if new_clock is None:
-            e.fail()  # E404: the clock keeps its value
-        else:
-            e.fail_if(f"not ({new_clock} > v{clock.cid})")  # E404: the clock does not increase
+    if clock is not None and clock.cid not in skip:
+        _clock_check(e, new_clock)
     succ = e.tmp()
     e.w(f"{succ} = code + " + (" + ".join(terms) if terms else "0"))
     return succ, layer
@@ -752,14 +799,15 @@ def _entry(e: _Emitter, mode: str, succ: str, prob: str, layer: Optional[str] = 
         if layer is None:
             layer = e.tmp()
             e.w(f"{layer} = {succ} // {L}")
+        e.settle()  # from here on the successor is a valid state: its layer indexes base
         e.w(f"{at} = base[{layer}]")
-        e.settle()
         with e.block(f"if {at} < 0:"):
             e.w("return _flag(bad, code, 2)")  # a successor in a layer the buffer does not hold
-        e.w(f"acc += {prob} * buf[{at} + {succ} - {layer} * {L}]")
+        # Unsigned: the offset is known to be >= 0, and numba then skips negative-index wrapping.
+        e.w(f"acc += {prob} * buf[np.uint64({at} + {succ} - {layer} * {L})]")
     elif mode == "sweep":
         e.settle()
-        e.w(f"acc += {prob} * V_in[{succ}]")
+        e.w(f"acc += {prob} * V_in[np.uint64({succ})]")
 
 
 def _outcomes(e: _Emitter, action: ir.ActionIR, mode: str) -> None:
@@ -858,6 +906,8 @@ def _state_body(plan: _Plan, mode: str) -> list[str]:
     e.w("f = False")
     _terminal(e, mode)
     _hoist(e, mode)
+    if mode != "count" or any(len(a.outcomes) > 1 for a in plan.mir.actions):
+        _shared_delta(e)
     e.w("anyav = False")
     if mode in ("backup", "sweep"):
         e.w("best = -np.inf")
