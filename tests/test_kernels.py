@@ -297,3 +297,25 @@ def test_a_small_solve_imports_nothing_heavy(tmp_path):
                              capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "heavy:"
+
+
+def test_a_kernel_numba_cannot_compile_falls_back_to_numpy_unless_asked_for(monkeypatch):
+    import numba
+
+    mir = mdpdsl.check_file(EXAMPLES / "rover_visit.mdp")
+    ref = compile_ir(mir, kernels="never")
+    kern = jit.load(Lowering(mir))
+
+    def broken(*args):
+        raise numba.core.errors.TypingError("a bug of the generator")
+
+    failing = jit._bind(broken, (), "test-key")
+    monkeypatch.setattr(jit, "load", lambda low: type("K", (), {"count": failing, "fill": failing, "check": failing,
+                                                                 "backup": failing, "sweep": failing})())
+    monkeypatch.setattr(jit, "wanted", lambda low, explicit=None: True)
+    assert_same_model(compile_ir(mir, kernels="auto"), ref)
+    with pytest.raises(jit.KernelFailure, match="a bug of the generator"):
+        compile_ir(mir, kernels="always")
+    monkeypatch.setenv("MDPDSL_KERNELS", "auto")
+    assert solve(mir, "matrixfree").value_at_init() == solve(ref, "backward").value_at_init()
+    assert kern is not None

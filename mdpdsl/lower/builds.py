@@ -71,9 +71,15 @@ def _kernel_build(low: Lowering, kernels: Optional[str], progress: Progress) -> 
     kern = _kernels(low, kernels)
     if kern is None:
         return None
+    from . import jit
     from .kernelbuild import compile_full
 
-    return compile_full(low, kern, progress)
+    try:
+        return compile_full(low, kern, progress)
+    except jit.KernelFailure:
+        if jit.setting(kernels) == "always":
+            raise
+        return None  # the numpy evaluator builds it
 
 
 def _compile_full(low: Lowering, progress: Progress) -> CompiledModel:
@@ -203,10 +209,15 @@ def validate(model_ir: ir.ModelIR, *, max_states: Optional[int] = DEFAULT_MAX_ST
         return
     kern = _kernels(low, kernels)
     if kern is not None:
+        from . import jit
         from .kernelbuild import validate as kernel_validate
 
-        if kernel_validate(low, kern, progress):
-            return
+        try:
+            if kernel_validate(low, kern, progress):
+                return
+        except jit.KernelFailure:
+            if jit.setting(kernels) == "always":
+                raise
     ranges = list(low.block_ranges())
     for i, (lo, hi) in enumerate(ranges):
         low.evaluate(low.grid_block(lo, hi), want_parts=False, want_cols=False)

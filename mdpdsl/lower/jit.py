@@ -37,7 +37,7 @@ from .. import cache
 if TYPE_CHECKING:
     from . import codegen
 
-__all__ = ["KERNEL_MIN_ENTRIES", "Kernels", "setting", "wanted", "load", "threads", "split",
+__all__ = ["KERNEL_MIN_ENTRIES", "Kernels", "KernelFailure", "setting", "wanted", "load", "threads", "split",
            "run_chunks", "run_flagged", "declined", "new_bad"]
 
 #: In ``auto`` mode, models with fewer (state, action, outcome) entries than this use the numpy evaluator.
@@ -47,6 +47,7 @@ _SETTINGS = ("auto", "always", "never")
 _LOCK = threading.Lock()
 _LOADED: dict[str, tuple] = {}  # key -> (module, path)
 _DECLINED: dict[str, str] = {}
+_FAILED: dict[str, str] = {}  # kernel key -> why numba could not compile or load it
 _SOURCES: dict[int, tuple] = {}  # id(ModelIR) -> (weak reference, KernelSource or Unsupported)
 _POOL = None
 _POOL_SIZE = 0
@@ -108,12 +109,26 @@ class Kernels:
         data = source.data
         for mode in codegen.MODES:
             fn = getattr(module, mode)
-            setattr(self, mode, _bind(fn, data))
+            setattr(self, mode, _bind(fn, data, source.key))
 
 
-def _bind(fn, data: tuple) -> Callable:
+class KernelFailure(RuntimeError):
+    """numba could not compile (or load) a generated kernel: a bug of the generator.
+
+    Callers fall back to the numpy evaluator, except under ``MDPDSL_KERNELS=always``
+    (the tests), where it is raised.
+    """
+
+
+def _bind(fn, data: tuple, key: str) -> Callable:
     def call(lo, hi, *args):
-        return fn(lo, hi, *data, *args)
+        try:
+            return fn(lo, hi, *data, *args)
+        except Exception as exc:
+            if type(exc).__module__.startswith("numba"):  # a typing or lowering error of the generated code
+                _FAILED[key] = f"{type(exc).__name__}: {exc}"
+                raise KernelFailure(f"generated kernel {fn.__name__} failed to compile: {_FAILED[key][:500]}") from exc
+            raise
 
     call.__name__ = fn.__name__
     return call
@@ -167,11 +182,19 @@ def load(low) -> Optional[Kernels]:
     except codegen.Unsupported as exc:
         _DECLINED[low.ir.name] = str(exc)
         return None
+    if src.key in _FAILED:
+        return None
     with _LOCK:
         got = _LOADED.get(src.key)
         if got is None:
-            path = _write(src)
-            got = _LOADED[src.key] = (_import(path, src.key), path)
+            try:
+                path = _write(src)
+                got = _LOADED[src.key] = (_import(path, src.key), path)
+            except (ImportError, OSError) as exc:  # numba (or llvmlite) unusable here, no writable place
+                _FAILED[src.key] = f"{type(exc).__name__}: {exc}"
+                if setting() == "always":
+                    raise
+                return None
     module, path = got
     return Kernels(module, src, path)  # the same code may serve models with other tables: bind this one's
 

@@ -59,13 +59,15 @@ class MatrixFree(Backend):
 
     def solve_ir(self, model_ir: ModelIR, opts: SolveOptions) -> Policy:
         """Solve from the model text without materialising the transition matrix."""
-        from ..lower import Lowering
+        from ..lower import Lowering, jit
 
         low = Lowering(model_ir)
         if model_ir.clock is not None:
             try:
                 return _Backward(low, opts, self.name, _kernels(low)).run()
-            except _NumpyInstead:
+            except (_NumpyInstead, jit.KernelFailure) as exc:
+                if isinstance(exc, jit.KernelFailure) and jit.setting() == "always":
+                    raise
                 return _Backward(low, opts, self.name, None).run()
         if model_ir.discount >= 1.0:
             # Discount 1 needs the check that every run ends (E409), on the transition graph.
@@ -298,6 +300,9 @@ class _LayerStore:
 
 
 def _value_iteration(low, opts: SolveOptions, name: str) -> Policy:
+    from ..lower.jit import KernelFailure
+    from ..lower.jit import setting as jit_setting
+
     t0 = time.perf_counter()
     tol = 1e-8 if opts.tol is None else opts.tol
     max_iter = 100_000 if opts.max_iter is None else opts.max_iter
@@ -317,7 +322,9 @@ def _value_iteration(low, opts: SolveOptions, name: str) -> Policy:
     for it in range(1, max_iter + 1):
         try:
             V_new, pol, residual = sweep(V)
-        except _NumpyInstead:
+        except (_NumpyInstead, KernelFailure) as exc:
+            if isinstance(exc, KernelFailure) and jit_setting() == "always":
+                raise
             return _compiled(low, opts, name)
         if init is None:
             from ..lower.kernelbuild import initial_codes
