@@ -56,3 +56,22 @@ def _cell(v) -> str:
     if isinstance(v, int):
         return f"{v:,}"
     return str(v)
+
+
+def warm_kernels(model, params: dict, modes=("backup",)) -> float:
+    """Compile (or load) a model's generated kernels in a fresh process, so that timed runs find them in the
+    disk cache; returns the seconds it took (the one-time cost of a new model on a machine)."""
+    code = (
+        "import sys, json, numpy as np, mdpdsl\n"
+        "from mdpdsl.lower import Lowering, jit\n"
+        "mir = mdpdsl.check_file(sys.argv[1], json.loads(sys.argv[2]))\n"
+        "low = Lowering(mir); k = jit.load(low); bad = jit.new_bad(1)[0]\n"
+        "pol = np.empty(0, dtype=np.int8 if low.n_actions < 127 else np.int16)\n"
+        "for mode in sys.argv[3].split(','):\n"
+        "    if mode == 'backup': k.backup(0, 0, mir.discount, np.zeros(1), np.zeros(low.shape[0], np.int64), np.zeros(0), pol, bad)\n"
+        "    if mode == 'sweep': k.sweep(0, 0, mir.discount, np.zeros(1), np.zeros(0), np.zeros(0, np.int64), bad)\n"
+    )
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code, str(model), json.dumps(params), ",".join(modes)], check=True,
+                   capture_output=True, cwd=ROOT)
+    return time.perf_counter() - t0

@@ -23,7 +23,7 @@ import argparse
 import sys
 
 sys.path.insert(0, __import__("os").path.dirname(__file__))
-from common import EXAMPLES, cli_json, load_note, table  # noqa: E402
+from common import EXAMPLES, cli_json, load_note, table, warm_kernels  # noqa: E402
 
 import mdpdsl  # noqa: E402
 
@@ -51,6 +51,11 @@ def main() -> None:
         args.ks, args.flat_only, args.bilevel_only, args.backward = "3", "", "", "3"
     print(f"# scale benchmark, rover_targets {'N=12' if args.smoke else 'N=50 T=100'} ({load_note()})")
     flat_cmd = ("solve", MODEL, *extra, "--backend", "matrixfree", "--keep-values", "initial")
+    # A new model's kernels are compiled once per machine (then loaded from the disk cache): do that first.
+    params = {"N": 12} if args.smoke else {}
+    for k in sorted({int(x) for x in ",".join([args.ks, args.flat_only, args.backward]).split(",") if x}):
+        print(f"K={k}: kernels compiled (or loaded) in {warm_kernels(MODEL, {**params, 'TARGETS': k}):.1f} s, once",
+              flush=True)
     for k in [int(x) for x in args.backward.split(",") if x]:
         old = cli_json("solve", MODEL, *extra, "-p", f"TARGETS={k}", "--backend", "backward", "--keep-values", "initial")
         new = cli_json(*flat_cmd, "-p", f"TARGETS={k}")
