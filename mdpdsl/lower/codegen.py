@@ -727,6 +727,11 @@ def _update_term(e: _Emitter, cid: int, node: ir.Node) -> tuple[str, str, str]:
     """``(term, value, digit)`` of one update: its share of the successor code (domain checked)."""
     plan = e.plan
     comp = plan.comps[cid]
+    gained = _gained(node, cid)
+    if comp.kind == "bool" and gained is not None and not comp.is_clock:
+        # b' = b or X moves the code by (X and not b) * stride: the term rewards such as
+        # "X and not b" compute anyway.
+        return f"(1 if {e.val(gained)} else 0) * {plan.strides[cid]}", "", ""
     value = e.val(node)
     digit = e.tmp()
     if comp.kind == "bool":
@@ -736,6 +741,18 @@ def _update_term(e: _Emitter, cid: int, node: ir.Node) -> tuple[str, str, str]:
         if not _within(node, comp, plan.comps):
             e.fail_if(f"({digit} < 0) | ({digit} >= {int(comp.size)})")  # E400: the update leaves the domain
     return f"({digit} - d{cid}) * {plan.strides[cid]}", value, digit
+
+
+def _gained(node: ir.Node, cid: int) -> Optional[ir.Node]:
+    """For an update ``b' = b or X`` of bool component ``cid``: the node ``X and not b``, else ``None``."""
+    if type(node) is not ir.Or or not any(type(i) is ir.Comp and i.cid == cid for i in node.items):
+        return None
+    own = next(i for i in node.items if type(i) is ir.Comp and i.cid == cid)
+    rest = tuple(i for i in node.items if i is not own)
+    if not rest:
+        return None
+    other = rest[0] if len(rest) == 1 else ir.Or(rest)
+    return ir.And((other, ir.Un("not", own, ir.BOOL)))
 
 
 def _clock_check(e: _Emitter, new_clock: Optional[str]) -> None:
@@ -854,14 +871,38 @@ def _outcomes(e: _Emitter, action: ir.ActionIR, mode: str) -> None:
                 _entry(e, mode, "sb[k]", "pb[k]")
 
 
-def _reward(e: _Emitter, aid: int) -> str:
-    """The expected immediate reward of action ``aid`` (terms summed in declaration order, as numpy does)."""
-    e.action = aid
-    acc = None
+#: Integers below this are exact in float64, and so is every float sum of them that stays below it.
+_EXACT_INT = 2**53
+
+
+def _reward_runs(e: _Emitter, aid: int) -> list[list]:
+    """The terms of action ``aid``'s reward in declaration order, consecutive integer-valued ones with
+    known bounds grouped into ``["int", [values], bound]`` runs (the rest ``["real", value]``)."""
+    runs: list[list] = []
     for term in e.plan.mir.rewards:
         if not _applies(term, aid):
             continue
-        value = e.as_ty(e.val(term.value), ir.REAL)
+        value = e.val(term.value)
+        iv = _interval(term.value, e.plan.comps) if term.value.ty.kind == "int" else None
+        bound = max(abs(iv[0]), abs(iv[1])) if iv is not None else None
+        if bound is not None and runs and runs[-1][0] == "int" and runs[-1][2] + bound < _EXACT_INT:
+            runs[-1][1].append(value)
+            runs[-1][2] += bound
+        elif bound is not None and bound < _EXACT_INT:
+            runs.append(["int", [value], bound])
+        else:
+            runs.append(["real", e.as_ty(value, term.value.ty if term.value.ty.kind == "real" else ir.REAL)])
+    return runs
+
+
+def _reward(e: _Emitter, aid: int) -> str:
+    """The expected immediate reward of action ``aid``: the terms summed in declaration order, in float64,
+    as numpy sums them.  A run of integer terms whose partial sums stay exact in float64 is summed in
+    integers and converted once — the same number, with integer additions."""
+    e.action = aid
+    acc = None
+    for run in _reward_runs(e, aid):
+        value = f"float({' + '.join(run[1])})" if run[0] == "int" else run[1]
         if acc is None:
             acc = e.tmp()
             e.w(f"{acc} = {value}")

@@ -38,7 +38,7 @@ if TYPE_CHECKING:
     from . import codegen
 
 __all__ = ["KERNEL_MIN_ENTRIES", "Kernels", "KernelFailure", "setting", "wanted", "load", "threads", "split",
-           "run_chunks", "run_flagged", "declined", "new_bad"]
+           "run_chunks", "run_flagged", "declined", "new_bad", "prepare_numba"]
 
 #: In ``auto`` mode, models with fewer (state, action, outcome) entries than this use the numpy evaluator.
 KERNEL_MIN_ENTRIES = 1 << 20
@@ -51,6 +51,7 @@ _FAILED: dict[str, str] = {}  # kernel key -> why numba could not compile or loa
 _SOURCES: dict[int, tuple] = {}  # id(ModelIR) -> (weak reference, KernelSource or Unsupported)
 _POOL = None
 _POOL_SIZE = 0
+_NUMBA_READY = False
 
 
 def setting(explicit: Optional[str] = None) -> str:
@@ -166,6 +167,33 @@ def _source(low) -> "codegen.KernelSource":
     return src
 
 
+def prepare_numba() -> None:
+    """Import numba and load its lazily registered implementations, once per process.
+
+    numba loads them on its first compilation or cache load, and on the way
+    imports ``scipy.linalg`` only to see whether BLAS is there (about 0.3 s of
+    a short command).  The kernels call no BLAS: the probe is answered "no" for
+    that moment only.  numba's linear algebra still imports scipy when first
+    used; only its ``np.convolve``/``np.correlate`` use a plain loop instead of BLAS.
+    """
+    global _NUMBA_READY
+    with _LOCK:
+        if _NUMBA_READY:
+            return
+        blas = "scipy.linalg.cython_blas"
+        probe = blas not in sys.modules
+        if probe:
+            sys.modules[blas] = None  # makes "import scipy.linalg.cython_blas" raise ImportError
+        try:
+            from numba.core.registry import cpu_target
+
+            cpu_target.target_context.refresh()
+        finally:
+            if probe and sys.modules.get(blas, False) is None:
+                del sys.modules[blas]
+        _NUMBA_READY = True
+
+
 def _forget(key: int) -> Callable:
     def forget(_ref) -> None:
         _SOURCES.pop(key, None)
@@ -183,6 +211,13 @@ def load(low) -> Optional[Kernels]:
         _DECLINED[low.ir.name] = str(exc)
         return None
     if src.key in _FAILED:
+        return None
+    try:
+        prepare_numba()
+    except ImportError as exc:  # numba (or llvmlite) unusable here
+        _FAILED[src.key] = f"{type(exc).__name__}: {exc}"
+        if setting() == "always":
+            raise
         return None
     with _LOCK:
         got = _LOADED.get(src.key)

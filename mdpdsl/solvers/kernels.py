@@ -20,6 +20,10 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import numpy as np  # noqa: E402
 from numba import njit, prange  # noqa: E402
 
+from ..lower.jit import prepare_numba  # noqa: E402
+
+prepare_numba()  # numba's registries without its BLAS probe's import of scipy.linalg (start-up time)
+
 __all__ = [
     "bellman_sweep",
     "gauss_seidel_sweep",
