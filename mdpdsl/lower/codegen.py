@@ -585,7 +585,7 @@ def _in_range(e: _Emitter, n: ir.InRange) -> str:
     if not _number(n.item.ty):
         raise Unsupported("range test of a non-number")
     x = e.val(n.item)
-    return f"({x} >= {int(n.lo)} and {x} <= {int(n.hi)})"
+    return f"(({x} >= {int(n.lo)}) & ({x} <= {int(n.hi)}))"
 
 
 def _in_values(e: _Emitter, n: ir.InValues) -> str:
@@ -602,18 +602,18 @@ def _in_values(e: _Emitter, n: ir.InValues) -> str:
             raise Unsupported(f"membership value {v!r}")
     if n in e.plan.keys_arg:
         _, lo, span = _member_keys(n)
-        inside = " and ".join(f"{x} >= {int(lo[j])} and {x} <= {int(lo[j] + span[j] - 1)}" for j, x in enumerate(items))
+        inside = " & ".join(f"({x} >= {int(lo[j])}) & ({x} <= {int(lo[j] + span[j] - 1)})" for j, x in enumerate(items))
         key = "0"
         for j, x in enumerate(items):
             key = f"({key}) * {int(span[j])} + ({x} - {int(lo[j])})"
-        return f"(({inside}) and _member({e.plan.keys_arg[n]}, {key}))"
+        return f"(({inside}) and _member({e.plan.keys_arg[n]}, {key}))"  # the key is in range only inside
     if len(members) > 4 * _INLINE_MEMBERS:
         raise Unsupported("a large non-integer membership set")
     terms = []
-    for m in members:
-        eqs = [f"{x} == {_member_literal(v)}" for x, v in zip(items, m, strict=True)]
-        terms.append("(" + " and ".join(eqs) + ")" if eqs else "True")
-    return "(" + " or ".join(terms) + ")"
+    for m in members:  # branch-free, as numpy combines them
+        eqs = [f"({x} == {_member_literal(v)})" for x, v in zip(items, m, strict=True)]
+        terms.append("(" + " & ".join(eqs) + ")" if eqs else "True")
+    return "(" + " | ".join(terms) + ")"
 
 
 def _member_literal(v) -> str:
