@@ -319,3 +319,18 @@ def test_a_kernel_numba_cannot_compile_falls_back_to_numpy_unless_asked_for(monk
     monkeypatch.setenv("MDPDSL_KERNELS", "auto")
     assert solve(mir, "matrixfree").value_at_init() == solve(ref, "backward").value_at_init()
     assert kern is not None
+
+
+def test_the_kernel_cache_keeps_the_newest_models(tmp_path, monkeypatch):
+    monkeypatch.setenv("MDPDSL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(jit, "MAX_KERNELS", 2)
+    sources = [generate(Lowering(mdpdsl.check_file(EXAMPLES / "forest.mdp", {"S": s}))) for s in (3, 4, 5)]
+    paths = []
+    for k, src in enumerate(sources):
+        paths.append(jit._write(src))
+        (paths[-1].parent / "__pycache__").mkdir(exist_ok=True)
+        (paths[-1].parent / "__pycache__" / f"{paths[-1].stem}.count-1.py311.nbi").write_text("x")
+        os.utime(paths[-1], (1000 + k, 1000 + k))
+    jit._prune(paths[0].parent, keep=paths[-1])
+    assert [p.exists() for p in paths] == [False, True, True]
+    assert not list((paths[0].parent / "__pycache__").glob(f"{paths[0].stem}.*"))

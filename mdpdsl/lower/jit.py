@@ -241,14 +241,33 @@ def _write(src: "codegen.KernelSource") -> Path:
     directory = cache.directory("kernels")
     if directory is not None:
         path = directory / name
-        intact = _intact(path, data)
-        if intact or cache.publish(path, lambda f: f.write(data), replace=path.exists()):
+        if _intact(path, data):
+            return path
+        if cache.publish(path, lambda f: f.write(data), replace=path.exists()):
+            _prune(directory, keep=path)
             return path
     import tempfile
 
     path = Path(tempfile.mkdtemp(prefix="mdpdsl-kernels-")) / name
     path.write_bytes(data)
     return path
+
+
+#: The kernel cache keeps about this many models' kernels (the least recently written are removed).
+MAX_KERNELS = 256
+
+
+def _prune(directory: Path, keep: Path) -> None:
+    """Remove the oldest kernel modules, and numba's cache files of them, beyond :data:`MAX_KERNELS`."""
+    try:
+        modules = sorted(directory.glob("k*.py"), key=lambda p: p.stat().st_mtime)
+        for old in modules[:max(0, len(modules) - MAX_KERNELS)]:
+            if old == keep:
+                continue
+            for f in list((directory / "__pycache__").glob(f"{old.stem}.*")) + [old]:
+                f.unlink(missing_ok=True)
+    except OSError:
+        pass  # another process pruned at the same time: nothing lost but cache
 
 
 def _intact(path: Path, data: bytes) -> bool:
