@@ -15,7 +15,6 @@ from .files import note_input
 from .ir import ModelIR
 from .lower import DEFAULT_MAX_STATES, compile_ir
 from .model import CompiledModel
-from .parse import parse
 from .resolve import resolve
 
 __all__ = ["check", "check_file", "compile", "compile_file", "read_source"]
@@ -85,6 +84,8 @@ def check(text: str, *, path: str = "<string>", params: Optional[Mapping[str, ob
     MdpdslError
         With every syntax or semantic error found; ``E804`` when ``params`` is not a mapping.
     """
+    from .parse import parse  # imported here: lark costs start-up time, and check_file may not need it
+
     params = checked_params(params)
     model = parse(text, path)
     return resolve(model, params, Path(base_dir) if base_dir is not None else None, data_root=data_root)
@@ -92,10 +93,13 @@ def check(text: str, *, path: str = "<string>", params: Optional[Mapping[str, ob
 
 def check_file(path: str | os.PathLike, params: Optional[Mapping[str, object]] = None, *,
                data_root: DataRoot = None) -> ModelIR:
-    """:func:`check` a file (data files resolve relative to it)."""
+    """:func:`check` a file (data files resolve relative to it; its parse is cached, see :mod:`mdpdsl.parsecache`)."""
+    from .parsecache import parse_file_text
+
     params = checked_params(params)
     text = read_source(path)
-    return check(text, path=str(path), params=params, base_dir=Path(path).resolve().parent, data_root=data_root)
+    model = parse_file_text(text, str(path))
+    return resolve(model, params, Path(path).resolve().parent, data_root=data_root)
 
 
 def compile(text: str, *, path: str = "<string>", params: Optional[Mapping[str, object]] = None,

@@ -234,6 +234,9 @@ class DataFileLoader(Job):
         if grid is None:
             return None
         header, rows = grid
+        if header is not None and not rows:
+            self.ctx.error("E503", f"{path.name} has a header row but no data rows", load.span)
+            return None
         if load.column is None:
             if header is not None and domains is not None and not self.header_matches(header, domains, path, load):
                 return None
@@ -253,9 +256,6 @@ class DataFileLoader(Job):
         header = None
         if not all(_is_cell_value(c) for c in rows[0]):
             header, rows = rows[0], rows[1:]
-            if not rows:
-                self.ctx.error("E503", f"{path.name} has a header row but no data rows", load.span)
-                return None
         width = {len(r) for r in rows}
         if len(width) > 1:
             self.ctx.error("E503", f"{path.name}: rows have different numbers of columns ({sorted(width)})", load.span)

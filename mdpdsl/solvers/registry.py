@@ -1,12 +1,17 @@
 """The registry of solver backends: built-in ones, ``mdpdsl.backends`` entry-point plugins, and
-:func:`solve`, which dispatches a model to a backend by name."""
+:func:`solve`, which dispatches a model to a backend by name.
+
+Plugins add backends under new names (one named like a built-in backend is
+ignored and reported as broken).  Asking for a built-in backend does not scan
+the installed packages' entry points: that scan (``importlib.metadata``) costs
+a short command a noticeable part of its start-up.
+"""
 
 from __future__ import annotations
 
 import math
 import numbers
 import threading
-from importlib import metadata
 from typing import Optional, Union
 
 from ..errors import Diagnostic, MdpdslError, suggest
@@ -19,6 +24,7 @@ __all__ = ["register", "get_backend", "backends", "choose_backend", "solve", "ch
 
 
 _REGISTRY: dict[str, Backend] = {}
+_BUILTIN_NAMES: set[str] = set()
 _ENTRY_POINTS_LOADED = False
 _BUILTINS_LOADED = False
 _LOADING = threading.RLock()
@@ -39,13 +45,19 @@ def _load_entry_points() -> None:
         if _ENTRY_POINTS_LOADED:
             return
         _ENTRY_POINTS_LOADED = True
+        from importlib import metadata
+
         try:
             eps = metadata.entry_points(group="mdpdsl.backends")
         except Exception:  # pragma: no cover - broken metadata
             return
         for ep in eps:
             try:
-                register(ep.load())
+                backend = ep.load()
+                name = getattr(backend, "name", None)
+                if name in _BUILTIN_NAMES:
+                    raise ValueError(f"it is named like the built-in backend '{name}'")
+                register(backend)
             except Exception as exc:  # a broken plugin must not break mdpdsl
                 _BROKEN[ep.name] = f"{type(exc).__name__}: {exc}"
 
@@ -69,11 +81,15 @@ def _load_builtins() -> None:
 
         for backend in builtin_backends():
             _REGISTRY.setdefault(backend.name, backend())
+            _BUILTIN_NAMES.add(backend.name)
         _BUILTINS_LOADED = True
 
 
 def get_backend(name: str) -> Backend:
     """The backend called ``name``; ``MdpdslError`` (E800) with suggestions if unknown."""
+    _load_builtins()
+    if name in _BUILTIN_NAMES:
+        return _REGISTRY[name]
     reg = backends()
     if name in reg:
         return reg[name]
@@ -84,9 +100,16 @@ def get_backend(name: str) -> Backend:
 
 
 def choose_backend(model: Union[CompiledModel, ModelIR]) -> str:
-    """The default backend: exact backward induction when the model has a clock, else ``vi``."""
-    has_clock = model.clock is not None
-    return "backward" if has_clock else "vi"
+    """The default backend.
+
+    Given the model text (a :class:`~mdpdsl.ir.ModelIR`): ``matrixfree``, which
+    never builds the transition matrix (backward induction over the clock
+    layers, else value iteration).  Given a compiled model: exact backward
+    induction on its matrices when it has a clock, else ``vi``.
+    """
+    if isinstance(model, ModelIR):
+        return "matrixfree"
+    return "backward" if model.clock is not None else "vi"
 
 
 def solve(model: Union[CompiledModel, ModelIR], backend: str = "auto", *, tol: Optional[float] = None,
@@ -99,7 +122,7 @@ def solve(model: Union[CompiledModel, ModelIR], backend: str = "auto", *, tol: O
         A compiled model, or (for streaming backends such as ``backward``) a
         resolved model IR that is then built one clock layer at a time.
     backend:
-        Backend name, or ``"auto"``: ``backward`` when the model has a clock, ``vi`` otherwise.
+        Backend name, or ``"auto"`` (see :func:`choose_backend`).
     tol, max_iter, seed, progress:
         See :class:`SolveOptions`.
     **extra:
