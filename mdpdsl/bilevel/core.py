@@ -13,11 +13,13 @@
 - ``declared`` — the model's ``heuristic`` legs (reproduces the reference's
   Manhattan heuristic with one γ per leg).
 
-Whatever the fidelity, the *controller* is the same: decide with the high
-level at a decision point, run the chosen low-level policy until its option
-ends.  :meth:`BiLevel.value_at_init` is that controller's exact expected
-return on the flat model (propagating the distribution of flat states, never
-building the flat matrix).
+At ``exact`` fidelity the options see past their goal and stop before
+every event, primitive steps decide the events, and the controller re-decides
+at every step (:mod:`.exact`).  At the other fidelities the controller decides
+with the high level at a decision point and runs the chosen low-level policy
+until its option ends.  :meth:`BiLevel.value_at_init` and
+:meth:`BiLevel.value` are the controller's exact expected return on the flat
+model (never a sample, never the flat matrix).
 """
 
 from __future__ import annotations
@@ -39,9 +41,11 @@ from .highlevel import HighLevel, Transitions
 from .lowlevel import LowLevel, solve_low_level
 from .structure import FINISH, Decomposition, derive_structure
 
-__all__ = ["BiLevel", "derive", "FIDELITIES", "LowLevelJob", "run_low_level_job"]
+__all__ = ["BiLevel", "derive", "FIDELITIES", "LowLevelJob", "run_low_level_job", "STEP_PREFIX"]
 
 FIDELITIES = ("exact", "optimistic", "declared")
+#: Label prefix of the exact fidelity's primitive steps (``act:up``).
+STEP_PREFIX = "act:"
 
 
 def derive(model: Union[CompiledModel, ir.ModelIR], fidelity: str = "exact", **options) -> "BiLevel":
@@ -79,7 +83,8 @@ class BiLevel:
     """
 
     def __init__(self, model_ir: ir.ModelIR, fidelity: str = "exact", flat_model: Optional[CompiledModel] = None,
-                 backend: str = "backward", max_iter: Optional[int] = None, executor: Optional[Executor] = None):
+                 backend: str = "backward", max_iter: Optional[int] = None, executor: Optional[Executor] = None,
+                 exits: tuple = ("continue", "pairs")):
         if fidelity not in FIDELITIES:
             from ..errors import suggest
 
@@ -99,10 +104,22 @@ class BiLevel:
         self.high: Optional[HighLevel] = None
         self.stats: dict = {"low_level_solves": 0}
         self.option_labels = [t.label for t in self.structure.targets] + [FINISH]
+        self.exits = tuple(exits)
+        from .exact import EXITS
+
+        if not self.exits or self.exits[0] != "continue" or any(e not in EXITS for e in self.exits) \
+                or len(set(self.exits)) != len(self.exits):
+            raise MdpdslError(Diagnostic("E703", f"exit values {self.exits!r}: give 'continue' first, then any of "
+                                                 f"{', '.join(EXITS[1:])}"))
+        if len(self.structure.targets) < 2:
+            self.exits = tuple(e for e in self.exits if e != "pairs")  # no next target to look ahead to
         if fidelity == "exact":
-            # One-step options: the action that completes a target, chosen by the high level.
-            self.option_labels += [f"complete:{a.name}" for a in model_ir.actions]
+            # Primitive steps: one flat action, decided by the high level where an event can happen.  The other
+            # exit values' options are added in solve(): which exist depends on the low levels.
+            self.option_labels += [f"{STEP_PREFIX}{a.name}" for a in model_ir.actions]
+        self.exact = None  # the exact fidelity's high level and controller (.exact.ExactHighLevel)
         self._roots: Optional[np.ndarray] = None
+        self._setup_keys()
 
     def _check_fidelity(self):
         m = self.ir
@@ -120,6 +137,108 @@ class BiLevel:
                     hint=f"declare 'heuristic leg[k in {self.structure.target_set}] : x' = ..., t' = ...' "
                          "(and optionally 'heuristic reward', 'heuristic finish', 'heuristic discount per_leg'), "
                          "or use --fidelity exact"), {m.path: m.text})
+
+    # ---------------------------------------------------------------- states as (telemetry, context) keys
+    def _setup_keys(self):
+        """Numbering of the exact fidelity: key = context * nZ + telemetry index (see :mod:`.kernels`)."""
+        from .exact import _telemetry_strides
+
+        dec, m = self.structure, self.ir
+        if m.clock is None:
+            return
+        self._zs = _telemetry_strides(dec)
+        self.nZ = int(np.prod([m.components[c].size for c in self._zs], dtype=np.float64))
+        sizes, muls = [], []
+        for t in dec.targets:
+            mul, acc = {}, 1
+            for cid in sorted(t.tracking):
+                mul[cid] = acc
+                acc *= m.components[cid].size
+            sizes.append(acc)
+            muls.append(mul)
+        self.ysize = np.array(sizes, dtype=np.int64)
+        self._ymul = muls
+        self.cstride = np.ones(len(sizes), dtype=np.int64)
+        acc = 1
+        for j, y in enumerate(sizes):
+            self.cstride[j] = acc
+            acc *= y
+        self.n_contexts = acc
+        if float(acc) * float(self.nZ) >= 2.0 ** 62:
+            raise MdpdslError(Diagnostic("E600", f"the bi-level split numbers {acc:,} target contexts x {self.nZ:,} "
+                                                 "telemetry states, more than 64-bit keys hold",
+                                         m.spans.get("model"), m.path), {m.path: m.text})
+
+    def keys_of_codes(self, codes) -> np.ndarray:
+        """Keys (context * nZ + telemetry) of flat codes."""
+        codes = np.atleast_1d(np.asarray(codes, dtype=np.int64))
+        d = self.codec.digits(codes)
+        z = np.zeros(codes.size, dtype=np.int64)
+        for cid, st in self._zs.items():
+            z += d[:, cid] * st
+        c = np.zeros(codes.size, dtype=np.int64)
+        for j in range(self.n_targets):
+            c += self.cstride[j] * self.tracking_of_digits(d, j)
+        return c * self.nZ + z
+
+    def tracking_of_digits(self, digits: np.ndarray, j: int) -> np.ndarray:
+        """Target ``j``'s own tracking digits, as one number, from flat digit rows."""
+        out = np.zeros(digits.shape[0], dtype=np.int64)
+        for cid, mul in self._ymul[j].items():
+            out += digits[:, cid] * mul
+        return out
+
+    def telemetry_codes(self) -> np.ndarray:
+        """The flat code contribution of every telemetry index."""
+        got = self.__dict__.get("_tel_codes")
+        if got is None:
+            z = np.arange(self.nZ, dtype=np.int64)
+            got = np.zeros(self.nZ, dtype=np.int64)
+            comps = self.ir.components
+            for cid, st in self._zs.items():
+                got += ((z // st) % comps[cid].size) * int(self.codec.strides[cid])
+            self._tel_codes = got
+        return got
+
+    def tracking_codes(self) -> list:
+        """Per target, the flat code contribution of each of its tracking combinations."""
+        got = self.__dict__.get("_track_codes")
+        if got is None:
+            comps = self.ir.components
+            got = []
+            for j in range(self.n_targets):
+                y = np.arange(int(self.ysize[j]), dtype=np.int64)
+                code = np.zeros(y.size, dtype=np.int64)
+                for cid, mul in self._ymul[j].items():
+                    code += ((y // mul) % comps[cid].size) * int(self.codec.strides[cid])
+                got.append(code)
+            self._track_codes = got
+        return got
+
+    @property
+    def rest_code(self) -> int:
+        """The flat code contribution of the components no level keeps (constant), from the initial states."""
+        r = self.roots()
+        return int(self.rest_of(r[:1])[0])
+
+    def initial_tracking(self) -> list:
+        """Each target's own tracking digits (as one number) in the first initial state."""
+        d = self.codec.digits(self.roots()[:1])
+        return [int(self.tracking_of_digits(d, j)[0]) for j in range(self.n_targets)]
+
+    def rest_of(self, codes) -> np.ndarray:
+        codes = np.atleast_1d(np.asarray(codes, dtype=np.int64))
+        return codes - self.codes_of_keys(self.keys_of_codes(codes), 0)
+
+    def codes_of_keys(self, keys, rest=None) -> np.ndarray:
+        """Flat codes of keys; ``rest`` gives the components no level keeps (default: as in the initial states)."""
+        keys = np.atleast_1d(np.asarray(keys, dtype=np.int64))
+        z, c = keys % self.nZ, keys // self.nZ
+        out = self.telemetry_codes()[z]
+        track = self.tracking_codes()
+        for j in range(self.n_targets):
+            out = out + track[j][(c // self.cstride[j]) % self.ysize[j]]
+        return out + (self.rest_code if rest is None else rest)
 
     # ---------------------------------------------------------------- sizes
     @property
@@ -175,6 +294,7 @@ class BiLevel:
             ``low_level_seconds``, ``high_level_seconds``, ``solve_seconds``.
         """
         t0 = time.perf_counter()
+        exact = self.fidelity == "exact"
         ks = list(range(len(self.structure.targets))) + [None]
         from ..executors import as_executor
 
@@ -183,38 +303,81 @@ class BiLevel:
         if own:
             ex = ThreadPoolExecutor(max_workers=max(1, min(len(ks), os.cpu_count() or 1)))
         try:
-            if isinstance(ex, ThreadPoolExecutor):
+            if exact:
+                from .exact import flat_step, solve_pairs, solve_target
+
+                F, goals = flat_step(self)
+                if isinstance(ex, ThreadPoolExecutor):
+                    lows = list(ex.map(lambda k: solve_target(self, F, goals, k), ks))
+                else:
+                    lows = self._remote_lows(ks, ex, exact)
+                pool = ex if isinstance(ex, ThreadPoolExecutor) else None
+                lows = lows + solve_pairs(self, F, lows, pool)
+                for low in lows:
+                    low.flat = F
+            elif isinstance(ex, ThreadPoolExecutor):
                 lows = list(ex.map(self._solve_one, ks))
             else:
-                from ..executors import map_jobs, model_source
-
-                src = model_source(self.ir)
-                jobs = [LowLevelJob(src.text, src.path, src.params, src.base_dir, k, self.backend, self.max_iter,
-                                    src.files) for k in ks]
-                labels = [f"the low-level solve of {self.option_labels[i]}" for i in range(len(ks))]
-                lows = [self._adopt(low) for low in map_jobs(run_low_level_job, jobs, ex, labels=labels)]
+                lows = self._remote_lows(ks, ex, exact)
         finally:
             if own:
                 ex.shutdown()
+        if exact:
+            acts = [f"{STEP_PREFIX}{a.name}" for a in self.ir.actions]
+            self.option_labels = [low.label for low in lows] + acts
         self.lows = lows
-        self.stats["low_level_solves"] += len(lows)
+        self.stats["low_level_solves"] += len(ks)
         t1 = time.perf_counter()
-        self._build_fidelity_tables()
-        self.high = HighLevel(self._expand, self._clock_of, self.n_options, self.option_labels)
-        self.high.ensure(self.roots())
+        if exact:
+            from .exact import build_high_level
+
+            self.exact = build_high_level(self, F, lows)
+            t_opt = time.perf_counter()
+            self.high = _ExactView(self)
+            self.exact.ensure(self.keys_of_codes(self.roots()))
+            self.stats["option_seconds"] = t_opt - t1
+        else:
+            self._build_fidelity_tables()
+            self.high = HighLevel(self._expand, self._clock_of, self.n_options, self.option_labels)
+            self.high.ensure(self.roots())
         t2 = time.perf_counter()
         self.stats.update(low_level_seconds=t1 - t0, high_level_seconds=t2 - t1, solve_seconds=t2 - t0)
         return {k: self.stats[k] for k in ("low_level_seconds", "high_level_seconds", "solve_seconds")}
+
+    def _remote_lows(self, ks, ex, exact: bool) -> list:
+        """Low-level solves as jobs (model text and parameters, not matrices) on another executor."""
+        from ..executors import map_jobs, model_source
+
+        src = model_source(self.ir)
+        jobs = [LowLevelJob(src.text, src.path, src.params, src.base_dir, k, self.backend, self.max_iter,
+                            src.files, exact, self.exits) for k in ks]
+        labels = [f"the low-level solve of {self.option_labels[i]}" for i in range(len(ks))]
+        return [self._adopt(low) for low in map_jobs(run_low_level_job, jobs, ex, labels=labels)]
 
     @property
     def base_dir(self) -> str:
         path = self.ir.path
         return str(Path(path).resolve().parent) if path not in ("", "<string>") else os.getcwd()
 
-    def _adopt(self, low: LowLevel) -> LowLevel:
+    def pair_label(self, k: int, j: int, y: int) -> str:
+        """Label of the option "target k, then target j" (j's own tracking digits ``y`` unless as initially)."""
+        from .exact import THEN
+
+        label = f"{self.targets[k]}{THEN}{self.targets[j]}"
+        if y != self.initial_tracking()[j]:
+            comps = self.ir.components
+            parts = [f"{comps[cid].name}={_fmt_value(comps[cid], (y // mul) % comps[cid].size)}"
+                     for cid, mul in self._ymul[j].items()]
+            label += "(" + ",".join(parts) + ")"
+        return label
+
+    def _adopt(self, low):
         """Attach a low level solved elsewhere to this decomposition's IR."""
         from .structure import low_level_ir
 
+        if self.fidelity == "exact":
+            low.spec = None
+            return low
         low.spec = low_level_ir(self.structure, low.spec.target)
         low.model.ir = low.spec.ir
         return low
@@ -344,9 +507,16 @@ class BiLevel:
 
     # ---------------------------------------------------------------- queries
     def hl_value_at_init(self) -> float:
-        """The high level's own estimate of the value under the initial distribution."""
+        """The high level's own value under the initial distribution.
+
+        At ``exact`` fidelity it is the exact return of the controller that
+        re-decides only where its option stops; :meth:`value_at_init` (which
+        re-decides at every step) is at least as large.
+        """
         self._require_solved()
         roots = self.roots()
+        if self.exact is not None:
+            return float(np.mean(self.exact.values(self.keys_of_codes(roots))))
         return float(np.mean(self.high.value_of(roots)))
 
     def controller(self, flat_model: Optional[CompiledModel] = None):
@@ -359,9 +529,49 @@ class BiLevel:
     def value_at_init(self) -> float:
         """Exact expected discounted return of the bi-level controller on the flat model (not a sample)."""
         self._require_solved()
+        if self.exact is not None:
+            return float(np.mean(self.exact.controller_values(self.keys_of_codes(self.roots()))))
         from .control import evaluate_controller
 
         return evaluate_controller(self)
+
+    def value(self, state) -> float:
+        """Exact expected discounted return of the controller from one flat state (as :meth:`value_at_init`).
+
+        Parameters
+        ----------
+        state:
+            A valuation dict, ``"x=1,y=2"`` text, or a flat code.
+        """
+        return float(self.values([self.state_code(state)])[0])
+
+    def values(self, codes) -> np.ndarray:
+        """:meth:`value` of each flat code."""
+        self._require_solved()
+        codes = np.atleast_1d(np.asarray(codes, dtype=np.int64))
+        if self.exact is not None:
+            return np.asarray(self.exact.controller_values(self.keys_of_codes(codes)))
+        from .control import evaluate_controller
+
+        return np.array([evaluate_controller(self, np.array([c]), np.array([1.0])) for c in codes])
+
+    def high_level_values(self, codes) -> np.ndarray:
+        """The high level's value at flat codes (exact fidelity: the non-interrupting controller's exact return)."""
+        self._require_solved()
+        codes = np.atleast_1d(np.asarray(codes, dtype=np.int64))
+        if self.exact is not None:
+            return self.exact.values(self.keys_of_codes(codes))
+        return self.high.value_of(codes)
+
+    def audit(self, n: int = 200, seed: int = 0, **options):
+        """Measure the controller against the flat optimum from random off-nominal states.
+
+        See :func:`mdpdsl.bilevel.audit.audit` (options ``min_value``,
+        ``max_memory``, ``flat``).
+        """
+        from .audit import audit
+
+        return audit(self, n, seed, **options)
 
     def plan(self, state, **options):
         """A contingency plan from any flat state (see :mod:`mdpdsl.bilevel.plan`)."""
@@ -457,9 +667,11 @@ class LowLevelJob:
     backend: str = "backward"
     max_iter: Optional[int] = None
     files: dict = None  # data files the model loads: path as written -> bytes (no shared file system needed)
+    exact: bool = False  # the exact fidelity's low level (see .exact.solve_target)
+    exits: tuple = ("continue",)
 
 
-def run_low_level_job(job: LowLevelJob) -> LowLevel:
+def run_low_level_job(job: LowLevelJob):
     """Compile and solve one low level from its job (runs on a worker).
 
     The IR objects of the result are dropped before it travels back: the
@@ -469,6 +681,12 @@ def run_low_level_job(job: LowLevelJob) -> LowLevel:
 
     mir = ModelSource(job.text, job.path, job.params, job.base_dir, job.files or {}).check()
     dec = derive_structure(mir)
+    if job.exact:
+        from .exact import flat_step, solve_target
+
+        bl = BiLevel(mir, backend=job.backend, max_iter=job.max_iter, exits=tuple(job.exits))
+        F, goals = flat_step(bl)
+        return solve_target(bl, F, goals, job.target)
     low = solve_low_level(dec, job.target, backend=job.backend, max_iter=job.max_iter)
     low.spec = _Target(job.target)
     low.model.ir = None
@@ -497,3 +715,44 @@ def _transitions(n, O, offered, reward, duration, rows, succ, weight, terminal) 
     indptr = np.zeros(n * O + 1, dtype=np.int64)
     np.cumsum(counts, out=indptr[1:])
     return Transitions(offered, reward, duration, indptr, s.astype(np.int64), w, terminal)
+
+
+def _fmt_value(comp, digit: int) -> str:
+    v = comp.value_of(int(digit))
+    return ("true" if v else "false") if comp.kind == "bool" else str(v)
+
+
+class _ExactView:
+    """The exact fidelity's high level seen as flat codes (what the reports and the decision graph read)."""
+
+    def __init__(self, bl: BiLevel):
+        self.bl = bl
+
+    @property
+    def _table(self):
+        return self.bl.exact.table
+
+    @property
+    def keys(self) -> np.ndarray:
+        return self._table[2][:self._table[5]]
+
+    @property
+    def codes(self) -> np.ndarray:
+        return self.bl.codes_of_keys(self.keys)
+
+    @property
+    def values(self) -> np.ndarray:
+        return self._table[3][:self._table[5]]
+
+    @property
+    def best(self) -> np.ndarray:
+        return self._table[4][:self._table[5]].astype(np.int64)
+
+    def ensure(self, codes) -> int:
+        return self.bl.exact.ensure(self.bl.keys_of_codes(codes))
+
+    def value_of(self, codes) -> np.ndarray:
+        return self.bl.exact.values(self.bl.keys_of_codes(codes))
+
+    def best_of(self, codes) -> np.ndarray:
+        return self.bl.exact.best(self.bl.keys_of_codes(codes))

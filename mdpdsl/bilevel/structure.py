@@ -437,8 +437,14 @@ class LowLevelIR:
     flat_terminal: Optional[ir.Node]  # the flat terminal condition in low-level numbering
 
 
-def low_level_ir(dec: Decomposition, k: Optional[int]) -> LowLevelIR:
-    """The IR of low level ``k`` (``None``: finish), built from the flat IR's own expressions."""
+def low_level_ir(dec: Decomposition, k: Optional[int], until_goal: bool = True) -> LowLevelIR:
+    """The IR of low level ``k`` (``None``: finish), built from the flat IR's own expressions.
+
+    With ``until_goal=False`` the low level does not end at its goal: it runs
+    on until the flat model ends, so its value at the goal is what the target's
+    own rewards and the obstacle terms still give afterwards (at least the
+    finish option's value there) — a continuation instead of 0.
+    """
     m = dec.ir
     comps = dec.low_level_components(k)
     acts = dec.low_level_actions(k)
@@ -467,7 +473,7 @@ def low_level_ir(dec: Decomposition, k: Optional[int]) -> LowLevelIR:
     rewards = [replace(r, value=sub(r.value), actions=_remap_actions(r.actions, amap)) for r in m.rewards if r.name in names]
     flat_terminal = sub(m.terminal)
     goal = sub(dec.targets[k].goal) if k is not None else None
-    if goal is None:
+    if goal is None or not until_goal:
         terminal = flat_terminal
     elif flat_terminal is None:
         terminal = goal

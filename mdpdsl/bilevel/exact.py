@@ -1,0 +1,534 @@
+"""The ``exact`` fidelity: options that see past their goal, primitive steps at events, and a
+controller that re-decides at every step.
+
+The flat step.  Every target's tracking update and rewards read telemetry and
+that target's own tracking only (the split checks it), so one evaluation of
+the flat model's expressions per telemetry state and *representative digit*
+``v`` — every target's own tracking set to its combination number ``v`` —
+gives every target's dynamics at once (:func:`flat_step`,
+:class:`~mdpdsl.bilevel.kernels.FlatStep`).  The low levels, their options
+and the controller's flat steps are all read from it: no low level is
+compiled on its own and nothing is projected from the flat matrices.
+
+Low levels.  Target ``k``'s low level (telemetry and ``k``'s tracking, the
+``obst`` terms and ``k``'s ``tgts`` terms) does not end at ``goal[k]``: it
+runs until the flat model ends, so once nothing of ``k`` can be collected any
+more its value is the finish value there (getting home before a deadline,
+out of a shadow) — an exit value that keeps a leg from stranding the mission.
+Options with other exit values reuse the same arrays (:data:`EXITS`): the leg
+of ``k`` ends once nothing of ``k`` is left, worth the ``continue`` value of
+another target ``j`` there ("k, then j", one option per open ``j`` and
+``j``-digit, offered only where ``j`` has that digit), so a leg keeps the
+time and resources the next leg needs.
+
+Options.  An option follows its low-level policy and hands control back
+(*stops*) where the flat model ends, where nothing of its target is left, and
+one step before any *event*: a step that changes any target's tracking, pays
+a ``tgts`` reward of another target, or takes a target's own action.  Between
+stops the flat step is the low level's step exactly (other targets' tracking
+stays as it is, no other target is paid), so the option models — the end
+distribution weighted by ``P * gamma^tau`` and the expected discounted
+reward, computed once per option — are exact on the flat model.  Events are
+decided by the high level itself with *primitive steps*: at a telemetry state
+where an event can happen every flat action is offered with the flat
+model's own outcomes.
+
+The high level is the semi-MDP over options and primitive steps on states
+``(telemetry, context)``, discovered and solved on demand (:mod:`.kernels`);
+because every option model is exact, its value is the exact expected return
+of the controller that decides, runs the option to its stop and decides
+again.  The controller re-decides at every step instead (option interruption,
+Sutton, Precup & Singh 1999): its value is at least the high level's, and it
+is computed exactly on the flat model (:meth:`ExactHighLevel.controller_values`).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from ..errors import Diagnostic, MdpdslError
+from .structure import FINISH
+
+__all__ = ["EXITS", "ExactLow", "flat_step", "solve_target", "solve_pairs", "ExactHighLevel", "build_high_level",
+           "DENSE_BYTES_PER_KEY", "dense_limit", "THEN"]
+
+#: What a target's leg counts once nothing more of the target can be collected: the finish value
+#: (``continue``: the low level just runs on), or one option per other open target ``j`` worth ``j``'s
+#: ``continue`` value there (``pairs``: "k, then j").
+EXITS = ("continue", "pairs")
+#: Separator in the label of a "k, then j" option: ``a>b``.
+THEN = ">"
+#: Bytes per key of a dense high-level table (value, best) plus the controller's memo (value).
+DENSE_BYTES_PER_KEY = 20
+
+
+def dense_limit() -> int:
+    """Largest dense high-level table (bytes): indexing values by key beats hashing while it is small."""
+    env = os.environ.get("MDPDSL_BILEVEL_DENSE_BYTES")
+    return int(env) if env else 256 << 20
+
+
+def _telemetry_strides(dec) -> dict:
+    """Stride of each telemetry component (flat cid) in the telemetry index: the clock outermost, then the
+    other telemetry components in reverse declaration order (the numbering of the finish low level)."""
+    m = dec.ir
+    tel = dec.low_level_components(None)
+    clock = m.clock
+    order = [clock.cid] + [c for c in reversed(tel) if c != clock.cid]
+    out, acc = {}, 1
+    for cid in reversed(order):
+        out[cid] = acc
+        acc *= m.components[cid].size
+    return out
+
+
+def _evaluate(lowering, block):
+    """The flat block evaluator's arrays (terminal, avail, cols, probs, entries, R, parts)."""
+    res = lowering.evaluate(block, want_parts=True)
+    if isinstance(res, tuple):
+        return res
+    return (res.terminal, res.avail, res.cols, res.probs, res.entries, res.R, res.parts)  # pragma: no cover
+
+
+# ---------------------------------------------------------------- the flat step
+
+def flat_step(bl):
+    """The flat model's step per telemetry state and representative digit (:class:`~.kernels.FlatStep`).
+
+    Also returns each target's goal mask over ``(z, v)``.  Raises ``E701``
+    when a target's own action changes another target's tracking or pays
+    its reward (the options rely on it).
+    """
+    from . import kernels
+
+    dec = bl.structure
+    m = dec.ir
+    K = bl.n_targets
+    A = len(m.actions)
+    O = max((len(a.outcomes) for a in m.actions), default=1)
+    nZ = bl.nZ
+    ysize = bl.ysize
+    V = int(ysize.max()) if K else 1
+    zs = bl._zs
+    tel_code = bl.telemetry_codes()
+    track = bl.tracking_codes()
+    rest = bl.rest_code
+    flat = bl.flat
+    codec = bl.codec
+    owner = np.full(A, -1, dtype=np.int64)
+    for j, t in enumerate(dec.targets):
+        owner[list(t.actions)] = j
+    tgt_of_term = {name: j for j, t in enumerate(dec.targets) for name in t.rewards}
+    obst = set(dec.obst_rewards)
+    ydt = np.int8 if V <= 127 else (np.int16 if V <= 32767 else np.int32)
+    zdt = np.int32 if nZ < 2 ** 31 else np.int64
+    term_z = np.zeros(nZ, dtype=bool)
+    avail = np.zeros((nZ, A, V), dtype=bool)
+    pp = np.zeros((nZ, A, O, V))
+    pz = np.zeros((nZ, A, O, V), dtype=zdt)
+    pg = np.zeros((nZ, A, O, K, V), dtype=ydt)
+    r0 = np.zeros((nZ, A))
+    paid_rows = []  # (z0, rr block (n, A, K, V)) of chunks
+    goals = [np.zeros((nZ, V), dtype=bool) for _ in range(K)]
+    # How to read the next telemetry index and each target's next digit off a flat code.
+    tel = sorted(zs)
+    tel_fs = np.array([codec.strides[c] for c in tel], dtype=np.int64)
+    tel_sz = np.array([m.components[c].size for c in tel], dtype=np.int64)
+    tel_zs = np.array([zs[c] for c in tel], dtype=np.int64)
+    trk = [sorted(bl._ymul[j].items()) for j in range(K)]
+    trk_ptr = np.cumsum([0] + [len(x) for x in trk]).astype(np.int64)
+    trk_fs = np.array([codec.strides[c] for x in trk for c, _ in x], dtype=np.int64)
+    trk_sz = np.array([m.components[c].size for x in trk for c, _ in x], dtype=np.int64)
+    trk_mul = np.array([mul for x in trk for _, mul in x], dtype=np.int64)
+    chunk = max(1, (1 << 20) // max(1, A * O * V))
+    for lo in range(0, nZ, chunk):
+        z = np.arange(lo, min(nZ, lo + chunk), dtype=np.int64)
+        n = z.size
+        vv = np.tile(np.arange(V), n)
+        codes = np.repeat(tel_code[z], V) + rest
+        for j in range(K):
+            codes += track[j][np.where(vv < ysize[j], vv, 0)]
+        block = flat.batch_block(codes)
+        term, av, cols, probs, entries, _R, parts = _evaluate(flat, block)
+        term_z[lo:lo + n] = term.reshape(n, V)[:, 0]
+        prob = entries.astype(np.float64) if probs is None else np.where(entries, probs, 0.0)
+        bad = kernels.fill_step(np.ascontiguousarray(cols, dtype=np.int64), np.ascontiguousarray(prob), V, lo,
+                                tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz, trk_mul, owner, ysize, pz, pg, pp)
+        if bad[0] >= 0:
+            r, a, _i, j = bad
+            _unsound(bl, a, j, "changes the tracking of", int(codes[r]))
+        sl = slice(lo, lo + n)
+        avv = av.reshape(n, V, A)
+        avail[sl] = avv.transpose(0, 2, 1)
+        first = np.argmax(avv, axis=1)  # where each action is available, to read its telemetry-only reward
+        rr = np.zeros((n, A, K, V))
+        for name, per_action in parts.items():
+            j = tgt_of_term.get(name)
+            for a, arr in enumerate(per_action):
+                if arr is None:
+                    continue
+                val = np.broadcast_to(np.asarray(arr, dtype=np.float64), (n * V,)).reshape(n, V)
+                if name in obst:
+                    r0[sl, a] += val[np.arange(n), first[:, a]] * avv[np.arange(n), first[:, a], a]
+                elif j is not None:
+                    val = np.where(avv[:, :, a], val, 0.0)
+                    if owner[a] >= 0 and owner[a] != j and np.any(val[:, :ysize[j]] != 0):
+                        r = int(np.argwhere(val[:, :ysize[j]] != 0)[0][0])
+                        _unsound(bl, a, j, "pays a reward of", int(codes[r * V]))
+                    rr[:, a, j, :] += val
+        for j, t in enumerate(dec.targets):
+            with np.errstate(all="ignore"):
+                g = np.broadcast_to(np.asarray(block.ev.value(t.goal)), (n * V,)).reshape(n, V)
+            goals[j][sl] = g
+        nz_rows = np.flatnonzero(rr.reshape(n * A, -1).any(axis=1))
+        if nz_rows.size:
+            paid_rows.append((lo * A + nz_rows, rr.reshape(n * A, K, V)[nz_rows]))
+    rrow = np.full(nZ * A, -1, dtype=np.int32)
+    if paid_rows:
+        rows = np.concatenate([r for r, _ in paid_rows])
+        rrv = np.concatenate([v for _, v in paid_rows])
+        rrow[rows] = np.arange(rows.size, dtype=np.int32)
+    else:
+        rrv = np.zeros((1, max(K, 1), V))
+    rrow = rrow.reshape(nZ, A)
+    ev = np.zeros((max(K, 1), nZ, A), dtype=bool)
+    touch = np.zeros((nZ, A), dtype=bool)
+    kernels.step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch)
+    F = kernels.FlatStep(np.int64(nZ), np.int64(nZ // m.clock.size), np.int64(K), np.int64(A), np.int64(O),
+                         ysize, term_z, avail, pp, pz, pg, r0, rrow, rrv, owner, touch, ev)
+    return F, goals
+
+
+def _unsound(bl, a: int, i: int, what: str, code: int):
+    """``E701``: a target's own action ``a`` changes or pays another target ``i``."""
+    dec = bl.structure
+    m = dec.ir
+    j = next(q for q, t in enumerate(dec.targets) if a in t.actions)
+    raise MdpdslError(Diagnostic(
+        "E701", f"the decomposition is unsound: action '{m.actions[a].name}' belongs to target "
+                f"'{dec.targets[j].label}' but {what} target '{dec.targets[i].label}'",
+        m.actions[a].span, m.path, example_state=bl.codec.state(int(code)),
+        hint="let a target's own actions change only that target's tracking and pay only its rewards "
+             "(index the reward by the target and tie it to the action: reward tgts r[k in S] : ... on act[k])"),
+        {m.path: m.text})
+
+
+# ---------------------------------------------------------------- low levels and options
+
+@dataclass
+class ExactLow:
+    """One option of the exact fidelity: a target's low level (or finish) solved for one exit value."""
+
+    label: str
+    target: Optional[int]  # index into the targets; None = finish
+    exit: str  # "continue" or "pairs"
+    ysize: int
+    values: np.ndarray  # (nZ * Y,) low-level value at (z, y) -> z * Y + y
+    actions: np.ndarray  # (nZ * Y,) flat action of the low-level policy (-1: none)
+    reach: np.ndarray  # (nZ * Y,) something of the target can still be collected (all True for finish)
+    goal: np.ndarray  # (nZ * Y,) goal[k] holds (reported; the low level runs on past it)
+    requires: tuple = (-1, 0)  # (target j, digit): offered only where j has that digit (-1: anywhere)
+    stop: Optional[np.ndarray] = field(default=None, repr=False)
+    om: Optional[tuple] = field(default=None, repr=False)  # option model: (eptr, eidx, ew, reward, duration)
+    iterations: int = 0
+    solve_seconds: float = 0.0
+    option_seconds: float = 0.0
+    compile_seconds: float = 0.0
+    spec: object = field(default=None, repr=False)  # the low level's IR (structure.LowLevelIR), attached by BiLevel
+    flat: object = field(default=None, repr=False)  # the FlatStep it was solved on, attached by BiLevel
+
+    @property
+    def n_states(self) -> int:
+        return int(self.values.size)
+
+
+def _allowed(bl, k: Optional[int]) -> np.ndarray:
+    """Flat actions of low level ``k``: the shared ones and ``k``'s own."""
+    dec = bl.structure
+    out = np.zeros(len(dec.ir.actions), dtype=bool)
+    out[dec.low_level_actions(k)] = True
+    return out
+
+
+def solve_target(bl, F, goals, k: Optional[int]) -> ExactLow:
+    """Target ``k``'s ``continue`` option (``None``: finish): what is reachable, the low level's values and policy.
+
+    Raises ``E702`` when the target's goal can never hold.
+    """
+    from . import kernels
+
+    t0 = time.perf_counter()
+    nZ = int(F.nZ)
+    t = -1 if k is None else k
+    Y = 1 if k is None else int(bl.ysize[k])
+    if k is not None and not goals[k][:, :Y].any():
+        m = bl.ir
+        raise MdpdslError(Diagnostic("E702", f"goal[{bl.targets[k]}] can never hold: no state satisfies it",
+                                     m.spans.get("goal") or m.spans.get("model"), m.path,
+                                     hint="check the goal declaration (or, without one, that the target's bool "
+                                          "tracking components can all become true)"), {m.path: m.text})
+    allowed = _allowed(bl, k)
+    own = np.zeros(nZ * Y, dtype=bool)
+    reach = np.ones(nZ * Y, dtype=bool)
+    if k is not None:
+        kernels.low_reach(F, t, Y, allowed, own, reach)
+    values, actions, iterations = _solve(bl, F, t, Y, allowed, None, reach)
+    goal = goals[k][:, :Y].reshape(-1) if k is not None else np.zeros(nZ, dtype=bool)
+    return ExactLow(FINISH if k is None else bl.targets[k], k, "continue", Y, values, actions, reach, goal,
+                    iterations=iterations, solve_seconds=time.perf_counter() - t0)
+
+
+def solve_pairs(bl, F, base: list, executor=None) -> list:
+    """The "k, then j" options: target k's leg ends once nothing of k is left, worth j's continue value there.
+
+    One per ordered pair of targets and per digit of ``j`` from which
+    something of ``j`` can still be collected; offered only where ``j`` has
+    that digit.
+    """
+    K = bl.n_targets
+    if "pairs" not in bl.exits or K < 2:
+        return []
+    fin = np.asarray(base[K].values)
+    jobs = []
+    for k in range(K):
+        for j in range(K):
+            if j == k:
+                continue
+            lj = base[j]
+            for y in range(lj.ysize):
+                if lj.reach[y::lj.ysize].any():  # something of j is left from this digit on
+                    jobs.append((k, j, y))
+
+    def run(job):
+        k, j, y = job
+        t0 = time.perf_counter()
+        lj, lk = base[j], base[k]
+        h = np.maximum(lj.values[y::lj.ysize], fin)
+        values, actions, iterations = _solve(bl, F, k, lk.ysize, _allowed(bl, k), h, lk.reach)
+        return ExactLow(bl.pair_label(k, j, y), k, "pairs", lk.ysize, values, actions, lk.reach, lk.goal, (j, y),
+                        iterations=iterations, solve_seconds=time.perf_counter() - t0)
+
+    if executor is None:
+        return [run(job) for job in jobs]
+    return list(executor.map(run, jobs))
+
+
+def _solve(bl, F, t, Y, allowed, exit_h, reach):
+    """Values, flat actions and sweeps of a low level (with the leg's exit value ``exit_h``, if any)."""
+    from . import kernels
+
+    if bl.backend != "backward" or bl.max_iter is not None:
+        return _generic_solve(bl, F, t, Y, allowed, exit_h, reach)
+    nZ = int(F.nZ)
+    values = np.zeros(nZ * Y)
+    actions = np.full(nZ * Y, -1, dtype=np.int64)
+    h = exit_h if exit_h is not None else np.zeros(nZ)
+    kernels.low_solve(F, t, Y, allowed, h, exit_h is not None, reach, float(bl.ir.discount), values, actions)
+    return values, actions, int(bl.ir.clock.size)
+
+
+def _generic_solve(bl, F, t, Y, allowed, exit_h, reach):
+    """Solve a low level with the configured backend (e.g. value iteration with an iteration cap)."""
+    import scipy.sparse as sp
+
+    from ..model import CompiledModel, RewardParts, StateCodec
+    from ..solvers.base import solve
+
+    nZ, A, O = int(F.nZ), int(F.n_actions), int(F.n_out)
+    acts = np.flatnonzero(allowed)
+    S, na = nZ * Y, acts.size
+    z = np.repeat(np.arange(nZ), Y)
+    y = np.tile(np.arange(Y), nZ)
+    done = ~reach if exit_h is not None else np.zeros(S, dtype=bool)
+    live = ~F.term_z[z] & ~done
+    mask = F.avail[z[:, None], acts[None, :], y[:, None]] & live[:, None]
+    p = F.pp[z[:, None, None], acts[None, :, None], np.arange(O)[None, None, :], y[:, None, None]]
+    z2 = F.pz[z[:, None, None], acts[None, :, None], np.arange(O)[None, None, :], y[:, None, None]].astype(np.int64)
+    y2 = F.pg[z[:, None, None], acts[None, :, None], np.arange(O)[None, None, :], t, y[:, None, None]].astype(np.int64) \
+        if t >= 0 else np.zeros_like(z2)
+    s2 = z2 * Y + y2
+    R = F.r0[z[:, None], acts[None, :]].copy()
+    if t >= 0:
+        rows = F.rrow[z[:, None], acts[None, :]]
+        R += np.where(rows >= 0, F.rrv[np.maximum(rows, 0), t, y[:, None]], 0.0)
+    keep = (p > 0) & mask[:, :, None]
+    if exit_h is not None:
+        # The exit value counts on the step that ends the leg.
+        into = keep & done[s2] & ~F.term_z[z2]
+        R += bl.ir.discount * np.where(into, p * exit_h[z2], 0.0).sum(axis=2)
+        keep &= ~done[s2]
+    R = np.where(mask, R, 0.0)
+    counts = keep.sum(axis=2).reshape(-1)
+    indptr = np.zeros(S * na + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    P = sp.csr_array((p[keep], s2[keep], indptr), shape=(S * na, S))
+    layers = np.arange(0, S + 1, Y * int(F.zlayer), dtype=np.int64)
+    codec = StateCodec([], [], None)
+    model = CompiledModel("low", bl.ir.discount, [bl.ir.actions[a].name for a in acts], P, R, mask, F.term_z[z] | done,
+                          np.zeros(1, dtype=np.int64), np.ones(1), codec, RewardParts([], [], S, na), layers, "t")
+    pol = solve(model, bl.backend, max_iter=bl.max_iter)
+    actions = np.where(pol.actions >= 0, acts[np.maximum(pol.actions, 0)], -1)
+    values = np.where(done & ~F.term_z[z], exit_h[z] if exit_h is not None else 0.0, pol.values)
+    return np.asarray(values, dtype=np.float64), actions.astype(np.int64), int(pol.iterations)
+
+
+def build_options(bl, F, lows) -> None:
+    """Stops and option models of every option (in place)."""
+    from . import kernels
+
+    gamma = float(bl.ir.discount)
+    ev_count = F.ev.sum(axis=0).astype(np.int32) if bl.n_targets else np.zeros((int(F.nZ), int(F.n_actions)),
+                                                                               dtype=np.int32)
+    for low in lows:
+        t0 = time.perf_counter()
+        t = -1 if low.target is None else low.target
+        stop = np.zeros(low.n_states, dtype=bool)
+        kernels.option_stops(F, t, low.ysize, low.actions, low.reach, ev_count, stop)
+        low.stop = stop
+        low.om = kernels.option_model(F, t, low.ysize, low.actions, stop, gamma)
+        low.option_seconds = time.perf_counter() - t0
+
+
+def _prim_states(F) -> np.ndarray:
+    """Telemetry states where an event can happen: every flat action is offered there as a primitive step."""
+    own = (F.owner >= 0)[None, :, None] & F.avail  # (nZ, A, V)
+    out = own.any(axis=(1, 2)) | (F.ev.any(axis=0) & F.avail.any(axis=2)).any(axis=1)
+    return out & ~F.term_z
+
+
+def build_high_level(bl, F, lows) -> "ExactHighLevel":
+    build_options(bl, F, lows)
+    return ExactHighLevel(bl, F, lows)
+
+
+class ExactHighLevel:
+    """The high level and the controller of the exact fidelity (a thin layer over :mod:`.kernels`).
+
+    States are keys ``context * nZ + telemetry`` (see :mod:`.kernels`);
+    :class:`~mdpdsl.bilevel.BiLevel` converts flat codes.
+    """
+
+    def __init__(self, bl, F, lows):
+        from . import kernels
+
+        K = bl.n_targets
+        NO = len(lows)
+        nZ = int(F.nZ)
+        sizes = [low.n_states for low in lows]
+        loff = np.zeros(NO + 1, dtype=np.int64)
+        np.cumsum(sizes, out=loff[1:])
+        cat = np.concatenate
+        eptrs, ez, ey, ew = [np.zeros(1, dtype=np.int64)], [], [], []
+        e_off = 0
+        ydt = np.int8 if int(bl.ysize.max(initial=1)) <= 127 else np.int32
+        for low in lows:
+            a, b, c, _r, _d = low.om
+            eptrs.append(a[1:] + e_off)
+            ez.append((b // low.ysize).astype(np.int32))
+            ey.append((b % low.ysize).astype(ydt))
+            ew.append(c)
+            e_off += int(a[-1])
+        max_row = sum(int(np.diff(low.om[0]).max(initial=0)) for low in lows)
+        n_keys = nZ * int(bl.n_contexts)
+        self.dense = DENSE_BYTES_PER_KEY * n_keys <= dense_limit()
+        self.n_keys = n_keys
+        self.flat = F
+        self.dims = kernels.Dims(nZ=F.nZ, zlayer=F.zlayer, K=np.int64(K), NO=np.int64(NO),
+                                 gamma=np.float64(bl.ir.discount), n_actions=F.n_actions, n_out=F.n_out,
+                                 max_succ=np.int64(max_row + int(F.n_actions) * int(F.n_out) + 1))
+        self.opts = kernels.Opts(
+            otarget=np.array([-1 if low.target is None else low.target for low in lows], dtype=np.int64),
+            oreq_t=np.array([low.requires[0] for low in lows], dtype=np.int64),
+            oreq_y=np.array([low.requires[1] for low in lows], dtype=np.int64),
+            loff=loff, pol=cat([low.actions for low in lows]).astype(np.int64),
+            stop=cat([low.stop for low in lows]), Ropt=cat([low.om[3] for low in lows]),
+            Eptr=cat(eptrs), Ez=cat(ez), Ey=cat(ey), Ew=cat(ew))
+        self.steps = kernels.Steps(term_z=F.term_z, prim=_prim_states(F), owner=F.owner, avail=F.avail, pp=F.pp,
+                                   pz=F.pz, pg=F.pg, r0=F.r0, rrow=F.rrow, rrv=F.rrv, touch=F.touch,
+                                   cstride=bl.cstride, ysize=bl.ysize)
+        self.data = (self.dims, self.opts, self.steps)
+        self.duration = cat([low.om[4] for low in lows])
+        self.table = kernels.new_table(self.dense, n_keys)
+        self._memo = None
+
+    @property
+    def memo(self):
+        if self._memo is None:
+            from . import kernels
+
+            self._memo = kernels.new_memo(self.dense, self.n_keys)
+        return self._memo
+
+    @memo.setter
+    def memo(self, value):
+        self._memo = value
+
+    # ---------------------------------------------------------------- the high level
+    def ensure(self, keys) -> int:
+        """Discover and solve the high level at ``keys`` (and everything they lead to); returns how many are new."""
+        from . import kernels
+
+        keys = np.ascontiguousarray(keys, dtype=np.int64)
+        *tab, new = kernels.hl_ensure(*self.data, self.dense, *self.table, keys)
+        self.table = tuple(tab)
+        return int(new)
+
+    @property
+    def n_states(self) -> int:
+        return int(self.table[5])
+
+    def slots(self, keys) -> np.ndarray:
+        from . import kernels
+
+        keys = np.ascontiguousarray(keys, dtype=np.int64)
+        self.ensure(keys)
+        return kernels.hl_lookup(self.dense, self.table[0], self.table[1], self.table[3], keys)
+
+    def values(self, keys) -> np.ndarray:
+        """The high level's value (the non-interrupting controller's exact return) at each key."""
+        s = self.slots(keys)
+        return np.where(s >= 0, self.table[3][np.maximum(s, 0)], 0.0)
+
+    def best(self, keys) -> np.ndarray:
+        s = self.slots(keys)
+        return np.where(s >= 0, self.table[4][np.maximum(s, 0)], -1).astype(np.int64)
+
+    def q_values(self, key: int) -> np.ndarray:
+        """Q of every option and primitive step at one key (NaN: not offered)."""
+        from . import kernels
+
+        self.ensure(np.array([key], dtype=np.int64))
+        return kernels.state_q(*self.data, self.dense, self.table[0], self.table[1], self.table[3], self.table[4],
+                               np.int64(key))
+
+    # ---------------------------------------------------------------- the controller
+    def decide(self, keys):
+        """``(decision, flat action)`` of the controller at each key (-1 at terminal states)."""
+        from . import kernels
+
+        keys = np.ascontiguousarray(keys, dtype=np.int64)
+        *tab, dec, act = kernels.ctrl_steps(*self.data, self.dense, *self.table, keys)
+        self.table = tuple(tab)
+        return dec, act
+
+    def controller_values(self, keys) -> np.ndarray:
+        """Exact expected discounted return of the (interrupting) controller from each key."""
+        from . import kernels
+
+        keys = np.ascontiguousarray(keys, dtype=np.int64)
+        out = kernels.ctrl_values(*self.data, self.dense, *self.table, *self.memo, keys)
+        self.table = tuple(out[:6])
+        self.memo = tuple(out[6:10])
+        return out[10]
+
+    def step(self, key: int, decision: int):
+        """Successor keys (-1: the flat model ended), probabilities, reward and flat action of one decision."""
+        from . import kernels
+
+        ks, ps, r, a = kernels.step(*self.data, np.int64(key), np.int64(decision))
+        return ks, ps, float(r), int(a)

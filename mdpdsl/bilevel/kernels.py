@@ -1,0 +1,944 @@
+"""numba kernels of the exact bi-level split (imported lazily: numba costs start-up time).
+
+States are pairs ``(z, c)``: ``z`` the telemetry index (clock outermost) and
+``c`` the *context*, a mixed-radix number over the targets' own tracking
+(target ``j``'s digit ``y_j`` has stride ``cstride[j]``).  A state's key is
+``c * nZ + z``.
+
+Everything rests on :class:`FlatStep`, the flat model's one-step dynamics
+per telemetry state and target digit (built by :mod:`mdpdsl.bilevel.exact`):
+the low levels are solved on it (:func:`low_solve`), the options' models are
+computed from it (:func:`option_model`), and the controller's flat steps are
+read from it.
+
+The high level's values live in a *table* ``(tkeys, tslot, skey, V, best, n)``:
+
+- dense (when every key fits in memory): ``V`` and ``best`` are indexed by
+  the key itself; ``V`` is NaN at a state not discovered yet (so a lookup
+  reads one array); ``tkeys``/``tslot`` are unused;
+- hashed: ``tkeys``/``tslot`` are an open-addressing hash table from key to
+  slot, ``V``/``best`` are per slot and grow by doubling.
+
+``skey[:n]`` lists the discovered keys in discovery order in both cases.
+Every function that may insert returns the (possibly reallocated) arrays.
+The controller's exact values are memoised in a second table of the same
+kind, ``(mkeys, mslot, mval, mn)`` (dense: ``mval`` by key, NaN = unknown).
+
+Option ``o`` (of target ``otarget[o]``, or -1 for finish) at ``(z, c)`` runs
+from its low-level state ``z * Y + y(c)`` (global id ``g`` after the offset
+``loff[o]``; ``y`` the target's digit, ``Y`` their number); it is offered
+unless ``stop[g]``, and only in contexts where target ``oreq_t[o]`` (if any)
+has digit ``oreq_y[o]``.  Its value is ``Ropt[g] + sum_e Ew[e] * V(end_e)``:
+the option model's end distribution (local low-level states), weighted by
+``P * gamma^tau``, ends lifted with ``c`` changed only in the target's digit.
+A primitive step (offered where ``prim[z]``) is one flat action with the
+flat model's own outcomes.  ``best`` is an option index ``0..NO-1`` or
+``NO + a`` for flat action ``a``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import namedtuple
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+from numba import literally, njit  # noqa: E402
+
+__all__ = ["FlatStep", "HLData", "new_table", "new_memo", "hl_ensure", "hl_lookup", "ctrl_values", "ctrl_steps",
+           "state_q", "step", "low_solve", "low_reach", "option_stops", "option_model", "UNKNOWN"]
+
+#: The flat model's step, evaluated per telemetry state ``z`` and *representative digit* ``v`` (every
+#: target's own tracking set to its combination number ``v``; a target's updates and rewards read only its
+#: own tracking, so one evaluation gives every target's): availability ``avail[z, a, v]``, outcome
+#: probabilities ``pp[z, a, i, v]``, next telemetry ``pz[z, a, i, v]``, each target's next digit
+#: ``pg[z, a, i, j, v]``, obstacle rewards ``r0[z, a]``, target rewards ``rrv[rrow[z, a], j, v]`` (rows only
+#: where some target is paid), ``owner[a]`` (the target an action belongs to, or -1), ``touch[z, a]`` (the
+#: step may change a digit or pay a target), ``ev[j, z, a]`` (shared action ``a`` at ``z`` is an event of
+#: target ``j`` for some digit), ``term_z[z]`` (the flat model is over).
+FlatStep = namedtuple("FlatStep", [
+    "nZ", "zlayer", "K", "n_actions", "n_out", "ysize", "term_z", "avail", "pp", "pz", "pg", "r0", "rrow", "rrv",
+    "owner", "touch", "ev",
+])
+
+# The high level's data comes in three parts: numba passes one large tuple to a helper function very
+# slowly (it copies it), small ones fast.
+#: Sizes: telemetry states, states per clock layer, targets, options, discount, flat actions, outcomes per
+#: action, most successors of one high-level state.
+Dims = namedtuple("Dims", ["nZ", "zlayer", "K", "NO", "gamma", "n_actions", "n_out", "max_succ"])
+#: The options: target (or -1), required other target and digit, offsets of their low-level states, policy
+#: (flat action), stop, option reward, end distribution (CSR: each end's telemetry ``Ez`` and own digit ``Ey``).
+Opts = namedtuple("Opts", ["otarget", "oreq_t", "oreq_y", "loff", "pol", "stop", "Ropt", "Eptr", "Ez", "Ey", "Ew"])
+#: The flat step (see :data:`FlatStep`) with the context numbering and where primitive steps are offered.
+Steps = namedtuple("Steps", ["term_z", "prim", "owner", "avail", "pp", "pz", "pg", "r0", "rrow", "rrv", "touch",
+                             "cstride", "ysize"])
+
+_EMPTY = -1
+#: ``best`` where no decision has been taken (a state not solved yet).
+UNKNOWN = -2
+_MULT = np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15, Fibonacci hashing
+
+
+def new_table(dense: bool, n_keys: int, capacity: int = 4096):
+    """An empty high-level table ``(tkeys, tslot, skey, V, best, n)``."""
+    if dense:
+        return (np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(capacity, dtype=np.int64),
+                np.full(n_keys, np.nan), np.full(n_keys, UNKNOWN, dtype=np.int32), 0)
+    cap = 1
+    while cap < 2 * capacity:
+        cap *= 2
+    return (np.full(cap, _EMPTY, dtype=np.int64), np.zeros(cap, dtype=np.int64),
+            np.zeros(capacity, dtype=np.int64), np.zeros(capacity), np.zeros(capacity, dtype=np.int32), 0)
+
+
+def new_memo(dense: bool, n_keys: int, capacity: int = 4096):
+    """An empty memo of controller values ``(mkeys, mslot, mval, mn)``."""
+    if dense:
+        return np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.full(n_keys, np.nan), 0
+    cap = 1
+    while cap < 2 * capacity:
+        cap *= 2
+    return np.full(cap, _EMPTY, dtype=np.int64), np.zeros(cap, dtype=np.int64), np.zeros(capacity), 0
+
+
+# ---------------------------------------------------------------- hashing
+
+@njit(cache=True, nogil=True, inline="always")
+def _slot_of(h, mask):
+    x = h * _MULT
+    return (x ^ (x >> 29)) & mask
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _hfind(tkeys, tslot, key):
+    mask = tkeys.size - 1
+    i = _slot_of(key, mask)
+    while True:
+        k = tkeys[i]
+        if k == key:
+            return tslot[i]
+        if k == _EMPTY:
+            return -1
+        i = (i + 1) & mask
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _hput(tkeys, tslot, key, slot):
+    mask = tkeys.size - 1
+    i = _slot_of(key, mask)
+    while tkeys[i] != _EMPTY:
+        i = (i + 1) & mask
+    tkeys[i] = key
+    tslot[i] = slot
+
+
+@njit(cache=True, nogil=True)
+def _rehash(tkeys, tslot, need):
+    """A hash table with room for ``need`` keys (the old one if it has)."""
+    if 2 * need <= tkeys.size:
+        return tkeys, tslot
+    cap = tkeys.size
+    while cap < 2 * need:
+        cap *= 2
+    nk = np.full(cap, _EMPTY, dtype=np.int64)
+    ns = np.zeros(cap, dtype=np.int64)
+    for i in range(tkeys.size):
+        if tkeys[i] != _EMPTY:
+            _hput(nk, ns, tkeys[i], tslot[i])
+    return nk, ns
+
+
+@njit(cache=True, nogil=True)
+def _grow_i64(a, n, need):
+    if need <= a.size:
+        return a
+    cap = max(a.size, 16)
+    while cap < need:
+        cap *= 2
+    b = np.empty(cap, dtype=a.dtype)
+    b[:n] = a[:n]
+    return b
+
+
+@njit(cache=True, nogil=True)
+def _grow_f64(a, n, need):
+    if need <= a.size:
+        return a
+    cap = max(a.size, 16)
+    while cap < need:
+        cap *= 2
+    b = np.empty(cap)
+    b[:n] = a[:n]
+    return b
+
+
+@njit(cache=True, nogil=True)
+def _grow_i32(a, n, need):
+    if need <= a.size:
+        return a
+    cap = max(a.size, 16)
+    while cap < need:
+        cap *= 2
+    b = np.empty(cap, dtype=np.int32)
+    b[:n] = a[:n]
+    return b
+
+
+# ---------------------------------------------------------------- the tables, dense or hashed
+# ``dense`` is a compile-time constant (the entry points call ``literally``): each variant is its own
+# specialisation, and numba prunes the other variant's branch, so no inner loop carries its code.
+
+@njit(cache=True, nogil=True)
+def _tfind(dense, tkeys, tslot, V, key):
+    """Index of ``key`` into ``V``/``best`` (-1 if unknown)."""
+    if dense:
+        return key if not np.isnan(V[key]) else -1
+    else:
+        return _hfind(tkeys, tslot, key)
+
+
+@njit(cache=True, nogil=True)
+def _tins(dense, tkeys, tslot, skey, V, key, n):
+    """Record a newly discovered key as the ``n``-th (room reserved); returns its index into ``V``/``best``."""
+    skey[n] = key
+    if dense:
+        V[key] = 0.0  # discovered; its value comes in clock order, before anything reads it
+        return key
+    else:
+        _hput(tkeys, tslot, key, n)
+        return n
+
+
+@njit(cache=True, nogil=True)
+def _tres(dense, tkeys, tslot, skey, V, best, n, extra):
+    """Room for ``extra`` more states."""
+    need = n + extra
+    if dense:
+        return tkeys, tslot, _grow_i64(skey, n, need), V, best
+    else:
+        tkeys, tslot = _rehash(tkeys, tslot, need)
+        return tkeys, tslot, _grow_i64(skey, n, need), _grow_f64(V, n, need), _grow_i32(best, n, need)
+
+
+@njit(cache=True, nogil=True)
+def _mfind(dense, mkeys, mslot, mval, key):
+    """Index of ``key`` into the memo's ``mval`` (-1 if unknown; a dense memo holds NaN there)."""
+    if dense:
+        return key if not np.isnan(mval[key]) else -1
+    else:
+        return _hfind(mkeys, mslot, key)
+
+
+@njit(cache=True, nogil=True)
+def _mins(dense, mkeys, mslot, mval, key, mn):
+    """Record ``key`` as the ``mn``-th memo entry, not evaluated yet; returns the (grown) memo arrays."""
+    if dense:
+        mval[key] = np.inf
+        return mkeys, mslot, mval
+    else:
+        mkeys, mslot = _rehash(mkeys, mslot, mn + 1)
+        mval = _grow_f64(mval, mn, mn + 1)
+        _hput(mkeys, mslot, key, mn)
+        mval[mn] = np.nan
+        return mkeys, mslot, mval
+
+
+# ---------------------------------------------------------------- the flat step, per target
+# Helpers take the few arrays they need, never the data tuples: numba copies a large aggregate argument on
+# every call, which costs far more than the helper's work.  The per-state functions unpack the tuples once.
+
+@njit(cache=True, nogil=True, inline="always")
+def _digit(cstride, ysize, c, j):
+    return (c // cstride[j]) % ysize[j]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _digits(cstride, ysize, K, c, dig):
+    for j in range(K):
+        dig[j] = (c // cstride[j]) % ysize[j]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _treward(rrow, rrv, z, a, j, v):
+    """Target ``j``'s reward for flat action ``a`` at telemetry ``z`` with its digit ``v``."""
+    r = rrow[z, a]
+    return rrv[r, j, v] if r >= 0 else 0.0
+
+
+@njit(cache=True, nogil=True)
+def _step_next(touch, owner, pg, cstride, K, z, a, i, c, dig):
+    """Context after outcome ``i`` of flat action ``a`` at telemetry ``z`` (``dig``: the digits of ``c``)."""
+    if not touch[z, a]:
+        return c
+    j = owner[a]
+    if j >= 0:  # a target's own action changes only that target's digit
+        return c + cstride[j] * (pg[z, a, i, j, dig[j]] - dig[j])
+    out = 0
+    for j in range(K):
+        out += cstride[j] * pg[z, a, i, j, dig[j]]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _step_reward(r0, rrow, rrv, K, z, a, dig):
+    r = r0[z, a]
+    row = rrow[z, a]
+    if row >= 0:
+        for j in range(K):
+            r += rrv[row, j, dig[j]]
+    return r
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _action_v(owner, a, dig):
+    """The representative digit an action's availability and outcomes are read at (its owner's digit)."""
+    j = owner[a]
+    return dig[j] if j >= 0 else 0
+
+
+# ---------------------------------------------------------------- options
+
+@njit(cache=True, nogil=True, inline="always")
+def _gid(otarget, loff, cstride, ysize, dig, o, z):
+    """Global id of option ``o``'s low-level state at telemetry ``z`` (``dig``: the context's digits), its
+    target's digit and that digit's stride."""
+    t = otarget[o]
+    if t < 0:
+        return loff[o] + z, 0, 0
+    y = dig[t]
+    return loff[o] + z * ysize[t] + y, y, cstride[t]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _offered(stop, oreq_t, oreq_y, dig, o, g):
+    """Option ``o`` may start at global low-level state ``g`` (``dig``: the context's digits).
+
+    ``oreq_t[o] >= 0``: the option is meant for contexts where that other
+    target's digit is ``oreq_y[o]`` (its exit value counts on it).
+    """
+    if stop[g]:
+        return False
+    j = oreq_t[o]
+    return j < 0 or dig[j] == oreq_y[o]
+
+
+@njit(cache=True, nogil=True)
+def _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, n, dig):
+    """Discover the unknown non-terminal successors of state ``key``; returns (top, n)."""
+    nZ, K = Dm.nZ, Dm.K
+    otarget, oreq_t, oreq_y, loff, stop, Eptr, Ez, Ey = (Op.otarget, Op.oreq_t, Op.oreq_y, Op.loff, Op.stop, Op.Eptr,
+                                                         Op.Ez, Op.Ey)
+    cstride, ysize = St.cstride, St.ysize
+    z = key % nZ
+    c = key // nZ
+    _digits(cstride, ysize, K, c, dig)
+    for o in range(Dm.NO):
+        g, y, st = _gid(otarget, loff, cstride, ysize, dig, o, z)
+        if not _offered(stop, oreq_t, oreq_y, dig, o, g):
+            continue
+        base = c - y * st
+        for e in range(Eptr[g], Eptr[g + 1]):
+            k2 = (base + Ey[e] * st) * nZ + Ez[e]
+            if _tfind(dense, tkeys, tslot, V, k2) < 0:
+                _tins(dense, tkeys, tslot, skey, V, k2, n)
+                n += 1
+                stack[top] = k2
+                top += 1
+    if St.prim[z]:
+        term_z, owner, avail, pp, pz, pg, touch = St.term_z, St.owner, St.avail, St.pp, St.pz, St.pg, St.touch
+        for a in range(Dm.n_actions):
+            v = _action_v(owner, a, dig)
+            if not avail[z, a, v]:
+                continue
+            for i in range(Dm.n_out):
+                if pp[z, a, i, v] <= 0.0:
+                    continue
+                z2 = pz[z, a, i, v]
+                if term_z[z2]:
+                    continue
+                k2 = _step_next(touch, owner, pg, cstride, K, z, a, i, c, dig) * nZ + z2
+                if _tfind(dense, tkeys, tslot, V, k2) < 0:
+                    _tins(dense, tkeys, tslot, skey, V, k2, n)
+                    n += 1
+                    stack[top] = k2
+                    top += 1
+    return top, n
+
+
+@njit(cache=True, nogil=True)
+def _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, out):
+    """Q of every option at ``(z, c)`` into ``out`` (NaN: not offered); every end must be known.
+
+    ``dig``: scratch for the context's digits.
+    """
+    nZ = Dm.nZ
+    otarget, oreq_t, oreq_y, loff, stop, Eptr, Ez, Ey, Ew, Ropt = (Op.otarget, Op.oreq_t, Op.oreq_y, Op.loff, Op.stop,
+                                                                    Op.Eptr, Op.Ez, Op.Ey, Op.Ew, Op.Ropt)
+    cstride, ysize = St.cstride, St.ysize
+    _digits(cstride, ysize, Dm.K, c, dig)
+    for o in range(Dm.NO):
+        g, y, st = _gid(otarget, loff, cstride, ysize, dig, o, z)
+        if not _offered(stop, oreq_t, oreq_y, dig, o, g):
+            out[o] = np.nan
+            continue
+        base = c - y * st
+        acc = 0.0
+        for e in range(Eptr[g], Eptr[g + 1]):
+            acc += Ew[e] * V[_tfind(dense, tkeys, tslot, V, (base + Ey[e] * st) * nZ + Ez[e])]
+        out[o] = Ropt[g] + acc
+
+
+@njit(cache=True, nogil=True)
+def _prims_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, out):
+    """Q of every primitive step at ``(z, c)`` into ``out`` (NaN: not available)."""
+    nZ, K = Dm.nZ, Dm.K
+    term_z, owner, avail, pp, pz, pg, touch, r0, rrow, rrv = (St.term_z, St.owner, St.avail, St.pp, St.pz, St.pg,
+                                                              St.touch, St.r0, St.rrow, St.rrv)
+    cstride, ysize = St.cstride, St.ysize
+    gamma = Dm.gamma
+    _digits(cstride, ysize, K, c, dig)
+    for a in range(Dm.n_actions):
+        v = _action_v(owner, a, dig)
+        if not avail[z, a, v]:
+            out[a] = np.nan
+            continue
+        acc = 0.0
+        for i in range(Dm.n_out):
+            p = pp[z, a, i, v]
+            if p <= 0.0:
+                continue
+            z2 = pz[z, a, i, v]
+            if term_z[z2]:
+                continue
+            acc += p * V[_tfind(dense, tkeys, tslot, V, _step_next(touch, owner, pg, cstride, K, z, a, i, c, dig)
+                                * nZ + z2)]
+        out[a] = _step_reward(r0, rrow, rrv, K, z, a, dig) + gamma * acc
+
+
+@njit(cache=True, nogil=True)
+def _decide(Dm, Op, St, dense, key, tkeys, tslot, V, best, dig, qa):
+    """(value, best) of state ``key``: the best option or primitive step (first maximum).
+
+    ``qa``: scratch of ``NO + n_actions`` values.
+    """
+    z = key % Dm.nZ
+    c = key // Dm.nZ
+    if St.term_z[z]:
+        return 0.0, -1
+    NO = Dm.NO
+    _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, qa)
+    n = NO
+    if St.prim[z]:
+        _prims_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, qa[NO:])
+        n = NO + Dm.n_actions
+    bv = -np.inf
+    bi = -1
+    for o in range(n):
+        q = qa[o]
+        if not np.isnan(q) and q > bv:
+            bv = q
+            bi = o
+    if bi < 0:
+        return 0.0, -1
+    return bv, bi
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _clock(Dm, Op, St, key):
+    return (key % Dm.nZ) // Dm.zlayer
+
+
+@njit(cache=True, nogil=True)
+def hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, queries):
+    """Discover and solve every state reachable from ``queries`` that the table does not hold.
+
+    Returns the table ``(tkeys, tslot, skey, V, best, n)`` and the number of new states.
+    """
+    literally(dense)
+    n0 = n
+    dig = np.empty(max(1, Dm.K), dtype=np.int64)
+    qa = np.empty(Dm.NO + Dm.n_actions)
+    stack = np.empty(max(16, queries.size + Dm.max_succ), dtype=np.int64)
+    top = 0
+    for q in queries:
+        if St.term_z[q % Dm.nZ]:
+            continue
+        tkeys, tslot, skey, V, best = _tres(dense, tkeys, tslot, skey, V, best, n, 1)
+        if _tfind(dense, tkeys, tslot, V, q) >= 0:
+            continue
+        _tins(dense, tkeys, tslot, skey, V, q, n)
+        n += 1
+        stack = _grow_i64(stack, top, top + 1)
+        stack[top] = q
+        top += 1
+    while top > 0:
+        top -= 1
+        key = stack[top]
+        tkeys, tslot, skey, V, best = _tres(dense, tkeys, tslot, skey, V, best, n, Dm.max_succ)
+        stack = _grow_i64(stack, top, top + Dm.max_succ)
+        top, n = _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, n, dig)
+    new = n - n0
+    if new:
+        clocks = np.empty(new, dtype=np.int64)
+        for i in range(new):
+            clocks[i] = _clock(Dm, Op, St, skey[n0 + i])
+        order = np.argsort(-clocks, kind="mergesort")
+        for i in order:
+            key = skey[n0 + i]
+            v, b = _decide(Dm, Op, St, dense, key, tkeys, tslot, V, best, dig, qa)
+            s = _tfind(dense, tkeys, tslot, V, key)
+            V[s] = v
+            best[s] = b
+    return tkeys, tslot, skey, V, best, n, new
+
+
+@njit(cache=True, nogil=True)
+def hl_lookup(dense, tkeys, tslot, V, keys):
+    """Indices of ``keys`` into ``V``/``best`` (-1 where unknown)."""
+    literally(dense)
+    out = np.empty(keys.size, dtype=np.int64)
+    for i in range(keys.size):
+        out[i] = _tfind(dense, tkeys, tslot, V, keys[i])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def state_q(Dm, Op, St, dense, tkeys, tslot, V, best, key):
+    """Q of every option (``0..NO-1``) and primitive action (``NO+a``) at a known state; NaN = not offered."""
+    literally(dense)
+    z = key % Dm.nZ
+    c = key // Dm.nZ
+    out = np.full(Dm.NO + Dm.n_actions, np.nan)
+    if St.term_z[z]:
+        return out
+    dig = np.empty(max(1, Dm.K), dtype=np.int64)
+    _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, out)
+    if St.prim[z]:
+        _prims_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, out[Dm.NO:])
+    return out
+
+
+# ---------------------------------------------------------------- the controller on the flat model
+
+@njit(cache=True, nogil=True)
+def _step(Dm, Op, St, key, b, out_keys, out_p, dig):
+    """Flat step of decision ``b`` at ``key``: writes successors (-1 = the flat model ended); returns (count, reward, action)."""
+    nZ = Dm.nZ
+    z = key % nZ
+    c = key // nZ
+    m = 0
+    K = Dm.K
+    _digits(St.cstride, St.ysize, K, c, dig)
+    if b < Dm.NO:
+        # An option's step is event-free: only its target's digit can change, only its target is paid.
+        g, y, st = _gid(Op.otarget, Op.loff, St.cstride, St.ysize, dig, b, z)
+        a = Op.pol[g]
+        t = Op.otarget[b]
+        for i in range(Dm.n_out):
+            p = St.pp[z, a, i, y]
+            if p <= 0.0:
+                continue
+            z2 = St.pz[z, a, i, y]
+            if St.term_z[z2]:
+                out_keys[m] = -1
+            elif t >= 0:
+                out_keys[m] = (c + (St.pg[z, a, i, t, y] - y) * st) * nZ + z2
+            else:
+                out_keys[m] = c * nZ + z2
+            out_p[m] = p
+            m += 1
+        r = St.r0[z, a] + (_treward(St.rrow, St.rrv, z, a, t, y) if t >= 0 else 0.0)
+        return m, r, a
+    a = b - Dm.NO
+    v = _action_v(St.owner, a, dig)
+    for i in range(Dm.n_out):
+        p = St.pp[z, a, i, v]
+        if p <= 0.0:
+            continue
+        z2 = St.pz[z, a, i, v]
+        out_keys[m] = -1 if St.term_z[z2] else (
+            _step_next(St.touch, St.owner, St.pg, St.cstride, K, z, a, i, c, dig) * nZ + z2)
+        out_p[m] = p
+        m += 1
+    return m, _step_reward(St.r0, St.rrow, St.rrv, K, z, a, dig), a
+
+
+@njit(cache=True, nogil=True)
+def step(Dm, Op, St, key, b):
+    """:func:`_step` with its own output arrays: ``(keys, probabilities, reward, flat action)``."""
+    ks = np.empty(max(1, Dm.n_out), dtype=np.int64)
+    ps = np.empty(max(1, Dm.n_out))
+    dig = np.empty(max(1, Dm.K), dtype=np.int64)
+    m, r, a = _step(Dm, Op, St, key, b, ks, ps, dig)
+    return ks[:m].copy(), ps[:m].copy(), r, a
+
+
+@njit(cache=True, nogil=True)
+def ctrl_steps(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys):
+    """The controller's decision at each of ``keys`` (solving the high level there first).
+
+    Returns the table, ``decision`` (``0..NO-1``, ``NO+a``, -1 at terminal states) and the flat action.
+    """
+    literally(dense)
+    tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys)
+    dig = np.empty(max(1, Dm.K), dtype=np.int64)
+    dec = np.full(keys.size, -1, dtype=np.int64)
+    act = np.full(keys.size, -1, dtype=np.int64)
+    for i in range(keys.size):
+        if St.term_z[keys[i] % Dm.nZ]:
+            continue
+        b = best[_tfind(dense, tkeys, tslot, V, keys[i])]
+        dec[i] = b
+        if b >= Dm.NO:
+            act[i] = b - Dm.NO
+        elif b >= 0:
+            _digits(St.cstride, St.ysize, Dm.K, keys[i] // Dm.nZ, dig)
+            g, _y, _st = _gid(Op.otarget, Op.loff, St.cstride, St.ysize, dig, b, keys[i] % Dm.nZ)
+            act[i] = Op.pol[g]
+    return tkeys, tslot, skey, V, best, n, dec, act
+
+
+@njit(cache=True, nogil=True)
+def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mn, starts):
+    """Exact expected return of the controller from each of ``starts`` (memoised in the ``m*`` table).
+
+    Forward over the states the controller visits from the starts (each is
+    solved in the high level first, batch by batch), then backward in clock
+    order: ``W(s) = r + gamma * sum_s' p W(s')``.
+    """
+    literally(dense)
+    nZ = Dm.nZ
+    visited = np.empty(max(16, starts.size), dtype=np.int64)
+    nvis = 0
+    for q in starts:
+        if St.term_z[q % nZ]:
+            continue
+        if _mfind(dense, mkeys, mslot, mval, q) >= 0:
+            continue
+        mkeys, mslot, mval = _mins(dense, mkeys, mslot, mval, q, mn)  # visited, not evaluated yet
+        mn += 1
+        visited = _grow_i64(visited, nvis, nvis + 1)
+        visited[nvis] = q
+        nvis += 1
+    out_keys = np.empty(max(16, Dm.n_out + 1), dtype=np.int64)
+    out_p = np.empty(max(16, Dm.n_out + 1))
+    dig = np.empty(max(1, Dm.K), dtype=np.int64)
+    rec_ptr = np.zeros(max(16, nvis + 1), dtype=np.int64)
+    rec_key = np.empty(max(16, 2 * nvis), dtype=np.int64)
+    rec_p = np.empty(max(16, 2 * nvis))
+    rec_r = np.empty(max(16, nvis))
+    done = 0
+    nrec = 0
+    while done < nvis:
+        batch = visited[done:nvis].copy()
+        tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, batch)
+        for q in batch:
+            b = best[_tfind(dense, tkeys, tslot, V, q)]
+            m, r, _a = _step(Dm, Op, St, q, b, out_keys, out_p, dig)
+            rec_ptr = _grow_i64(rec_ptr, done + 1, done + 2)
+            rec_r = _grow_f64(rec_r, done, done + 1)
+            rec_key = _grow_i64(rec_key, nrec, nrec + m)
+            rec_p = _grow_f64(rec_p, nrec, nrec + m)
+            rec_r[done] = r
+            for i in range(m):
+                k2 = out_keys[i]
+                rec_key[nrec] = k2
+                rec_p[nrec] = out_p[i]
+                nrec += 1
+                if k2 < 0:
+                    continue
+                if _mfind(dense, mkeys, mslot, mval, k2) >= 0:
+                    continue
+                mkeys, mslot, mval = _mins(dense, mkeys, mslot, mval, k2, mn)
+                mn += 1
+                visited = _grow_i64(visited, nvis, nvis + 1)
+                visited[nvis] = k2
+                nvis += 1
+            done += 1
+            rec_ptr[done] = nrec
+    if nvis:
+        clocks = np.empty(nvis, dtype=np.int64)
+        for i in range(nvis):
+            clocks[i] = _clock(Dm, Op, St, visited[i])
+        order = np.argsort(-clocks, kind="mergesort")
+        for i in order:
+            acc = 0.0
+            for e in range(rec_ptr[i], rec_ptr[i + 1]):
+                k2 = rec_key[e]
+                if k2 >= 0:
+                    acc += rec_p[e] * mval[_mfind(dense, mkeys, mslot, mval, k2)]
+            mval[_mfind(dense, mkeys, mslot, mval, visited[i])] = rec_r[i] + Dm.gamma * acc
+    out = np.zeros(starts.size)
+    for i in range(starts.size):
+        q = starts[i]
+        if not St.term_z[q % nZ]:
+            out[i] = mval[_mfind(dense, mkeys, mslot, mval, q)]
+    return tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mn, out
+
+
+# ---------------------------------------------------------------- low levels on the flat step
+# Target t's low-level state (z, y) is l = z * Y + y (y its own digit, Y their number); finish's is z.
+# Successors have a larger clock, hence a larger z: one pass from the last state down solves anything.
+
+@njit(cache=True, nogil=True)
+def low_solve(F, t, Y, allowed, exit_h, use_exit, reach, gamma, V, pol):
+    """Backward induction of target ``t``'s low level (``t < 0``: finish) on the flat step ``F``.
+
+    ``allowed[a]``: flat action ``a`` belongs to this low level.  With
+    ``use_exit``, states where nothing of the target is left (``~reach``) end
+    the leg, worth ``exit_h[z]``.  Ties go to the first action.
+    """
+    term_z, avail, pp, pz, pg, r0, rrow, rrv = F.term_z, F.avail, F.pp, F.pz, F.pg, F.r0, F.rrow, F.rrv
+    nA, nO = F.n_actions, F.n_out
+    for z in range(F.nZ - 1, -1, -1):
+        for y in range(Y):
+            l = z * Y + y
+            if term_z[z]:
+                V[l] = 0.0
+                pol[l] = -1
+                continue
+            if use_exit and not reach[l]:
+                V[l] = exit_h[z]
+                pol[l] = -1
+                continue
+            bv = -np.inf
+            bi = -1
+            for a in range(nA):
+                if not allowed[a] or not avail[z, a, y]:
+                    continue
+                acc = 0.0
+                for i in range(nO):
+                    p = pp[z, a, i, y]
+                    if p <= 0.0:
+                        continue
+                    z2 = pz[z, a, i, y]
+                    if term_z[z2]:
+                        continue
+                    y2 = pg[z, a, i, t, y] if t >= 0 else 0
+                    acc += p * V[z2 * Y + y2]
+                q = r0[z, a] + (_treward(rrow, rrv, z, a, t, y) if t >= 0 else 0.0) + gamma * acc
+                if q > bv:
+                    bv = q
+                    bi = a
+            V[l] = bv if bi >= 0 else 0.0
+            pol[l] = bi
+
+
+@njit(cache=True, nogil=True)
+def low_reach(F, t, Y, allowed, own_event, reach):
+    """``own_event[l]``: some own event can happen at ``l`` (an own action, an own tracking change or reward);
+    ``reach[l]``: one can still happen from ``l`` (under some policy, with positive probability)."""
+    term_z, avail, pp, pz, pg, rrow, rrv, owner = F.term_z, F.avail, F.pp, F.pz, F.pg, F.rrow, F.rrv, F.owner
+    nA, nO = F.n_actions, F.n_out
+    for z in range(F.nZ - 1, -1, -1):
+        for y in range(Y):
+            l = z * Y + y
+            ev = False
+            r = False
+            if not term_z[z]:
+                for a in range(nA):
+                    if not allowed[a] or not avail[z, a, y]:
+                        continue
+                    if owner[a] == t or _treward(rrow, rrv, z, a, t, y) != 0.0:
+                        ev = True
+                    for i in range(nO):
+                        if pp[z, a, i, y] <= 0.0:
+                            continue
+                        y2 = pg[z, a, i, t, y]
+                        if y2 != y:
+                            ev = True
+                        z2 = pz[z, a, i, y]
+                        if not term_z[z2] and reach[z2 * Y + y2]:
+                            r = True
+            own_event[l] = ev
+            reach[l] = ev or r
+
+
+@njit(cache=True, nogil=True)
+def option_stops(F, t, Y, pol, reach, ev_count, stop):
+    """Where an option following ``pol`` hands back control (see :mod:`mdpdsl.bilevel.exact`)."""
+    term_z, pp, pg, owner, ev = F.term_z, F.pp, F.pg, F.owner, F.ev
+    nO = F.n_out
+    for z in range(F.nZ):
+        for y in range(Y):
+            l = z * Y + y
+            a = pol[l]
+            if term_z[z] or a < 0:
+                stop[l] = True
+                continue
+            others = ev_count[z, a]
+            if t >= 0:
+                if not reach[l] or owner[a] == t:
+                    stop[l] = True
+                    continue
+                moved = False
+                for i in range(nO):
+                    if pp[z, a, i, y] > 0.0 and pg[z, a, i, t, y] != y:
+                        moved = True
+                if moved:
+                    stop[l] = True
+                    continue
+                if owner[a] < 0 and ev[t, z, a]:
+                    others -= 1
+            stop[l] = others > 0
+
+
+@njit(cache=True, nogil=True)
+def option_model(F, t, Y, pol, stop, gamma):
+    """End distributions (CSR over local states, weights ``P * gamma^tau``), rewards and durations of ``pol``.
+
+    States with ``stop`` do not run and get empty rows; ends where the flat
+    model is over are left out (they are worth 0).
+    """
+    term_z, pp, pz, pg, r0, rrow, rrv = F.term_z, F.pp, F.pz, F.pg, F.r0, F.rrow, F.rrv
+    nO = F.n_out
+    S = stop.size
+    reward = np.zeros(S)
+    duration = np.zeros(S)
+    scratch = np.zeros(S)
+    mark = np.full(S, -1, dtype=np.int64)
+    touched = np.empty(S, dtype=np.int64)
+    row_start = np.zeros(S, dtype=np.int64)
+    row_len = np.zeros(S, dtype=np.int64)
+    cap = max(16, 2 * S)
+    buf_i = np.empty(cap, dtype=np.int32)
+    buf_w = np.empty(cap)
+    used = 0
+    for s in range(S - 1, -1, -1):
+        if stop[s]:
+            continue
+        z = s // Y
+        y = s % Y
+        a = pol[s]
+        nt = 0
+        r_next = 0.0
+        d_next = 0.0
+        for i in range(nO):
+            p = pp[z, a, i, y]
+            if p <= 0.0:
+                continue
+            z2 = pz[z, a, i, y]
+            s2 = z2 * Y + (pg[z, a, i, t, y] if t >= 0 else 0)
+            if stop[s2]:
+                if term_z[z2]:
+                    continue
+                if mark[s2] != s:
+                    mark[s2] = s
+                    scratch[s2] = 0.0
+                    touched[nt] = s2
+                    nt += 1
+                scratch[s2] += p
+            else:
+                r_next += p * reward[s2]
+                d_next += p * duration[s2]
+                for f in range(row_start[s2], row_start[s2] + row_len[s2]):
+                    h = buf_i[f]
+                    if mark[h] != s:
+                        mark[h] = s
+                        scratch[h] = 0.0
+                        touched[nt] = h
+                        nt += 1
+                    scratch[h] += p * buf_w[f]
+        reward[s] = r0[z, a] + (_treward(rrow, rrv, z, a, t, y) if t >= 0 else 0.0) + gamma * r_next
+        duration[s] = 1.0 + d_next
+        if used + nt > cap:
+            while used + nt > cap:
+                cap *= 2
+            bi = np.empty(cap, dtype=np.int32)
+            bi[:used] = buf_i[:used]
+            bw = np.empty(cap)
+            bw[:used] = buf_w[:used]
+            buf_i, buf_w = bi, bw
+        row_start[s] = used
+        row_len[s] = nt
+        srt = np.sort(touched[:nt])
+        for i in range(nt):
+            h = srt[i]
+            buf_i[used] = h
+            buf_w[used] = gamma * scratch[h]
+            used += 1
+    eptr = np.zeros(S + 1, dtype=np.int64)
+    for s in range(S):
+        eptr[s + 1] = eptr[s] + row_len[s]
+    eidx = np.empty(eptr[S], dtype=np.int32)
+    ew = np.empty(eptr[S])
+    for s in range(S):
+        a0 = row_start[s]
+        b0 = eptr[s]
+        for i in range(row_len[s]):
+            eidx[b0 + i] = buf_i[a0 + i]
+            ew[b0 + i] = buf_w[a0 + i]
+    return eptr, eidx, ew, reward, duration
+
+
+# ---------------------------------------------------------------- building the flat step
+
+@njit(cache=True, nogil=True)
+def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz, trk_mul, owner, ysize, pz, pg, pp):
+    """Decode one chunk of flat successor codes into ``pz``/``pg``/``pp`` (rows ``z0..``).
+
+    ``cols``/``prob``: ``(n * V, A, O)`` successor codes and probabilities of
+    the representative states (row ``zi * V + v``).  Returns the first
+    ``(row, action, outcome, target)`` where a target's own action changes
+    another target's tracking, or ``(-1, -1, -1, -1)``.
+    """
+    R, A, O = cols.shape
+    K = trk_ptr.size - 1
+    bad = (-1, -1, -1, -1)
+    for r in range(R):
+        zi = r // V
+        v = r % V
+        for a in range(A):
+            j0 = owner[a]
+            for i in range(O):
+                p = prob[r, a, i]
+                if p <= 0.0:
+                    pp[z0 + zi, a, i, v] = 0.0
+                    pz[z0 + zi, a, i, v] = 0
+                    for j in range(K):
+                        pg[z0 + zi, a, i, j, v] = v
+                    continue
+                code = cols[r, a, i]
+                zn = 0
+                for q in range(tel_fs.size):
+                    zn += ((code // tel_fs[q]) % tel_sz[q]) * tel_zs[q]
+                pp[z0 + zi, a, i, v] = p
+                pz[z0 + zi, a, i, v] = zn
+                for j in range(K):
+                    yj = 0
+                    for q in range(trk_ptr[j], trk_ptr[j + 1]):
+                        yj += ((code // trk_fs[q]) % trk_sz[q]) * trk_mul[q]
+                    if j0 >= 0 and j != j0:
+                        if v < ysize[j] and yj != v and bad[0] < 0:
+                            bad = (r, a, i, j)
+                        yj = v  # an own action leaves the other targets' tracking alone (checked)
+                    pg[z0 + zi, a, i, j, v] = yj
+    return bad
+
+
+@njit(cache=True, nogil=True)
+def step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch):
+    """``ev[j, z, a]``: shared action ``a`` at ``z`` may change target ``j``'s tracking or pay it (for some
+    digit); ``touch[z, a]``: the step may change any digit or pay any target."""
+    nZ, A, O, V = pp.shape
+    K = ysize.size
+    for z in range(nZ):
+        for a in range(A):
+            row = rrow[z, a]
+            t = False
+            for j in range(K):
+                e = False
+                for v in range(ysize[j]):
+                    if not avail[z, a, v]:
+                        continue
+                    if row >= 0 and rrv[row, j, v] != 0.0:
+                        e = True
+                    for i in range(O):
+                        if pp[z, a, i, v] > 0.0 and pg[z, a, i, j, v] != v:
+                            e = True
+                if e:
+                    t = True
+                    if owner[a] < 0:
+                        ev[j, z, a] = True
+            touch[z, a] = t
