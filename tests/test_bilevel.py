@@ -32,8 +32,9 @@ def solved(example, params=None, fidelity="exact"):
     ("rover_measure_drill.mdp", {}),
 ])
 def test_low_levels_are_projections_of_the_flat_model(example, params):
+    # The optimistic and declared fidelities' low levels are compiled models of their own.
     flat = mdpdsl.compile_file(EXAMPLES / example, params)
-    bl = derive(flat)
+    bl = derive(flat, fidelity="optimistic")
     bl.solve()
     S, A = flat.n_states, flat.n_actions
     codes = flat.codec.code_of_index(np.arange(S))
@@ -60,6 +61,28 @@ def test_low_levels_are_projections_of_the_flat_model(example, params):
                 want[(int(r), int(c))] = want.get((int(r), int(c)), 0.0) + v
             assert got.keys() == want.keys()
             assert all(abs(got[key] - want[key]) < 1e-12 for key in got)
+
+
+@pytest.mark.parametrize("example,params", [
+    ("rover_visit.mdp", {"N": 6, "T": 12}),
+    ("rover_measure_drill.mdp", {}),
+    ("helicopter.mdp", {"T": 14, "B": 6}),
+])
+def test_exact_low_levels_are_the_compiled_low_level_models(example, params):
+    # The exact fidelity reads every low level off one evaluation of the flat step; the result must be the
+    # low level the compiler builds from its own IR (no goal terminal), row for row.
+    from mdpdsl.bilevel.structure import low_level_ir
+    from mdpdsl.lower import compile_ir
+
+    bl = solved(example, params)
+    for low in bl.lows[:bl.n_targets + 1]:
+        got = low.model
+        want = compile_ir(low_level_ir(bl.structure, low.target, until_goal=False).ir, max_states=None)
+        assert got.action_names == want.action_names
+        assert np.array_equal(got.mask, want.mask) and np.array_equal(got.terminal, want.terminal)
+        assert np.array_equal(got.R, want.R)
+        assert np.array_equal(got.P.indptr, want.P.indptr) and np.array_equal(got.P.indices, want.P.indices)
+        assert np.allclose(got.P.data, want.P.data, rtol=0, atol=1e-15)
 
 
 INDEPENDENT = """
@@ -114,14 +137,16 @@ def test_exact_bilevel_at_least_95_percent_with_measurements(example):
 
 
 def test_each_low_level_is_solved_exactly_once(monkeypatch):
+    from mdpdsl.bilevel import exact
+
     calls = []
-    real = lowlevel.solve_low_level
+    real = exact.solve_target
 
-    def counting(dec, k, **kw):
+    def counting(bl, F, goals, k):
         calls.append(k)
-        return real(dec, k, **kw)
+        return real(bl, F, goals, k)
 
-    monkeypatch.setattr("mdpdsl.bilevel.core.solve_low_level", counting)
+    monkeypatch.setattr("mdpdsl.bilevel.exact.solve_target", counting)
     bl = derive(mdpdsl.check_file(EXAMPLES / "rover_visit.mdp"))
     bl.solve()
     bl.value_at_init()
@@ -235,7 +260,7 @@ def test_plan_from_off_nominal_states_and_stochastic_branches(tmp_path):
     assert doc["branches"], "stochastic durations must produce contingency branches"
     b = doc["branches"][0]
     assert 0 < b["probability"] < 1 and b["plan"]["legs"]
-    assert abs(plan.value - float(bl.high.value_of([bl.state_code("x=2,y=2,t=9,measured[b]=true")])[0])) < 1e-12
+    assert abs(plan.value - bl.value("x=2,y=2,t=9,measured[b]=true")) < 1e-12
     text = plan.to_text()
     assert "leg 1" in text and "contingencies" in text
     json.dumps(doc)
@@ -249,6 +274,8 @@ def test_mission_save_load_plans_without_resolving(tmp_path, monkeypatch):
         raise AssertionError("re-solved a low level")
 
     monkeypatch.setattr("mdpdsl.bilevel.core.solve_low_level", fail)
+    monkeypatch.setattr("mdpdsl.bilevel.exact.solve_target", fail)
+    monkeypatch.setattr("mdpdsl.bilevel.exact.flat_step", fail)
     again = derive(mdpdsl.check_file(EXAMPLES / "rover_visit.mdp")).load(path)
     for s in ["x=6,y=7", "x=2,y=9,t=5,visited[2]=true"]:
         assert again.plan(s).to_json() == bl.plan(s).to_json()

@@ -1,10 +1,13 @@
 """Running the bi-level policy on the flat model.
 
 :class:`BiLevelController` plugs into :func:`mdpdsl.simulate.simulate` (same
-simulator, same seeds as flat policies).  :func:`evaluate_controller`
-computes its exact expected return from the initial distribution by
-propagating the distribution over (flat state, active option) pairs step by
-step, evaluating the flat model's IR only on the states that carry mass.
+simulator, same seeds as flat policies).  At ``exact`` fidelity it re-decides
+at every step (:mod:`.exact`; its exact value is computed there).  At the
+other fidelities it runs the chosen option until it ends, and
+:func:`evaluate_controller` computes its exact expected return from a
+distribution of flat states by propagating the distribution over (flat
+state, active option) pairs step by step, evaluating the flat model's IR only
+on the states that carry mass.
 """
 
 from __future__ import annotations
@@ -80,6 +83,13 @@ class BiLevelController:
     def act(self, states, memory, alive):
         actions = np.zeros(np.asarray(states).size, dtype=np.int64)
         idx = np.flatnonzero(alive)
+        if idx.size and self.bl.exact is not None:
+            # Re-decides at every step; the memory records the decision (for labels), nothing depends on it.
+            dec, a = self.bl.exact.decide(self.bl.keys_of_codes(self._codes(states[idx])))
+            actions[idx] = np.maximum(a, 0)
+            memory = memory.copy()
+            memory[idx] = dec
+            return actions, memory
         if idx.size:
             a, opt = choose_actions(self.bl, self._codes(states[idx]), memory[idx])
             actions[idx] = np.maximum(a, 0)

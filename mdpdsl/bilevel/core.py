@@ -313,8 +313,13 @@ class BiLevel:
                     lows = self._remote_lows(ks, ex, exact)
                 pool = ex if isinstance(ex, ThreadPoolExecutor) else None
                 lows = lows + solve_pairs(self, F, lows, pool)
+                from .structure import low_level_ir
+
+                specs = {}
                 for low in lows:
-                    low.flat = F
+                    if low.target not in specs:
+                        specs[low.target] = low_level_ir(self.structure, low.target, until_goal=False)
+                    low.flat, low.spec, low._bl = F, specs[low.target], self
             elif isinstance(ex, ThreadPoolExecutor):
                 lows = list(ex.map(self._solve_one, ks))
             else:
@@ -627,6 +632,10 @@ class BiLevel:
 
     def subset_of(self, state, target: str) -> dict:
         """The paper's ``SubsetOf``: the low-level state of ``target`` (or ``finish``) for a flat state."""
+        if self.exact is not None:
+            comps = self._low_components(target)
+            full = self.codec.state(self.state_code(state))
+            return {self.ir.components[c].name: full[self.ir.components[c].name] for c in comps}
         low = self._low(target)
         code = self.state_code(state)
         p = int(low.project(self.codec.digits(np.array([code])))[0])
@@ -634,6 +643,22 @@ class BiLevel:
 
     def update_hl_state(self, state, target: str, low_state) -> dict:
         """The paper's ``UpdateHLState``: the flat state after ``target``'s low level reached ``low_state``."""
+        if self.exact is not None:
+            comps = self._low_components(target)
+            if isinstance(low_state, (int, np.integer)):
+                from ..lower import Lowering
+                from .structure import low_level_ir
+
+                k = None if str(target) == FINISH else self.targets.index(str(target))
+                low_state = Lowering(low_level_ir(self.structure, k, until_goal=False).ir).codec.state(int(low_state))
+            full = self.codec.state(self.state_code(state))
+            names = {self.ir.components[c].name for c in comps}
+            for name, v in dict(low_state).items():
+                if name not in names:
+                    raise MdpdslError(Diagnostic("E802", f"'{name}' is not a component of the low level of {target}",
+                                                 hint=f"its components: {', '.join(sorted(names))}"))
+                full[name] = v
+            return self.codec.state(self.state_code(full))
         low = self._low(target)
         code = self.state_code(state)
         if isinstance(low_state, (int, np.integer)):
@@ -643,6 +668,18 @@ class BiLevel:
         d = self.codec.digits(np.array([code]))
         new = int(low.lift(np.array([code]), d, np.array([p]))[0])
         return self.codec.state(new)
+
+    def _low_components(self, target: str) -> list:
+        """Flat component ids of the low level of ``target`` (or ``finish``)."""
+        self._require_solved()
+        label = str(target)
+        labels = self.targets + [FINISH]
+        if label not in labels:
+            from ..errors import suggest
+
+            raise MdpdslError(Diagnostic("E802", f"unknown target '{label}'", hint=suggest(label, labels)))
+        k = labels.index(label)
+        return self.structure.low_level_components(None if k == self.n_targets else k)
 
     def _low(self, target: str) -> LowLevel:
         self._require_solved()
@@ -742,11 +779,25 @@ class _ExactView:
 
     @property
     def values(self) -> np.ndarray:
-        return self._table[3][:self._table[5]]
+        return self.bl.exact.known()[1]
 
     @property
     def best(self) -> np.ndarray:
-        return self._table[4][:self._table[5]].astype(np.int64)
+        return self.bl.exact.known()[2].astype(np.int64)
+
+    def edges(self):
+        """Yield (state code, option, next code or None, weight, reward) for every offered option and step."""
+        keys = self.keys.copy()
+        rs, ra, rr, es, ek, ew = self.bl.exact.edges(keys)
+        codes = self.bl.codes_of_keys(keys)
+        nxt = self.bl.codes_of_keys(ek) if ek.size else ek
+        by_row = np.split(np.arange(es.size), np.searchsorted(es, np.arange(1, rs.size)))
+        for r in range(rs.size):
+            idx = by_row[r]
+            if idx.size == 0:
+                yield int(codes[rs[r]]), int(ra[r]), None, 0.0, float(rr[r])
+            for e in idx:
+                yield int(codes[rs[r]]), int(ra[r]), int(nxt[e]), float(ew[e]), float(rr[r])
 
     def ensure(self, codes) -> int:
         return self.bl.exact.ensure(self.bl.keys_of_codes(codes))

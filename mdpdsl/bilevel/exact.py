@@ -246,6 +246,34 @@ class ExactLow:
     def n_states(self) -> int:
         return int(self.values.size)
 
+    # The views below match the other fidelities' LowLevel (reports, executors, experiments read them).
+    @property
+    def policy(self):
+        """Values, flat actions and sweeps of the low-level policy (states as ``z * Y + y``)."""
+        from types import SimpleNamespace
+
+        return SimpleNamespace(values=self.values, actions=self.actions, iterations=self.iterations,
+                               backend="backward" if self.iterations else "")
+
+    @property
+    def option(self):
+        """The option model: ``reward``, ``duration``, ``stops``, ``end`` (CSR, weights ``P * gamma^tau``)."""
+        import scipy.sparse as sp
+        from types import SimpleNamespace
+
+        eptr, eidx, ew, reward, duration = self.om
+        end = sp.csr_array((ew, eidx.astype(np.int64), eptr), shape=(self.n_states, self.n_states))
+        return SimpleNamespace(reward=reward, duration=duration, stops=self.stop, end=end)
+
+    @property
+    def model(self):
+        """The low level as a :class:`~mdpdsl.model.CompiledModel` (built on first use; see :func:`to_compiled`)."""
+        got = self.__dict__.get("_model")
+        if got is None:
+            got = to_compiled(self._bl, self)[0]
+            self.__dict__["_model"] = got
+        return got
+
 
 def _allowed(bl, k: Optional[int]) -> np.ndarray:
     """Flat actions of low level ``k``: the shared ones and ``k``'s own."""
@@ -526,9 +554,169 @@ class ExactHighLevel:
         self.memo = tuple(out[6:10])
         return out[10]
 
+    def path(self, key: int, threshold: float, max_steps: int):
+        """The controller's most likely path from ``key`` (see :func:`.kernels.ctrl_path`)."""
+        from . import kernels
+
+        out = kernels.ctrl_path(*self.data, self.dense, *self.table, np.int64(key), float(threshold), int(max_steps))
+        self.table = tuple(out[:6])
+        keys, dec, act, rew, prob, end, alt_step, alt_key, alt_p = out[6:]
+        return keys, dec, act, rew, prob, int(end), alt_step, alt_key, alt_p
+
+    def edges(self, keys):
+        """Offered actions and successors of solved states (see :func:`.kernels.hl_edges`)."""
+        from . import kernels
+
+        keys = np.ascontiguousarray(keys, dtype=np.int64)
+        self.ensure(keys)
+        return kernels.hl_edges(*self.data, self.dense, self.table[0], self.table[1], self.table[3], self.table[4], keys)
+
+    def known(self):
+        """``(keys, values, decisions)`` of every state the high level has solved."""
+        keys = self.table[2][:self.table[5]].copy()
+        s = self.slots(keys) if keys.size else keys
+        return keys, self.table[3][s], self.table[4][s]
+
+    def restore(self, keys, values, decisions, memo_keys=None, memo_values=None) -> None:
+        """Fill the tables from saved arrays (see :mod:`mdpdsl.bilevel.io`)."""
+        from . import kernels
+
+        self.table = tuple(kernels.hl_restore(self.dense, *self.table, np.asarray(keys, dtype=np.int64),
+                                              np.asarray(values, dtype=np.float64),
+                                              np.asarray(decisions, dtype=np.int32)))
+        if memo_keys is not None and len(memo_keys):
+            self.memo = tuple(kernels.memo_restore(self.dense, *self.memo, np.asarray(memo_keys, dtype=np.int64),
+                                                   np.asarray(memo_values, dtype=np.float64)))
+
+    def memo_items(self):
+        """``(keys, values)`` of the controller values computed so far."""
+        from . import kernels
+
+        if self._memo is None:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        return kernels.memo_items(self.dense, *self.memo, self.table[2][:self.table[5]].copy())
+
     def step(self, key: int, decision: int):
         """Successor keys (-1: the flat model ended), probabilities, reward and flat action of one decision."""
         from . import kernels
 
         ks, ps, r, a = kernels.step(*self.data, np.int64(key), np.int64(decision))
         return ks, ps, float(r), int(a)
+
+
+def to_compiled(bl, low: ExactLow):
+    """A low level as a :class:`~mdpdsl.model.CompiledModel` (the low level's own IR and state numbering).
+
+    Built from the flat step it was solved on; states are renumbered into the
+    low-level IR's codec order (clock outermost).  Its rewards are the low
+    level's (the ``obst`` terms and the target's ``tgts`` terms); the exit
+    values of ``pairs`` options are not part of the model.
+    """
+    import scipy.sparse as sp
+
+    from ..lower import Lowering
+    from ..model import CompiledModel, RewardParts
+    from .structure import low_level_ir
+
+    F = low.flat
+    k = low.target
+    spec = low.spec if low.spec is not None else low_level_ir(bl.structure, k, until_goal=False)
+    codec = Lowering(spec.ir).codec
+    m = bl.ir
+    nZ, O = int(F.nZ), int(F.n_out)
+    Y = low.ysize
+    t = -1 if k is None else k
+    acts = np.asarray(spec.actions, dtype=np.int64)
+    S, na = nZ * Y, acts.size
+    # codec index of each (z, y)
+    z = np.repeat(np.arange(nZ), Y)
+    y = np.tile(np.arange(Y), nZ)
+    ci = np.zeros(S, dtype=np.int64)
+    for pos, cid in enumerate(spec.components):
+        comp = m.components[cid]
+        if cid in bl._zs:
+            digit = (z // bl._zs[cid]) % comp.size
+        else:
+            digit = (y // bl._ymul[k][cid]) % comp.size
+        ci += digit * int(codec.strides[pos])
+    mask = F.avail[z[:, None], acts[None, :], y[:, None]] & ~F.term_z[z][:, None]
+    ii = np.arange(O)[None, None, :]
+    p = F.pp[z[:, None, None], acts[None, :, None], ii, y[:, None, None]]
+    z2 = F.pz[z[:, None, None], acts[None, :, None], ii, y[:, None, None]].astype(np.int64)
+    y2 = F.pg[z[:, None, None], acts[None, :, None], ii, t, y[:, None, None]].astype(np.int64) if t >= 0 \
+        else np.zeros_like(z2)
+    R = F.r0[z[:, None], acts[None, :]].copy()
+    if t >= 0:
+        rows = F.rrow[z[:, None], acts[None, :]]
+        R += np.where(rows >= 0, F.rrv[np.maximum(rows, 0), t, y[:, None]], 0.0)
+    R = np.where(mask, R, 0.0)
+    order = np.argsort(ci)  # new index -> old (z, y) index
+    inv = np.empty(S, dtype=np.int64)
+    inv[order] = np.arange(S)
+    cols = inv[z2 * Y + y2]
+    keep = (p > 0) & mask[:, :, None]
+    cols_o, p_o, keep_o = cols[order], p[order], keep[order]
+    # merge outcomes with the same successor, columns sorted (the compiler's canonical rows)
+    key = np.where(keep_o, cols_o, np.iinfo(np.int64).max)
+    srt = np.argsort(key, axis=2, kind="stable")
+    key = np.take_along_axis(key, srt, axis=2)
+    p_o = np.take_along_axis(np.where(keep_o, p_o, 0.0), srt, axis=2)
+    keep_o = key != np.iinfo(np.int64).max
+    for j in range(O - 1, 0, -1):
+        dup = keep_o[..., j] & keep_o[..., j - 1] & (key[..., j] == key[..., j - 1])
+        p_o[..., j - 1] += np.where(dup, p_o[..., j], 0.0)
+        keep_o[..., j] &= ~dup
+    counts = keep_o.sum(axis=2).reshape(-1)
+    indptr = np.zeros(S * na + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    P = sp.csr_array((p_o[keep_o], key[keep_o], indptr), shape=(S * na, S))
+    layers = np.arange(0, S + 1, S // m.clock.size, dtype=np.int64)
+    parts = RewardParts([], [], S, na)
+    return CompiledModel(spec.ir.name, m.discount, [m.actions[a].name for a in acts], P, R[order], mask[order],
+                         F.term_z[z][order], np.zeros(0, dtype=np.int64), np.zeros(0), codec, parts, layers,
+                         m.clock.name, ir=spec.ir), order
+
+
+def high_level_compiled(bl):
+    """The exact high level as a :class:`~mdpdsl.model.CompiledModel` over the states solved so far.
+
+    Actions are the options then the primitive steps; rows hold
+    ``weight / gamma`` so that the usual backup ``R + gamma * P V`` is the
+    semi-MDP backup ``R + sum weight * V``.
+    """
+    import scipy.sparse as sp
+
+    from ..model import CompiledModel, RewardParts, StateCodec
+
+    H = bl.exact
+    keys, _v, _b = H.known()
+    codes = bl.codes_of_keys(keys)
+    order = np.argsort(codes)
+    keys, codes = keys[order], codes[order]
+    n, O = keys.size, len(bl.option_labels)
+    rs, ra, rr, es, ek, ew = H.edges(keys)
+    gamma = bl.ir.discount
+    succ = np.searchsorted(codes, bl.codes_of_keys(ek)) if ek.size else np.zeros(0, dtype=np.int64)
+    row_of_edge = rs[es] * O + ra[es]
+    srt = np.lexsort((succ, row_of_edge))
+    counts = np.bincount(row_of_edge, minlength=n * O)
+    indptr = np.zeros(n * O + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    P = sp.csr_array((ew[srt] / gamma, succ[srt], indptr), shape=(n * O, n))
+    R = np.zeros((n, O))
+    mask = np.zeros((n, O), dtype=bool)
+    R[rs, ra] = rr
+    mask[rs, ra] = True
+    codec = StateCodec(bl.codec.components, bl.codec.order, codes)
+    roots = np.unique(bl.roots())
+    init = codec.index_of_code(roots)
+    init = init[init >= 0]
+    clock = bl.ir.clock
+    t = bl._clock_of(codes)
+    layers = np.searchsorted(t, np.arange(clock.size + 1), side="left").astype(np.int64)
+    parts = RewardParts(["option_reward"], [None], n, O)
+    for o in range(O):
+        parts.set("option_reward", o, R[:, o])
+    return CompiledModel(f"{bl.ir.name}.high", gamma, list(bl.option_labels), P, R, mask, ~mask.any(axis=1), init,
+                         np.full(init.size, 1.0 / max(init.size, 1)), codec, parts, layers, clock.name,
+                         reachable_only=True)

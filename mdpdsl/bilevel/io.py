@@ -38,9 +38,69 @@ def fingerprint(model_ir) -> str:
     return h.hexdigest()
 
 
+_FLAT_STEP = ("term_z", "avail", "pp", "pz", "pg", "r0", "rrow", "rrv", "owner", "touch", "ev")
+_OPTION = ("values", "actions", "reach", "goal", "stop")
+_OPTION_MODEL = ("eptr", "eidx", "ew", "reward", "duration")
+
+
+def _exact_arrays(bl) -> tuple[dict, dict]:
+    """The exact fidelity's mission: the flat step, every option, the solved high level and controller values."""
+    H = bl.exact
+    F = H.flat
+    arrays = {f"fs_{name}": getattr(F, name) for name in _FLAT_STEP}
+    lows = []
+    for i, low in enumerate(bl.lows):
+        for name in _OPTION:
+            arrays[f"op{i}_{name}"] = getattr(low, name)
+        for name, arr in zip(_OPTION_MODEL, low.om):
+            arrays[f"op{i}_{name}"] = arr
+        lows.append({"label": low.label, "target": low.target, "exit": low.exit, "ysize": low.ysize,
+                     "requires": list(low.requires), "iterations": low.iterations})
+    keys, values, best = H.known()
+    arrays.update(hl_keys=keys, hl_values=values, hl_best=best)
+    mk, mv = H.memo_items()
+    arrays.update(ctrl_keys=mk, ctrl_values=mv)
+    return arrays, {"options": lows, "exits": list(bl.exits)}
+
+
+def _load_exact(bl, z, meta) -> None:
+    from . import kernels
+    from .exact import ExactHighLevel, ExactLow
+
+    m = bl.ir
+    F = kernels.FlatStep(np.int64(bl.nZ), np.int64(bl.nZ // m.clock.size), np.int64(bl.n_targets),
+                         np.int64(len(m.actions)), np.int64(z["fs_pp"].shape[2]), bl.ysize,
+                         *[z[f"fs_{name}"] for name in _FLAT_STEP])
+    lows = []
+    for i, info in enumerate(meta["options"]):
+        low = ExactLow(info["label"], info["target"], info["exit"], int(info["ysize"]),
+                       *[z[f"op{i}_{name}"] for name in ("values", "actions", "reach", "goal")],
+                       requires=tuple(info["requires"]), iterations=int(info.get("iterations", 0)))
+        low.stop = z[f"op{i}_stop"]
+        low.om = tuple(z[f"op{i}_{name}"] for name in _OPTION_MODEL)
+        low.flat, low._bl = F, bl
+        lows.append(low)
+    bl.exits = tuple(meta.get("exits", bl.exits))
+    bl.lows = lows
+    bl.option_labels = [low.label for low in lows] + [f"act:{a.name}" for a in m.actions]
+    bl.exact = ExactHighLevel(bl, F, lows)
+    bl.exact.restore(z["hl_keys"], z["hl_values"], z["hl_best"], z["ctrl_keys"], z["ctrl_values"])
+    from .core import _ExactView
+
+    bl.high = _ExactView(bl)
+
+
 def save_mission(bl, path) -> Path:
     """Write everything :meth:`BiLevel.plan` needs (atomically)."""
     bl._require_solved()
+    if bl.exact is not None:
+        arrays, extra = _exact_arrays(bl)
+        meta = {"kind": "mdpdsl.Mission", "format": FORMAT, "fidelity": bl.fidelity, "fingerprint": fingerprint(bl.ir),
+                "model": bl.ir.name, "stats": {k: v for k, v in bl.stats.items() if isinstance(v, (int, float))},
+                "layout": "exact-2",
+                **extra}
+        arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+        return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
     arrays = {}
     meta = {"kind": "mdpdsl.Mission", "format": FORMAT, "fidelity": bl.fidelity, "fingerprint": fingerprint(bl.ir),
             "model": bl.ir.name, "options": bl.option_labels, "lows": [], "stats": {k: v for k, v in bl.stats.items()
@@ -84,6 +144,14 @@ def _load_into(bl, path, z, meta) -> None:
     if meta["fidelity"] != bl.fidelity:
         raise MdpdslError(Diagnostic("E803", f"{path} holds a '{meta['fidelity']}' solution, not '{bl.fidelity}'",
                                      hint=f"pass --fidelity {meta['fidelity']}"))
+    if bl.fidelity == "exact":
+        if "options" not in meta:
+            raise MdpdslError(Diagnostic("E803", f"{path} was written by an older mdpdsl (its exact fidelity had no "
+                                                 "exit values)", hint="re-solve: mdpdsl solve FILE --bilevel -o mission.npz"))
+        _load_exact(bl, z, meta)
+        bl.stats.update(meta.get("stats", {}))
+        bl.stats["loaded_from"] = str(path)
+        return
     dec = bl.structure
     lows = []
     for i, info in enumerate(meta["lows"]):
@@ -118,7 +186,12 @@ def _load_into(bl, path, z, meta) -> None:
 
 
 def export_levels(bl, directory) -> Path:
-    """Write each level as a compiled model (``.npz``) plus ``manifest.json`` into ``directory``."""
+    """Write each level as a compiled model (``.npz``) plus ``manifest.json`` into ``directory``.
+
+    At ``exact`` fidelity the low levels written are the targets' and
+    finish's (the other options share their target's matrices and differ
+    only in their exit values, listed in the manifest).
+    """
     bl._require_solved()
     d = Path(directory)
     if d.exists() and not d.is_dir():
@@ -126,6 +199,34 @@ def export_levels(bl, directory) -> Path:
     d.mkdir(parents=True, exist_ok=True)
     manifest = {"model": bl.ir.name, "fidelity": bl.fidelity, "discount": bl.ir.discount, "targets": bl.targets,
                 "fingerprint": fingerprint(bl.ir), "low_level": [], "high_level": None}
+    if bl.exact is not None:
+        from .exact import to_compiled
+
+        for i, low in enumerate(bl.lows[:bl.n_targets + 1]):
+            model, _order = to_compiled(bl, low)
+            name = f"low_{i:02d}_{_safe(low.label)}.npz"
+            model.save(d / name)
+            comps = bl.structure.low_level_components(low.target)
+            manifest["low_level"].append({
+                "target": low.label, "file": name, "states": model.n_states, "actions": model.n_actions,
+                "components": [bl.ir.components[c].name for c in comps], "flat_actions": list(model.action_names),
+            })
+        manifest["options"] = [{"label": low.label, "target": bl.targets[low.target] if low.target is not None else None,
+                                "exit": low.exit,
+                                "then": bl.targets[low.requires[0]] if low.requires[0] >= 0 else None}
+                               for low in bl.lows]
+    else:
+        _export_lows(bl, d, manifest)
+    hl = high_level_model(bl)
+    hl.save(d / "high.npz")
+    manifest["high_level"] = {"file": "high.npz", "states": hl.n_states, "actions": hl.n_actions,
+                              "options": bl.option_labels,
+                              "note": "P holds probability x gamma^(tau-1): Q = R + gamma * P V gives the option values"}
+    atomic_write(d / "manifest.json", lambda f: f.write(json.dumps(manifest, indent=2).encode()))
+    return d
+
+
+def _export_lows(bl, d: Path, manifest: dict) -> None:
     for i, low in enumerate(bl.lows):
         name = f"low_{i:02d}_{_safe(low.label)}.npz"
         low.model.save(d / name)
@@ -134,13 +235,6 @@ def export_levels(bl, directory) -> Path:
             "components": [bl.ir.components[c].name for c in low.spec.components],
             "flat_actions": [bl.ir.actions[int(a)].name for a in low.flat_actions],
         })
-    hl = high_level_model(bl)
-    hl.save(d / "high.npz")
-    manifest["high_level"] = {"file": "high.npz", "states": hl.n_states, "actions": hl.n_actions,
-                              "options": bl.option_labels,
-                              "note": "P holds probability x gamma^(tau-1): Q = R + gamma * P V gives the option values"}
-    atomic_write(d / "manifest.json", lambda f: f.write(json.dumps(manifest, indent=2).encode()))
-    return d
 
 
 def _safe(label: str) -> str:
@@ -153,6 +247,10 @@ def high_level_model(bl) -> CompiledModel:
     Its rows hold ``weight / gamma`` so that the usual backup ``R + gamma * P V``
     is the semi-MDP backup ``R + sum weight * V``.
     """
+    if bl.exact is not None:
+        from .exact import high_level_compiled
+
+        return high_level_compiled(bl)
     codes, tr = bl.high.arrays()
     n, O = tr.offered.shape
     gamma = bl.ir.discount

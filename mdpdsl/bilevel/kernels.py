@@ -942,3 +942,181 @@ def step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch):
                     if owner[a] < 0:
                         ev[j, z, a] = True
             touch[z, a] = t
+
+
+# ---------------------------------------------------------------- plans
+
+@njit(cache=True, nogil=True)
+def ctrl_path(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, start, threshold, max_steps):
+    """The controller's most likely path from ``start`` and the other likely outcomes on the way.
+
+    Returns the table, then per step: state key, decision, flat action,
+    reward, probability of the most likely outcome; the key the path ends in
+    (-1: the flat model ended); and the alternatives ``(step, key, probability)``
+    with probability at least ``threshold`` that do not end the flat model.
+    """
+    literally(dense)
+    keys = np.empty(max_steps, dtype=np.int64)
+    dec = np.empty(max_steps, dtype=np.int64)
+    act = np.empty(max_steps, dtype=np.int64)
+    rew = np.empty(max_steps)
+    prob = np.empty(max_steps)
+    alt_step = np.empty(16, dtype=np.int64)
+    alt_key = np.empty(16, dtype=np.int64)
+    alt_p = np.empty(16)
+    na = 0
+    out_keys = np.empty(max(16, Dm.n_out + 1), dtype=np.int64)
+    out_p = np.empty(max(16, Dm.n_out + 1))
+    dig = np.empty(max(1, Dm.K), dtype=np.int64)
+    q = np.empty(1, dtype=np.int64)
+    cur = start
+    m = 0
+    while m < max_steps and cur >= 0 and not St.term_z[cur % Dm.nZ]:
+        q[0] = cur
+        tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, q)
+        b = best[_tfind(dense, tkeys, tslot, V, cur)]
+        if b < 0:
+            break
+        cnt, r, a = _step(Dm, Op, St, cur, b, out_keys, out_p, dig)
+        j = 0
+        for i in range(1, cnt):
+            if out_p[i] > out_p[j]:
+                j = i
+        keys[m] = cur
+        dec[m] = b
+        act[m] = a
+        rew[m] = r
+        prob[m] = out_p[j]
+        for i in range(cnt):
+            if i != j and out_p[i] >= threshold and out_keys[i] >= 0:
+                alt_step = _grow_i64(alt_step, na, na + 1)
+                alt_key = _grow_i64(alt_key, na, na + 1)
+                alt_p = _grow_f64(alt_p, na, na + 1)
+                alt_step[na] = m
+                alt_key[na] = out_keys[i]
+                alt_p[na] = out_p[i]
+                na += 1
+        m += 1
+        cur = out_keys[j]
+    return (tkeys, tslot, skey, V, best, n, keys[:m].copy(), dec[:m].copy(), act[:m].copy(), rew[:m].copy(),
+            prob[:m].copy(), cur, alt_step[:na].copy(), alt_key[:na].copy(), alt_p[:na].copy())
+
+
+# ---------------------------------------------------------------- saved tables
+
+@njit(cache=True, nogil=True)
+def hl_restore(dense, tkeys, tslot, skey, V, best, n, keys, vals, bests):
+    """Put saved states (keys with their values and decisions) into a table."""
+    literally(dense)
+    tkeys, tslot, skey, V, best = _tres(dense, tkeys, tslot, skey, V, best, n, keys.size)
+    for i in range(keys.size):
+        if _tfind(dense, tkeys, tslot, V, keys[i]) >= 0:
+            continue
+        s = _tins(dense, tkeys, tslot, skey, V, keys[i], n)
+        n += 1
+        V[s] = vals[i]
+        best[s] = bests[i]
+    return tkeys, tslot, skey, V, best, n
+
+
+@njit(cache=True, nogil=True)
+def memo_restore(dense, mkeys, mslot, mval, mn, keys, vals):
+    """Put saved controller values into a memo."""
+    literally(dense)
+    for i in range(keys.size):
+        if _mfind(dense, mkeys, mslot, mval, keys[i]) >= 0:
+            continue
+        mkeys, mslot, mval = _mins(dense, mkeys, mslot, mval, keys[i], mn)
+        mval[_mfind(dense, mkeys, mslot, mval, keys[i])] = vals[i]
+        mn += 1
+    return mkeys, mslot, mval, mn
+
+
+@njit(cache=True, nogil=True)
+def memo_items(dense, mkeys, mslot, mval, mn, candidates):
+    """The memoised ``(keys, values)`` among ``candidates`` (dense memos are indexed by key)."""
+    literally(dense)
+    out_k = np.empty(candidates.size, dtype=np.int64)
+    out_v = np.empty(candidates.size)
+    m = 0
+    for k in candidates:
+        s = _mfind(dense, mkeys, mslot, mval, k)
+        if s >= 0 and np.isfinite(mval[s]):
+            out_k[m] = k
+            out_v[m] = mval[s]
+            m += 1
+    return out_k[:m].copy(), out_v[:m].copy()
+
+
+@njit(cache=True, nogil=True)
+def hl_edges(Dm, Op, St, dense, tkeys, tslot, V, best, keys):
+    """Every offered action of every state in ``keys`` (all solved): rows ``(state, action)`` with their reward,
+    and the successors ``(row, next key, weight)`` (weights ``P * gamma^tau``; ends of the flat model left out).
+
+    Actions are options ``0..NO-1`` and primitive steps ``NO + a``.
+    """
+    literally(dense)
+    nZ, K, NO = Dm.nZ, Dm.K, Dm.NO
+    rs = np.empty(16, dtype=np.int64)
+    ra = np.empty(16, dtype=np.int64)
+    rr = np.empty(16)
+    es = np.empty(16, dtype=np.int64)
+    ek = np.empty(16, dtype=np.int64)
+    ew = np.empty(16)
+    nr = 0
+    ne = 0
+    dig = np.empty(max(1, K), dtype=np.int64)
+    out_keys = np.empty(max(16, Dm.n_out + 1), dtype=np.int64)
+    out_p = np.empty(max(16, Dm.n_out + 1))
+    for si in range(keys.size):
+        key = keys[si]
+        z = key % nZ
+        c = key // nZ
+        if St.term_z[z]:
+            continue
+        _digits(St.cstride, St.ysize, K, c, dig)
+        for o in range(NO):
+            g, y, st = _gid(Op.otarget, Op.loff, St.cstride, St.ysize, dig, o, z)
+            if not _offered(Op.stop, Op.oreq_t, Op.oreq_y, dig, o, g):
+                continue
+            rs = _grow_i64(rs, nr, nr + 1)
+            ra = _grow_i64(ra, nr, nr + 1)
+            rr = _grow_f64(rr, nr, nr + 1)
+            rs[nr] = si
+            ra[nr] = o
+            rr[nr] = Op.Ropt[g]
+            base = c - y * st
+            for e in range(Op.Eptr[g], Op.Eptr[g + 1]):
+                es = _grow_i64(es, ne, ne + 1)
+                ek = _grow_i64(ek, ne, ne + 1)
+                ew = _grow_f64(ew, ne, ne + 1)
+                es[ne] = nr
+                ek[ne] = (base + Op.Ey[e] * st) * nZ + Op.Ez[e]
+                ew[ne] = Op.Ew[e]
+                ne += 1
+            nr += 1
+        if St.prim[z]:
+            for a in range(Dm.n_actions):
+                v = _action_v(St.owner, a, dig)
+                if not St.avail[z, a, v]:
+                    continue
+                m, r, _a = _step(Dm, Op, St, key, NO + a, out_keys, out_p, dig)
+                _digits(St.cstride, St.ysize, K, c, dig)
+                rs = _grow_i64(rs, nr, nr + 1)
+                ra = _grow_i64(ra, nr, nr + 1)
+                rr = _grow_f64(rr, nr, nr + 1)
+                rs[nr] = si
+                ra[nr] = NO + a
+                rr[nr] = r
+                for i in range(m):
+                    if out_keys[i] < 0:
+                        continue
+                    es = _grow_i64(es, ne, ne + 1)
+                    ek = _grow_i64(ek, ne, ne + 1)
+                    ew = _grow_f64(ew, ne, ne + 1)
+                    es[ne] = nr
+                    ek[ne] = out_keys[i]
+                    ew[ne] = Dm.gamma * out_p[i]
+                    ne += 1
+                nr += 1
+    return rs[:nr].copy(), ra[:nr].copy(), rr[:nr].copy(), es[:ne].copy(), ek[:ne].copy(), ew[:ne].copy()
