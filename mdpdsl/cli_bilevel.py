@@ -22,6 +22,15 @@ def register(sub) -> None:
     p.add_argument("--branch-threshold", type=float, default=0.05, help="show outcomes at least this likely (default 0.05)")
     p.add_argument("--branch-depth", type=int, default=1, help="levels of contingency plans (default 1)")
     p.add_argument("--json", action="store_true", help="print the plan as JSON")
+    # 'solve --bilevel' options that only the split has (the solve command itself lives in cli_solve).
+    solve = sub.choices.get("solve")
+    if solve is not None:
+        solve.add_argument("--audit", type=int, default=None, metavar="N",
+                           help="with --bilevel: also solve the flat model exactly and compare the controller's exact "
+                                "value with the optimum from N random non-terminal states (--seed picks them)")
+        solve.add_argument("--audit-min-value", type=float, default=None, metavar="V",
+                           help="with --audit: audit only states whose optimum exceeds V (default: 1%% of the "
+                                "largest optimum)")
 
 
 def _derive(args, mir, backend=None):
@@ -87,6 +96,10 @@ def compile_bilevel(args, mir) -> int:
 def solve_bilevel(args, mir) -> int:
     from .cli_solve import check_solve_memory
 
+    if getattr(args, "audit", None) is not None and args.audit < 1:
+        from .errors import Diagnostic, MdpdslError
+
+        raise MdpdslError(Diagnostic("E804", f"--audit needs at least 1 state, not {args.audit}"))
     check_solve_memory(mir, "bilevel", False, getattr(args, "max_memory", None))
     backend = None if args.backend == "auto" else args.backend
     bl = _derive(args, mir, backend)
@@ -110,6 +123,11 @@ def solve_bilevel(args, mir) -> int:
         info.update(state=bl.codec.state(plan.start_code), value=plan.value,
                     action=plan.legs[0].actions[0] if plan.legs and plan.legs[0].actions else None,
                     option=plan.legs[0].option if plan.legs else None)
+    audit = None
+    if getattr(args, "audit", None) is not None:
+        audit = bl.audit(args.audit, args.seed, min_value=args.audit_min_value, max_memory=args.max_memory)
+        info["audit"] = audit.to_json()
+        info["peak_memory_mb"] = round(peak_memory_mb(), 1)
     if args.output:
         info["output"] = str(bl.save(args.output))
     if args.json:
@@ -122,6 +140,8 @@ def solve_bilevel(args, mir) -> int:
           f"flat model {info['flat_states']:,} states (not built)")
     if args.at:
         print(f"at {args.at}: value {info['value']:.10g}, option {info['option']}, action {info['action']}")
+    if audit is not None:
+        print(audit.to_text())
     if "output" in info:
         print(f"wrote {info['output']}")
     return EXIT_OK
