@@ -84,7 +84,7 @@ class BiLevel:
 
     def __init__(self, model_ir: ir.ModelIR, fidelity: str = "exact", flat_model: Optional[CompiledModel] = None,
                  backend: str = "backward", max_iter: Optional[int] = None, executor: Optional[Executor] = None,
-                 exits: tuple = ("continue", "pairs")):
+                 exits: tuple = ("continue", "next", "pairs")):
         if fidelity not in FIDELITIES:
             from ..errors import suggest
 
@@ -111,8 +111,9 @@ class BiLevel:
                 or len(set(self.exits)) != len(self.exits):
             raise MdpdslError(Diagnostic("E703", f"exit values {self.exits!r}: give 'continue' first, then any of "
                                                  f"{', '.join(EXITS[1:])}"))
+        self.exits = tuple(e for e in EXITS if e in self.exits)  # the options' order
         if len(self.structure.targets) < 2:
-            self.exits = tuple(e for e in self.exits if e != "pairs")  # no next target to look ahead to
+            self.exits = tuple(e for e in self.exits if e not in ("next", "pairs"))  # no next target to look ahead to
         if fidelity == "exact":
             # Primitive steps: one flat action, decided by the high level where an event can happen.  The other
             # exit values' options are added in solve(): which exist depends on the low levels.
@@ -304,7 +305,7 @@ class BiLevel:
             ex = ThreadPoolExecutor(max_workers=max(1, min(len(ks), os.cpu_count() or 1)))
         try:
             if exact:
-                from .exact import flat_step, solve_pairs, solve_target
+                from .exact import flat_step, solve_target, solve_variants
 
                 F, goals = flat_step(self)
                 if isinstance(ex, ThreadPoolExecutor):
@@ -312,7 +313,7 @@ class BiLevel:
                 else:
                     lows = self._remote_lows(ks, ex, exact)
                 pool = ex if isinstance(ex, ThreadPoolExecutor) else None
-                lows = lows + solve_pairs(self, F, lows, pool)
+                lows = lows + solve_variants(self, F, lows, pool)
                 from .structure import low_level_ir
 
                 specs = {}

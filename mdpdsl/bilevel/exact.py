@@ -54,17 +54,21 @@ import numpy as np
 from ..errors import Diagnostic, MdpdslError
 from .structure import FINISH
 
-__all__ = ["EXITS", "ExactLow", "flat_step", "solve_target", "solve_pairs", "ExactHighLevel", "build_high_level",
+__all__ = ["EXITS", "ExactLow", "flat_step", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
            "DENSE_BYTES_PER_KEY", "dense_limit", "THEN"]
 
 #: What a target's leg counts once nothing more of the target can be collected: the finish value
 #: (``continue``: the low level just runs on), or one option per other open target ``j`` worth ``j``'s
 #: ``continue`` value there (``pairs``: "k, then j").
-EXITS = ("continue", "pairs")
+EXITS = ("continue", "next", "pairs")
+#: The options the high level itself decides with (the others only the controller, see :mod:`.kernels`).
+HIGH_LEVEL_EXITS = ("continue", "next")
 #: Separator in the label of a "k, then j" option: ``a>b``.
 THEN = ">"
-#: Bytes per key of a dense high-level table (value, best) plus the controller's memo (value).
-DENSE_BYTES_PER_KEY = 20
+#: Label suffix of a "k, then the best next leg" option: ``a>*``.
+NEXT = ">*"
+#: Bytes per key of a dense high-level table (value, best) plus the controller's memo (value, decision).
+DENSE_BYTES_PER_KEY = 24
 
 
 def dense_limit() -> int:
@@ -261,6 +265,8 @@ class ExactLow:
         import scipy.sparse as sp
         from types import SimpleNamespace
 
+        if self.om is None:  # the controller's own options are modelled lazily, where it goes
+            return SimpleNamespace(reward=None, duration=None, stops=self.stop, end=None)
         eptr, eidx, ew, reward, duration = self.om
         end = sp.csr_array((ew, eidx.astype(np.int64), eptr), shape=(self.n_states, self.n_states))
         return SimpleNamespace(reward=reward, duration=duration, stops=self.stop, end=end)
@@ -311,39 +317,71 @@ def solve_target(bl, F, goals, k: Optional[int]) -> ExactLow:
                     iterations=iterations, solve_seconds=time.perf_counter() - t0)
 
 
-def solve_pairs(bl, F, base: list, executor=None) -> list:
-    """The "k, then j" options: target k's leg ends once nothing of k is left, worth j's continue value there.
+def solve_variants(bl, F, base: list, executor=None) -> list:
+    """The targets' options with exit values: ``next`` and ``pairs`` (see :data:`EXITS`), in that order.
 
-    One per ordered pair of targets and per digit of ``j`` from which
-    something of ``j`` can still be collected; offered only where ``j`` has
-    that digit.
+    Target k's leg ends once nothing of k is left (``~reach``), worth there
+    - ``next``: the largest other target's continue value (that target as in the initial states), at
+      least the finish value — one option per target;
+    - ``pairs`` ("k, then j"): j's continue value with j's digit ``y``, at least the finish value — one
+      per ordered pair and per digit of ``j`` from which something of ``j`` can still be collected, offered
+      only where ``j`` has that digit.
+    All exit values of one target are solved in one pass over its transitions.
     """
     K = bl.n_targets
-    if "pairs" not in bl.exits or K < 2:
+    if K < 2 or not any(e in bl.exits for e in ("next", "pairs")):
         return []
     fin = np.asarray(base[K].values)
-    jobs = []
+    y0 = bl.initial_tracking()
+    per = {}
+    for j in range(K):
+        lj = base[j]
+        for y in range(lj.ysize):
+            if lj.reach[y::lj.ysize].any():  # something of j is left from this digit on
+                per[j, y] = np.maximum(lj.values[y::lj.ysize], fin)
+    jobs = []  # per target: [(label, exit, requires, h)]
     for k in range(K):
-        for j in range(K):
-            if j == k:
-                continue
-            lj = base[j]
-            for y in range(lj.ysize):
-                if lj.reach[y::lj.ysize].any():  # something of j is left from this digit on
-                    jobs.append((k, j, y))
+        todo = []
+        if "next" in bl.exits:
+            h = fin.copy()
+            for j in range(K):
+                if j != k and (j, y0[j]) in per:
+                    np.maximum(h, per[j, y0[j]], out=h)
+            todo.append((bl.targets[k] + NEXT, "next", (-1, 0), h))
+        if "pairs" in bl.exits:
+            todo += [(bl.pair_label(k, j, y), "pairs", (j, y), h) for (j, y), h in per.items() if j != k]
+        jobs.append(todo)
 
-    def run(job):
-        k, j, y = job
+    def run(k):
+        todo = jobs[k]
+        if not todo:
+            return []
         t0 = time.perf_counter()
-        lj, lk = base[j], base[k]
-        h = np.maximum(lj.values[y::lj.ysize], fin)
-        values, actions, iterations = _solve(bl, F, k, lk.ysize, _allowed(bl, k), h, lk.reach)
-        return ExactLow(bl.pair_label(k, j, y), k, "pairs", lk.ysize, values, actions, lk.reach, lk.goal, (j, y),
-                        iterations=iterations, solve_seconds=time.perf_counter() - t0)
+        lk = base[k]
+        Hm = np.stack([h for *_x, h in todo])
+        values, actions, iterations = _solve_exits(bl, F, k, lk.ysize, _allowed(bl, k), Hm, lk.reach)
+        dt = (time.perf_counter() - t0) / len(todo)
+        return [ExactLow(label, k, exit, lk.ysize, values[m], actions[m], lk.reach, lk.goal, req,
+                         iterations=iterations, solve_seconds=dt)
+                for m, (label, exit, req, _h) in enumerate(todo)]
 
-    if executor is None:
-        return [run(job) for job in jobs]
-    return list(executor.map(run, jobs))
+    got = [run(k) for k in range(K)] if executor is None else list(executor.map(run, range(K)))
+    by_exit = {e: [low for lows in got for low in lows if low.exit == e] for e in ("next", "pairs")}
+    return by_exit["next"] + by_exit["pairs"]
+
+
+def _solve_exits(bl, F, t, Y, allowed, H, reach):
+    """Values, flat actions and sweeps of a target's low level for each exit value ``H[m]``."""
+    from . import kernels
+
+    if bl.backend != "backward" or bl.max_iter is not None:
+        got = [_generic_solve(bl, F, t, Y, allowed, h, reach) for h in H]
+        return np.stack([g[0] for g in got]), np.stack([g[1] for g in got]), got[0][2]
+    S = int(F.nZ) * Y
+    values = np.zeros((H.shape[0], S))
+    actions = np.full((H.shape[0], S), -1, dtype=np.int64)
+    kernels.low_solve_exits(F, t, Y, allowed, np.ascontiguousarray(H), reach, float(bl.ir.discount), values, actions)
+    return values, actions, int(bl.ir.clock.size)
 
 
 def _solve(bl, F, t, Y, allowed, exit_h, reach):
@@ -418,15 +456,16 @@ def build_options(bl, F, lows) -> None:
         stop = np.zeros(low.n_states, dtype=bool)
         kernels.option_stops(F, t, low.ysize, low.actions, low.reach, ev_count, stop)
         low.stop = stop
-        low.om = kernels.option_model(F, t, low.ysize, low.actions, stop, gamma)
+        if low.exit in HIGH_LEVEL_EXITS:  # the controller's own options get their models where it goes
+            low.om = kernels.option_model(F, t, low.ysize, low.actions, stop, gamma)
         low.option_seconds = time.perf_counter() - t0
 
 
-def _prim_states(F) -> np.ndarray:
-    """Telemetry states where an event can happen: every flat action is offered there as a primitive step."""
-    own = (F.owner >= 0)[None, :, None] & F.avail  # (nZ, A, V)
-    out = own.any(axis=(1, 2)) | (F.ev.any(axis=0) & F.avail.any(axis=2)).any(axis=1)
-    return out & ~F.term_z
+def _prim_states(F):
+    """Where primitive steps are offered, and which: at every telemetry state, the actions that are events
+    (a target's own action, or a step that may change a target's tracking or pay it)."""
+    pact = (F.touch | (F.owner >= 0)[None, :]) & F.avail.any(axis=2) & ~F.term_z[:, None]
+    return pact.any(axis=1), pact
 
 
 def build_high_level(bl, F, lows) -> "ExactHighLevel":
@@ -454,19 +493,21 @@ class ExactHighLevel:
         eptrs, ez, ey, ew = [np.zeros(1, dtype=np.int64)], [], [], []
         e_off = 0
         ydt = np.int8 if int(bl.ysize.max(initial=1)) <= 127 else np.int32
-        for low in lows:
+        n_hl = sum(1 for low in lows if low.exit in HIGH_LEVEL_EXITS)  # the high level's own options come first
+        eager = lows[:n_hl]
+        for low in eager:
             a, b, c, _r, _d = low.om
             eptrs.append(a[1:] + e_off)
             ez.append((b // low.ysize).astype(np.int32))
             ey.append((b % low.ysize).astype(ydt))
             ew.append(c)
             e_off += int(a[-1])
-        max_row = sum(int(np.diff(low.om[0]).max(initial=0)) for low in lows)
+        max_row = sum(int(np.diff(low.om[0]).max(initial=0)) for low in eager)
         n_keys = nZ * int(bl.n_contexts)
         self.dense = DENSE_BYTES_PER_KEY * n_keys <= dense_limit()
         self.n_keys = n_keys
         self.flat = F
-        self.dims = kernels.Dims(nZ=F.nZ, zlayer=F.zlayer, K=np.int64(K), NO=np.int64(NO),
+        self.dims = kernels.Dims(nZ=F.nZ, zlayer=F.zlayer, K=np.int64(K), NO=np.int64(n_hl), NC=np.int64(NO),
                                  gamma=np.float64(bl.ir.discount), n_actions=F.n_actions, n_out=F.n_out,
                                  max_succ=np.int64(max_row + int(F.n_actions) * int(F.n_out) + 1))
         self.opts = kernels.Opts(
@@ -474,13 +515,15 @@ class ExactHighLevel:
             oreq_t=np.array([low.requires[0] for low in lows], dtype=np.int64),
             oreq_y=np.array([low.requires[1] for low in lows], dtype=np.int64),
             loff=loff, pol=cat([low.actions for low in lows]).astype(np.int64),
-            stop=cat([low.stop for low in lows]), Ropt=cat([low.om[3] for low in lows]),
+            stop=cat([low.stop for low in lows]), Ropt=cat([low.om[3] for low in eager]),
             Eptr=cat(eptrs), Ez=cat(ez), Ey=cat(ey), Ew=cat(ew))
-        self.steps = kernels.Steps(term_z=F.term_z, prim=_prim_states(F), owner=F.owner, avail=F.avail, pp=F.pp,
+        prim, pact = _prim_states(F)
+        self.steps = kernels.Steps(term_z=F.term_z, prim=prim, pact=pact, owner=F.owner, avail=F.avail, pp=F.pp,
                                    pz=F.pz, pg=F.pg, r0=F.r0, rrow=F.rrow, rrv=F.rrv, touch=F.touch,
                                    cstride=bl.cstride, ysize=bl.ysize)
         self.data = (self.dims, self.opts, self.steps)
-        self.duration = cat([low.om[4] for low in lows])
+        self.duration = cat([low.om[4] for low in eager])
+        self.lazy = kernels.new_lazy()
         self.table = kernels.new_table(self.dense, n_keys)
         self._memo = None
 
@@ -530,9 +573,9 @@ class ExactHighLevel:
         """Q of every option and primitive step at one key (NaN: not offered)."""
         from . import kernels
 
-        self.ensure(np.array([key], dtype=np.int64))
+        self.decide(np.array([key], dtype=np.int64))  # solves what the controller's options need
         return kernels.state_q(*self.data, self.dense, self.table[0], self.table[1], self.table[3], self.table[4],
-                               np.int64(key))
+                               np.int64(key), self.lazy)
 
     # ---------------------------------------------------------------- the controller
     def decide(self, keys):
@@ -540,27 +583,33 @@ class ExactHighLevel:
         from . import kernels
 
         keys = np.ascontiguousarray(keys, dtype=np.int64)
-        *tab, dec, act = kernels.ctrl_steps(*self.data, self.dense, *self.table, keys)
-        self.table = tuple(tab)
-        return dec, act
+        out = kernels.ctrl_steps(*self.data, self.dense, *self.table, *self.memo, self.lazy, keys)
+        self.table = tuple(out[:6])
+        self.memo = tuple(out[6:11])
+        self.lazy = out[11]
+        return out[12], out[13]
 
     def controller_values(self, keys) -> np.ndarray:
         """Exact expected discounted return of the (interrupting) controller from each key."""
         from . import kernels
 
         keys = np.ascontiguousarray(keys, dtype=np.int64)
-        out = kernels.ctrl_values(*self.data, self.dense, *self.table, *self.memo, keys)
+        out = kernels.ctrl_values(*self.data, self.dense, *self.table, *self.memo, self.lazy, keys)
         self.table = tuple(out[:6])
-        self.memo = tuple(out[6:10])
-        return out[10]
+        self.memo = tuple(out[6:11])
+        self.lazy = out[11]
+        return out[12]
 
     def path(self, key: int, threshold: float, max_steps: int):
         """The controller's most likely path from ``key`` (see :func:`.kernels.ctrl_path`)."""
         from . import kernels
 
-        out = kernels.ctrl_path(*self.data, self.dense, *self.table, np.int64(key), float(threshold), int(max_steps))
+        out = kernels.ctrl_path(*self.data, self.dense, *self.table, *self.memo, self.lazy, np.int64(key),
+                                float(threshold), int(max_steps))
         self.table = tuple(out[:6])
-        keys, dec, act, rew, prob, end, alt_step, alt_key, alt_p = out[6:]
+        self.memo = tuple(out[6:11])
+        self.lazy = out[11]
+        keys, dec, act, rew, prob, end, alt_step, alt_key, alt_p = out[12:]
         return keys, dec, act, rew, prob, int(end), alt_step, alt_key, alt_p
 
     def edges(self, keys):
@@ -577,7 +626,7 @@ class ExactHighLevel:
         s = self.slots(keys) if keys.size else keys
         return keys, self.table[3][s], self.table[4][s]
 
-    def restore(self, keys, values, decisions, memo_keys=None, memo_values=None) -> None:
+    def restore(self, keys, values, decisions, memo_keys=None, memo_values=None, memo_decisions=None) -> None:
         """Fill the tables from saved arrays (see :mod:`mdpdsl.bilevel.io`)."""
         from . import kernels
 
@@ -586,14 +635,15 @@ class ExactHighLevel:
                                               np.asarray(decisions, dtype=np.int32)))
         if memo_keys is not None and len(memo_keys):
             self.memo = tuple(kernels.memo_restore(self.dense, *self.memo, np.asarray(memo_keys, dtype=np.int64),
-                                                   np.asarray(memo_values, dtype=np.float64)))
+                                                   np.asarray(memo_values, dtype=np.float64),
+                                                   np.asarray(memo_decisions, dtype=np.int32)))
 
     def memo_items(self):
-        """``(keys, values)`` of the controller values computed so far."""
+        """``(keys, values, decisions)`` of the controller computed so far."""
         from . import kernels
 
         if self._memo is None:
-            return np.zeros(0, dtype=np.int64), np.zeros(0)
+            return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0, dtype=np.int32)
         return kernels.memo_items(self.dense, *self.memo, self.table[2][:self.table[5]].copy())
 
     def step(self, key: int, decision: int):

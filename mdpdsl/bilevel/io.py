@@ -52,14 +52,14 @@ def _exact_arrays(bl) -> tuple[dict, dict]:
     for i, low in enumerate(bl.lows):
         for name in _OPTION:
             arrays[f"op{i}_{name}"] = getattr(low, name)
-        for name, arr in zip(_OPTION_MODEL, low.om):
+        for name, arr in zip(_OPTION_MODEL, low.om or ()):
             arrays[f"op{i}_{name}"] = arr
         lows.append({"label": low.label, "target": low.target, "exit": low.exit, "ysize": low.ysize,
                      "requires": list(low.requires), "iterations": low.iterations})
     keys, values, best = H.known()
     arrays.update(hl_keys=keys, hl_values=values, hl_best=best)
-    mk, mv = H.memo_items()
-    arrays.update(ctrl_keys=mk, ctrl_values=mv)
+    mk, mv, md = H.memo_items()
+    arrays.update(ctrl_keys=mk, ctrl_values=mv, ctrl_decisions=md)
     return arrays, {"options": lows, "exits": list(bl.exits)}
 
 
@@ -77,14 +77,15 @@ def _load_exact(bl, z, meta) -> None:
                        *[z[f"op{i}_{name}"] for name in ("values", "actions", "reach", "goal")],
                        requires=tuple(info["requires"]), iterations=int(info.get("iterations", 0)))
         low.stop = z[f"op{i}_stop"]
-        low.om = tuple(z[f"op{i}_{name}"] for name in _OPTION_MODEL)
+        low.om = tuple(z[f"op{i}_{name}"] for name in _OPTION_MODEL) if f"op{i}_eptr" in z.files else None
         low.flat, low._bl = F, bl
         lows.append(low)
     bl.exits = tuple(meta.get("exits", bl.exits))
     bl.lows = lows
     bl.option_labels = [low.label for low in lows] + [f"act:{a.name}" for a in m.actions]
     bl.exact = ExactHighLevel(bl, F, lows)
-    bl.exact.restore(z["hl_keys"], z["hl_values"], z["hl_best"], z["ctrl_keys"], z["ctrl_values"])
+    bl.exact.restore(z["hl_keys"], z["hl_values"], z["hl_best"], z["ctrl_keys"], z["ctrl_values"],
+                     z["ctrl_decisions"])
     from .core import _ExactView
 
     bl.high = _ExactView(bl)

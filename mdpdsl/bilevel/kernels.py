@@ -43,10 +43,13 @@ from collections import namedtuple
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-import numpy as np  # noqa: E402
-from numba import literally, njit  # noqa: E402
+import heapq  # noqa: E402
 
-__all__ = ["FlatStep", "HLData", "new_table", "new_memo", "hl_ensure", "hl_lookup", "ctrl_values", "ctrl_steps",
+import numpy as np  # noqa: E402
+from numba import literally, njit, types  # noqa: E402
+from numba.typed import Dict  # noqa: E402
+
+__all__ = ["FlatStep", "Dims", "Opts", "Steps", "new_table", "new_memo", "new_lazy", "hl_ensure", "hl_lookup", "ctrl_values", "ctrl_steps",
            "state_q", "step", "low_solve", "low_reach", "option_stops", "option_model", "UNKNOWN"]
 
 #: The flat model's step, evaluated per telemetry state ``z`` and *representative digit* ``v`` (every
@@ -64,15 +67,18 @@ FlatStep = namedtuple("FlatStep", [
 
 # The high level's data comes in three parts: numba passes one large tuple to a helper function very
 # slowly (it copies it), small ones fast.
-#: Sizes: telemetry states, states per clock layer, targets, options, discount, flat actions, outcomes per
-#: action, most successors of one high-level state.
-Dims = namedtuple("Dims", ["nZ", "zlayer", "K", "NO", "gamma", "n_actions", "n_out", "max_succ"])
+#: Sizes: telemetry states, states per clock layer, targets, options of the high level (the first ``NO``),
+#: options of the controller (all ``NC``), discount, flat actions, outcomes per action, most successors of one
+#: high-level state.
+Dims = namedtuple("Dims", ["nZ", "zlayer", "K", "NO", "NC", "gamma", "n_actions", "n_out", "max_succ"])
 #: The options: target (or -1), required other target and digit, offsets of their low-level states, policy
 #: (flat action), stop, option reward, end distribution (CSR: each end's telemetry ``Ez`` and own digit ``Ey``).
 Opts = namedtuple("Opts", ["otarget", "oreq_t", "oreq_y", "loff", "pol", "stop", "Ropt", "Eptr", "Ez", "Ey", "Ew"])
-#: The flat step (see :data:`FlatStep`) with the context numbering and where primitive steps are offered.
-Steps = namedtuple("Steps", ["term_z", "prim", "owner", "avail", "pp", "pz", "pg", "r0", "rrow", "rrv", "touch",
-                             "cstride", "ysize"])
+#: The flat step (see :data:`FlatStep`) with the context numbering, where primitive steps are offered
+#: (``prim[z]``) and which (``pact[z, a]``: the events — a target's own action, or a step that may change a
+#: target's tracking or pay it).
+Steps = namedtuple("Steps", ["term_z", "prim", "pact", "owner", "avail", "pp", "pz", "pg", "r0", "rrow", "rrv",
+                             "touch", "cstride", "ysize"])
 
 _EMPTY = -1
 #: ``best`` where no decision has been taken (a state not solved yet).
@@ -93,13 +99,15 @@ def new_table(dense: bool, n_keys: int, capacity: int = 4096):
 
 
 def new_memo(dense: bool, n_keys: int, capacity: int = 4096):
-    """An empty memo of controller values ``(mkeys, mslot, mval, mn)``."""
+    """An empty memo of the controller's values and decisions ``(mkeys, mslot, mval, mdec, mn)``."""
     if dense:
-        return np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.full(n_keys, np.nan), 0
+        return (np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.full(n_keys, np.nan),
+                np.full(n_keys, -1, dtype=np.int32), 0)
     cap = 1
     while cap < 2 * capacity:
         cap *= 2
-    return np.full(cap, _EMPTY, dtype=np.int64), np.zeros(cap, dtype=np.int64), np.zeros(capacity), 0
+    return (np.full(cap, _EMPTY, dtype=np.int64), np.zeros(cap, dtype=np.int64), np.zeros(capacity),
+            np.full(capacity, -1, dtype=np.int32), 0)
 
 
 # ---------------------------------------------------------------- hashing
@@ -231,17 +239,19 @@ def _mfind(dense, mkeys, mslot, mval, key):
 
 
 @njit(cache=True, nogil=True)
-def _mins(dense, mkeys, mslot, mval, key, mn):
+def _mins(dense, mkeys, mslot, mval, mdec, key, mn):
     """Record ``key`` as the ``mn``-th memo entry, not evaluated yet; returns the (grown) memo arrays."""
     if dense:
         mval[key] = np.inf
-        return mkeys, mslot, mval
+        return mkeys, mslot, mval, mdec
     else:
         mkeys, mslot = _rehash(mkeys, mslot, mn + 1)
         mval = _grow_f64(mval, mn, mn + 1)
+        mdec = _grow_i32(mdec, mn, mn + 1)
         _hput(mkeys, mslot, key, mn)
         mval[mn] = np.nan
-        return mkeys, mslot, mval
+        mdec[mn] = -1
+        return mkeys, mslot, mval, mdec
 
 
 # ---------------------------------------------------------------- the flat step, per target
@@ -297,6 +307,78 @@ def _action_v(owner, a, dig):
     return dig[j] if j >= 0 else 0
 
 
+# ---------------------------------------------------------------- lazily built option models
+# The controller's own options (``NO..NC-1``) are consulted only at the states the controller visits, so
+# their end distributions are built there, by running the option forward, and memoised per low-level
+# state: ``Lz = (tkeys, tslot, ptr, z, y, w, R, n)`` — a hash from the option's global low-level id to a
+# row, the rows' ends (telemetry, own digit, weight ``P * gamma^tau``) and option rewards.
+
+def new_lazy(capacity: int = 1024):
+    cap = 1
+    while cap < 2 * capacity:
+        cap *= 2
+    return (np.full(cap, _EMPTY, dtype=np.int64), np.zeros(cap, dtype=np.int64), np.zeros(capacity + 1, dtype=np.int64),
+            np.zeros(capacity, dtype=np.int64), np.zeros(capacity, dtype=np.int64), np.zeros(capacity),
+            np.zeros(capacity), 0)
+
+
+@njit(cache=True, nogil=True)
+def _lz_build(Dm, Op, St, Lz, o, g, z0, y0):
+    """Run option ``o`` forward from its low-level state ``g`` (telemetry ``z0``, own digit ``y0``) to its
+    stops and add the row to ``Lz``; returns the grown store and the row."""
+    tk, ts, ptr, ez, ey, ew, er, nrow = Lz
+    t = Op.otarget[o]
+    Y = St.ysize[t] if t >= 0 else 1
+    base = Op.loff[o]
+    gamma = Dm.gamma
+    mass = Dict.empty(key_type=types.int64, value_type=types.float64)
+    ends = Dict.empty(key_type=types.int64, value_type=types.float64)
+    heap = [z0 * Y + y0]
+    mass[z0 * Y + y0] = 1.0
+    R = 0.0
+    while len(heap):
+        l = heapq.heappop(heap)
+        w = mass[l]
+        z = l // Y
+        y = l % Y
+        a = Op.pol[base + l]
+        R += w * (St.r0[z, a] + (_treward(St.rrow, St.rrv, z, a, t, y) if t >= 0 else 0.0))
+        for i in range(Dm.n_out):
+            p = St.pp[z, a, i, y]
+            if p <= 0.0:
+                continue
+            z2 = St.pz[z, a, i, y]
+            if St.term_z[z2]:
+                continue
+            l2 = z2 * Y + (St.pg[z, a, i, t, y] if t >= 0 else 0)
+            w2 = w * gamma * p
+            if Op.stop[base + l2]:
+                ends[l2] = ends.get(l2, 0.0) + w2
+            elif l2 in mass:
+                mass[l2] += w2
+            else:
+                mass[l2] = w2
+                heapq.heappush(heap, l2)
+    ne = ptr[nrow]
+    m = len(ends)
+    if nrow + 2 > ptr.size:
+        ptr = _grow_i64(ptr, nrow + 1, 2 * ptr.size)
+    ez = _grow_i64(ez, ne, ne + m)
+    ey = _grow_i64(ey, ne, ne + m)
+    ew = _grow_f64(ew, ne, ne + m)
+    er = _grow_f64(er, nrow, nrow + 1)
+    for l2, w2 in ends.items():
+        ez[ne] = l2 // Y
+        ey[ne] = l2 % Y
+        ew[ne] = w2
+        ne += 1
+    er[nrow] = R
+    ptr[nrow + 1] = ne
+    tk, ts = _rehash(tk, ts, nrow + 1)
+    _hput(tk, ts, g, nrow)
+    return (tk, ts, ptr, ez, ey, ew, er, nrow + 1), nrow
+
+
 # ---------------------------------------------------------------- options
 
 @njit(cache=True, nogil=True, inline="always")
@@ -324,8 +406,9 @@ def _offered(stop, oreq_t, oreq_y, dig, o, g):
 
 
 @njit(cache=True, nogil=True)
-def _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, n, dig):
-    """Discover the unknown non-terminal successors of state ``key``; returns (top, n)."""
+def _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, n, dig, o_lo, o_hi, prims):
+    """Discover the unknown non-terminal ends of options ``o_lo..o_hi-1`` from state ``key`` (and, with
+    ``prims``, the successors of its primitive steps); returns (top, n)."""
     nZ, K = Dm.nZ, Dm.K
     otarget, oreq_t, oreq_y, loff, stop, Eptr, Ez, Ey = (Op.otarget, Op.oreq_t, Op.oreq_y, Op.loff, Op.stop, Op.Eptr,
                                                          Op.Ez, Op.Ey)
@@ -333,7 +416,7 @@ def _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, 
     z = key % nZ
     c = key // nZ
     _digits(cstride, ysize, K, c, dig)
-    for o in range(Dm.NO):
+    for o in range(o_lo, o_hi):
         g, y, st = _gid(otarget, loff, cstride, ysize, dig, o, z)
         if not _offered(stop, oreq_t, oreq_y, dig, o, g):
             continue
@@ -345,11 +428,12 @@ def _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, 
                 n += 1
                 stack[top] = k2
                 top += 1
-    if St.prim[z]:
-        term_z, owner, avail, pp, pz, pg, touch = St.term_z, St.owner, St.avail, St.pp, St.pz, St.pg, St.touch
+    if prims and St.prim[z]:
+        term_z, owner, avail, pp, pz, pg, touch, pact = (St.term_z, St.owner, St.avail, St.pp, St.pz, St.pg, St.touch,
+                                                         St.pact)
         for a in range(Dm.n_actions):
             v = _action_v(owner, a, dig)
-            if not avail[z, a, v]:
+            if not (pact[z, a] and avail[z, a, v]):
                 continue
             for i in range(Dm.n_out):
                 if pp[z, a, i, v] <= 0.0:
@@ -367,40 +451,48 @@ def _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, 
 
 
 @njit(cache=True, nogil=True)
-def _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, out):
-    """Q of every option at ``(z, c)`` into ``out`` (NaN: not offered); every end must be known.
+def _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, o_hi, out, Lz):
+    """Q of options ``0..o_hi-1`` at ``(z, c)`` into ``out`` (NaN: not offered); every end must be known,
+    and for the controller's options (``>= NO``) the lazily built row (:func:`ctrl_ensure`).
 
     ``dig``: scratch for the context's digits.
     """
-    nZ = Dm.nZ
+    nZ, NO = Dm.nZ, Dm.NO
     otarget, oreq_t, oreq_y, loff, stop, Eptr, Ez, Ey, Ew, Ropt = (Op.otarget, Op.oreq_t, Op.oreq_y, Op.loff, Op.stop,
                                                                     Op.Eptr, Op.Ez, Op.Ey, Op.Ew, Op.Ropt)
     cstride, ysize = St.cstride, St.ysize
+    lz_tk, lz_ts, lz_ptr, lz_z, lz_y, lz_w, lz_R, _lz_n = Lz
     _digits(cstride, ysize, Dm.K, c, dig)
-    for o in range(Dm.NO):
+    for o in range(o_hi):
         g, y, st = _gid(otarget, loff, cstride, ysize, dig, o, z)
         if not _offered(stop, oreq_t, oreq_y, dig, o, g):
             out[o] = np.nan
             continue
         base = c - y * st
         acc = 0.0
-        for e in range(Eptr[g], Eptr[g + 1]):
-            acc += Ew[e] * V[_tfind(dense, tkeys, tslot, V, (base + Ey[e] * st) * nZ + Ez[e])]
-        out[o] = Ropt[g] + acc
+        if o < NO:
+            for e in range(Eptr[g], Eptr[g + 1]):
+                acc += Ew[e] * V[_tfind(dense, tkeys, tslot, V, (base + Ey[e] * st) * nZ + Ez[e])]
+            out[o] = Ropt[g] + acc
+        else:
+            row = _hfind(lz_tk, lz_ts, g)
+            for e in range(lz_ptr[row], lz_ptr[row + 1]):
+                acc += lz_w[e] * V[_tfind(dense, tkeys, tslot, V, (base + lz_y[e] * st) * nZ + lz_z[e])]
+            out[o] = lz_R[row] + acc
 
 
 @njit(cache=True, nogil=True)
 def _prims_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, out):
     """Q of every primitive step at ``(z, c)`` into ``out`` (NaN: not available)."""
     nZ, K = Dm.nZ, Dm.K
-    term_z, owner, avail, pp, pz, pg, touch, r0, rrow, rrv = (St.term_z, St.owner, St.avail, St.pp, St.pz, St.pg,
-                                                              St.touch, St.r0, St.rrow, St.rrv)
+    term_z, owner, avail, pp, pz, pg, touch, r0, rrow, rrv, pact = (St.term_z, St.owner, St.avail, St.pp, St.pz, St.pg,
+                                                                    St.touch, St.r0, St.rrow, St.rrv, St.pact)
     cstride, ysize = St.cstride, St.ysize
     gamma = Dm.gamma
     _digits(cstride, ysize, K, c, dig)
     for a in range(Dm.n_actions):
         v = _action_v(owner, a, dig)
-        if not avail[z, a, v]:
+        if not (pact[z, a] and avail[z, a, v]):
             out[a] = np.nan
             continue
         acc = 0.0
@@ -417,21 +509,24 @@ def _prims_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, out):
 
 
 @njit(cache=True, nogil=True)
-def _decide(Dm, Op, St, dense, key, tkeys, tslot, V, best, dig, qa):
-    """(value, best) of state ``key``: the best option or primitive step (first maximum).
+def _decide(Dm, Op, St, dense, key, tkeys, tslot, V, best, dig, qa, o_hi, Lz):
+    """(value, best) of state ``key``: the best of options ``0..o_hi-1`` and the primitive steps (first maximum).
 
-    ``qa``: scratch of ``NO + n_actions`` values.
+    The high level decides with its own options (``o_hi = NO``), the controller with all (``NC``); a
+    primitive step ``a`` is ``NC + a`` either way.  ``qa``: scratch of ``NC + n_actions`` values.
     """
     z = key % Dm.nZ
     c = key // Dm.nZ
     if St.term_z[z]:
         return 0.0, -1
-    NO = Dm.NO
-    _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, qa)
-    n = NO
+    NC = Dm.NC
+    _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, o_hi, qa, Lz)
+    for o in range(o_hi, NC):
+        qa[o] = np.nan
+    n = NC
     if St.prim[z]:
-        _prims_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, qa[NO:])
-        n = NO + Dm.n_actions
+        _prims_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, qa[NC:])
+        n = NC + Dm.n_actions
     bv = -np.inf
     bi = -1
     for o in range(n):
@@ -445,8 +540,8 @@ def _decide(Dm, Op, St, dense, key, tkeys, tslot, V, best, dig, qa):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _clock(Dm, Op, St, key):
-    return (key % Dm.nZ) // Dm.zlayer
+def _clock(nZ, zlayer, key):
+    return (key % nZ) // zlayer
 
 
 @njit(cache=True, nogil=True)
@@ -458,7 +553,9 @@ def hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, queries):
     literally(dense)
     n0 = n
     dig = np.empty(max(1, Dm.K), dtype=np.int64)
-    qa = np.empty(Dm.NO + Dm.n_actions)
+    qa = np.empty(Dm.NC + Dm.n_actions)
+    lz0 = (np.full(2, _EMPTY, dtype=np.int64), np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.int64),
+           np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), 0)  # unread
     stack = np.empty(max(16, queries.size + Dm.max_succ), dtype=np.int64)
     top = 0
     for q in queries:
@@ -477,16 +574,16 @@ def hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, queries):
         key = stack[top]
         tkeys, tslot, skey, V, best = _tres(dense, tkeys, tslot, skey, V, best, n, Dm.max_succ)
         stack = _grow_i64(stack, top, top + Dm.max_succ)
-        top, n = _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, n, dig)
+        top, n = _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, n, dig, 0, Dm.NO, True)
     new = n - n0
     if new:
         clocks = np.empty(new, dtype=np.int64)
         for i in range(new):
-            clocks[i] = _clock(Dm, Op, St, skey[n0 + i])
+            clocks[i] = _clock(Dm.nZ, Dm.zlayer, skey[n0 + i])
         order = np.argsort(-clocks, kind="mergesort")
         for i in order:
             key = skey[n0 + i]
-            v, b = _decide(Dm, Op, St, dense, key, tkeys, tslot, V, best, dig, qa)
+            v, b = _decide(Dm, Op, St, dense, key, tkeys, tslot, V, best, dig, qa, Dm.NO, lz0)
             s = _tfind(dense, tkeys, tslot, V, key)
             V[s] = v
             best[s] = b
@@ -504,18 +601,19 @@ def hl_lookup(dense, tkeys, tslot, V, keys):
 
 
 @njit(cache=True, nogil=True)
-def state_q(Dm, Op, St, dense, tkeys, tslot, V, best, key):
-    """Q of every option (``0..NO-1``) and primitive action (``NO+a``) at a known state; NaN = not offered."""
+def state_q(Dm, Op, St, dense, tkeys, tslot, V, best, key, Lz):
+    """Q of every option (``0..NC-1``) and primitive action (``NC+a``) at a state the controller has
+    prepared (:func:`ctrl_ensure`); NaN = not offered."""
     literally(dense)
     z = key % Dm.nZ
     c = key // Dm.nZ
-    out = np.full(Dm.NO + Dm.n_actions, np.nan)
+    out = np.full(Dm.NC + Dm.n_actions, np.nan)
     if St.term_z[z]:
         return out
     dig = np.empty(max(1, Dm.K), dtype=np.int64)
-    _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, out)
+    _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, Dm.NC, out, Lz)
     if St.prim[z]:
-        _prims_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, out[Dm.NO:])
+        _prims_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, out[Dm.NC:])
     return out
 
 
@@ -530,7 +628,7 @@ def _step(Dm, Op, St, key, b, out_keys, out_p, dig):
     m = 0
     K = Dm.K
     _digits(St.cstride, St.ysize, K, c, dig)
-    if b < Dm.NO:
+    if b < Dm.NC:
         # An option's step is event-free: only its target's digit can change, only its target is paid.
         g, y, st = _gid(Op.otarget, Op.loff, St.cstride, St.ysize, dig, b, z)
         a = Op.pol[g]
@@ -550,7 +648,7 @@ def _step(Dm, Op, St, key, b, out_keys, out_p, dig):
             m += 1
         r = St.r0[z, a] + (_treward(St.rrow, St.rrv, z, a, t, y) if t >= 0 else 0.0)
         return m, r, a
-    a = b - Dm.NO
+    a = b - Dm.NC
     v = _action_v(St.owner, a, dig)
     for i in range(Dm.n_out):
         p = St.pp[z, a, i, v]
@@ -575,48 +673,64 @@ def step(Dm, Op, St, key, b):
 
 
 @njit(cache=True, nogil=True)
-def ctrl_steps(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys):
-    """The controller's decision at each of ``keys`` (solving the high level there first).
-
-    Returns the table, ``decision`` (``0..NO-1``, ``NO+a``, -1 at terminal states) and the flat action.
-    """
-    literally(dense)
+def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
+    """Prepare the controller's decisions at ``keys``: solve the high level there, build the rows of the
+    controller's own options (``NO..NC-1``) there, and solve the high level at their ends."""
     tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys)
+    if Dm.NC == Dm.NO:
+        return tkeys, tslot, skey, V, best, n, Lz
+    nZ = Dm.nZ
+    otarget, oreq_t, oreq_y, loff, stop = Op.otarget, Op.oreq_t, Op.oreq_y, Op.loff, Op.stop
+    cstride, ysize = St.cstride, St.ysize
     dig = np.empty(max(1, Dm.K), dtype=np.int64)
-    dec = np.full(keys.size, -1, dtype=np.int64)
-    act = np.full(keys.size, -1, dtype=np.int64)
-    for i in range(keys.size):
-        if St.term_z[keys[i] % Dm.nZ]:
+    fresh = np.empty(16, dtype=np.int64)
+    nf = 0
+    for key in keys:
+        z = key % nZ
+        if St.term_z[z]:
             continue
-        b = best[_tfind(dense, tkeys, tslot, V, keys[i])]
-        dec[i] = b
-        if b >= Dm.NO:
-            act[i] = b - Dm.NO
-        elif b >= 0:
-            _digits(St.cstride, St.ysize, Dm.K, keys[i] // Dm.nZ, dig)
-            g, _y, _st = _gid(Op.otarget, Op.loff, St.cstride, St.ysize, dig, b, keys[i] % Dm.nZ)
-            act[i] = Op.pol[g]
-    return tkeys, tslot, skey, V, best, n, dec, act
+        c = key // nZ
+        _digits(cstride, ysize, Dm.K, c, dig)
+        for o in range(Dm.NO, Dm.NC):
+            g, y, st = _gid(otarget, loff, cstride, ysize, dig, o, z)
+            if not _offered(stop, oreq_t, oreq_y, dig, o, g):
+                continue
+            row = _hfind(Lz[0], Lz[1], g)
+            if row < 0:
+                Lz, row = _lz_build(Dm, Op, St, Lz, o, g, z, y)
+            ptr, ez, ey = Lz[2], Lz[3], Lz[4]
+            base = c - y * st
+            for e in range(ptr[row], ptr[row + 1]):
+                k2 = (base + ey[e] * st) * nZ + ez[e]
+                if _tfind(dense, tkeys, tslot, V, k2) < 0:
+                    fresh = _grow_i64(fresh, nf, nf + 1)
+                    fresh[nf] = k2
+                    nf += 1
+    if nf:
+        tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n,
+                                                         fresh[:nf].copy())
+    return tkeys, tslot, skey, V, best, n, Lz
 
 
 @njit(cache=True, nogil=True)
-def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mn, starts):
-    """Exact expected return of the controller from each of ``starts`` (memoised in the ``m*`` table).
+def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, starts):
+    """Exact expected return and decision of the controller from each of ``starts`` (memoised in the ``m*`` memo).
 
-    Forward over the states the controller visits from the starts (each is
-    solved in the high level first, batch by batch), then backward in clock
-    order: ``W(s) = r + gamma * sum_s' p W(s')``.
+    The controller's decision at a state: the best option by the high level's values (over all options,
+    :func:`_decide`); where primitive steps are offered (events), the best of that option's first action
+    and the primitive steps by their exact one-step value ``r + gamma * sum p W(s')`` with the
+    controller's own value ``W`` afterwards — the primitive step only if strictly better.  Forward over
+    the states this can visit (each solved in the high level first, batch by batch), then backward in
+    clock order.
     """
     literally(dense)
-    nZ = Dm.nZ
+    nZ, NC = Dm.nZ, Dm.NC
     visited = np.empty(max(16, starts.size), dtype=np.int64)
     nvis = 0
     for q in starts:
-        if St.term_z[q % nZ]:
+        if St.term_z[q % nZ] or _mfind(dense, mkeys, mslot, mval, q) >= 0:
             continue
-        if _mfind(dense, mkeys, mslot, mval, q) >= 0:
-            continue
-        mkeys, mslot, mval = _mins(dense, mkeys, mslot, mval, q, mn)  # visited, not evaluated yet
+        mkeys, mslot, mval, mdec = _mins(dense, mkeys, mslot, mval, mdec, q, mn)  # visited, not evaluated yet
         mn += 1
         visited = _grow_i64(visited, nvis, nvis + 1)
         visited[nvis] = q
@@ -624,57 +738,115 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
     out_keys = np.empty(max(16, Dm.n_out + 1), dtype=np.int64)
     out_p = np.empty(max(16, Dm.n_out + 1))
     dig = np.empty(max(1, Dm.K), dtype=np.int64)
-    rec_ptr = np.zeros(max(16, nvis + 1), dtype=np.int64)
-    rec_key = np.empty(max(16, 2 * nvis), dtype=np.int64)
-    rec_p = np.empty(max(16, 2 * nvis))
-    rec_r = np.empty(max(16, nvis))
+    qa = np.empty(NC + Dm.n_actions)
+    # candidates per visited state (CSR): decision, reward, successor entries
+    st_ptr = np.zeros(max(16, nvis + 1), dtype=np.int64)
+    c_dec = np.empty(16, dtype=np.int64)
+    c_rew = np.empty(16)
+    c_ptr = np.zeros(17, dtype=np.int64)
+    e_key = np.empty(16, dtype=np.int64)
+    e_p = np.empty(16)
+    nc = 0
+    ne = 0
     done = 0
-    nrec = 0
     while done < nvis:
         batch = visited[done:nvis].copy()
-        tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, batch)
+        tkeys, tslot, skey, V, best, n, Lz = ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, batch, Lz)
         for q in batch:
-            b = best[_tfind(dense, tkeys, tslot, V, q)]
-            m, r, _a = _step(Dm, Op, St, q, b, out_keys, out_p, dig)
-            rec_ptr = _grow_i64(rec_ptr, done + 1, done + 2)
-            rec_r = _grow_f64(rec_r, done, done + 1)
-            rec_key = _grow_i64(rec_key, nrec, nrec + m)
-            rec_p = _grow_f64(rec_p, nrec, nrec + m)
-            rec_r[done] = r
-            for i in range(m):
-                k2 = out_keys[i]
-                rec_key[nrec] = k2
-                rec_p[nrec] = out_p[i]
-                nrec += 1
-                if k2 < 0:
+            z = q % nZ
+            _v, b = _decide(Dm, Op, St, dense, q, tkeys, tslot, V, best, dig, qa, NC, Lz)
+            # the candidates: the best decision, and at an event state every primitive step too
+            first = b
+            last = NC + Dm.n_actions if (St.prim[z] and b < NC) else b + 1
+            for d in range(first, last):
+                if d != b and (d < NC or np.isnan(qa[d])):
                     continue
-                if _mfind(dense, mkeys, mslot, mval, k2) >= 0:
-                    continue
-                mkeys, mslot, mval = _mins(dense, mkeys, mslot, mval, k2, mn)
-                mn += 1
-                visited = _grow_i64(visited, nvis, nvis + 1)
-                visited[nvis] = k2
-                nvis += 1
+                m, r, _a = _step(Dm, Op, St, q, d, out_keys, out_p, dig)
+                c_dec = _grow_i64(c_dec, nc, nc + 1)
+                c_rew = _grow_f64(c_rew, nc, nc + 1)
+                c_ptr = _grow_i64(c_ptr, nc + 1, nc + 2)
+                e_key = _grow_i64(e_key, ne, ne + m)
+                e_p = _grow_f64(e_p, ne, ne + m)
+                c_dec[nc] = d
+                c_rew[nc] = r
+                for i in range(m):
+                    k2 = out_keys[i]
+                    e_key[ne] = k2
+                    e_p[ne] = out_p[i]
+                    ne += 1
+                    if k2 < 0 or _mfind(dense, mkeys, mslot, mval, k2) >= 0:
+                        continue
+                    mkeys, mslot, mval, mdec = _mins(dense, mkeys, mslot, mval, mdec, k2, mn)
+                    mn += 1
+                    visited = _grow_i64(visited, nvis, nvis + 1)
+                    visited[nvis] = k2
+                    nvis += 1
+                nc += 1
+                c_ptr[nc] = ne
             done += 1
-            rec_ptr[done] = nrec
+            st_ptr = _grow_i64(st_ptr, done, done + 1)
+            st_ptr[done] = nc
     if nvis:
         clocks = np.empty(nvis, dtype=np.int64)
         for i in range(nvis):
-            clocks[i] = _clock(Dm, Op, St, visited[i])
+            clocks[i] = _clock(Dm.nZ, Dm.zlayer, visited[i])
         order = np.argsort(-clocks, kind="mergesort")
         for i in order:
-            acc = 0.0
-            for e in range(rec_ptr[i], rec_ptr[i + 1]):
-                k2 = rec_key[e]
-                if k2 >= 0:
-                    acc += rec_p[e] * mval[_mfind(dense, mkeys, mslot, mval, k2)]
-            mval[_mfind(dense, mkeys, mslot, mval, visited[i])] = rec_r[i] + Dm.gamma * acc
+            bv = -np.inf
+            bd = -1
+            for cand in range(st_ptr[i], st_ptr[i + 1]):
+                acc = 0.0
+                for e in range(c_ptr[cand], c_ptr[cand + 1]):
+                    k2 = e_key[e]
+                    if k2 >= 0:
+                        acc += e_p[e] * mval[_mfind(dense, mkeys, mslot, mval, k2)]
+                v = c_rew[cand] + Dm.gamma * acc
+                if bd < 0 or v > bv:
+                    bv = v
+                    bd = c_dec[cand]
+            sl = _mfind(dense, mkeys, mslot, mval, visited[i])
+            mval[sl] = bv if bd >= 0 else 0.0
+            mdec[sl] = bd
     out = np.zeros(starts.size)
     for i in range(starts.size):
         q = starts[i]
         if not St.term_z[q % nZ]:
             out[i] = mval[_mfind(dense, mkeys, mslot, mval, q)]
-    return tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mn, out
+    return tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, out
+
+
+@njit(cache=True, nogil=True)
+def _ctrl_action(Dm, Op, St, key, b, dig):
+    """The flat action of decision ``b`` at ``key``."""
+    if b >= Dm.NC:
+        return b - Dm.NC
+    _digits(St.cstride, St.ysize, Dm.K, key // Dm.nZ, dig)
+    g, _y, _st = _gid(Op.otarget, Op.loff, St.cstride, St.ysize, dig, b, key % Dm.nZ)
+    return Op.pol[g]
+
+
+@njit(cache=True, nogil=True)
+def ctrl_steps(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, keys):
+    """The controller's decision at each of ``keys`` (see :func:`ctrl_values`, which it runs first).
+
+    Returns the table, the memo, ``decision`` (``0..NC-1`` an option, ``NC+a`` a primitive step, -1 at
+    terminal states) and the flat action.
+    """
+    literally(dense)
+    res = ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, keys)
+    tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, _out = res
+    dig = np.empty(max(1, Dm.K), dtype=np.int64)
+    dec = np.full(keys.size, -1, dtype=np.int64)
+    act = np.full(keys.size, -1, dtype=np.int64)
+    for i in range(keys.size):
+        if St.term_z[keys[i] % Dm.nZ]:
+            continue
+        b = mdec[_mfind(dense, mkeys, mslot, mval, keys[i])]
+        if b < 0:
+            continue
+        dec[i] = b
+        act[i] = _ctrl_action(Dm, Op, St, keys[i], b, dig)
+    return tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, dec, act
 
 
 # ---------------------------------------------------------------- low levels on the flat step
@@ -947,7 +1119,8 @@ def step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch):
 # ---------------------------------------------------------------- plans
 
 @njit(cache=True, nogil=True)
-def ctrl_path(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, start, threshold, max_steps):
+def ctrl_path(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, start, threshold,
+              max_steps):
     """The controller's most likely path from ``start`` and the other likely outcomes on the way.
 
     Returns the table, then per step: state key, decision, flat action,
@@ -956,6 +1129,10 @@ def ctrl_path(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, start, threshol
     with probability at least ``threshold`` that do not end the flat model.
     """
     literally(dense)
+    q = np.empty(1, dtype=np.int64)
+    q[0] = start
+    res = ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, q)
+    tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, _out = res
     keys = np.empty(max_steps, dtype=np.int64)
     dec = np.empty(max_steps, dtype=np.int64)
     act = np.empty(max_steps, dtype=np.int64)
@@ -968,13 +1145,10 @@ def ctrl_path(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, start, threshol
     out_keys = np.empty(max(16, Dm.n_out + 1), dtype=np.int64)
     out_p = np.empty(max(16, Dm.n_out + 1))
     dig = np.empty(max(1, Dm.K), dtype=np.int64)
-    q = np.empty(1, dtype=np.int64)
     cur = start
     m = 0
     while m < max_steps and cur >= 0 and not St.term_z[cur % Dm.nZ]:
-        q[0] = cur
-        tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, q)
-        b = best[_tfind(dense, tkeys, tslot, V, cur)]
+        b = mdec[_mfind(dense, mkeys, mslot, mval, cur)]  # every state on the way was decided above
         if b < 0:
             break
         cnt, r, a = _step(Dm, Op, St, cur, b, out_keys, out_p, dig)
@@ -998,8 +1172,9 @@ def ctrl_path(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, start, threshol
                 na += 1
         m += 1
         cur = out_keys[j]
-    return (tkeys, tslot, skey, V, best, n, keys[:m].copy(), dec[:m].copy(), act[:m].copy(), rew[:m].copy(),
-            prob[:m].copy(), cur, alt_step[:na].copy(), alt_key[:na].copy(), alt_p[:na].copy())
+    return (tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, keys[:m].copy(), dec[:m].copy(),
+            act[:m].copy(), rew[:m].copy(), prob[:m].copy(), cur, alt_step[:na].copy(), alt_key[:na].copy(),
+            alt_p[:na].copy())
 
 
 # ---------------------------------------------------------------- saved tables
@@ -1020,32 +1195,36 @@ def hl_restore(dense, tkeys, tslot, skey, V, best, n, keys, vals, bests):
 
 
 @njit(cache=True, nogil=True)
-def memo_restore(dense, mkeys, mslot, mval, mn, keys, vals):
-    """Put saved controller values into a memo."""
+def memo_restore(dense, mkeys, mslot, mval, mdec, mn, keys, vals, decs):
+    """Put saved controller values and decisions into a memo."""
     literally(dense)
     for i in range(keys.size):
         if _mfind(dense, mkeys, mslot, mval, keys[i]) >= 0:
             continue
-        mkeys, mslot, mval = _mins(dense, mkeys, mslot, mval, keys[i], mn)
-        mval[_mfind(dense, mkeys, mslot, mval, keys[i])] = vals[i]
+        mkeys, mslot, mval, mdec = _mins(dense, mkeys, mslot, mval, mdec, keys[i], mn)
+        s = _mfind(dense, mkeys, mslot, mval, keys[i])
+        mval[s] = vals[i]
+        mdec[s] = decs[i]
         mn += 1
-    return mkeys, mslot, mval, mn
+    return mkeys, mslot, mval, mdec, mn
 
 
 @njit(cache=True, nogil=True)
-def memo_items(dense, mkeys, mslot, mval, mn, candidates):
-    """The memoised ``(keys, values)`` among ``candidates`` (dense memos are indexed by key)."""
+def memo_items(dense, mkeys, mslot, mval, mdec, mn, candidates):
+    """The memoised ``(keys, values, decisions)`` among ``candidates`` (dense memos are indexed by key)."""
     literally(dense)
     out_k = np.empty(candidates.size, dtype=np.int64)
     out_v = np.empty(candidates.size)
+    out_d = np.empty(candidates.size, dtype=np.int32)
     m = 0
     for k in candidates:
         s = _mfind(dense, mkeys, mslot, mval, k)
         if s >= 0 and np.isfinite(mval[s]):
             out_k[m] = k
             out_v[m] = mval[s]
+            out_d[m] = mdec[s]
             m += 1
-    return out_k[:m].copy(), out_v[:m].copy()
+    return out_k[:m].copy(), out_v[:m].copy(), out_d[:m].copy()
 
 
 @njit(cache=True, nogil=True)
@@ -1053,7 +1232,7 @@ def hl_edges(Dm, Op, St, dense, tkeys, tslot, V, best, keys):
     """Every offered action of every state in ``keys`` (all solved): rows ``(state, action)`` with their reward,
     and the successors ``(row, next key, weight)`` (weights ``P * gamma^tau``; ends of the flat model left out).
 
-    Actions are options ``0..NO-1`` and primitive steps ``NO + a``.
+    Actions are the high level's options ``0..NO-1`` and primitive steps ``NC + a``.
     """
     literally(dense)
     nZ, K, NO = Dm.nZ, Dm.K, Dm.NO
@@ -1075,7 +1254,7 @@ def hl_edges(Dm, Op, St, dense, tkeys, tslot, V, best, keys):
         if St.term_z[z]:
             continue
         _digits(St.cstride, St.ysize, K, c, dig)
-        for o in range(NO):
+        for o in range(NO):  # the high level's own options
             g, y, st = _gid(Op.otarget, Op.loff, St.cstride, St.ysize, dig, o, z)
             if not _offered(Op.stop, Op.oreq_t, Op.oreq_y, dig, o, g):
                 continue
@@ -1098,15 +1277,15 @@ def hl_edges(Dm, Op, St, dense, tkeys, tslot, V, best, keys):
         if St.prim[z]:
             for a in range(Dm.n_actions):
                 v = _action_v(St.owner, a, dig)
-                if not St.avail[z, a, v]:
+                if not (St.pact[z, a] and St.avail[z, a, v]):
                     continue
-                m, r, _a = _step(Dm, Op, St, key, NO + a, out_keys, out_p, dig)
+                m, r, _a = _step(Dm, Op, St, key, Dm.NC + a, out_keys, out_p, dig)
                 _digits(St.cstride, St.ysize, K, c, dig)
                 rs = _grow_i64(rs, nr, nr + 1)
                 ra = _grow_i64(ra, nr, nr + 1)
                 rr = _grow_f64(rr, nr, nr + 1)
                 rs[nr] = si
-                ra[nr] = NO + a
+                ra[nr] = Dm.NC + a
                 rr[nr] = r
                 for i in range(m):
                     if out_keys[i] < 0:
@@ -1120,3 +1299,53 @@ def hl_edges(Dm, Op, St, dense, tkeys, tslot, V, best, keys):
                     ne += 1
                 nr += 1
     return rs[:nr].copy(), ra[:nr].copy(), rr[:nr].copy(), es[:ne].copy(), ek[:ne].copy(), ew[:ne].copy()
+
+
+@njit(cache=True, nogil=True)
+def low_solve_exits(F, t, Y, allowed, H, reach, gamma, V, pol):
+    """:func:`low_solve` for several exit values at once (``H[m, z]``: the ``m``-th option's exit value):
+    the transitions are read once for all of them.  ``V``/``pol`` are ``(M, nZ * Y)``."""
+    term_z, avail, pp, pz, pg, r0, rrow, rrv = F.term_z, F.avail, F.pp, F.pz, F.pg, F.r0, F.rrow, F.rrv
+    nA, nO = F.n_actions, F.n_out
+    M = H.shape[0]
+    bv = np.empty(M)
+    q = np.empty(M)
+    for z in range(F.nZ - 1, -1, -1):
+        for y in range(Y):
+            l = z * Y + y
+            if term_z[z]:
+                for m in range(M):
+                    V[m, l] = 0.0
+                    pol[m, l] = -1
+                continue
+            if not reach[l]:
+                for m in range(M):
+                    V[m, l] = H[m, z]
+                    pol[m, l] = -1
+                continue
+            for m in range(M):
+                bv[m] = -np.inf
+                pol[m, l] = -1
+            for a in range(nA):
+                if not allowed[a] or not avail[z, a, y]:
+                    continue
+                r = r0[z, a] + _treward(rrow, rrv, z, a, t, y)
+                for m in range(M):
+                    q[m] = 0.0
+                for i in range(nO):
+                    p = pp[z, a, i, y]
+                    if p <= 0.0:
+                        continue
+                    z2 = pz[z, a, i, y]
+                    if term_z[z2]:
+                        continue
+                    l2 = z2 * Y + pg[z, a, i, t, y]
+                    for m in range(M):
+                        q[m] += p * V[m, l2]
+                for m in range(M):
+                    v = r + gamma * q[m]
+                    if v > bv[m]:
+                        bv[m] = v
+                        pol[m, l] = a
+            for m in range(M):
+                V[m, l] = bv[m] if pol[m, l] >= 0 else 0.0
