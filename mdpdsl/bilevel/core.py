@@ -84,7 +84,7 @@ class BiLevel:
 
     def __init__(self, model_ir: ir.ModelIR, fidelity: str = "exact", flat_model: Optional[CompiledModel] = None,
                  backend: str = "backward", max_iter: Optional[int] = None, executor: Optional[Executor] = None,
-                 exits: tuple = ("continue", "next", "pairs")):
+                 exits="auto"):
         if fidelity not in FIDELITIES:
             from ..errors import suggest
 
@@ -104,9 +104,10 @@ class BiLevel:
         self.high: Optional[HighLevel] = None
         self.stats: dict = {"low_level_solves": 0}
         self.option_labels = [t.label for t in self.structure.targets] + [FINISH]
-        self.exits = tuple(exits)
-        from .exact import EXITS
+        from .exact import EXITS, pairs_affordable
 
+        self.exits = (("continue", "next", "pairs") if pairs_affordable(self.structure) else ("continue", "next")) \
+            if exits == "auto" else tuple(exits)
         if not self.exits or self.exits[0] != "continue" or any(e not in EXITS for e in self.exits) \
                 or len(set(self.exits)) != len(self.exits):
             raise MdpdslError(Diagnostic("E703", f"exit values {self.exits!r}: give 'continue' first, then any of "
@@ -706,7 +707,7 @@ class LowLevelJob:
     max_iter: Optional[int] = None
     files: dict = None  # data files the model loads: path as written -> bytes (no shared file system needed)
     exact: bool = False  # the exact fidelity's low level (see .exact.solve_target)
-    exits: tuple = ("continue",)
+    exits: tuple = ("continue",)  # the decomposition's exit values (the worker's BiLevel must agree)
 
 
 def run_low_level_job(job: LowLevelJob):

@@ -74,7 +74,27 @@ DENSE_BYTES_PER_KEY = 24
 def dense_limit() -> int:
     """Largest dense high-level table (bytes): indexing values by key beats hashing while it is small."""
     env = os.environ.get("MDPDSL_BILEVEL_DENSE_BYTES")
-    return int(env) if env else 256 << 20
+    return int(env) if env else 32 << 20
+
+
+#: "k, then j" options are built while all of them together have at most this share of the flat model's
+#: states, or at most :data:`PAIRS_MIN_STATES` states: past that they would cost more than they save.
+PAIRS_FLAT_SHARE = 0.5
+PAIRS_MIN_STATES = 1 << 20
+
+
+def pairs_affordable(dec) -> bool:
+    """Whether the default exit values include ``pairs`` (see :data:`PAIRS_FLAT_SHARE`)."""
+    m = dec.ir
+    K = len(dec.targets)
+    if K < 2:
+        return False
+    size = lambda cids: float(np.prod([m.components[c].size for c in cids], dtype=np.float64))  # noqa: E731
+    ys = [size(t.tracking) for t in dec.targets]
+    lows = [size(dec.low_level_components(k)) for k in range(K)]
+    flat = size(range(len(m.components)))
+    pairs = sum(lows[k] * sum(max(1.0, ys[j] - 1) for j in range(K) if j != k) for k in range(K))
+    return pairs <= max(PAIRS_FLAT_SHARE * flat, PAIRS_MIN_STATES)
 
 
 def _telemetry_strides(dec) -> dict:
@@ -232,7 +252,7 @@ class ExactLow:
     target: Optional[int]  # index into the targets; None = finish
     exit: str  # "continue" or "pairs"
     ysize: int
-    values: np.ndarray  # (nZ * Y,) low-level value at (z, y) -> z * Y + y
+    values: Optional[np.ndarray]  # (nZ * Y,) low-level value at (z, y) -> z * Y + y (continue options only)
     actions: np.ndarray  # (nZ * Y,) flat action of the low-level policy (-1: none)
     reach: np.ndarray  # (nZ * Y,) something of the target can still be collected (all True for finish)
     goal: np.ndarray  # (nZ * Y,) goal[k] holds (reported; the low level runs on past it)
@@ -248,7 +268,7 @@ class ExactLow:
 
     @property
     def n_states(self) -> int:
-        return int(self.values.size)
+        return int(self.actions.size)
 
     # The views below match the other fidelities' LowLevel (reports, executors, experiments read them).
     @property
@@ -361,7 +381,9 @@ def solve_variants(bl, F, base: list, executor=None) -> list:
         Hm = np.stack([h for *_x, h in todo])
         values, actions, iterations = _solve_exits(bl, F, k, lk.ysize, _allowed(bl, k), Hm, lk.reach)
         dt = (time.perf_counter() - t0) / len(todo)
-        return [ExactLow(label, k, exit, lk.ysize, values[m], actions[m], lk.reach, lk.goal, req,
+        adt = np.int16 if F.n_actions < 2 ** 15 else np.int64
+        # these options' values are not used again (only their policies): not kept
+        return [ExactLow(label, k, exit, lk.ysize, None, actions[m].astype(adt), lk.reach, lk.goal, req,
                          iterations=iterations, solve_seconds=dt)
                 for m, (label, exit, req, _h) in enumerate(todo)]
 
@@ -378,10 +400,10 @@ def _solve_exits(bl, F, t, Y, allowed, H, reach):
         got = [_generic_solve(bl, F, t, Y, allowed, h, reach) for h in H]
         return np.stack([g[0] for g in got]), np.stack([g[1] for g in got]), got[0][2]
     S = int(F.nZ) * Y
-    values = np.zeros((H.shape[0], S))
-    actions = np.full((H.shape[0], S), -1, dtype=np.int64)
-    kernels.low_solve_exits(F, t, Y, allowed, np.ascontiguousarray(H), reach, float(bl.ir.discount), values, actions)
-    return values, actions, int(bl.ir.clock.size)
+    values = np.zeros((S, H.shape[0]))
+    actions = np.full((S, H.shape[0]), -1, dtype=np.int64)
+    kernels.low_solve_exits(F, t, Y, allowed, np.ascontiguousarray(H.T), reach, float(bl.ir.discount), values, actions)
+    return np.ascontiguousarray(values.T), np.ascontiguousarray(actions.T), int(bl.ir.clock.size)
 
 
 def _solve(bl, F, t, Y, allowed, exit_h, reach):
@@ -514,7 +536,7 @@ class ExactHighLevel:
             otarget=np.array([-1 if low.target is None else low.target for low in lows], dtype=np.int64),
             oreq_t=np.array([low.requires[0] for low in lows], dtype=np.int64),
             oreq_y=np.array([low.requires[1] for low in lows], dtype=np.int64),
-            loff=loff, pol=cat([low.actions for low in lows]).astype(np.int64),
+            loff=loff, pol=cat([low.actions for low in lows]).astype(np.int16 if F.n_actions < 2 ** 15 else np.int64),
             stop=cat([low.stop for low in lows]), Ropt=cat([low.om[3] for low in eager]),
             Eptr=cat(eptrs), Ez=cat(ez), Ey=cat(ey), Ew=cat(ew))
         prim, pact = _prim_states(F)

@@ -51,7 +51,8 @@ def _exact_arrays(bl) -> tuple[dict, dict]:
     lows = []
     for i, low in enumerate(bl.lows):
         for name in _OPTION:
-            arrays[f"op{i}_{name}"] = getattr(low, name)
+            if getattr(low, name) is not None:
+                arrays[f"op{i}_{name}"] = getattr(low, name)
         for name, arr in zip(_OPTION_MODEL, low.om or ()):
             arrays[f"op{i}_{name}"] = arr
         lows.append({"label": low.label, "target": low.target, "exit": low.exit, "ysize": low.ysize,
@@ -74,7 +75,8 @@ def _load_exact(bl, z, meta) -> None:
     lows = []
     for i, info in enumerate(meta["options"]):
         low = ExactLow(info["label"], info["target"], info["exit"], int(info["ysize"]),
-                       *[z[f"op{i}_{name}"] for name in ("values", "actions", "reach", "goal")],
+                       *[z[f"op{i}_{name}"] if f"op{i}_{name}" in z.files else None
+                         for name in ("values", "actions", "reach", "goal")],
                        requires=tuple(info["requires"]), iterations=int(info.get("iterations", 0)))
         low.stop = z[f"op{i}_stop"]
         low.om = tuple(z[f"op{i}_{name}"] for name in _OPTION_MODEL) if f"op{i}_eptr" in z.files else None

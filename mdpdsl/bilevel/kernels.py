@@ -324,25 +324,44 @@ def new_lazy(capacity: int = 1024):
 
 @njit(cache=True, nogil=True)
 def _lz_build(Dm, Op, St, Lz, o, g, z0, y0):
-    """Run option ``o`` forward from its low-level state ``g`` (telemetry ``z0``, own digit ``y0``) to its
-    stops and add the row to ``Lz``; returns the grown store and the row."""
+    """Build (memoised) the rows of option ``o`` from its low-level state ``g`` and from every state it runs
+    through on the way (telemetry ``z0``, own digit ``y0`` at ``g``); returns the grown store and g's row.
+
+    A state's row merges its successors' rows (weights times ``gamma * p``), so each state of an option is
+    built once however many rows reach it; successors have a larger clock, so a depth-first pass ends.
+    """
     tk, ts, ptr, ez, ey, ew, er, nrow = Lz
     t = Op.otarget[o]
     Y = St.ysize[t] if t >= 0 else 1
     base = Op.loff[o]
     gamma = Dm.gamma
-    mass = Dict.empty(key_type=types.int64, value_type=types.float64)
-    ends = Dict.empty(key_type=types.int64, value_type=types.float64)
-    heap = [z0 * Y + y0]
-    mass[z0 * Y + y0] = 1.0
-    R = 0.0
-    while len(heap):
-        l = heapq.heappop(heap)
-        w = mass[l]
+    stack = [g]
+    acc = Dict.empty(key_type=types.int64, value_type=types.float64)
+    while len(stack):
+        gg = stack[-1]
+        if _hfind(tk, ts, gg) >= 0:
+            stack.pop()
+            continue
+        l = gg - base
         z = l // Y
         y = l % Y
-        a = Op.pol[base + l]
-        R += w * (St.r0[z, a] + (_treward(St.rrow, St.rrv, z, a, t, y) if t >= 0 else 0.0))
+        a = Op.pol[gg]
+        missing = False
+        for i in range(Dm.n_out):
+            if St.pp[z, a, i, y] <= 0.0:
+                continue
+            z2 = St.pz[z, a, i, y]
+            if St.term_z[z2]:
+                continue
+            g2 = base + z2 * Y + (St.pg[z, a, i, t, y] if t >= 0 else 0)
+            if not Op.stop[g2] and _hfind(tk, ts, g2) < 0:
+                stack.append(g2)
+                missing = True
+        if missing:
+            continue
+        stack.pop()
+        acc.clear()
+        R = St.r0[z, a] + (_treward(St.rrow, St.rrv, z, a, t, y) if t >= 0 else 0.0)
         for i in range(Dm.n_out):
             p = St.pp[z, a, i, y]
             if p <= 0.0:
@@ -351,32 +370,33 @@ def _lz_build(Dm, Op, St, Lz, o, g, z0, y0):
             if St.term_z[z2]:
                 continue
             l2 = z2 * Y + (St.pg[z, a, i, t, y] if t >= 0 else 0)
-            w2 = w * gamma * p
             if Op.stop[base + l2]:
-                ends[l2] = ends.get(l2, 0.0) + w2
-            elif l2 in mass:
-                mass[l2] += w2
+                acc[l2] = acc.get(l2, 0.0) + gamma * p
             else:
-                mass[l2] = w2
-                heapq.heappush(heap, l2)
-    ne = ptr[nrow]
-    m = len(ends)
-    if nrow + 2 > ptr.size:
-        ptr = _grow_i64(ptr, nrow + 1, 2 * ptr.size)
-    ez = _grow_i64(ez, ne, ne + m)
-    ey = _grow_i64(ey, ne, ne + m)
-    ew = _grow_f64(ew, ne, ne + m)
-    er = _grow_f64(er, nrow, nrow + 1)
-    for l2, w2 in ends.items():
-        ez[ne] = l2 // Y
-        ey[ne] = l2 % Y
-        ew[ne] = w2
-        ne += 1
-    er[nrow] = R
-    ptr[nrow + 1] = ne
-    tk, ts = _rehash(tk, ts, nrow + 1)
-    _hput(tk, ts, g, nrow)
-    return (tk, ts, ptr, ez, ey, ew, er, nrow + 1), nrow
+                row = _hfind(tk, ts, base + l2)
+                R += gamma * p * er[row]
+                for e in range(ptr[row], ptr[row + 1]):
+                    h = ez[e] * Y + ey[e]
+                    acc[h] = acc.get(h, 0.0) + gamma * p * ew[e]
+        ne = ptr[nrow]
+        m = len(acc)
+        if nrow + 2 > ptr.size:
+            ptr = _grow_i64(ptr, nrow + 1, 2 * ptr.size)
+        ez = _grow_i64(ez, ne, ne + m)
+        ey = _grow_i64(ey, ne, ne + m)
+        ew = _grow_f64(ew, ne, ne + m)
+        er = _grow_f64(er, nrow, nrow + 1)
+        for h, w in acc.items():
+            ez[ne] = h // Y
+            ey[ne] = h % Y
+            ew[ne] = w
+            ne += 1
+        er[nrow] = R
+        ptr[nrow + 1] = ne
+        tk, ts = _rehash(tk, ts, nrow + 1)
+        _hput(tk, ts, gg, nrow)
+        nrow += 1
+    return (tk, ts, ptr, ez, ey, ew, er, nrow), _hfind(tk, ts, g)
 
 
 # ---------------------------------------------------------------- options
@@ -1024,9 +1044,10 @@ def option_model(F, t, Y, pol, stop, gamma):
             buf_i, buf_w = bi, bw
         row_start[s] = used
         row_len[s] = nt
-        srt = np.sort(touched[:nt])
+        if nt > 1:
+            touched[:nt] = np.sort(touched[:nt])
         for i in range(nt):
-            h = srt[i]
+            h = touched[i]
             buf_i[used] = h
             buf_w[used] = gamma * scratch[h]
             used += 1
@@ -1303,11 +1324,11 @@ def hl_edges(Dm, Op, St, dense, tkeys, tslot, V, best, keys):
 
 @njit(cache=True, nogil=True)
 def low_solve_exits(F, t, Y, allowed, H, reach, gamma, V, pol):
-    """:func:`low_solve` for several exit values at once (``H[m, z]``: the ``m``-th option's exit value):
-    the transitions are read once for all of them.  ``V``/``pol`` are ``(M, nZ * Y)``."""
+    """:func:`low_solve` for several exit values at once (``H[z, m]``: the ``m``-th option's exit value):
+    the transitions are read once for all of them.  ``V``/``pol`` are ``(nZ * Y, M)``."""
     term_z, avail, pp, pz, pg, r0, rrow, rrv = F.term_z, F.avail, F.pp, F.pz, F.pg, F.r0, F.rrow, F.rrv
     nA, nO = F.n_actions, F.n_out
-    M = H.shape[0]
+    M = H.shape[1]
     bv = np.empty(M)
     q = np.empty(M)
     for z in range(F.nZ - 1, -1, -1):
@@ -1315,17 +1336,17 @@ def low_solve_exits(F, t, Y, allowed, H, reach, gamma, V, pol):
             l = z * Y + y
             if term_z[z]:
                 for m in range(M):
-                    V[m, l] = 0.0
-                    pol[m, l] = -1
+                    V[l, m] = 0.0
+                    pol[l, m] = -1
                 continue
             if not reach[l]:
                 for m in range(M):
-                    V[m, l] = H[m, z]
-                    pol[m, l] = -1
+                    V[l, m] = H[z, m]
+                    pol[l, m] = -1
                 continue
             for m in range(M):
                 bv[m] = -np.inf
-                pol[m, l] = -1
+                pol[l, m] = -1
             for a in range(nA):
                 if not allowed[a] or not avail[z, a, y]:
                     continue
@@ -1341,11 +1362,11 @@ def low_solve_exits(F, t, Y, allowed, H, reach, gamma, V, pol):
                         continue
                     l2 = z2 * Y + pg[z, a, i, t, y]
                     for m in range(M):
-                        q[m] += p * V[m, l2]
+                        q[m] += p * V[l2, m]
                 for m in range(M):
                     v = r + gamma * q[m]
                     if v > bv[m]:
                         bv[m] = v
-                        pol[m, l] = a
+                        pol[l, m] = a
             for m in range(M):
-                V[m, l] = bv[m] if pol[m, l] >= 0 else 0.0
+                V[l, m] = bv[m] if pol[l, m] >= 0 else 0.0
