@@ -189,22 +189,19 @@ def flat_step(bl):
         sl = slice(lo, lo + n)
         avv = av.reshape(n, V, A)
         avail[sl] = avv.transpose(0, 2, 1)
-        first = np.argmax(avv, axis=1)  # where each action is available, to read its telemetry-only reward
         rr = np.zeros((n, A, K, V))
+        av2 = np.ascontiguousarray(av)
         for name, per_action in parts.items():
             j = tgt_of_term.get(name)
+            if name not in obst and j is None:
+                continue
             for a, arr in enumerate(per_action):
                 if arr is None:
                     continue
-                val = np.broadcast_to(np.asarray(arr, dtype=np.float64), (n * V,)).reshape(n, V)
-                if name in obst:
-                    r0[sl, a] += val[np.arange(n), first[:, a]] * avv[np.arange(n), first[:, a], a]
-                elif j is not None:
-                    val = np.where(avv[:, :, a], val, 0.0)
-                    if owner[a] >= 0 and owner[a] != j and np.any(val[:, :ysize[j]] != 0):
-                        r = int(np.argwhere(val[:, :ysize[j]] != 0)[0][0])
-                        _unsound(bl, a, j, "pays a reward of", int(codes[r * V]))
-                    rr[:, a, j, :] += val
+                val = np.ascontiguousarray(np.broadcast_to(np.asarray(arr, dtype=np.float64), (n * V,)))
+                bad = kernels.add_term(val, av2, V, a, -1 if j is None else j, name in obst, owner, ysize, r0, lo, rr)
+                if bad >= 0:
+                    _unsound(bl, a, j, "pays a reward of", int(codes[bad]))
         for j, t in enumerate(dec.targets):
             with np.errstate(all="ignore"):
                 g = np.broadcast_to(np.asarray(block.ev.value(t.goal)), (n * V,)).reshape(n, V)

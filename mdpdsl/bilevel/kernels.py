@@ -1370,3 +1370,32 @@ def low_solve_exits(F, t, Y, allowed, H, reach, gamma, V, pol):
                         pol[l, m] = a
             for m in range(M):
                 V[l, m] = bv[m] if pol[l, m] >= 0 else 0.0
+
+
+@njit(cache=True, nogil=True)
+def add_term(val, avail, V, a, j, is_obst, owner, ysize, r0, z0, rr):
+    """Add one reward term's values ``val`` (per representative state ``zi * V + v``) for flat action ``a``:
+    to ``r0`` (obstacle terms, read where the action is available) or to target ``j``'s ``rr``.  Returns
+    the first representative row where a target's own action pays another target, or -1."""
+    n = val.size // V
+    bad = -1
+    for zi in range(n):
+        if is_obst:
+            for v in range(V):
+                if avail[zi * V + v, a]:
+                    r0[z0 + zi, a] += val[zi * V + v]
+                    break
+            continue
+        for v in range(V):
+            r = zi * V + v
+            if not avail[r, a]:
+                continue
+            x = val[r]
+            if x == 0.0:
+                continue
+            if owner[a] >= 0 and owner[a] != j:
+                if v < ysize[j] and bad < 0:
+                    bad = r
+                continue
+            rr[zi, a, j, v] += x
+    return bad
