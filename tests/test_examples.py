@@ -38,6 +38,14 @@ EXPECTED = {
     # bi-level split; compiled here with 3 targets on 12x12, T=24: 12*12*25*2^3,
     # non-terminal 12*12*24*8 states x 4 moves.
     "rover_targets.mdp": (28_800, 4, 110_592),
+    # 12 sites * 11 battery * 26 t * 2^4 flags; actions fly[12 sites], sample[4], land, wait, over.
+    # Non-terminal t = 0..24.  over at t = 24: 12*11*16 = 2,112.  For t = 0..23: wait everywhere
+    # 12*11*16*24 = 50,688; land at base 11*16*24 = 4,224; sample[k] at its site with bat >= 1
+    # 10*8*24 = 1,920 per target.  fly along each of the 20 edges, both ways, when t + flight <= 24
+    # (25 - flight values of t) and bat >= drain (11 - drain values), 16 flags, 2 outcomes (arrive,
+    # turn back): the edges' (25 - f)(11 - c) sum to 7*207 + 5*198 + 3*230 + 168 + 2*176 + 189 + 220
+    # = 4,058, so 2*4,058*16*2 = 259,712.
+    "helicopter.mdp": (54_912, 19, 2_112 + 50_688 + 4_224 + 4 * 1_920 + 259_712),
 }
 
 # Examples whose defaults are too large to compile whole in a test.
