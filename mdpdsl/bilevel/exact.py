@@ -255,7 +255,8 @@ class ExactLow:
     goal: np.ndarray  # (nZ * Y,) goal[k] holds (reported; the low level runs on past it)
     requires: tuple = (-1, 0)  # (target j, digit): offered only where j has that digit (-1: anywhere)
     stop: Optional[np.ndarray] = field(default=None, repr=False)
-    om: Optional[tuple] = field(default=None, repr=False)  # option model: (eptr, eidx, ew, reward, duration)
+    om: Optional[tuple] = field(default=None, repr=False)  # option model (eptr, ends, weights, rewards) until the
+    # high level takes it over (see ExactHighLevel.option_arrays)
     iterations: int = 0
     solve_seconds: float = 0.0
     option_seconds: float = 0.0
@@ -278,15 +279,17 @@ class ExactLow:
 
     @property
     def option(self):
-        """The option model: ``reward``, ``duration``, ``stops``, ``end`` (CSR, weights ``P * gamma^tau``)."""
+        """The option model: ``reward``, ``stops``, ``end`` (CSR, weights ``P * gamma^tau``; None for options the
+        controller models lazily)."""
         import scipy.sparse as sp
         from types import SimpleNamespace
 
-        if self.om is None:  # the controller's own options are modelled lazily, where it goes
-            return SimpleNamespace(reward=None, duration=None, stops=self.stop, end=None)
-        eptr, eidx, ew, reward, duration = self.om
-        end = sp.csr_array((ew, eidx.astype(np.int64), eptr), shape=(self.n_states, self.n_states))
-        return SimpleNamespace(reward=reward, duration=duration, stops=self.stop, end=end)
+        got = self._hl.option_arrays(self._o) if getattr(self, "_hl", None) is not None else None
+        if got is None:  # the controller's own options are modelled lazily, where it goes
+            return SimpleNamespace(reward=None, stops=self.stop, end=None)
+        eptr, ends, ew, reward = got
+        end = sp.csr_array((ew, ends, eptr), shape=(self.n_states, self.n_states))
+        return SimpleNamespace(reward=reward, stops=self.stop, end=end)
 
     @property
     def model(self):
@@ -499,29 +502,24 @@ class ExactHighLevel:
     :class:`~mdpdsl.bilevel.BiLevel` converts flat codes.
     """
 
-    def __init__(self, bl, F, lows):
+    def __init__(self, bl, F, lows, opts=None):
         from . import kernels
 
         K = bl.n_targets
         NO = len(lows)
-        nZ = int(F.nZ)
-        sizes = [low.n_states for low in lows]
-        loff = np.zeros(NO + 1, dtype=np.int64)
-        np.cumsum(sizes, out=loff[1:])
-        cat = np.concatenate
-        eptrs, ez, ey, ew = [np.zeros(1, dtype=np.int64)], [], [], []
-        e_off = 0
-        ydt = np.int8 if int(bl.ysize.max(initial=1)) <= 127 else np.int32
         n_hl = sum(1 for low in lows if low.exit in HIGH_LEVEL_EXITS)  # the high level's own options come first
-        eager = lows[:n_hl]
-        for low in eager:
-            a, b, c, _r, _d = low.om
-            eptrs.append(a[1:] + e_off)
-            ez.append((b // low.ysize).astype(np.int32))
-            ey.append((b % low.ysize).astype(ydt))
-            ew.append(c)
-            e_off += int(a[-1])
-        max_row = sum(int(np.diff(low.om[0]).max(initial=0)) for low in eager)
+        if opts is None:
+            opts = self._concatenate(bl, F, lows, n_hl)
+        self.opts = opts
+        for o, low in enumerate(lows):  # the options' arrays now live in ``opts`` (views, not copies)
+            lo, hi = int(opts.loff[o]), int(opts.loff[o + 1])
+            low.actions = opts.pol[lo:hi]
+            low.stop = opts.stop[lo:hi]
+            low.om = None
+            low._hl, low._o = self, o
+        eptr = opts.Eptr
+        max_row = int(np.diff(eptr).max(initial=0)) * n_hl
+        nZ = int(F.nZ)
         n_keys = nZ * int(bl.n_contexts)
         self.dense = DENSE_BYTES_PER_KEY * n_keys <= dense_limit()
         self.n_keys = n_keys
@@ -529,22 +527,68 @@ class ExactHighLevel:
         self.dims = kernels.Dims(nZ=F.nZ, zlayer=F.zlayer, K=np.int64(K), NO=np.int64(n_hl), NC=np.int64(NO),
                                  gamma=np.float64(bl.ir.discount), n_actions=F.n_actions, n_out=F.n_out,
                                  max_succ=np.int64(max_row + int(F.n_actions) * int(F.n_out) + 1))
-        self.opts = kernels.Opts(
-            otarget=np.array([-1 if low.target is None else low.target for low in lows], dtype=np.int64),
-            oreq_t=np.array([low.requires[0] for low in lows], dtype=np.int64),
-            oreq_y=np.array([low.requires[1] for low in lows], dtype=np.int64),
-            loff=loff, pol=cat([low.actions for low in lows]).astype(np.int16 if F.n_actions < 2 ** 15 else np.int64),
-            stop=cat([low.stop for low in lows]), Ropt=cat([low.om[3] for low in eager]),
-            Eptr=cat(eptrs), Ez=cat(ez), Ey=cat(ey), Ew=cat(ew))
         prim, pact = _prim_states(F)
         self.steps = kernels.Steps(term_z=F.term_z, prim=prim, pact=pact, owner=F.owner, avail=F.avail, pp=F.pp,
                                    pz=F.pz, pg=F.pg, r0=F.r0, rrow=F.rrow, rrv=F.rrv, touch=F.touch,
                                    cstride=bl.cstride, ysize=bl.ysize)
         self.data = (self.dims, self.opts, self.steps)
-        self.duration = cat([low.om[4] for low in eager])
         self.lazy = kernels.new_lazy()
         self.table = kernels.new_table(self.dense, n_keys)
         self._memo = None
+
+    @staticmethod
+    def _concatenate(bl, F, lows, n_hl):
+        """One array per field over all options (the high level's own first, with their end distributions)."""
+        from . import kernels
+
+        NO = len(lows)
+        loff = np.zeros(NO + 1, dtype=np.int64)
+        np.cumsum([low.n_states for low in lows], out=loff[1:])
+        eager = lows[:n_hl]
+        ydt = np.int8 if int(bl.ysize.max(initial=1)) <= 127 else np.int32
+        n_e = sum(int(low.om[0][-1]) for low in eager)
+        eptr = np.zeros(int(loff[n_hl]) + 1, dtype=np.int64)
+        ez = np.empty(n_e, dtype=np.int32)
+        ey = np.empty(n_e, dtype=ydt)
+        ew = np.empty(n_e)
+        ropt = np.empty(int(loff[n_hl]))
+        e_off = 0
+        for o, low in enumerate(eager):
+            a, b, c, r = low.om
+            lo, hi = int(loff[o]), int(loff[o + 1])
+            eptr[lo + 1:hi + 1] = a[1:] + e_off
+            m = int(a[-1])
+            ez[e_off:e_off + m] = b // low.ysize
+            ey[e_off:e_off + m] = b % low.ysize
+            ew[e_off:e_off + m] = c
+            ropt[lo:hi] = r
+            e_off += m
+            low.om = None  # free as we go
+        adt = np.int16 if F.n_actions < 2 ** 15 else np.int64
+        pol = np.empty(int(loff[-1]), dtype=adt)
+        stop = np.empty(int(loff[-1]), dtype=bool)
+        for o, low in enumerate(lows):
+            pol[loff[o]:loff[o + 1]] = low.actions
+            stop[loff[o]:loff[o + 1]] = low.stop
+        return kernels.Opts(
+            otarget=np.array([-1 if low.target is None else low.target for low in lows], dtype=np.int64),
+            oreq_t=np.array([low.requires[0] for low in lows], dtype=np.int64),
+            oreq_y=np.array([low.requires[1] for low in lows], dtype=np.int64),
+            loff=loff, pol=pol, stop=stop, Ropt=ropt, Eptr=eptr, Ez=ez, Ey=ey, Ew=ew)
+
+    def option_arrays(self, o: int):
+        """``(eptr, ends, weights, rewards)`` of option ``o``'s model (ends as local low-level states), or
+        None for the controller's own options (built lazily)."""
+        if o >= int(self.dims.NO):
+            return None
+        op = self.opts
+        lo, hi = int(op.loff[o]), int(op.loff[o + 1])
+        eptr = op.Eptr[lo:hi + 1] - op.Eptr[lo]
+        sl = slice(int(op.Eptr[lo]), int(op.Eptr[hi]))
+        t = int(op.otarget[o])
+        Y = int(self.steps.ysize[t]) if t >= 0 else 1
+        ends = op.Ez[sl].astype(np.int64) * Y + op.Ey[sl]
+        return eptr, ends, op.Ew[sl], op.Ropt[lo:hi]
 
     @property
     def memo(self):

@@ -39,8 +39,7 @@ def fingerprint(model_ir) -> str:
 
 
 _FLAT_STEP = ("term_z", "avail", "pp", "pz", "pg", "r0", "rrow", "rrv", "owner", "touch", "ev")
-_OPTION = ("values", "actions", "reach", "goal", "stop")
-_OPTION_MODEL = ("eptr", "eidx", "ew", "reward", "duration")
+_OPTION = ("values", "reach", "goal")  # per option; policies, stops and option models live in the Opts arrays
 
 
 def _exact_arrays(bl) -> tuple[dict, dict]:
@@ -48,13 +47,12 @@ def _exact_arrays(bl) -> tuple[dict, dict]:
     H = bl.exact
     F = H.flat
     arrays = {f"fs_{name}": getattr(F, name) for name in _FLAT_STEP}
+    arrays.update({f"opts_{name}": arr for name, arr in zip(H.opts._fields, H.opts)})
     lows = []
     for i, low in enumerate(bl.lows):
         for name in _OPTION:
             if getattr(low, name) is not None:
                 arrays[f"op{i}_{name}"] = getattr(low, name)
-        for name, arr in zip(_OPTION_MODEL, low.om or ()):
-            arrays[f"op{i}_{name}"] = arr
         lows.append({"label": low.label, "target": low.target, "exit": low.exit, "ysize": low.ysize,
                      "requires": list(low.requires), "iterations": low.iterations})
     keys, values, best = H.known()
@@ -72,20 +70,18 @@ def _load_exact(bl, z, meta) -> None:
     F = kernels.FlatStep(np.int64(bl.nZ), np.int64(bl.nZ // m.clock.size), np.int64(bl.n_targets),
                          np.int64(len(m.actions)), np.int64(z["fs_pp"].shape[2]), bl.ysize,
                          *[z[f"fs_{name}"] for name in _FLAT_STEP])
+    opts = kernels.Opts(*[z[f"opts_{name}"] for name in kernels.Opts._fields])
     lows = []
     for i, info in enumerate(meta["options"]):
-        low = ExactLow(info["label"], info["target"], info["exit"], int(info["ysize"]),
-                       *[z[f"op{i}_{name}"] if f"op{i}_{name}" in z.files else None
-                         for name in ("values", "actions", "reach", "goal")],
+        values, reach, goal = [z[f"op{i}_{name}"] if f"op{i}_{name}" in z.files else None for name in _OPTION]
+        low = ExactLow(info["label"], info["target"], info["exit"], int(info["ysize"]), values, None, reach, goal,
                        requires=tuple(info["requires"]), iterations=int(info.get("iterations", 0)))
-        low.stop = z[f"op{i}_stop"]
-        low.om = tuple(z[f"op{i}_{name}"] for name in _OPTION_MODEL) if f"op{i}_eptr" in z.files else None
         low.flat, low._bl = F, bl
         lows.append(low)
     bl.exits = tuple(meta.get("exits", bl.exits))
     bl.lows = lows
     bl.option_labels = [low.label for low in lows] + [f"act:{a.name}" for a in m.actions]
-    bl.exact = ExactHighLevel(bl, F, lows)
+    bl.exact = ExactHighLevel(bl, F, lows, opts=opts)
     bl.exact.restore(z["hl_keys"], z["hl_values"], z["hl_best"], z["ctrl_keys"], z["ctrl_values"],
                      z["ctrl_decisions"])
     from .core import _ExactView
@@ -100,7 +96,7 @@ def save_mission(bl, path) -> Path:
         arrays, extra = _exact_arrays(bl)
         meta = {"kind": "mdpdsl.Mission", "format": FORMAT, "fidelity": bl.fidelity, "fingerprint": fingerprint(bl.ir),
                 "model": bl.ir.name, "stats": {k: v for k, v in bl.stats.items() if isinstance(v, (int, float))},
-                "layout": "exact-2",
+                "layout": "exact-3",
                 **extra}
         arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
         return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
@@ -148,7 +144,7 @@ def _load_into(bl, path, z, meta) -> None:
         raise MdpdslError(Diagnostic("E803", f"{path} holds a '{meta['fidelity']}' solution, not '{bl.fidelity}'",
                                      hint=f"pass --fidelity {meta['fidelity']}"))
     if bl.fidelity == "exact":
-        if "options" not in meta:
+        if meta.get("layout") != "exact-3":
             raise MdpdslError(Diagnostic("E803", f"{path} was written by an older mdpdsl (its exact fidelity had no "
                                                  "exit values)", hint="re-solve: mdpdsl solve FILE --bilevel -o mission.npz"))
         _load_exact(bl, z, meta)

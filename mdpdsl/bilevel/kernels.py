@@ -978,7 +978,7 @@ def option_stops(F, t, Y, pol, reach, ev_count, stop):
 
 @njit(cache=True, nogil=True)
 def option_model(F, t, Y, pol, stop, gamma):
-    """End distributions (CSR over local states, weights ``P * gamma^tau``), rewards and durations of ``pol``.
+    """End distributions (CSR over local states, weights ``P * gamma^tau``) and rewards of following ``pol``.
 
     States with ``stop`` do not run and get empty rows; ends where the flat
     model is over are left out (they are worth 0).
@@ -987,7 +987,6 @@ def option_model(F, t, Y, pol, stop, gamma):
     nO = F.n_out
     S = stop.size
     reward = np.zeros(S)
-    duration = np.zeros(S)
     scratch = np.zeros(S)
     mark = np.full(S, -1, dtype=np.int64)
     touched = np.empty(S, dtype=np.int64)
@@ -1005,7 +1004,6 @@ def option_model(F, t, Y, pol, stop, gamma):
         a = pol[s]
         nt = 0
         r_next = 0.0
-        d_next = 0.0
         for i in range(nO):
             p = pp[z, a, i, y]
             if p <= 0.0:
@@ -1023,7 +1021,6 @@ def option_model(F, t, Y, pol, stop, gamma):
                 scratch[s2] += p
             else:
                 r_next += p * reward[s2]
-                d_next += p * duration[s2]
                 for f in range(row_start[s2], row_start[s2] + row_len[s2]):
                     h = buf_i[f]
                     if mark[h] != s:
@@ -1033,7 +1030,6 @@ def option_model(F, t, Y, pol, stop, gamma):
                         nt += 1
                     scratch[h] += p * buf_w[f]
         reward[s] = r0[z, a] + (_treward(rrow, rrv, z, a, t, y) if t >= 0 else 0.0) + gamma * r_next
-        duration[s] = 1.0 + d_next
         if used + nt > cap:
             while used + nt > cap:
                 cap *= 2
@@ -1062,7 +1058,7 @@ def option_model(F, t, Y, pol, stop, gamma):
         for i in range(row_len[s]):
             eidx[b0 + i] = buf_i[a0 + i]
             ew[b0 + i] = buf_w[a0 + i]
-    return eptr, eidx, ew, reward, duration
+    return eptr, eidx, ew, reward
 
 
 # ---------------------------------------------------------------- building the flat step
