@@ -169,8 +169,9 @@ def flat_step(bl):
     trk_fs = np.array([codec.strides[c] for x in trk for c, _ in x], dtype=np.int64)
     trk_sz = np.array([m.components[c].size for x in trk for c, _ in x], dtype=np.int64)
     trk_mul = np.array([mul for x in trk for _, mul in x], dtype=np.int64)
-    chunk = max(1, (1 << 20) // max(1, A * O * V))
+    chunk = max(1, (1 << 18) // max(1, A * O * V))  # the block evaluator keeps ~400 bytes per row alive
     for lo in range(0, nZ, chunk):
+        block = term = av = cols = probs = entries = parts = rr = None  # free the last chunk's first
         z = np.arange(lo, min(nZ, lo + chunk), dtype=np.int64)
         n = z.size
         vv = np.tile(np.arange(V), n)

@@ -46,7 +46,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import heapq  # noqa: E402
 
 import numpy as np  # noqa: E402
-from numba import literally, njit, types  # noqa: E402
+from numba import njit, types  # noqa: E402
 from numba.typed import Dict  # noqa: E402
 
 __all__ = ["FlatStep", "Dims", "Opts", "Steps", "new_table", "new_memo", "new_lazy", "hl_ensure", "hl_lookup", "ctrl_values", "ctrl_steps",
@@ -194,8 +194,8 @@ def _grow_i32(a, n, need):
 
 
 # ---------------------------------------------------------------- the tables, dense or hashed
-# ``dense`` is a compile-time constant (the entry points call ``literally``): each variant is its own
-# specialisation, and numba prunes the other variant's branch, so no inner loop carries its code.
+# ``dense`` is a run-time flag: one compiled variant serves both layouts (a literal flag would make numba
+# type-infer every entry point anew in each process, ~0.3 s apiece), and the branch predicts perfectly.
 
 @njit(cache=True, nogil=True)
 def _tfind(dense, tkeys, tslot, V, key):
@@ -570,7 +570,6 @@ def hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, queries):
 
     Returns the table ``(tkeys, tslot, skey, V, best, n)`` and the number of new states.
     """
-    literally(dense)
     n0 = n
     dig = np.empty(max(1, Dm.K), dtype=np.int64)
     qa = np.empty(Dm.NC + Dm.n_actions)
@@ -613,7 +612,6 @@ def hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, queries):
 @njit(cache=True, nogil=True)
 def hl_lookup(dense, tkeys, tslot, V, keys):
     """Indices of ``keys`` into ``V``/``best`` (-1 where unknown)."""
-    literally(dense)
     out = np.empty(keys.size, dtype=np.int64)
     for i in range(keys.size):
         out[i] = _tfind(dense, tkeys, tslot, V, keys[i])
@@ -624,7 +622,6 @@ def hl_lookup(dense, tkeys, tslot, V, keys):
 def state_q(Dm, Op, St, dense, tkeys, tslot, V, best, key, Lz):
     """Q of every option (``0..NC-1``) and primitive action (``NC+a``) at a state the controller has
     prepared (:func:`ctrl_ensure`); NaN = not offered."""
-    literally(dense)
     z = key % Dm.nZ
     c = key // Dm.nZ
     out = np.full(Dm.NC + Dm.n_actions, np.nan)
@@ -743,7 +740,6 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
     the states this can visit (each solved in the high level first, batch by batch), then backward in
     clock order.
     """
-    literally(dense)
     nZ, NC = Dm.nZ, Dm.NC
     visited = np.empty(max(16, starts.size), dtype=np.int64)
     nvis = 0
@@ -852,7 +848,6 @@ def ctrl_steps(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, 
     Returns the table, the memo, ``decision`` (``0..NC-1`` an option, ``NC+a`` a primitive step, -1 at
     terminal states) and the flat action.
     """
-    literally(dense)
     res = ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, keys)
     tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, _out = res
     dig = np.empty(max(1, Dm.K), dtype=np.int64)
@@ -1145,7 +1140,6 @@ def ctrl_path(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, m
     (-1: the flat model ended); and the alternatives ``(step, key, probability)``
     with probability at least ``threshold`` that do not end the flat model.
     """
-    literally(dense)
     q = np.empty(1, dtype=np.int64)
     q[0] = start
     res = ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, q)
@@ -1199,7 +1193,6 @@ def ctrl_path(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, m
 @njit(cache=True, nogil=True)
 def hl_restore(dense, tkeys, tslot, skey, V, best, n, keys, vals, bests):
     """Put saved states (keys with their values and decisions) into a table."""
-    literally(dense)
     tkeys, tslot, skey, V, best = _tres(dense, tkeys, tslot, skey, V, best, n, keys.size)
     for i in range(keys.size):
         if _tfind(dense, tkeys, tslot, V, keys[i]) >= 0:
@@ -1214,7 +1207,6 @@ def hl_restore(dense, tkeys, tslot, skey, V, best, n, keys, vals, bests):
 @njit(cache=True, nogil=True)
 def memo_restore(dense, mkeys, mslot, mval, mdec, mn, keys, vals, decs):
     """Put saved controller values and decisions into a memo."""
-    literally(dense)
     for i in range(keys.size):
         if _mfind(dense, mkeys, mslot, mval, keys[i]) >= 0:
             continue
@@ -1229,7 +1221,6 @@ def memo_restore(dense, mkeys, mslot, mval, mdec, mn, keys, vals, decs):
 @njit(cache=True, nogil=True)
 def memo_items(dense, mkeys, mslot, mval, mdec, mn, candidates):
     """The memoised ``(keys, values, decisions)`` among ``candidates`` (dense memos are indexed by key)."""
-    literally(dense)
     out_k = np.empty(candidates.size, dtype=np.int64)
     out_v = np.empty(candidates.size)
     out_d = np.empty(candidates.size, dtype=np.int32)
@@ -1251,7 +1242,6 @@ def hl_edges(Dm, Op, St, dense, tkeys, tslot, V, best, keys):
 
     Actions are the high level's options ``0..NO-1`` and primitive steps ``NC + a``.
     """
-    literally(dense)
     nZ, K, NO = Dm.nZ, Dm.K, Dm.NO
     rs = np.empty(16, dtype=np.int64)
     ra = np.empty(16, dtype=np.int64)
