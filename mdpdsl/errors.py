@@ -14,6 +14,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping, Sequence
 
+from .values import format_state
+
 __all__ = [
     "Span",
     "Diagnostic",
@@ -46,6 +48,7 @@ CODES: dict[str, str] = {
     "E100": "syntax error",
     "E101": "unexpected end of file",
     "E102": "invalid character",
+    "E103": "missing value",
     "E200": "unknown name",
     "E201": "duplicate name",
     "E202": "wrong number of arguments",
@@ -85,6 +88,7 @@ CODES: dict[str, str] = {
     "E803": "file error",
     "E804": "invalid option",
     "E805": "distributed run failed",
+    "E806": "data file outside the data root",
 }
 
 
@@ -198,20 +202,6 @@ def suggest(name: str, candidates: Iterable[str]) -> str | None:
     if len(close) == 1:
         return f"did you mean '{close[0]}'?"
     return "did you mean " + ", ".join(f"'{c}'" for c in close[:-1]) + f" or '{close[-1]}'?"
-
-
-def _format_value(v: object) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if hasattr(v, "item"):
-        v = v.item()
-        if isinstance(v, bool):
-            return "true" if v else "false"
-    return str(v)
-
-
-def format_state(state: Mapping[str, object]) -> str:
-    return ", ".join(f"{k}={_format_value(v)}" for k, v in state.items())
 
 
 def render(diagnostics: Sequence[Diagnostic], sources: Mapping[str, str] | None = None) -> str:

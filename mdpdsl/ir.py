@@ -19,6 +19,7 @@ from typing import Optional
 import numpy as np
 
 from .errors import Span
+from .values import ValueDomain
 
 # --------------------------------------------------------------------- types
 
@@ -70,6 +71,7 @@ class FiniteSet:
     elements: list  # enum: symbol names; range/values: python values
     lo: int = 0
     span: Optional[Span] = None
+    elem_ty: Optional[Ty] = None  # "values" sets: the type of their elements
 
     @property
     def size(self) -> int:
@@ -344,11 +346,12 @@ def uses_action(node: Optional[Node]) -> bool:
 
 
 @dataclass
-class Component:
+class Component(ValueDomain):
     """One state component (a scalar ``state`` or one member of a family).
 
     Values are stored as *digits* ``0..size-1``: ``value - lo`` for ranges,
-    ``0/1`` for bools, the ordinal for enums.
+    ``0/1`` for bools, the ordinal for enums (conversions and printing:
+    :class:`mdpdsl.values.ValueDomain`).
     """
 
     cid: int
@@ -367,21 +370,6 @@ class Component:
     init: Optional[np.ndarray]  # allowed digits, or None (= default / all under a predicate)
     span: Optional[Span]
     ty: Ty = INT
-
-    def value_of(self, digit: int):
-        if self.kind == "bool":
-            return bool(digit)
-        if self.kind == "enum":
-            return self.labels[digit]
-        return self.lo + int(digit)
-
-
-    def domain_text(self) -> str:
-        if self.kind == "bool":
-            return "bool"
-        if self.kind == "enum":
-            return "{" + ", ".join(self.labels) + "}"
-        return f"{self.lo}..{self.lo + self.size - 1}"
 
 
 @dataclass
@@ -429,6 +417,29 @@ class HeuristicIR:
     spans: dict = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class DataFileRecord:
+    """One data file a model read while it was resolved (``const ... = load "..."``).
+
+    Attributes
+    ----------
+    written:
+        The path as written in the model, ``{param}`` placeholders included.
+    path:
+        The path after ``{param}`` substitution; relative to the model's
+        directory unless written absolute.  The key in :attr:`ModelIR.data_files`.
+    resolved:
+        The absolute path of the file that was read.
+    sha256:
+        Hex SHA-256 digest of the bytes read.
+    """
+
+    written: str
+    path: str
+    resolved: str
+    sha256: str
+
+
 @dataclass
 class ModelIR:
     """A resolved model: what :mod:`mdpdsl.lower` turns into matrices."""
@@ -450,6 +461,8 @@ class ModelIR:
     heuristic: Optional[HeuristicIR]
     families: dict  # family name -> list of cids (set order)
     spans: dict = field(default_factory=dict)  # misc spans: "discount", "terminal", "init", goals
+    #: The data files read while resolving: path after ``{param}`` substitution -> :class:`DataFileRecord`.
+    data_files: dict = field(default_factory=dict)
 
     @property
     def clock(self) -> Optional[Component]:

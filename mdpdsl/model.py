@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Iterable, Mapping, Optional, Sequence
@@ -29,6 +27,8 @@ if TYPE_CHECKING:  # scipy is imported where matrices are built (importing it co
     import scipy.sparse as sp
 
 from .errors import Diagnostic, MdpdslError
+from .files import atomic_write, open_npz  # they lived here; still importable from here
+from .values import ValueDomain, format_state
 
 __all__ = ["ComponentSpec", "StateCodec", "RewardParts", "CompiledModel", "load", "atomic_write"]
 
@@ -36,8 +36,13 @@ FORMAT_VERSION = 1
 
 
 @dataclass(frozen=True)
-class ComponentSpec:
-    """What the codec needs to know of a state component."""
+class ComponentSpec(ValueDomain):
+    """What the codec needs to know of a state component.
+
+    ``value(digit)`` and ``digit(value)`` convert between digits and user
+    values (:meth:`~mdpdsl.values.ValueDomain.value_of`,
+    :meth:`~mdpdsl.values.ValueDomain.digit_of`).
+    """
 
     name: str
     kind: str  # "range" | "bool" | "enum"
@@ -49,48 +54,8 @@ class ComponentSpec:
     family: str = ""
     index: tuple = ()
 
-    def value(self, digit: int):
-        if self.kind == "bool":
-            return bool(digit)
-        if self.kind == "enum":
-            return self.labels[int(digit)]
-        return self.lo + int(digit)
-
-    def digit(self, value) -> int:
-        if self.kind == "bool":
-            if isinstance(value, str):
-                low = value.strip().lower()
-                if low in ("true", "1"):
-                    return 1
-                if low in ("false", "0"):
-                    return 0
-                raise ValueError(value)
-            if isinstance(value, (bool, np.bool_)) or value in (0, 1):
-                return int(bool(value))
-            raise ValueError(value)
-        if self.kind == "enum":
-            if isinstance(value, str) and value in self.labels:
-                return self.labels.index(value)
-            raise ValueError(value)
-        if isinstance(value, (bool, np.bool_)):
-            raise ValueError(value)
-        if isinstance(value, str):
-            value = int(value.strip())
-        if isinstance(value, float):
-            if not value.is_integer():
-                raise ValueError(value)
-            value = int(value)
-        d = int(value) - self.lo
-        if not 0 <= d < self.size:
-            raise ValueError(value)
-        return d
-
-    def domain_text(self) -> str:
-        if self.kind == "bool":
-            return "bool"
-        if self.kind == "enum":
-            return "{" + ", ".join(self.labels) + "}"
-        return f"{self.lo}..{self.lo + self.size - 1}"
+    value = ValueDomain.value_of
+    digit = ValueDomain.digit_of
 
     def to_json(self) -> dict:
         return {"name": self.name, "kind": self.kind, "lo": self.lo, "size": self.size,
@@ -171,13 +136,7 @@ class StateCodec:
         return (code // self.strides[i]) % self.components[i].size
 
     def values(self, index, name: str) -> np.ndarray:
-        c = self.components[self._by_name[name]]
-        d = self.digit(index, name)
-        if c.kind == "bool":
-            return d.astype(bool)
-        if c.kind == "range":
-            return d + c.lo
-        return d
+        return self.components[self._by_name[name]].values_of(self.digit(index, name))
 
     def code_of_digits(self, digits) -> np.ndarray:
         digits = np.atleast_2d(np.asarray(digits, dtype=np.int64))
@@ -185,12 +144,27 @@ class StateCodec:
 
     # ---------------------------------------------------------------- valuations
     def parse(self, text: str, defaults: Optional[Mapping[str, object]] = None) -> dict:
-        """Parse ``"x=1,y=2,visited[a]=true"`` into a valuation dict."""
+        """Parse ``"x=1,y=2,visited[a]=true"`` into a valuation dict.
+
+        Raises
+        ------
+        MdpdslError
+            ``E802`` for an empty text, a part that is not ``NAME=VALUE``, or a component given twice.
+        """
         out: dict = {}
-        for part in _split_assignments(text):
+        seen: dict = {}
+        parts = _split_assignments(text)
+        if not parts:
+            raise self._bad("the state is empty", hint="give components as NAME=VALUE, e.g. "
+                            + ",".join(f"{c.name}=..." for c in self.components[:3]))
+        for part in parts:
             if "=" not in part:
                 raise self._bad(f"'{part}' is not NAME=VALUE")
             name, value = (s.strip() for s in part.split("=", 1))
+            key = _normalise_name(name)
+            if key in seen:
+                raise self._bad(f"'{key}' is given twice ({seen[key]} and {part})", hint="give each component once")
+            seen[key] = part
             out[name] = value
         return out
 
@@ -232,15 +206,35 @@ class StateCodec:
                             hint="compile without --reachable to plan from any state")
         return idx
 
+    def checked_index(self, index) -> int:
+        """``index`` as a state index, if it is a whole number in ``0..n_states-1``.
+
+        Raises
+        ------
+        MdpdslError
+            ``E802`` otherwise (negative indices do not count from the end; fractions are not truncated).
+        """
+        if isinstance(index, (bool, np.bool_)) or not isinstance(index, (int, np.integer)):
+            raise self._bad(f"a state index is a whole number, not {index!r}")
+        if not 0 <= int(index) < self.n_states:
+            raise self._bad(f"state index {int(index)} is out of range: this model's states are 0..{self.n_states - 1}")
+        return int(index)
+
     def state(self, index: int) -> dict:
-        """The named valuation of state ``index``."""
-        d = self.digits(int(index))[0]
+        """The named valuation of state ``index`` (``E802`` unless ``0 <= index < n_states``)."""
+        d = self.digits(self.checked_index(index))[0]
         return {c.name: c.value(d[i]) for i, c in enumerate(self.components)}
 
     def states(self, indices: Iterable[int]) -> list[dict]:
-        idx = np.asarray(list(indices), dtype=np.int64)
-        if idx.size == 0:
+        raw = np.asarray(list(indices))
+        if raw.size == 0:
             return []
+        if not np.issubdtype(raw.dtype, np.integer):
+            raise self._bad(f"state indices are whole numbers, not {raw.dtype} values")
+        idx = raw.astype(np.int64)
+        if idx.min() < 0 or idx.max() >= self.n_states:
+            bad = int(idx[(idx < 0) | (idx >= self.n_states)][0])
+            raise self._bad(f"state index {bad} is out of range: this model's states are 0..{self.n_states - 1}")
         d = self.digits(idx)
         return [{c.name: c.value(row[i]) for i, c in enumerate(self.components)} for row in d]
 
@@ -257,7 +251,7 @@ class StateCodec:
         return {c.name: int(d[0, i]) for i, c in enumerate(self.components) if np.all(d[:, i] == d[0, i])}
 
     def format(self, index: int) -> str:
-        return ",".join(f"{k}={_fmt(v)}" for k, v in self.state(index).items())
+        return format_state(self.state(index), sep=",")
 
     @staticmethod
     def _bad(message, hint=None) -> MdpdslError:
@@ -265,12 +259,6 @@ class StateCodec:
 
     def to_json(self) -> dict:
         return {"components": [c.to_json() for c in self.components], "order": list(self.order)}
-
-
-def _fmt(v) -> str:
-    if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
-    return str(v)
 
 
 def _normalise_name(name: str) -> str:
@@ -308,7 +296,7 @@ class RewardParts:
     def __init__(self, names: Sequence[str], tags: Sequence[Optional[str]], n_states: int, n_actions: int,
                  grid_shape: Optional[tuple] = None, mask: Optional[np.ndarray] = None):
         self.names = list(names)
-        self.tags = dict(zip(names, tags))
+        self.tags = dict(zip(names, tags, strict=True))
         self.n_states = n_states
         self.n_actions = n_actions
         self.grid_shape = grid_shape
@@ -481,7 +469,7 @@ class CompiledModel:
         """A Gymnasium environment simulating this model (needs the ``gym`` extra).
 
         ``options`` go to :class:`mdpdsl.gym_env.MdpEnv` (``max_episode_steps``,
-        ``invalid_action``, ``invalid_reward``, ``render_mode``).
+        ``invalid_action``, ``invalid_reward``, ``render_mode``, ``observation``).
         """
         from .gym_env import MdpEnv
 
@@ -523,51 +511,6 @@ class CompiledModel:
         for i, n in enumerate(self.reward_parts.names):
             arrays[f"part_{i}"] = self.reward_parts[n]
         return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
-
-
-def atomic_write(path: str | os.PathLike, writer, mode: str = "wb") -> Path:
-    """Write a file via a temporary file in the same directory and ``os.replace``."""
-    path = Path(path)
-    if path.parent and not path.parent.exists():
-        raise MdpdslError(Diagnostic("E803", f"cannot write {path}: directory {path.parent} does not exist"))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent or "."))
-    try:
-        with os.fdopen(fd, mode) as f:
-            writer(f)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
-
-
-@contextmanager
-def open_npz(path: str | os.PathLike, kind: str, what: str, hint: Optional[str] = None):
-    """Open an mdpdsl ``.npz`` file of ``kind`` (no pickle); yields ``(arrays, meta)``.
-
-    Missing files, other kinds of file and damaged contents become ``MdpdslError`` (``E803``).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise MdpdslError(Diagnostic("E803", f"no such file: {path}"))
-    try:
-        z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise MdpdslError(Diagnostic("E803", f"cannot read {path}: {exc}")) from None
-    with z:
-        try:
-            meta = json.loads(bytes(z["meta"]).decode())
-        except (KeyError, ValueError, UnicodeDecodeError):
-            raise MdpdslError(Diagnostic("E803", f"{path} is not a file written by mdpdsl")) from None
-        if meta.get("kind") != kind:
-            raise MdpdslError(Diagnostic("E803", f"{path} is not {what} (it holds {meta.get('kind')})", hint=hint))
-        try:
-            yield z, meta
-        except (KeyError, ValueError, OSError) as exc:
-            raise MdpdslError(Diagnostic("E803", f"cannot read {path}: {exc}")) from None
 
 
 def codec_from_json(d: dict, codes=None) -> StateCodec:

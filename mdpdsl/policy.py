@@ -16,9 +16,43 @@ from typing import Mapping, Optional
 import numpy as np
 
 from .errors import Diagnostic, MdpdslError
-from .model import StateCodec, atomic_write, codec_from_json, open_npz
+from .files import atomic_write, open_npz
+from .model import StateCodec, codec_from_json
 
-__all__ = ["Policy", "load_policy"]
+__all__ = ["Policy", "LayerValues", "load_policy"]
+
+
+class LayerValues:
+    """State values stored for some clock layers only; indexing another layer is an error."""
+
+    def __init__(self, n_states: int, layer_size: int, layers: dict):
+        self.shape = (int(n_states),)
+        self.layer_size = int(layer_size)
+        self.layers = layers  # layer index -> (layer_size,) array
+        self.dtype = np.dtype(np.float64)
+
+    def __len__(self):
+        return self.shape[0]
+
+    def __getitem__(self, idx):
+        idx = np.asarray(idx, dtype=np.int64)
+        lay = idx // self.layer_size
+        missing = sorted(set(np.unique(lay).tolist()) - set(self.layers))
+        if missing:
+            raise MdpdslError(Diagnostic("E802", f"the values of clock layer(s) {missing[:5]} were not kept by the streamed solve",
+                                         hint="re-solve with --keep-values all (needs memory for every state's value) "
+                                              "or ask for those states with --at"))
+        out = np.empty(idx.shape)
+        for u in np.unique(lay):
+            sel = lay == u
+            out[sel] = self.layers[int(u)][idx[sel] - int(u) * self.layer_size]
+        return out
+
+    def __array__(self, dtype=None, copy=None):
+        full = np.full(self.shape, np.nan)
+        for u, v in self.layers.items():
+            full[u * self.layer_size:(u + 1) * self.layer_size] = v
+        return full if dtype is None else full.astype(dtype)
 
 
 @dataclass
@@ -72,9 +106,9 @@ class Policy:
         return int(self.values.shape[0])
 
     def index(self, state: Mapping[str, object] | str | int) -> int:
-        """State index of a named valuation (or an index, passed through)."""
-        if isinstance(state, (int, np.integer)):
-            return int(state)
+        """State index of a named valuation (or an index, checked: ``E802`` unless ``0 <= index < n_states``)."""
+        if isinstance(state, (int, np.integer)) and not isinstance(state, (bool, np.bool_)):
+            return self.codec.checked_index(state)
         return self.codec.index(state, self.init_defaults)
 
     def value(self, state: Mapping[str, object] | str | int) -> float:
@@ -157,21 +191,15 @@ class Policy:
             for s in range(0, idx.size, chunk):
                 part = idx[s:s + chunk]
                 digits = self.codec.digits(part)
-                for row, i in zip(digits, part):
+                for row, i in zip(digits, part, strict=True):
                     a = int(self.actions[i])
-                    vals = [_fmt(c.value(d)) for c, d in zip(self.codec.components, row)]
+                    vals = [c.format_digit(d) for c, d in zip(self.codec.components, row, strict=True)]
                     w.writerow([int(i)] + vals + ["" if a < 0 else self.action_names[a], repr(float(self.values[i]))])
                 f.write(text.getvalue().encode())
                 text.seek(0)
                 text.truncate()
 
         return atomic_write(path, write)
-
-
-def _fmt(v) -> str:
-    if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
-    return str(v)
 
 
 def _jsonable(obj):
@@ -192,8 +220,6 @@ def load_policy(path: str | os.PathLike) -> Policy:
                   hint="bi-level missions are loaded with 'mdpdsl plan --policy'") as (z, meta):
         codec = codec_from_json(meta["codec"], z["codes"] if "codes" in z else None)
         if "value_layers" in meta:
-            from .solvers.streaming import LayerValues
-
             values = LayerValues(meta["n_states"], meta["layer_size"],
                                  {u: z[f"values_layer_{u}"] for u in meta["value_layers"]})
         else:

@@ -16,6 +16,7 @@ from typing import Optional, Protocol
 import numpy as np
 
 from .errors import Diagnostic, MdpdslError
+from .lower.assembly import canonical_outcomes
 from .model import CompiledModel
 
 __all__ = ["simulate", "SimulationResult", "Controller", "PolicyController", "default_horizon", "step"]
@@ -44,7 +45,11 @@ class PolicyController:
 
 @dataclass
 class SimulationResult:
-    """Discounted returns of ``n`` episodes and their statistics."""
+    """Discounted returns of ``n`` episodes and their statistics.
+
+    ``std`` (the sample standard deviation) and ``stderr`` are NaN for a
+    single episode, where they are undefined; :meth:`summary` gives ``None``.
+    """
 
     returns: np.ndarray
     mean: float
@@ -55,7 +60,13 @@ class SimulationResult:
     steps: np.ndarray
 
     def summary(self) -> dict:
-        return {"mean": self.mean, "std": self.std, "stderr": self.stderr, "n": self.n, "seed": self.seed}
+        """``mean``, ``std``, ``stderr`` (``None`` where undefined), ``n`` and ``seed``."""
+        return {"mean": self.mean, "std": _defined(self.std), "stderr": _defined(self.stderr), "n": self.n,
+                "seed": self.seed}
+
+
+def _defined(v: float) -> Optional[float]:
+    return v if math.isfinite(v) else None
 
 
 def default_horizon(model: CompiledModel) -> int:
@@ -144,24 +155,15 @@ class _MatrixFree:
 
     def reward_and_step(self, s, a, rng):
         block = self.low.batch_block(np.asarray(s, dtype=np.int64))
-        _t, avail, cols, probs, entries, R, _parts = self.low.evaluate(block, want_parts=False)
+        res = self.low.evaluate(block, want_parts=False)
         rows = np.arange(s.size)
-        if not avail[rows, a].all():
-            bad = int(s[np.flatnonzero(~avail[rows, a])[0]])
+        if not res.mask[rows, a].all():
+            bad = int(s[np.flatnonzero(~res.mask[rows, a])[0]])
             raise MdpdslError(Diagnostic("E802", f"the controller chose an unavailable action in state {self.low.codec.format(bad)}"))
-        c = cols[rows, a].astype(np.int64)
-        e = entries[rows, a]
-        p = np.where(e, 1.0, 0.0) if probs is None else np.where(e, probs[rows, a], 0.0)
+        e = res.entries[rows, a]
+        probs = np.ones(e.shape) if res.probs is None else res.probs[rows, a]
         # The same canonical rows as the compiled matrix: successors sorted, duplicates merged.
-        key = np.where(e, c, np.iinfo(np.int64).max)
-        order = np.argsort(key, axis=1, kind="stable")
-        c = np.take_along_axis(key, order, axis=1)
-        p = np.take_along_axis(p, order, axis=1)
-        for j in range(c.shape[1] - 1, 0, -1):
-            dup = (c[:, j] == c[:, j - 1]) & (p[:, j] > 0) & (c[:, j] != np.iinfo(np.int64).max)
-            p[dup, j - 1] += p[dup, j]
-            p[dup, j] = 0.0
-        keep = p > 0
+        c, p, keep = canonical_outcomes(res.cols[rows, a], probs, e)
         # Compress each row's successors to the front, in order (the compiled row's layout).
         order = np.argsort(~keep, axis=1, kind="stable")
         c = np.take_along_axis(c, order, axis=1)
@@ -172,7 +174,7 @@ class _MatrixFree:
         if multi.size:
             pick = _pick(p[multi], rng.random(multi.size))
             nxt[multi] = c[multi, pick]
-        return R[rows, a], nxt
+        return res.R[rows, a], nxt
 
 
 def simulate(model, policy, n: int = 500, seed: int = 0, *, max_steps: Optional[int] = None,
@@ -189,16 +191,15 @@ def simulate(model, policy, n: int = 500, seed: int = 0, *, max_steps: Optional[
         A :class:`~mdpdsl.policy.Policy`, an ``(S,)`` array of action indices,
         or a :class:`Controller` (e.g. the bi-level controller).
     n:
-        Number of episodes.
+        Number of episodes (at least 1).
     seed:
-        Seed of the episode RNG (start states and stochastic outcomes).
+        Seed of the episode RNG (start states and stochastic outcomes), a whole number >= 0.
     max_steps:
-        Episode length cap (default: :func:`default_horizon`).
+        Episode length cap, at least 1 (default: :func:`default_horizon`).
     start:
         Start states (indices, or codes for an IR; length ``n``) instead of sampling the initial distribution.
     """
-    if n < 1:
-        raise MdpdslError(Diagnostic("E804", f"-n must be at least 1, not {n}"))
+    _check_counts(n, seed, max_steps)
     dyn = _Matrix(model) if isinstance(model, CompiledModel) else _MatrixFree(model)
     if hasattr(policy, "act") and hasattr(policy, "reset"):
         ctrl = policy
@@ -238,5 +239,14 @@ def simulate(model, policy, n: int = 500, seed: int = 0, *, max_steps: Optional[
         if progress is not None:
             progress(k + 1, horizon)
     mean = float(ret.mean())
-    std = float(ret.std(ddof=1)) if n > 1 else 0.0
+    std = float(ret.std(ddof=1)) if n > 1 else math.nan  # one episode says nothing about the spread
     return SimulationResult(ret, mean, std, std / math.sqrt(n), n, seed, steps)
+
+
+def _check_counts(n, seed, max_steps) -> None:
+    """``E804`` unless ``n`` >= 1, ``seed`` >= 0 and ``max_steps`` (if given) >= 1 are whole numbers."""
+    for name, value, least in (("n", n, 1), ("seed", seed, 0), ("max_steps", max_steps, 1)):
+        if value is None and name == "max_steps":
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+            raise MdpdslError(Diagnostic("E804", f"{name} must be a whole number >= {least}, not {value!r}"))

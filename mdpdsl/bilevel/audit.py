@@ -87,7 +87,7 @@ class AuditResult:
         }
 
     def to_text(self) -> str:
-        from ..errors import format_state
+        from ..values import format_state
 
         if not self.n:
             return f"audit: no non-terminal state has V* > {self.min_value:g}"
@@ -104,8 +104,8 @@ class AuditResult:
 
 def flat_optimum(model_ir, max_memory: Optional[int] = None):
     """``V*`` of every state of the full product (exact, streamed backward induction), or ``E601``."""
-    from ..memory import _fmt, estimate, physical_memory
-    from ..solvers.base import solve
+    from ..parallel.memory import estimate, format_bytes, physical_memory
+    from ..solvers.registry import solve
 
     limit = int(0.8 * physical_memory()) if max_memory is None else int(max_memory)
     from ..lower import Lowering
@@ -114,8 +114,8 @@ def flat_optimum(model_ir, max_memory: Optional[int] = None):
     need = estimate(model_ir, "backward-streamed").bytes + 8 * S
     if need > limit:
         raise MdpdslError(Diagnostic(
-            "E601", f"the audit solves the flat model ({S:,} states) exactly, which needs about {_fmt(need)}, "
-                    f"more than the memory limit {_fmt(limit)}",
+            "E601", f"the audit solves the flat model ({S:,} states) exactly, which needs about {format_bytes(need)}, "
+                    f"more than the memory limit {format_bytes(limit)}",
             hint="audit a smaller instance of the model (fewer targets, a smaller grid), or raise --max-memory"))
     pol = solve(model_ir, "backward", keep_values="all")
     return np.asarray(pol.values, dtype=np.float64), pol

@@ -37,7 +37,7 @@ from .. import ir
 from ..errors import Diagnostic, MdpdslError
 from ..lower import Lowering
 from ..model import CompiledModel
-from .highlevel import HighLevel, Transitions
+from .highlevel import HighLevel, Transitions, concat_ranges, pack_transitions
 from .lowlevel import LowLevel, solve_low_level
 from .structure import FINISH, Decomposition, derive_structure
 
@@ -143,12 +143,12 @@ class BiLevel:
     # ---------------------------------------------------------------- states as (telemetry, context) keys
     def _setup_keys(self):
         """Numbering of the exact fidelity: key = context * nZ + telemetry index (see :mod:`.kernels`)."""
-        from .exact import _telemetry_strides
+        from .exact import telemetry_strides
 
         dec, m = self.structure, self.ir
         if m.clock is None:
             return
-        self._zs = _telemetry_strides(dec)
+        self._zs = telemetry_strides(dec)
         self.nZ = int(np.prod([m.components[c].size for c in self._zs], dtype=np.float64))
         sizes, muls = [], []
         for t in dec.targets:
@@ -298,7 +298,7 @@ class BiLevel:
         t0 = time.perf_counter()
         exact = self.fidelity == "exact"
         ks = list(range(len(self.structure.targets))) + [None]
-        from ..executors import as_executor
+        from ..parallel.executors import as_executor
 
         ex = as_executor(executor or self.executor)
         own = ex is None
@@ -336,11 +336,11 @@ class BiLevel:
         self.stats["low_level_solves"] += len(ks)
         t1 = time.perf_counter()
         if exact:
-            from .exact import build_high_level
+            from .exact import ExactView, build_high_level
 
             self.exact = build_high_level(self, F, lows)
             t_opt = time.perf_counter()
-            self.high = _ExactView(self)
+            self.high = ExactView(self)
             self.exact.ensure(self.keys_of_codes(self.roots()))
             self.stats["option_seconds"] = t_opt - t1
         else:
@@ -353,7 +353,7 @@ class BiLevel:
 
     def _remote_lows(self, ks, ex, exact: bool) -> list:
         """Low-level solves as jobs (model text and parameters, not matrices) on another executor."""
-        from ..executors import map_jobs, model_source
+        from ..parallel.executors import map_jobs, model_source
 
         src = model_source(self.ir)
         jobs = [LowLevelJob(src.text, src.path, src.params, src.base_dir, k, self.backend, self.max_iter,
@@ -373,7 +373,7 @@ class BiLevel:
         label = f"{self.targets[k]}{THEN}{self.targets[j]}"
         if y != self.initial_tracking()[j]:
             comps = self.ir.components
-            parts = [f"{comps[cid].name}={_fmt_value(comps[cid], (y // mul) % comps[cid].size)}"
+            parts = [f"{comps[cid].name}={comps[cid].format_digit((y // mul) % comps[cid].size)}"
                      for cid, mul in self._ymul[j].items()]
             label += "(" + ",".join(parts) + ")"
         return label
@@ -441,8 +441,6 @@ class BiLevel:
         if self.fidelity == "declared":
             return self._expand_declared(codes, digits, terminal)
         K = self.n_targets
-        from .highlevel import _ranges
-
         for k, low in enumerate(self.lows[:K]):
             p = low.project(digits)
             if self.fidelity == "exact":
@@ -463,7 +461,7 @@ class BiLevel:
                 else:
                     E = opt.end
                     lo, hi = E.indptr[p[i]], E.indptr[p[i] + 1]
-                    idx = _ranges(lo, hi)
+                    idx = concat_ranges(lo, hi)
                     src = np.repeat(i, hi - lo)
                     e = E.indices[idx].astype(np.int64)
                     w = E.data[idx]
@@ -483,7 +481,7 @@ class BiLevel:
                     P = low.model.P
                     r = p[j] * low.model.n_actions + la
                     lo, hi = P.indptr[r], P.indptr[r + 1]
-                    idx = _ranges(lo, hi)
+                    idx = concat_ranges(lo, hi)
                     src = np.repeat(j, hi - lo)
                     e = P.indices[idx].astype(np.int64)
                     w = P.data[idx] * self.ir.discount
@@ -495,7 +493,7 @@ class BiLevel:
         if self.fidelity == "exact":
             reward[ok, K] = f.option.reward[pf[ok]]
         duration[ok, K] = f.option.duration[pf[ok]]
-        return _transitions(n, O, offered, reward, duration, rows, succ, weight, terminal)
+        return pack_transitions(n, O, offered, reward, duration, rows, succ, weight, terminal)
 
     def _add_successors(self, low, codes, digits, src, e, w, o, rows, succ, weight):
         live = ~low.flat_terminal[e]
@@ -716,7 +714,7 @@ def run_low_level_job(job: LowLevelJob):
     The IR objects of the result are dropped before it travels back: the
     caller re-attaches its own (:meth:`BiLevel._adopt`).
     """
-    from ..executors import ModelSource
+    from ..parallel.executors import ModelSource
 
     mir = ModelSource(job.text, job.path, job.params, job.base_dir, job.files or {}).check()
     dec = derive_structure(mir)
@@ -738,74 +736,3 @@ class _Target:
 
     target: Optional[int]
 
-
-def _transitions(n, O, offered, reward, duration, rows, succ, weight, terminal) -> Transitions:
-    if rows:
-        r = np.concatenate(rows)
-        s = np.concatenate(succ)
-        w = np.concatenate(weight)
-        order = np.argsort(r, kind="stable")
-        r, s, w = r[order], s[order], w[order]
-    else:
-        r = np.zeros(0, dtype=np.int64)
-        s = np.zeros(0, dtype=np.int64)
-        w = np.zeros(0)
-    counts = np.bincount(r, minlength=n * O)
-    indptr = np.zeros(n * O + 1, dtype=np.int64)
-    np.cumsum(counts, out=indptr[1:])
-    return Transitions(offered, reward, duration, indptr, s.astype(np.int64), w, terminal)
-
-
-def _fmt_value(comp, digit: int) -> str:
-    v = comp.value_of(int(digit))
-    return ("true" if v else "false") if comp.kind == "bool" else str(v)
-
-
-class _ExactView:
-    """The exact fidelity's high level seen as flat codes (what the reports and the decision graph read)."""
-
-    def __init__(self, bl: BiLevel):
-        self.bl = bl
-
-    @property
-    def _table(self):
-        return self.bl.exact.table
-
-    @property
-    def keys(self) -> np.ndarray:
-        return self._table[2][:self._table[5]]
-
-    @property
-    def codes(self) -> np.ndarray:
-        return self.bl.codes_of_keys(self.keys)
-
-    @property
-    def values(self) -> np.ndarray:
-        return self.bl.exact.known()[1]
-
-    @property
-    def best(self) -> np.ndarray:
-        return self.bl.exact.known()[2].astype(np.int64)
-
-    def edges(self):
-        """Yield (state code, option, next code or None, weight, reward) for every offered option and step."""
-        keys = self.keys.copy()
-        rs, ra, rr, es, ek, ew = self.bl.exact.edges(keys)
-        codes = self.bl.codes_of_keys(keys)
-        nxt = self.bl.codes_of_keys(ek) if ek.size else ek
-        by_row = np.split(np.arange(es.size), np.searchsorted(es, np.arange(1, rs.size)))
-        for r in range(rs.size):
-            idx = by_row[r]
-            if idx.size == 0:
-                yield int(codes[rs[r]]), int(ra[r]), None, 0.0, float(rr[r])
-            for e in idx:
-                yield int(codes[rs[r]]), int(ra[r]), int(nxt[e]), float(ew[e]), float(rr[r])
-
-    def ensure(self, codes) -> int:
-        return self.bl.exact.ensure(self.bl.keys_of_codes(codes))
-
-    def value_of(self, codes) -> np.ndarray:
-        return self.bl.exact.values(self.bl.keys_of_codes(codes))
-
-    def best_of(self, codes) -> np.ndarray:
-        return self.bl.exact.best(self.bl.keys_of_codes(codes))

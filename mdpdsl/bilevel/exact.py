@@ -55,7 +55,7 @@ from ..errors import Diagnostic, MdpdslError
 from .structure import FINISH
 
 __all__ = ["EXITS", "ExactLow", "flat_step", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
-           "DENSE_BYTES_PER_KEY", "dense_limit", "THEN"]
+           "DENSE_BYTES_PER_KEY", "dense_limit", "THEN", "ExactView", "telemetry_strides"]
 
 #: What a target's leg counts once nothing more of the target can be collected: the finish value
 #: (``continue``: the low level just runs on), or one option per other open target ``j`` worth ``j``'s
@@ -97,7 +97,7 @@ def pairs_affordable(dec) -> bool:
     return pairs <= max(PAIRS_FLAT_SHARE * flat, PAIRS_MIN_STATES)
 
 
-def _telemetry_strides(dec) -> dict:
+def telemetry_strides(dec) -> dict:
     """Stride of each telemetry component (flat cid) in the telemetry index: the clock outermost, then the
     other telemetry components in reverse declaration order (the numbering of the finish low level)."""
     m = dec.ir
@@ -112,17 +112,17 @@ def _telemetry_strides(dec) -> dict:
 
 
 def _evaluate(lowering, block):
-    """The flat block evaluator's arrays (terminal, avail, cols, probs, entries, R, parts)."""
+    """The flat block evaluator's arrays (terminal, mask, cols, probs, entries, R, parts)."""
     res = lowering.evaluate(block, want_parts=True)
-    if isinstance(res, tuple):
-        return res
-    return (res.terminal, res.avail, res.cols, res.probs, res.entries, res.R, res.parts)  # pragma: no cover
+    return (res.terminal, res.mask, res.cols, res.probs, res.entries, res.R, res.parts)
 
 
 # ---------------------------------------------------------------- the flat step
 
 def flat_step(bl):
     """The flat model's step per telemetry state and representative digit (:class:`~.kernels.FlatStep`).
+
+    (Long: one chunked pass over the flat block evaluator that fills a dozen arrays in step.)
 
     Also returns each target's goal mask over ``(z, v)``.  Raises ``E701``
     when a target's own action changes another target's tracking or pays
@@ -282,8 +282,9 @@ class ExactLow:
     def option(self):
         """The option model: ``reward``, ``stops``, ``end`` (CSR, weights ``P * gamma^tau``; None for options the
         controller models lazily)."""
-        import scipy.sparse as sp
         from types import SimpleNamespace
+
+        import scipy.sparse as sp
 
         got = self._hl.option_arrays(self._o) if getattr(self, "_hl", None) is not None else None
         if got is None:  # the controller's own options are modelled lazily, where it goes
@@ -426,9 +427,9 @@ def _generic_solve(bl, F, t, Y, allowed, exit_h, reach):
     import scipy.sparse as sp
 
     from ..model import CompiledModel, RewardParts, StateCodec
-    from ..solvers.base import solve
+    from ..solvers.registry import solve
 
-    nZ, A, O = int(F.nZ), int(F.n_actions), int(F.n_out)
+    nZ, O = int(F.nZ), int(F.n_out)
     acts = np.flatnonzero(allowed)
     S, na = nZ * Y, acts.size
     z = np.repeat(np.arange(nZ), Y)
@@ -834,3 +835,53 @@ def high_level_compiled(bl):
     return CompiledModel(f"{bl.ir.name}.high", gamma, list(bl.option_labels), P, R, mask, ~mask.any(axis=1), init,
                          np.full(init.size, 1.0 / max(init.size, 1)), codec, parts, layers, clock.name,
                          reachable_only=True)
+
+
+class ExactView:
+    """The exact fidelity's high level seen as flat codes (what the reports and the decision graph read)."""
+
+    def __init__(self, bl):
+        self.bl = bl
+
+    @property
+    def _table(self):
+        return self.bl.exact.table
+
+    @property
+    def keys(self) -> np.ndarray:
+        return self._table[2][:self._table[5]]
+
+    @property
+    def codes(self) -> np.ndarray:
+        return self.bl.codes_of_keys(self.keys)
+
+    @property
+    def values(self) -> np.ndarray:
+        return self.bl.exact.known()[1]
+
+    @property
+    def best(self) -> np.ndarray:
+        return self.bl.exact.known()[2].astype(np.int64)
+
+    def edges(self):
+        """Yield (state code, option, next code or None, weight, reward) for every offered option and step."""
+        keys = self.keys.copy()
+        rs, ra, rr, es, ek, ew = self.bl.exact.edges(keys)
+        codes = self.bl.codes_of_keys(keys)
+        nxt = self.bl.codes_of_keys(ek) if ek.size else ek
+        by_row = np.split(np.arange(es.size), np.searchsorted(es, np.arange(1, rs.size)))
+        for r in range(rs.size):
+            idx = by_row[r]
+            if idx.size == 0:
+                yield int(codes[rs[r]]), int(ra[r]), None, 0.0, float(rr[r])
+            for e in idx:
+                yield int(codes[rs[r]]), int(ra[r]), int(nxt[e]), float(ew[e]), float(rr[r])
+
+    def ensure(self, codes) -> int:
+        return self.bl.exact.ensure(self.bl.keys_of_codes(codes))
+
+    def value_of(self, codes) -> np.ndarray:
+        return self.bl.exact.values(self.bl.keys_of_codes(codes))
+
+    def best_of(self, codes) -> np.ndarray:
+        return self.bl.exact.best(self.bl.keys_of_codes(codes))

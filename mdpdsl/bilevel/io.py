@@ -11,15 +11,15 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 
 from ..errors import Diagnostic, MdpdslError
+from ..files import atomic_write, make_directory, open_npz
 from ..lower import Lowering
-from ..model import CompiledModel, RewardParts, StateCodec, atomic_write, open_npz
+from ..model import CompiledModel, RewardParts, StateCodec
 from ..policy import Policy
 from .highlevel import HighLevel, Transitions
 from .lowlevel import LowLevel, OptionModel
@@ -47,7 +47,7 @@ def _exact_arrays(bl) -> tuple[dict, dict]:
     H = bl.exact
     F = H.flat
     arrays = {f"fs_{name}": getattr(F, name) for name in _FLAT_STEP}
-    arrays.update({f"opts_{name}": arr for name, arr in zip(H.opts._fields, H.opts)})
+    arrays.update({f"opts_{name}": arr for name, arr in zip(H.opts._fields, H.opts, strict=True)})
     lows = []
     for i, low in enumerate(bl.lows):
         for name in _OPTION:
@@ -84,9 +84,9 @@ def _load_exact(bl, z, meta) -> None:
     bl.exact = ExactHighLevel(bl, F, lows, opts=opts)
     bl.exact.restore(z["hl_keys"], z["hl_values"], z["hl_best"], z["ctrl_keys"], z["ctrl_values"],
                      z["ctrl_decisions"])
-    from .core import _ExactView
+    from .exact import ExactView
 
-    bl.high = _ExactView(bl)
+    bl.high = ExactView(bl)
 
 
 def save_mission(bl, path) -> Path:
@@ -195,7 +195,7 @@ def export_levels(bl, directory) -> Path:
     d = Path(directory)
     if d.exists() and not d.is_dir():
         raise MdpdslError(Diagnostic("E803", f"{d} exists and is not a directory"))
-    d.mkdir(parents=True, exist_ok=True)
+    make_directory(d)
     manifest = {"model": bl.ir.name, "fidelity": bl.fidelity, "discount": bl.ir.discount, "targets": bl.targets,
                 "fingerprint": fingerprint(bl.ir), "low_level": [], "high_level": None}
     if bl.exact is not None:

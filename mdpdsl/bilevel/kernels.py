@@ -43,8 +43,6 @@ from collections import namedtuple
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-import heapq  # noqa: E402
-
 import numpy as np  # noqa: E402
 from numba import njit, types  # noqa: E402
 from numba.typed import Dict  # noqa: E402
@@ -733,6 +731,8 @@ def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
 def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, starts):
     """Exact expected return and decision of the controller from each of ``starts`` (memoised in the ``m*`` memo).
 
+    (Long: one numba loop over an explicit stack; splitting it would pass the whole memo state between kernels.)
+
     The controller's decision at a state: the best option by the high level's values (over all options,
     :func:`_decide`); where primitive steps are offered (events), the best of that option's first action
     and the primitive steps by their exact one-step value ``r + gamma * sum p W(s')`` with the
@@ -974,6 +974,8 @@ def option_stops(F, t, Y, pol, reach, ev_count, stop):
 @njit(cache=True, nogil=True)
 def option_model(F, t, Y, pol, stop, gamma):
     """End distributions (CSR over local states, weights ``P * gamma^tau``) and rewards of following ``pol``.
+
+    (Long: a numba kernel whose two passes, count then fill, share their loop state.)
 
     States with ``stop`` do not run and get empty rows; ends where the flat
     model is over are left out (they are worth 0).

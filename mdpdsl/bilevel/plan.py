@@ -26,7 +26,7 @@ from typing import Optional
 
 import numpy as np
 
-from ..errors import format_state
+from ..values import format_state
 from .structure import FINISH
 
 __all__ = ["Plan", "Leg", "Branch", "make_plan"]
@@ -84,9 +84,10 @@ class Plan:
         for leg in self.legs:
             states = self._states(leg.codes)
             steps = [{"time": s[clock], "state": s, "action": a, "reward": r, "probability": p}
-                     for s, a, r, p in zip(states, leg.actions, leg.rewards, leg.probabilities)]
-            for step, d in zip(steps, leg.decisions):
-                step["decision"] = d
+                     for s, a, r, p in zip(states, leg.actions, leg.rewards, leg.probabilities, strict=True)]
+            if leg.decisions:  # exact fidelity: one decision per step
+                for step, d in zip(steps, leg.decisions, strict=True):
+                    step["decision"] = d
             legs.append({
                 "option": leg.option, "target": leg.target, "start_time": leg.start_time,
                 "expected_arrival": leg.expected_arrival, "expected_reward": leg.expected_reward,
@@ -121,7 +122,7 @@ class Plan:
                 lines.append(f"{indent}leg {n}: {what} — from {clock}={leg.start_time}, arrive {clock}≈{leg.expected_arrival:.4g}, "
                              f"expected reward {leg.expected_reward:.6g}")
             prev = None
-            for s, a, r, p in zip(self._states(leg.codes), leg.actions, leg.rewards, leg.probabilities):
+            for s, a, r, p in zip(self._states(leg.codes), leg.actions, leg.rewards, leg.probabilities, strict=True):
                 shown = {k: v for k, v in s.items() if prev is None or prev.get(k) != v or k == clock}
                 note = f"  (p={p:.3g})" if p < 1.0 else ""
                 rew = f"  reward {r:g}" if r else ""
@@ -202,6 +203,65 @@ def _plan_exact(bl, code: int, threshold: float, depth: int, max_branches: int) 
     return Plan(bl, int(code), value, legs, branches)
 
 
+def _plan(bl, code, threshold, depth, max_branches, max_legs) -> Plan:
+    high = bl.high
+    high.ensure(np.array([code]))
+    value = float(high.value_of(np.array([code]))[0])
+    legs, branches = [], []
+    K = bl.n_targets
+    cur = int(code)
+    pending = []
+    clock = bl.ir.clock
+    prev_weight = 0.0  # probability x discount of reaching the current decision point from the last leg's start
+    for _ in range(max_legs):
+        o = int(high.best_of(np.array([cur]))[0])
+        if o < 0:
+            break
+        label = bl.option_labels[o]
+        t0 = int(bl._clock_of(np.array([cur]))[0]) + clock.lo
+        tr, row = high.transitions_of(cur)
+        exp_reward = float(tr.reward[row, o])
+        exp_arrival = t0 + float(tr.duration[row, o])
+        if o <= K:
+            leg, outs = _follow(bl, o, cur, threshold)
+        else:
+            leg, outs = _complete(bl, cur, o - K - 1, threshold)
+        prev = legs[-1] if legs else None
+        if o > K and prev is not None and prev.option == prev.target and prev.target == leg.target and prev.end_code == cur:
+            # The completing step belongs to the target's leg: merge it.
+            weight = prev_weight
+            n0 = len(prev.codes)
+            prev.codes += leg.codes
+            prev.actions += leg.actions
+            prev.rewards += leg.rewards
+            prev.probabilities += leg.probabilities
+            prev.end_code = leg.end_code
+            prev.expected_reward += weight * exp_reward
+            prev.expected_arrival += float(tr.duration[row, o])
+            for step, prob, alt in outs:
+                pending.append((len(legs) - 1, n0 + step, prob, alt))
+        else:
+            leg.option = label
+            leg.target = label if o < K else (leg.target if o > K else None)
+            leg.start_time, leg.expected_arrival, leg.expected_reward = t0, exp_arrival, exp_reward
+            legs.append(leg)
+            for step, prob, alt in outs:
+                pending.append((len(legs) - 1, step, prob, alt))
+        if leg.end_code is None:
+            break
+        # The weight (probability x discount) of reaching the next decision point, for merging.
+        r = row * bl.n_options + o
+        lo, hi = tr.indptr[r], tr.indptr[r + 1]
+        hit = np.flatnonzero(tr.succ[lo:hi] == leg.end_code)
+        prev_weight = float(tr.weight[lo + hit[0]]) if hit.size else 0.0
+        cur = leg.end_code
+    for li, step, prob, alt in sorted(pending, key=lambda x: -x[2])[:max_branches]:
+        sub = _plan(bl, alt, threshold, depth - 1, max_branches, max_legs) if depth > 0 else None
+        branches.append(Branch(li, step, prob, alt, sub))
+    branches.sort(key=lambda b: (b.leg, b.step))
+    return Plan(bl, int(code), value, legs, branches)
+
+
 def _event_target(bl, key: int, nxt: int, owner: int):
     """The target a step serves if it is an event (the target's own action, or a change of its tracking)."""
     if owner >= 0:
@@ -254,7 +314,7 @@ def _follow(bl, o: int, code: int, threshold: float):
     if alts:
         alt_ll = np.array([x[2] for x in alts], dtype=np.int64)
         alt_codes = low.lift(np.full(alt_ll.size, code, dtype=np.int64), np.repeat(digits, alt_ll.size, axis=0), alt_ll)
-        for (step, prob, e), c in zip(alts, alt_codes):
+        for (step, prob, e), c in zip(alts, alt_codes, strict=True):
             if not low.flat_terminal[e]:
                 branch.append((step, prob, int(c)))
     leg = Leg("", None, code, 0, 0.0, 0.0, [int(c) for c in lifted[:-1]], names, rewards, probs, end_code)

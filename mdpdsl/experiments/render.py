@@ -1,4 +1,6 @@
-"""Figures of grid models: episodes (the paper's Figures 1 and 3) and the reward field (Figure 2).
+"""Figures of grid models with a clock: episodes (the paper's Figures 1 and 3) and the reward field (Figure 2).
+
+Grid models without a clock are drawn by :mod:`.value_field` (the optimal value field and episodes over it).
 
 Nothing here is rover-specific: the grid is two state components (``x`` and
 ``y`` by default), time is the model's clock, targets are where the ``tgts``
@@ -76,11 +78,11 @@ def rollout(model: CompiledModel, controller, start: int, seed: int = 0, max_ste
     return states, actions, rewards, options
 
 
-def flat_episode(model: CompiledModel, start: int, seed: int = 0) -> Episode:
-    """The exact flat policy (backward induction) from ``start``."""
+def flat_episode(model: CompiledModel, start: int, seed: int = 0, policy=None) -> Episode:
+    """The exact flat policy (backward induction; value iteration without a clock), or ``policy``, from ``start``."""
     from ..solvers import solve
 
-    pol = solve(model, "backward") if model.layers is not None else solve(model, "auto")
+    pol = policy if policy is not None else (solve(model, "backward") if model.layers is not None else solve(model, "auto"))
     states, actions, rewards, _ = rollout(model, pol.actions, start, seed)
     return Episode(f"flat MDP ({pol.backend})", states, actions, rewards, [], pol.seconds, model.discount)
 
@@ -148,7 +150,9 @@ def _grid_components(model: CompiledModel, xname: str, yname: str):
             raise MdpdslError(Diagnostic("E804", f"the model has no state component '{n}' to draw as a grid axis",
                                          hint=suggest(n, names) or "use --x NAME --y NAME"))
     if model.clock is None:
-        raise MdpdslError(Diagnostic("E801", "rendering needs a clock component (time)"))
+        raise MdpdslError(Diagnostic("E801", "the reward field over time needs a clock component",
+                                     hint="a clock-free grid model is drawn by mdpdsl.experiments.value_field "
+                                          "(mdpdsl render does so by itself)"))
 
 
 def reward_field(model: CompiledModel, xname: str = "x", yname: str = "y") -> RewardField:
@@ -212,7 +216,7 @@ def render_field(model: CompiledModel, path, times=None, xname: str = "x", yname
     extent = (f.xs[0] - 0.5, f.xs[-1] + 0.5, f.ys[0] - 0.5, f.ys[-1] + 0.5)
     annotate = f.xs.size <= 12 and f.ys.size <= 12
     im = None
-    for ax, t in zip(axes.flat, times):
+    for ax, t in zip(axes.flat, times, strict=False):  # the grid may have spare panels
         k = int(np.searchsorted(f.ts, t))
         img = total[k].T
         im = ax.imshow(img, origin="lower", extent=extent, cmap=_FIELD_CMAP(), norm=norm, interpolation="nearest")
@@ -295,7 +299,7 @@ def render_episodes(model: CompiledModel, episodes: list, path, xname: str = "x"
     vmax_t = max([tg["value"] for tg in targets] or [1.0])
     time_cmap = plt.get_cmap("viridis")
     tnorm = plt.Normalize(t0, t1 + 1)
-    for ax, ep in zip(axes, episodes):
+    for ax, ep in zip(axes, episodes, strict=True):
         X, Y = f.xs, f.ys
         ax.set_xlim(X[0] - 0.5, X[-1] + 0.5)
         ax.set_ylim(Y[0] - 0.5, Y[-1] + 0.5)
@@ -346,7 +350,7 @@ def render_episodes(model: CompiledModel, episodes: list, path, xname: str = "x"
         for s_i in range(len(ep.actions)):
             if s_i >= k:
                 break
-            a, r = ep.actions[s_i], ep.rewards[s_i]
+            a = ep.actions[s_i]
             x, y, t = px[s_i], py[s_i], pt[s_i]
             st = idx[s_i]
             parts = model.reward_parts
@@ -414,6 +418,6 @@ def _short_state(model: CompiledModel, index: int) -> str:
         v = st[c.name]
         if c.name == model.clock or c.name not in defaults or c.digit(v) != defaults[c.name]:
             shown[c.name] = v
-    from ..errors import format_state
+    from ..values import format_state
 
     return format_state(shown)

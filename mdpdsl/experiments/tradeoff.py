@@ -54,8 +54,19 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
-from .common import (ResultsFile, bilevel_timing, now_iso, policy_value, serial_executor, single_threaded, start_states,
-                     summarize, timed, warm_up)
+from ..files import make_directory
+from .common import (
+    ResultsFile,
+    bilevel_timing,
+    now_iso,
+    policy_value,
+    serial_executor,
+    single_threaded,
+    start_states,
+    summarize,
+    timed,
+    warm_up,
+)
 
 __all__ = ["TradeoffConfig", "run_tradeoff", "SOLVERS", "DEFAULT_CAPS", "COLUMNS", "parse_caps"]
 
@@ -139,8 +150,7 @@ def run_tradeoff(cfg: TradeoffConfig, out_dir, resume: bool = False,
     if cfg.reference_timing == "per-episode" and not cfg.reference_bookkeeping:
         raise MdpdslError(Diagnostic("E804", "per-episode timing is the reference's; it needs --reference-bookkeeping"))
     caps = {s: list(cfg.caps.get(s) or DEFAULT_CAPS[s]) for s in cfg.solvers}
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_directory(out_dir)
     t_start = time.perf_counter()
     mir = check_file(cfg.file, cfg.params)
     model = compile_ir(mir)
@@ -155,7 +165,7 @@ def run_tradeoff(cfg: TradeoffConfig, out_dir, resume: bool = False,
         warm_up()
         opt = solve(model, "backward")
         v_star = opt.values
-        ctx = _Context(cfg, mir, model, starts)
+        ctx = SolverRuns(cfg, mir, model, starts)
         for i, (solver, cap) in enumerate(todo):
             if progress is not None:
                 progress(i, len(todo), f"{solver} cap {cap}")
@@ -174,14 +184,17 @@ def run_tradeoff(cfg: TradeoffConfig, out_dir, resume: bool = False,
         "cpu_count": os.cpu_count(), "load_average_at_end": list(os.getloadavg()),
         "reference_bookkeeping": cfg.reference_bookkeeping,
     }
-    from ..model import atomic_write
     import json
+
+    from ..files import atomic_write
 
     atomic_write(out / "summary.json", lambda f: f.write((json.dumps(summary, indent=2) + "\n").encode()))
     return TradeoffResult(results.rows, summary, results.path)
 
 
-class _Context:
+class SolverRuns:
+    """The solver runs of one experiment on one model: warm-up, timing spread and episodes per solver."""
+
     def __init__(self, cfg: TradeoffConfig, mir, model, starts):
         self.cfg, self.mir, self.model, self.starts = cfg, mir, model, starts
         self._warmed: set = set()
