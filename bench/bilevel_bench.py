@@ -1,15 +1,16 @@
-"""Bi-level quality and speed (not a test): the exact fidelity against the flat optimum.
+"""Bi-level quality, speed and memory (not a test): the exact fidelity against the flat optimum.
 
-    python bench/bilevel_bench.py [--write docs/bilevel_results.md]
+    python bench/bilevel_bench.py [--write docs/bilevel.md] [--audit 200] [--only helicopter]
 
-On the Experiment 3 ladder (rover_visit N = 10..50, T = 2N) and the
-measurement rovers: the flat optimum (exact backward induction) and its
-solve time, the bi-level controller's exact value (its expected return on the
-flat model, not a sample) and solve time, per fidelity.  Issue #4 asks for at
-least 95 % of the flat optimum (the paper reports 78 %) at a fraction of the
-flat solve time.  The flat time is given twice: exact backward induction
-(this project's default for clocked models, one pass) and value iteration
-(`vi`, the flat solver the paper compares against), measured in the same run.
+For every example with a bi-level structure and the Experiment 3 ladder
+(rover_visit N = 10..50, T = 2N), three fresh processes each: the flat model
+solved by exact backward induction (``solve --backend backward``: solve time
+and the process's peak memory), the exact bi-level split (``solve --bilevel``:
+the same two figures), and ``solve --bilevel --audit N`` — the controller's
+exact value against the flat optimum from N random non-terminal states (mean
+and worst ratio, share within 1 %) and at the initial distribution.  The time
+and memory ratios compare the first two runs, made one after the other on the
+same machine (the load average is printed).
 """
 
 from __future__ import annotations
@@ -20,56 +21,71 @@ import sys
 sys.path.insert(0, __import__("os").path.dirname(__file__))
 from common import EXAMPLES, ROOT, cli_json, load_note, table  # noqa: E402
 
+import mdpdsl  # noqa: E402
+from mdpdsl.bilevel import derive  # noqa: E402
 from mdpdsl.files import atomic_write  # noqa: E402
 
-VI_MAX_STATES = 3_000_000  # in-memory flat value iteration beyond this takes minutes
+AUDIT_MAX_STATES = 60_000_000  # the audit keeps V* of every state of the product (8 bytes each)
 CASES = [("rover_visit.mdp", {"N": n}) for n in (10, 20, 30, 40, 50)] + [
     ("rover_measure.mdp", {}),
     ("rover_measure.mdp", {"N": 30, "T": 60}),
     ("rover_measure_drill.mdp", {}),
+    ("rover_targets.mdp", {"TARGETS": 3}),
     ("rover_targets.mdp", {"TARGETS": 5}),
+    ("rover_targets.mdp", {"TARGETS": 10, "T": 20}),
+    ("helicopter.mdp", {}),
+    ("helicopter.mdp", {"TARGETS": 8, "T": 60, "B": 20}),
 ]
+COLUMNS = [("model", "model"), ("params", "params"), ("K", "K"), ("flat states", "flat states"),
+           ("flat s", "flat s"), ("bi-level s", "bi-level s"), ("time fraction", "time / flat"),
+           ("flat MB", "flat peak MB"), ("bi-level MB", "bi-level peak MB"), ("memory fraction", "memory / flat"),
+           ("init ratio", "value / optimum at init"), ("mean", "audit mean"), ("worst", "audit worst"),
+           ("within", "audit within 1 %")]
+
+
+def run_case(name: str, params: dict, n_audit: int) -> dict:
+    """One row: flat and bi-level solves in separate processes, then the audit."""
+    pargs = [x for k, v in params.items() for x in ("-p", f"{k}={v}")]
+    flat = cli_json("solve", EXAMPLES / name, *pargs, "--backend", "backward")
+    bl = cli_json("solve", EXAMPLES / name, *pargs, "--bilevel")
+    row = {"model": name, "params": " ".join(f"{k}={v}" for k, v in params.items()) or "defaults",
+           "K": None, "flat states": flat["states"], "flat optimum": flat["value_at_init"],
+           "flat s": flat["solve_seconds"], "bi-level s": bl["solve_seconds"],
+           "time fraction": bl["solve_seconds"] / flat["solve_seconds"],
+           "flat MB": flat["peak_memory_mb"], "bi-level MB": bl["peak_memory_mb"],
+           "memory fraction": bl["peak_memory_mb"] / flat["peak_memory_mb"],
+           "bi-level value": bl["value_at_init"], "init ratio": bl["value_at_init"] / flat["value_at_init"]}
+    if n_audit and flat["states"] <= AUDIT_MAX_STATES:
+        a = cli_json("solve", EXAMPLES / name, *pargs, "--bilevel", "--audit", n_audit)["audit"]
+        row.update(mean=a["mean_ratio"], worst=a["worst_ratio"], within=a["within_1pct"], audited=a["n"])
+    return row
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--write", metavar="MD", help="also write the table to this markdown file")
-    ap.add_argument("--fidelities", default="exact,optimistic,declared")
-    ap.add_argument("--no-vi", action="store_true", help="skip the flat value-iteration timings")
+    ap.add_argument("--audit", type=int, default=200, help="audited states per case (0: no audit)")
+    ap.add_argument("--only", default=None, help="only the cases whose model name contains this")
     args = ap.parse_args()
     note = load_note()
     print(f"# bi-level benchmark ({note})")
     rows = []
     for name, params in CASES:
-        pargs = [x for k, v in params.items() for x in ("-p", f"{k}={v}")]
-        flat = cli_json("solve", EXAMPLES / name, *pargs, "--backend", "backward")
-        flat_vi = None
-        if not args.no_vi and flat["states"] <= VI_MAX_STATES:
-            flat_vi = cli_json("solve", EXAMPLES / name, *pargs, "--backend", "vi")
-        for fid in args.fidelities.split(","):
-            try:
-                bl = cli_json("solve", EXAMPLES / name, *pargs, "--bilevel", "--fidelity", fid)
-            except RuntimeError as exc:
-                if "E703" in str(exc):
-                    continue  # e.g. no heuristic declared for 'declared'
-                raise
-            rows.append({"model": name, "params": " ".join(f"{k}={v}" for k, v in params.items()) or "defaults",
-                         "fidelity": fid, "flat states": flat["states"], "flat optimum": flat["value_at_init"],
-                         "flat s": flat["solve_seconds"], "bi-level value": bl["value_at_init"],
-                         "fraction": bl["value_at_init"] / flat["value_at_init"], "bi-level s": bl["solve_seconds"],
-                         "time fraction": bl["solve_seconds"] / flat["solve_seconds"],
-                         "decision points": bl["high_level_states"],
-                         "flat vi s": flat_vi["solve_seconds"] if flat_vi else None,
-                         "vi fraction": bl["solve_seconds"] / flat_vi["solve_seconds"] if flat_vi else None})
-            r = rows[-1]
-            print(f"{name} {r['params']} [{fid}]: flat {r['flat optimum']:.8g} in {r['flat s']:.3f} s; bi-level "
-                  f"{r['bi-level value']:.8g} ({100 * r['fraction']:.3f} %) in {r['bi-level s']:.3f} s "
-                  f"({100 * r['time fraction']:.1f} % of the flat time)", flush=True)
-    md = table(rows, [("model", "model"), ("params", "params"), ("fidelity", "fidelity"), ("flat states", "flat states"),
-                      ("flat optimum", "flat optimum"), ("flat s", "flat s"), ("bi-level value", "bi-level value"),
-                      ("fraction", "value / optimum"), ("bi-level s", "bi-level s"), ("time fraction", "time / flat time"),
-                      ("flat vi s", "flat vi s"), ("vi fraction", "time / flat vi time"),
-                      ("decision points", "decision points")])
+        if args.only and args.only not in name:
+            continue
+        r = run_case(name, params, args.audit)
+        r["K"] = derive(mdpdsl.check_file(EXAMPLES / name, params)).n_targets
+        rows.append(r)
+        audit = (f"; audit mean {r['mean']:.6f}, worst {r['worst']:.6f}, within 1 % {100 * r['within']:.1f} %"
+                 if "mean" in r else "")
+        print(f"{name} {r['params']}: flat {r['flat s']:.3f} s {r['flat MB']:.0f} MB; bi-level {r['bi-level s']:.3f} s "
+              f"{r['bi-level MB']:.0f} MB (time {r['time fraction']:.3f}x, memory {r['memory fraction']:.3f}x); "
+              f"init {r['bi-level value']:.8g} / {r['flat optimum']:.8g} = {r['init ratio']:.6f}{audit}", flush=True)
+    for r in rows:  # ratios to six places: "1.000" would hide a loss of 0.04 %
+        for key in ("init ratio", "mean", "worst", "within"):
+            if r.get(key) is not None:
+                r[key] = f"{r[key]:.6f}"
+    md = table(rows, COLUMNS)
     print()
     print(md)
     if args.write:
