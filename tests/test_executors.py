@@ -109,9 +109,13 @@ def _same_bilevel(a, b):
         assert la.label == lb.label
         assert np.array_equal(la.policy.values, lb.policy.values)
         assert np.array_equal(la.policy.actions, lb.policy.actions)
-        for f in ("reward", "duration", "stops"):
-            assert np.array_equal(getattr(la.option, f), getattr(lb.option, f)), f
-        assert (la.option.end != lb.option.end).nnz == 0
+        oa, ob = la.option, lb.option
+        for f in ("reward", "duration", "stops"):  # the exact fidelity's options have no duration
+            assert np.array_equal(getattr(oa, f, None), getattr(ob, f, None)), f
+        if oa.end is None or ob.end is None:  # modelled lazily by the exact controller
+            assert oa.end is None and ob.end is None
+        else:
+            assert (oa.end != ob.end).nnz == 0
         assert la.model.ir is la.spec.ir and lb.model.ir is lb.spec.ir
 
 

@@ -120,6 +120,11 @@ def solve_bilevel(args, mir) -> int:
         info.update(state=bl.codec.state(plan.start_code), value=plan.value,
                     action=plan.legs[0].actions[0] if plan.legs and plan.legs[0].actions else None,
                     option=plan.legs[0].option if plan.legs else None)
+    audit = None
+    if getattr(args, "audit", None) is not None:
+        audit = bl.audit(args.audit, args.seed, min_value=args.audit_min_value, max_memory=args.max_memory)
+        info["audit"] = audit.to_json()
+        info["peak_memory_mb"] = round(peak_memory_mb(), 1)
     if args.output:
         info["output"] = str(bl.save(args.output))
     if args.json:
@@ -132,6 +137,8 @@ def solve_bilevel(args, mir) -> int:
           f"flat model {info['flat_states']:,} states (not built)")
     if args.at is not None:
         print(f"at {args.at}: value {info['value']:.10g}, option {info['option']}, action {info['action']}")
+    if audit is not None:
+        print(audit.to_text())
     if "output" in info:
         print(f"wrote {info['output']}")
     return EXIT_OK

@@ -71,6 +71,12 @@ def _register_solve(sub) -> None:
     p.add_argument("--bilevel", action="store_true", help="solve the bi-level decomposition instead of the flat model")
     p.add_argument("--fidelity", default=None, help="with --bilevel: exact (default), optimistic or declared")
     add_executor_args(p, "with --bilevel: where the low-level solves run")
+    p.add_argument("--audit", type=positive_int, default=None, metavar="N",
+                   help="with --bilevel: also solve the flat model exactly and compare the controller's exact "
+                        "value with the optimum from N random non-terminal states (--seed picks them)")
+    p.add_argument("--audit-min-value", type=float, default=None, metavar="V",
+                   help="with --audit: audit only states whose optimum exceeds V (default: 1%% of the "
+                        "largest optimum)")
 
 
 def _register_simulate(sub) -> None:
@@ -101,7 +107,8 @@ def cmd_solve(args) -> int:
     from ..lower import compile_ir
     from ..solvers.registry import choose_backend, get_backend, solve
 
-    refuse_without(args, "--bilevel", "fidelity", "executor", "scheduler")
+    refuse_without(args, "--bilevel", "fidelity", "executor", "scheduler", "audit")
+    refuse_without(args, "--audit", "audit_min_value")
     if not args.bilevel and args.backend in MPI_BACKENDS:
         return solve_mpi(args, report_solve)
     mir = check_file(args.file, parse_params(args.param))

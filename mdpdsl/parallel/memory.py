@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from ..errors import Diagnostic, MdpdslError
 from ..ir import ModelIR, outcome_slots
 
-__all__ = ["Estimate", "estimate", "estimate_built", "physical_memory", "check_memory", "parse_size"]
+__all__ = ["Estimate", "estimate", "estimate_built", "physical_memory", "check_memory", "parse_size", "format_bytes"]
 
 _BLOCK_ENTRIES = 1 << 23
 
@@ -30,10 +30,11 @@ class Estimate:
     parts: dict = field(default_factory=dict)
 
     def text(self) -> str:
-        return f"{_fmt(self.bytes)} ({', '.join(f'{k} {_fmt(v)}' for k, v in self.parts.items() if v)})"
+        return f"{format_bytes(self.bytes)} ({', '.join(f'{k} {format_bytes(v)}' for k, v in self.parts.items() if v)})"
 
 
-def _fmt(n: float) -> str:
+def format_bytes(n: float) -> str:
+    """A byte count for people: ``512 B``, ``1.5 GB``."""
     for unit in ("B", "KB", "MB", "GB", "TB"):
         if n < 1024 or unit == "TB":
             return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
@@ -174,5 +175,5 @@ def check_memory(est: Estimate, limit: int, suggestions: str) -> None:
     if est.bytes <= limit:
         return
     raise MdpdslError(Diagnostic(
-        "E601", f"solving this way needs about {_fmt(est.bytes)}, more than --max-memory {_fmt(limit)}",
+        "E601", f"solving this way needs about {format_bytes(est.bytes)}, more than --max-memory {format_bytes(limit)}",
         notes=(f"estimate for '{est.backend}': {est.text()}",), hint=suggestions))

@@ -1,0 +1,887 @@
+"""The ``exact`` fidelity: options that see past their goal, primitive steps at events, and a
+controller that re-decides at every step.
+
+The flat step.  Every target's tracking update and rewards read telemetry and
+that target's own tracking only (the split checks it), so one evaluation of
+the flat model's expressions per telemetry state and *representative digit*
+``v`` — every target's own tracking set to its combination number ``v`` —
+gives every target's dynamics at once (:func:`flat_step`,
+:class:`~mdpdsl.bilevel.kernels.FlatStep`).  The low levels, their options
+and the controller's flat steps are all read from it: no low level is
+compiled on its own and nothing is projected from the flat matrices.
+
+Low levels.  Target ``k``'s low level (telemetry and ``k``'s tracking, the
+``obst`` terms and ``k``'s ``tgts`` terms) does not end at ``goal[k]``: it
+runs until the flat model ends, so once nothing of ``k`` can be collected any
+more its value is the finish value there (getting home before a deadline,
+out of a shadow) — an exit value that keeps a leg from stranding the mission.
+Options with other exit values reuse the same arrays (:data:`EXITS`): the leg
+of ``k`` ends once nothing of ``k`` is left, worth the ``continue`` value of
+another target ``j`` there ("k, then j", one option per open ``j`` and
+``j``-digit, offered only where ``j`` has that digit), so a leg keeps the
+time and resources the next leg needs.
+
+Options.  An option follows its low-level policy and hands control back
+(*stops*) where the flat model ends, where nothing of its target is left, and
+one step before any *event*: a step that changes any target's tracking, pays
+a ``tgts`` reward of another target, or takes a target's own action.  Between
+stops the flat step is the low level's step exactly (other targets' tracking
+stays as it is, no other target is paid), so the option models — the end
+distribution weighted by ``P * gamma^tau`` and the expected discounted
+reward, computed once per option — are exact on the flat model.  Events are
+decided by the high level itself with *primitive steps*: at a telemetry state
+where an event can happen every flat action is offered with the flat
+model's own outcomes.
+
+The high level is the semi-MDP over options and primitive steps on states
+``(telemetry, context)``, discovered and solved on demand (:mod:`.kernels`);
+because every option model is exact, its value is the exact expected return
+of the controller that decides, runs the option to its stop and decides
+again.  The controller re-decides at every step instead (option interruption,
+Sutton, Precup & Singh 1999): its value is at least the high level's, and it
+is computed exactly on the flat model (:meth:`ExactHighLevel.controller_values`).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from ..errors import Diagnostic, MdpdslError
+from .structure import FINISH
+
+__all__ = ["EXITS", "ExactLow", "flat_step", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
+           "DENSE_BYTES_PER_KEY", "dense_limit", "THEN", "ExactView", "telemetry_strides"]
+
+#: What a target's leg counts once nothing more of the target can be collected: the finish value
+#: (``continue``: the low level just runs on), or one option per other open target ``j`` worth ``j``'s
+#: ``continue`` value there (``pairs``: "k, then j").
+EXITS = ("continue", "next", "pairs")
+#: The options the high level itself decides with (the others only the controller, see :mod:`.kernels`).
+HIGH_LEVEL_EXITS = ("continue", "next")
+#: Separator in the label of a "k, then j" option: ``a>b``.
+THEN = ">"
+#: Label suffix of a "k, then the best next leg" option: ``a>*``.
+NEXT = ">*"
+#: Bytes per key of a dense high-level table (value, best) plus the controller's memo (value, decision).
+DENSE_BYTES_PER_KEY = 24
+
+
+def dense_limit() -> int:
+    """Largest dense high-level table (bytes): indexing values by key beats hashing while it is small."""
+    env = os.environ.get("MDPDSL_BILEVEL_DENSE_BYTES")
+    return int(env) if env else 32 << 20
+
+
+#: "k, then j" options are built while all of them together have at most this share of the flat model's
+#: states, or at most :data:`PAIRS_MIN_STATES` states: past that they would cost more than they save.
+PAIRS_FLAT_SHARE = 0.5
+PAIRS_MIN_STATES = 1 << 20
+
+
+def pairs_affordable(dec) -> bool:
+    """Whether the default exit values include ``pairs`` (see :data:`PAIRS_FLAT_SHARE`)."""
+    m = dec.ir
+    K = len(dec.targets)
+    if K < 2:
+        return False
+    size = lambda cids: float(np.prod([m.components[c].size for c in cids], dtype=np.float64))  # noqa: E731
+    ys = [size(t.tracking) for t in dec.targets]
+    lows = [size(dec.low_level_components(k)) for k in range(K)]
+    flat = size(range(len(m.components)))
+    pairs = sum(lows[k] * sum(max(1.0, ys[j] - 1) for j in range(K) if j != k) for k in range(K))
+    return pairs <= max(PAIRS_FLAT_SHARE * flat, PAIRS_MIN_STATES)
+
+
+def telemetry_strides(dec) -> dict:
+    """Stride of each telemetry component (flat cid) in the telemetry index: the clock outermost, then the
+    other telemetry components in reverse declaration order (the numbering of the finish low level)."""
+    m = dec.ir
+    tel = dec.low_level_components(None)
+    clock = m.clock
+    order = [clock.cid] + [c for c in reversed(tel) if c != clock.cid]
+    out, acc = {}, 1
+    for cid in reversed(order):
+        out[cid] = acc
+        acc *= m.components[cid].size
+    return out
+
+
+def _evaluate(lowering, block):
+    """The flat block evaluator's arrays (terminal, mask, cols, probs, entries, R, parts)."""
+    res = lowering.evaluate(block, want_parts=True)
+    return (res.terminal, res.mask, res.cols, res.probs, res.entries, res.R, res.parts)
+
+
+# ---------------------------------------------------------------- the flat step
+
+def flat_step(bl):
+    """The flat model's step per telemetry state and representative digit (:class:`~.kernels.FlatStep`).
+
+    (Long: one chunked pass over the flat block evaluator that fills a dozen arrays in step.)
+
+    Also returns each target's goal mask over ``(z, v)``.  Raises ``E701``
+    when a target's own action changes another target's tracking or pays
+    its reward (the options rely on it).
+    """
+    from . import kernels
+
+    dec = bl.structure
+    m = dec.ir
+    K = bl.n_targets
+    A = len(m.actions)
+    O = max((len(a.outcomes) for a in m.actions), default=1)
+    nZ = bl.nZ
+    ysize = bl.ysize
+    V = int(ysize.max()) if K else 1
+    zs = bl._zs
+    tel_code = bl.telemetry_codes()
+    track = bl.tracking_codes()
+    rest = bl.rest_code
+    flat = bl.flat
+    codec = bl.codec
+    owner = np.full(A, -1, dtype=np.int64)
+    for j, t in enumerate(dec.targets):
+        owner[list(t.actions)] = j
+    tgt_of_term = {name: j for j, t in enumerate(dec.targets) for name in t.rewards}
+    obst = set(dec.obst_rewards)
+    ydt = np.int8 if V <= 127 else (np.int16 if V <= 32767 else np.int32)
+    zdt = np.int32 if nZ < 2 ** 31 else np.int64
+    term_z = np.zeros(nZ, dtype=bool)
+    avail = np.zeros((nZ, A, V), dtype=bool)
+    pp = np.zeros((nZ, A, O, V))
+    pz = np.zeros((nZ, A, O, V), dtype=zdt)
+    pg = np.zeros((nZ, A, O, K, V), dtype=ydt)
+    r0 = np.zeros((nZ, A))
+    paid_rows = []  # (z0, rr block (n, A, K, V)) of chunks
+    goals = [np.zeros((nZ, V), dtype=bool) for _ in range(K)]
+    # How to read the next telemetry index and each target's next digit off a flat code.
+    tel = sorted(zs)
+    tel_fs = np.array([codec.strides[c] for c in tel], dtype=np.int64)
+    tel_sz = np.array([m.components[c].size for c in tel], dtype=np.int64)
+    tel_zs = np.array([zs[c] for c in tel], dtype=np.int64)
+    trk = [sorted(bl._ymul[j].items()) for j in range(K)]
+    trk_ptr = np.cumsum([0] + [len(x) for x in trk]).astype(np.int64)
+    trk_fs = np.array([codec.strides[c] for x in trk for c, _ in x], dtype=np.int64)
+    trk_sz = np.array([m.components[c].size for x in trk for c, _ in x], dtype=np.int64)
+    trk_mul = np.array([mul for x in trk for _, mul in x], dtype=np.int64)
+    chunk = max(1, (1 << 18) // max(1, A * O * V))  # the block evaluator keeps ~400 bytes per row alive
+    for lo in range(0, nZ, chunk):
+        block = term = av = cols = probs = entries = parts = rr = None  # free the last chunk's first
+        z = np.arange(lo, min(nZ, lo + chunk), dtype=np.int64)
+        n = z.size
+        vv = np.tile(np.arange(V), n)
+        codes = np.repeat(tel_code[z], V) + rest
+        for j in range(K):
+            codes += track[j][np.where(vv < ysize[j], vv, 0)]
+        block = flat.batch_block(codes)
+        term, av, cols, probs, entries, _R, parts = _evaluate(flat, block)
+        term_z[lo:lo + n] = term.reshape(n, V)[:, 0]
+        prob = entries.astype(np.float64) if probs is None else np.where(entries, probs, 0.0)
+        bad = kernels.fill_step(np.ascontiguousarray(cols, dtype=np.int64), np.ascontiguousarray(prob), V, lo,
+                                tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz, trk_mul, owner, ysize, pz, pg, pp)
+        if bad[0] >= 0:
+            r, a, _i, j = bad
+            _unsound(bl, a, j, "changes the tracking of", int(codes[r]))
+        sl = slice(lo, lo + n)
+        avv = av.reshape(n, V, A)
+        avail[sl] = avv.transpose(0, 2, 1)
+        rr = np.zeros((n, A, K, V))
+        av2 = np.ascontiguousarray(av)
+        for name, per_action in parts.items():
+            j = tgt_of_term.get(name)
+            if name not in obst and j is None:
+                continue
+            for a, arr in enumerate(per_action):
+                if arr is None:
+                    continue
+                val = np.ascontiguousarray(np.broadcast_to(np.asarray(arr, dtype=np.float64), (n * V,)))
+                bad = kernels.add_term(val, av2, V, a, -1 if j is None else j, name in obst, owner, ysize, r0, lo, rr)
+                if bad >= 0:
+                    _unsound(bl, a, j, "pays a reward of", int(codes[bad]))
+        for j, t in enumerate(dec.targets):
+            with np.errstate(all="ignore"):
+                g = np.broadcast_to(np.asarray(block.ev.value(t.goal)), (n * V,)).reshape(n, V)
+            goals[j][sl] = g
+        nz_rows = np.flatnonzero(rr.reshape(n * A, -1).any(axis=1))
+        if nz_rows.size:
+            paid_rows.append((lo * A + nz_rows, rr.reshape(n * A, K, V)[nz_rows]))
+    rrow = np.full(nZ * A, -1, dtype=np.int32)
+    if paid_rows:
+        rows = np.concatenate([r for r, _ in paid_rows])
+        rrv = np.concatenate([v for _, v in paid_rows])
+        rrow[rows] = np.arange(rows.size, dtype=np.int32)
+    else:
+        rrv = np.zeros((1, max(K, 1), V))
+    rrow = rrow.reshape(nZ, A)
+    ev = np.zeros((max(K, 1), nZ, A), dtype=bool)
+    touch = np.zeros((nZ, A), dtype=bool)
+    kernels.step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch)
+    F = kernels.FlatStep(np.int64(nZ), np.int64(nZ // m.clock.size), np.int64(K), np.int64(A), np.int64(O),
+                         ysize, term_z, avail, pp, pz, pg, r0, rrow, rrv, owner, touch, ev)
+    return F, goals
+
+
+def _unsound(bl, a: int, i: int, what: str, code: int):
+    """``E701``: a target's own action ``a`` changes or pays another target ``i``."""
+    dec = bl.structure
+    m = dec.ir
+    j = next(q for q, t in enumerate(dec.targets) if a in t.actions)
+    raise MdpdslError(Diagnostic(
+        "E701", f"the decomposition is unsound: action '{m.actions[a].name}' belongs to target "
+                f"'{dec.targets[j].label}' but {what} target '{dec.targets[i].label}'",
+        m.actions[a].span, m.path, example_state=bl.codec.state(int(code)),
+        hint="let a target's own actions change only that target's tracking and pay only its rewards "
+             "(index the reward by the target and tie it to the action: reward tgts r[k in S] : ... on act[k])"),
+        {m.path: m.text})
+
+
+# ---------------------------------------------------------------- low levels and options
+
+@dataclass
+class ExactLow:
+    """One option of the exact fidelity: a target's low level (or finish) solved for one exit value."""
+
+    label: str
+    target: Optional[int]  # index into the targets; None = finish
+    exit: str  # "continue" or "pairs"
+    ysize: int
+    values: Optional[np.ndarray]  # (nZ * Y,) low-level value at (z, y) -> z * Y + y (continue options only)
+    actions: np.ndarray  # (nZ * Y,) flat action of the low-level policy (-1: none)
+    reach: np.ndarray  # (nZ * Y,) something of the target can still be collected (all True for finish)
+    goal: np.ndarray  # (nZ * Y,) goal[k] holds (reported; the low level runs on past it)
+    requires: tuple = (-1, 0)  # (target j, digit): offered only where j has that digit (-1: anywhere)
+    stop: Optional[np.ndarray] = field(default=None, repr=False)
+    om: Optional[tuple] = field(default=None, repr=False)  # option model (eptr, ends, weights, rewards) until the
+    # high level takes it over (see ExactHighLevel.option_arrays)
+    iterations: int = 0
+    solve_seconds: float = 0.0
+    option_seconds: float = 0.0
+    compile_seconds: float = 0.0
+    spec: object = field(default=None, repr=False)  # the low level's IR (structure.LowLevelIR), attached by BiLevel
+    flat: object = field(default=None, repr=False)  # the FlatStep it was solved on, attached by BiLevel
+
+    @property
+    def n_states(self) -> int:
+        return int(self.actions.size)
+
+    # The views below match the other fidelities' LowLevel (reports, executors, experiments read them).
+    @property
+    def policy(self):
+        """Values, flat actions and sweeps of the low-level policy (states as ``z * Y + y``)."""
+        from types import SimpleNamespace
+
+        return SimpleNamespace(values=self.values, actions=self.actions, iterations=self.iterations,
+                               backend="backward" if self.iterations else "")
+
+    @property
+    def option(self):
+        """The option model: ``reward``, ``stops``, ``end`` (CSR, weights ``P * gamma^tau``; None for options the
+        controller models lazily)."""
+        from types import SimpleNamespace
+
+        import scipy.sparse as sp
+
+        got = self._hl.option_arrays(self._o) if getattr(self, "_hl", None) is not None else None
+        if got is None:  # the controller's own options are modelled lazily, where it goes
+            return SimpleNamespace(reward=None, stops=self.stop, end=None)
+        eptr, ends, ew, reward = got
+        end = sp.csr_array((ew, ends, eptr), shape=(self.n_states, self.n_states))
+        return SimpleNamespace(reward=reward, stops=self.stop, end=end)
+
+    @property
+    def model(self):
+        """The low level as a :class:`~mdpdsl.model.CompiledModel` (built on first use; see :func:`to_compiled`)."""
+        got = self.__dict__.get("_model")
+        if got is None:
+            got = to_compiled(self._bl, self)[0]
+            self.__dict__["_model"] = got
+        return got
+
+
+def _allowed(bl, k: Optional[int]) -> np.ndarray:
+    """Flat actions of low level ``k``: the shared ones and ``k``'s own."""
+    dec = bl.structure
+    out = np.zeros(len(dec.ir.actions), dtype=bool)
+    out[dec.low_level_actions(k)] = True
+    return out
+
+
+def solve_target(bl, F, goals, k: Optional[int]) -> ExactLow:
+    """Target ``k``'s ``continue`` option (``None``: finish): what is reachable, the low level's values and policy.
+
+    Raises ``E702`` when the target's goal can never hold.
+    """
+    from . import kernels
+
+    t0 = time.perf_counter()
+    nZ = int(F.nZ)
+    t = -1 if k is None else k
+    Y = 1 if k is None else int(bl.ysize[k])
+    if k is not None and not goals[k][:, :Y].any():
+        m = bl.ir
+        raise MdpdslError(Diagnostic("E702", f"goal[{bl.targets[k]}] can never hold: no state satisfies it",
+                                     m.spans.get("goal") or m.spans.get("model"), m.path,
+                                     hint="check the goal declaration (or, without one, that the target's bool "
+                                          "tracking components can all become true)"), {m.path: m.text})
+    allowed = _allowed(bl, k)
+    own = np.zeros(nZ * Y, dtype=bool)
+    reach = np.ones(nZ * Y, dtype=bool)
+    if k is not None:
+        kernels.low_reach(F, t, Y, allowed, own, reach)
+    values, actions, iterations = _solve(bl, F, t, Y, allowed, None, reach)
+    goal = goals[k][:, :Y].reshape(-1) if k is not None else np.zeros(nZ, dtype=bool)
+    return ExactLow(FINISH if k is None else bl.targets[k], k, "continue", Y, values, actions, reach, goal,
+                    iterations=iterations, solve_seconds=time.perf_counter() - t0)
+
+
+def solve_variants(bl, F, base: list, executor=None) -> list:
+    """The targets' options with exit values: ``next`` and ``pairs`` (see :data:`EXITS`), in that order.
+
+    Target k's leg ends once nothing of k is left (``~reach``), worth there
+    - ``next``: the largest other target's continue value (that target as in the initial states), at
+      least the finish value — one option per target;
+    - ``pairs`` ("k, then j"): j's continue value with j's digit ``y``, at least the finish value — one
+      per ordered pair and per digit of ``j`` from which something of ``j`` can still be collected, offered
+      only where ``j`` has that digit.
+    All exit values of one target are solved in one pass over its transitions.
+    """
+    K = bl.n_targets
+    if K < 2 or not any(e in bl.exits for e in ("next", "pairs")):
+        return []
+    fin = np.asarray(base[K].values)
+    y0 = bl.initial_tracking()
+    per = {}
+    for j in range(K):
+        lj = base[j]
+        for y in range(lj.ysize):
+            if lj.reach[y::lj.ysize].any():  # something of j is left from this digit on
+                per[j, y] = np.maximum(lj.values[y::lj.ysize], fin)
+    jobs = []  # per target: [(label, exit, requires, h)]
+    for k in range(K):
+        todo = []
+        if "next" in bl.exits:
+            h = fin.copy()
+            for j in range(K):
+                if j != k and (j, y0[j]) in per:
+                    np.maximum(h, per[j, y0[j]], out=h)
+            todo.append((bl.targets[k] + NEXT, "next", (-1, 0), h))
+        if "pairs" in bl.exits:
+            todo += [(bl.pair_label(k, j, y), "pairs", (j, y), h) for (j, y), h in per.items() if j != k]
+        jobs.append(todo)
+
+    def run(k):
+        todo = jobs[k]
+        if not todo:
+            return []
+        t0 = time.perf_counter()
+        lk = base[k]
+        Hm = np.stack([h for *_x, h in todo])
+        values, actions, iterations = _solve_exits(bl, F, k, lk.ysize, _allowed(bl, k), Hm, lk.reach)
+        dt = (time.perf_counter() - t0) / len(todo)
+        adt = np.int16 if F.n_actions < 2 ** 15 else np.int64
+        # these options' values are not used again (only their policies): not kept
+        return [ExactLow(label, k, exit, lk.ysize, None, actions[m].astype(adt), lk.reach, lk.goal, req,
+                         iterations=iterations, solve_seconds=dt)
+                for m, (label, exit, req, _h) in enumerate(todo)]
+
+    got = [run(k) for k in range(K)] if executor is None else list(executor.map(run, range(K)))
+    by_exit = {e: [low for lows in got for low in lows if low.exit == e] for e in ("next", "pairs")}
+    return by_exit["next"] + by_exit["pairs"]
+
+
+def _solve_exits(bl, F, t, Y, allowed, H, reach):
+    """Values, flat actions and sweeps of a target's low level for each exit value ``H[m]``."""
+    from . import kernels
+
+    if bl.backend != "backward" or bl.max_iter is not None:
+        got = [_generic_solve(bl, F, t, Y, allowed, h, reach) for h in H]
+        return np.stack([g[0] for g in got]), np.stack([g[1] for g in got]), got[0][2]
+    S = int(F.nZ) * Y
+    values = np.zeros((S, H.shape[0]))
+    actions = np.full((S, H.shape[0]), -1, dtype=np.int64)
+    kernels.low_solve_exits(F, t, Y, allowed, np.ascontiguousarray(H.T), reach, float(bl.ir.discount), values, actions)
+    return np.ascontiguousarray(values.T), np.ascontiguousarray(actions.T), int(bl.ir.clock.size)
+
+
+def _solve(bl, F, t, Y, allowed, exit_h, reach):
+    """Values, flat actions and sweeps of a low level (with the leg's exit value ``exit_h``, if any)."""
+    from . import kernels
+
+    if bl.backend != "backward" or bl.max_iter is not None:
+        return _generic_solve(bl, F, t, Y, allowed, exit_h, reach)
+    nZ = int(F.nZ)
+    values = np.zeros(nZ * Y)
+    actions = np.full(nZ * Y, -1, dtype=np.int64)
+    h = exit_h if exit_h is not None else np.zeros(nZ)
+    kernels.low_solve(F, t, Y, allowed, h, exit_h is not None, reach, float(bl.ir.discount), values, actions)
+    return values, actions, int(bl.ir.clock.size)
+
+
+def _generic_solve(bl, F, t, Y, allowed, exit_h, reach):
+    """Solve a low level with the configured backend (e.g. value iteration with an iteration cap)."""
+    import scipy.sparse as sp
+
+    from ..model import CompiledModel, RewardParts, StateCodec
+    from ..solvers.registry import solve
+
+    nZ, O = int(F.nZ), int(F.n_out)
+    acts = np.flatnonzero(allowed)
+    S, na = nZ * Y, acts.size
+    z = np.repeat(np.arange(nZ), Y)
+    y = np.tile(np.arange(Y), nZ)
+    done = ~reach if exit_h is not None else np.zeros(S, dtype=bool)
+    live = ~F.term_z[z] & ~done
+    mask = F.avail[z[:, None], acts[None, :], y[:, None]] & live[:, None]
+    p = F.pp[z[:, None, None], acts[None, :, None], np.arange(O)[None, None, :], y[:, None, None]]
+    z2 = F.pz[z[:, None, None], acts[None, :, None], np.arange(O)[None, None, :], y[:, None, None]].astype(np.int64)
+    y2 = F.pg[z[:, None, None], acts[None, :, None], np.arange(O)[None, None, :], t, y[:, None, None]].astype(np.int64) \
+        if t >= 0 else np.zeros_like(z2)
+    s2 = z2 * Y + y2
+    R = F.r0[z[:, None], acts[None, :]].copy()
+    if t >= 0:
+        rows = F.rrow[z[:, None], acts[None, :]]
+        R += np.where(rows >= 0, F.rrv[np.maximum(rows, 0), t, y[:, None]], 0.0)
+    keep = (p > 0) & mask[:, :, None]
+    if exit_h is not None:
+        # The exit value counts on the step that ends the leg.
+        into = keep & done[s2] & ~F.term_z[z2]
+        R += bl.ir.discount * np.where(into, p * exit_h[z2], 0.0).sum(axis=2)
+        keep &= ~done[s2]
+    R = np.where(mask, R, 0.0)
+    counts = keep.sum(axis=2).reshape(-1)
+    indptr = np.zeros(S * na + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    P = sp.csr_array((p[keep], s2[keep], indptr), shape=(S * na, S))
+    layers = np.arange(0, S + 1, Y * int(F.zlayer), dtype=np.int64)
+    codec = StateCodec([], [], None)
+    model = CompiledModel("low", bl.ir.discount, [bl.ir.actions[a].name for a in acts], P, R, mask, F.term_z[z] | done,
+                          np.zeros(1, dtype=np.int64), np.ones(1), codec, RewardParts([], [], S, na), layers, "t")
+    pol = solve(model, bl.backend, max_iter=bl.max_iter)
+    actions = np.where(pol.actions >= 0, acts[np.maximum(pol.actions, 0)], -1)
+    values = np.where(done & ~F.term_z[z], exit_h[z] if exit_h is not None else 0.0, pol.values)
+    return np.asarray(values, dtype=np.float64), actions.astype(np.int64), int(pol.iterations)
+
+
+def build_options(bl, F, lows) -> None:
+    """Stops and option models of every option (in place)."""
+    from . import kernels
+
+    gamma = float(bl.ir.discount)
+    ev_count = F.ev.sum(axis=0).astype(np.int32) if bl.n_targets else np.zeros((int(F.nZ), int(F.n_actions)),
+                                                                               dtype=np.int32)
+    for low in lows:
+        t0 = time.perf_counter()
+        t = -1 if low.target is None else low.target
+        stop = np.zeros(low.n_states, dtype=bool)
+        kernels.option_stops(F, t, low.ysize, low.actions, low.reach, ev_count, stop)
+        low.stop = stop
+        if low.exit in HIGH_LEVEL_EXITS:  # the controller's own options get their models where it goes
+            low.om = kernels.option_model(F, t, low.ysize, low.actions, stop, gamma)
+        low.option_seconds = time.perf_counter() - t0
+
+
+def _prim_states(F):
+    """Where primitive steps are offered, and which: at every telemetry state, the actions that are events
+    (a target's own action, or a step that may change a target's tracking or pay it)."""
+    pact = (F.touch | (F.owner >= 0)[None, :]) & F.avail.any(axis=2) & ~F.term_z[:, None]
+    return pact.any(axis=1), pact
+
+
+def build_high_level(bl, F, lows) -> "ExactHighLevel":
+    build_options(bl, F, lows)
+    return ExactHighLevel(bl, F, lows)
+
+
+class ExactHighLevel:
+    """The high level and the controller of the exact fidelity (a thin layer over :mod:`.kernels`).
+
+    States are keys ``context * nZ + telemetry`` (see :mod:`.kernels`);
+    :class:`~mdpdsl.bilevel.BiLevel` converts flat codes.
+    """
+
+    def __init__(self, bl, F, lows, opts=None):
+        from . import kernels
+
+        K = bl.n_targets
+        NO = len(lows)
+        n_hl = sum(1 for low in lows if low.exit in HIGH_LEVEL_EXITS)  # the high level's own options come first
+        if opts is None:
+            opts = self._concatenate(bl, F, lows, n_hl)
+        self.opts = opts
+        for o, low in enumerate(lows):  # the options' arrays now live in ``opts`` (views, not copies)
+            lo, hi = int(opts.loff[o]), int(opts.loff[o + 1])
+            low.actions = opts.pol[lo:hi]
+            low.stop = opts.stop[lo:hi]
+            low.om = None
+            low._hl, low._o = self, o
+        eptr = opts.Eptr
+        max_row = int(np.diff(eptr).max(initial=0)) * n_hl
+        nZ = int(F.nZ)
+        n_keys = nZ * int(bl.n_contexts)
+        self.dense = DENSE_BYTES_PER_KEY * n_keys <= dense_limit()
+        self.n_keys = n_keys
+        self.flat = F
+        self.dims = kernels.Dims(nZ=F.nZ, zlayer=F.zlayer, K=np.int64(K), NO=np.int64(n_hl), NC=np.int64(NO),
+                                 gamma=np.float64(bl.ir.discount), n_actions=F.n_actions, n_out=F.n_out,
+                                 max_succ=np.int64(max_row + int(F.n_actions) * int(F.n_out) + 1))
+        prim, pact = _prim_states(F)
+        self.steps = kernels.Steps(term_z=F.term_z, prim=prim, pact=pact, owner=F.owner, avail=F.avail, pp=F.pp,
+                                   pz=F.pz, pg=F.pg, r0=F.r0, rrow=F.rrow, rrv=F.rrv, touch=F.touch,
+                                   cstride=bl.cstride, ysize=bl.ysize)
+        self.data = (self.dims, self.opts, self.steps)
+        self.lazy = kernels.new_lazy()
+        self.table = kernels.new_table(self.dense, n_keys)
+        self._memo = None
+
+    @staticmethod
+    def _concatenate(bl, F, lows, n_hl):
+        """One array per field over all options (the high level's own first, with their end distributions)."""
+        from . import kernels
+
+        NO = len(lows)
+        loff = np.zeros(NO + 1, dtype=np.int64)
+        np.cumsum([low.n_states for low in lows], out=loff[1:])
+        eager = lows[:n_hl]
+        ydt = np.int8 if int(bl.ysize.max(initial=1)) <= 127 else np.int32
+        n_e = sum(int(low.om[0][-1]) for low in eager)
+        eptr = np.zeros(int(loff[n_hl]) + 1, dtype=np.int64)
+        ez = np.empty(n_e, dtype=np.int32)
+        ey = np.empty(n_e, dtype=ydt)
+        ew = np.empty(n_e)
+        ropt = np.empty(int(loff[n_hl]))
+        e_off = 0
+        for o, low in enumerate(eager):
+            a, b, c, r = low.om
+            lo, hi = int(loff[o]), int(loff[o + 1])
+            eptr[lo + 1:hi + 1] = a[1:] + e_off
+            m = int(a[-1])
+            ez[e_off:e_off + m] = b // low.ysize
+            ey[e_off:e_off + m] = b % low.ysize
+            ew[e_off:e_off + m] = c
+            ropt[lo:hi] = r
+            e_off += m
+            low.om = None  # free as we go
+        adt = np.int16 if F.n_actions < 2 ** 15 else np.int64
+        pol = np.empty(int(loff[-1]), dtype=adt)
+        stop = np.empty(int(loff[-1]), dtype=bool)
+        for o, low in enumerate(lows):
+            pol[loff[o]:loff[o + 1]] = low.actions
+            stop[loff[o]:loff[o + 1]] = low.stop
+        return kernels.Opts(
+            otarget=np.array([-1 if low.target is None else low.target for low in lows], dtype=np.int64),
+            oreq_t=np.array([low.requires[0] for low in lows], dtype=np.int64),
+            oreq_y=np.array([low.requires[1] for low in lows], dtype=np.int64),
+            loff=loff, pol=pol, stop=stop, Ropt=ropt, Eptr=eptr, Ez=ez, Ey=ey, Ew=ew)
+
+    def option_arrays(self, o: int):
+        """``(eptr, ends, weights, rewards)`` of option ``o``'s model (ends as local low-level states), or
+        None for the controller's own options (built lazily)."""
+        if o >= int(self.dims.NO):
+            return None
+        op = self.opts
+        lo, hi = int(op.loff[o]), int(op.loff[o + 1])
+        eptr = op.Eptr[lo:hi + 1] - op.Eptr[lo]
+        sl = slice(int(op.Eptr[lo]), int(op.Eptr[hi]))
+        t = int(op.otarget[o])
+        Y = int(self.steps.ysize[t]) if t >= 0 else 1
+        ends = op.Ez[sl].astype(np.int64) * Y + op.Ey[sl]
+        return eptr, ends, op.Ew[sl], op.Ropt[lo:hi]
+
+    @property
+    def memo(self):
+        if self._memo is None:
+            from . import kernels
+
+            self._memo = kernels.new_memo(self.dense, self.n_keys)
+        return self._memo
+
+    @memo.setter
+    def memo(self, value):
+        self._memo = value
+
+    # ---------------------------------------------------------------- the high level
+    def ensure(self, keys) -> int:
+        """Discover and solve the high level at ``keys`` (and everything they lead to); returns how many are new."""
+        from . import kernels
+
+        keys = np.ascontiguousarray(keys, dtype=np.int64)
+        *tab, new = kernels.hl_ensure(*self.data, self.dense, *self.table, keys)
+        self.table = tuple(tab)
+        return int(new)
+
+    @property
+    def n_states(self) -> int:
+        return int(self.table[5])
+
+    def slots(self, keys) -> np.ndarray:
+        from . import kernels
+
+        keys = np.ascontiguousarray(keys, dtype=np.int64)
+        self.ensure(keys)
+        return kernels.hl_lookup(self.dense, self.table[0], self.table[1], self.table[3], keys)
+
+    def values(self, keys) -> np.ndarray:
+        """The high level's value (the non-interrupting controller's exact return) at each key."""
+        s = self.slots(keys)
+        return np.where(s >= 0, self.table[3][np.maximum(s, 0)], 0.0)
+
+    def best(self, keys) -> np.ndarray:
+        s = self.slots(keys)
+        return np.where(s >= 0, self.table[4][np.maximum(s, 0)], -1).astype(np.int64)
+
+    def q_values(self, key: int) -> np.ndarray:
+        """Q of every option and primitive step at one key (NaN: not offered)."""
+        from . import kernels
+
+        self.decide(np.array([key], dtype=np.int64))  # solves what the controller's options need
+        return kernels.state_q(*self.data, self.dense, self.table[0], self.table[1], self.table[3], self.table[4],
+                               np.int64(key), self.lazy)
+
+    # ---------------------------------------------------------------- the controller
+    def decide(self, keys):
+        """``(decision, flat action)`` of the controller at each key (-1 at terminal states)."""
+        from . import kernels
+
+        keys = np.ascontiguousarray(keys, dtype=np.int64)
+        out = kernels.ctrl_steps(*self.data, self.dense, *self.table, *self.memo, self.lazy, keys)
+        self.table = tuple(out[:6])
+        self.memo = tuple(out[6:11])
+        self.lazy = out[11]
+        return out[12], out[13]
+
+    def controller_values(self, keys) -> np.ndarray:
+        """Exact expected discounted return of the (interrupting) controller from each key."""
+        from . import kernels
+
+        keys = np.ascontiguousarray(keys, dtype=np.int64)
+        out = kernels.ctrl_values(*self.data, self.dense, *self.table, *self.memo, self.lazy, keys)
+        self.table = tuple(out[:6])
+        self.memo = tuple(out[6:11])
+        self.lazy = out[11]
+        return out[12]
+
+    def path(self, key: int, threshold: float, max_steps: int):
+        """The controller's most likely path from ``key`` (see :func:`.kernels.ctrl_path`)."""
+        from . import kernels
+
+        out = kernels.ctrl_path(*self.data, self.dense, *self.table, *self.memo, self.lazy, np.int64(key),
+                                float(threshold), int(max_steps))
+        self.table = tuple(out[:6])
+        self.memo = tuple(out[6:11])
+        self.lazy = out[11]
+        keys, dec, act, rew, prob, end, alt_step, alt_key, alt_p = out[12:]
+        return keys, dec, act, rew, prob, int(end), alt_step, alt_key, alt_p
+
+    def edges(self, keys):
+        """Offered actions and successors of solved states (see :func:`.kernels.hl_edges`)."""
+        from . import kernels
+
+        keys = np.ascontiguousarray(keys, dtype=np.int64)
+        self.ensure(keys)
+        return kernels.hl_edges(*self.data, self.dense, self.table[0], self.table[1], self.table[3], self.table[4], keys)
+
+    def known(self):
+        """``(keys, values, decisions)`` of every state the high level has solved."""
+        keys = self.table[2][:self.table[5]].copy()
+        s = self.slots(keys) if keys.size else keys
+        return keys, self.table[3][s], self.table[4][s]
+
+    def restore(self, keys, values, decisions, memo_keys=None, memo_values=None, memo_decisions=None) -> None:
+        """Fill the tables from saved arrays (see :mod:`mdpdsl.bilevel.io`)."""
+        from . import kernels
+
+        self.table = tuple(kernels.hl_restore(self.dense, *self.table, np.asarray(keys, dtype=np.int64),
+                                              np.asarray(values, dtype=np.float64),
+                                              np.asarray(decisions, dtype=np.int32)))
+        if memo_keys is not None and len(memo_keys):
+            self.memo = tuple(kernels.memo_restore(self.dense, *self.memo, np.asarray(memo_keys, dtype=np.int64),
+                                                   np.asarray(memo_values, dtype=np.float64),
+                                                   np.asarray(memo_decisions, dtype=np.int32)))
+
+    def memo_items(self):
+        """``(keys, values, decisions)`` of the controller computed so far."""
+        from . import kernels
+
+        if self._memo is None:
+            return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0, dtype=np.int32)
+        return kernels.memo_items(self.dense, *self.memo, self.table[2][:self.table[5]].copy())
+
+    def step(self, key: int, decision: int):
+        """Successor keys (-1: the flat model ended), probabilities, reward and flat action of one decision."""
+        from . import kernels
+
+        ks, ps, r, a = kernels.step(*self.data, np.int64(key), np.int64(decision))
+        return ks, ps, float(r), int(a)
+
+
+def to_compiled(bl, low: ExactLow):
+    """A low level as a :class:`~mdpdsl.model.CompiledModel` (the low level's own IR and state numbering).
+
+    Built from the flat step it was solved on; states are renumbered into the
+    low-level IR's codec order (clock outermost).  Its rewards are the low
+    level's (the ``obst`` terms and the target's ``tgts`` terms); the exit
+    values of ``pairs`` options are not part of the model.
+    """
+    import scipy.sparse as sp
+
+    from ..lower import Lowering
+    from ..model import CompiledModel, RewardParts
+    from .structure import low_level_ir
+
+    F = low.flat
+    k = low.target
+    spec = low.spec if low.spec is not None else low_level_ir(bl.structure, k, until_goal=False)
+    codec = Lowering(spec.ir).codec
+    m = bl.ir
+    nZ, O = int(F.nZ), int(F.n_out)
+    Y = low.ysize
+    t = -1 if k is None else k
+    acts = np.asarray(spec.actions, dtype=np.int64)
+    S, na = nZ * Y, acts.size
+    # codec index of each (z, y)
+    z = np.repeat(np.arange(nZ), Y)
+    y = np.tile(np.arange(Y), nZ)
+    ci = np.zeros(S, dtype=np.int64)
+    for pos, cid in enumerate(spec.components):
+        comp = m.components[cid]
+        if cid in bl._zs:
+            digit = (z // bl._zs[cid]) % comp.size
+        else:
+            digit = (y // bl._ymul[k][cid]) % comp.size
+        ci += digit * int(codec.strides[pos])
+    mask = F.avail[z[:, None], acts[None, :], y[:, None]] & ~F.term_z[z][:, None]
+    ii = np.arange(O)[None, None, :]
+    p = F.pp[z[:, None, None], acts[None, :, None], ii, y[:, None, None]]
+    z2 = F.pz[z[:, None, None], acts[None, :, None], ii, y[:, None, None]].astype(np.int64)
+    y2 = F.pg[z[:, None, None], acts[None, :, None], ii, t, y[:, None, None]].astype(np.int64) if t >= 0 \
+        else np.zeros_like(z2)
+    R = F.r0[z[:, None], acts[None, :]].copy()
+    if t >= 0:
+        rows = F.rrow[z[:, None], acts[None, :]]
+        R += np.where(rows >= 0, F.rrv[np.maximum(rows, 0), t, y[:, None]], 0.0)
+    R = np.where(mask, R, 0.0)
+    order = np.argsort(ci)  # new index -> old (z, y) index
+    inv = np.empty(S, dtype=np.int64)
+    inv[order] = np.arange(S)
+    cols = inv[z2 * Y + y2]
+    keep = (p > 0) & mask[:, :, None]
+    cols_o, p_o, keep_o = cols[order], p[order], keep[order]
+    # merge outcomes with the same successor, columns sorted (the compiler's canonical rows)
+    key = np.where(keep_o, cols_o, np.iinfo(np.int64).max)
+    srt = np.argsort(key, axis=2, kind="stable")
+    key = np.take_along_axis(key, srt, axis=2)
+    p_o = np.take_along_axis(np.where(keep_o, p_o, 0.0), srt, axis=2)
+    keep_o = key != np.iinfo(np.int64).max
+    for j in range(O - 1, 0, -1):
+        dup = keep_o[..., j] & keep_o[..., j - 1] & (key[..., j] == key[..., j - 1])
+        p_o[..., j - 1] += np.where(dup, p_o[..., j], 0.0)
+        keep_o[..., j] &= ~dup
+    counts = keep_o.sum(axis=2).reshape(-1)
+    indptr = np.zeros(S * na + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    P = sp.csr_array((p_o[keep_o], key[keep_o], indptr), shape=(S * na, S))
+    layers = np.arange(0, S + 1, S // m.clock.size, dtype=np.int64)
+    parts = RewardParts([], [], S, na)
+    return CompiledModel(spec.ir.name, m.discount, [m.actions[a].name for a in acts], P, R[order], mask[order],
+                         F.term_z[z][order], np.zeros(0, dtype=np.int64), np.zeros(0), codec, parts, layers,
+                         m.clock.name, ir=spec.ir), order
+
+
+def high_level_compiled(bl):
+    """The exact high level as a :class:`~mdpdsl.model.CompiledModel` over the states solved so far.
+
+    Actions are the options then the primitive steps; rows hold
+    ``weight / gamma`` so that the usual backup ``R + gamma * P V`` is the
+    semi-MDP backup ``R + sum weight * V``.
+    """
+    import scipy.sparse as sp
+
+    from ..model import CompiledModel, RewardParts, StateCodec
+
+    H = bl.exact
+    keys, _v, _b = H.known()
+    codes = bl.codes_of_keys(keys)
+    order = np.argsort(codes)
+    keys, codes = keys[order], codes[order]
+    n, O = keys.size, len(bl.option_labels)
+    rs, ra, rr, es, ek, ew = H.edges(keys)
+    gamma = bl.ir.discount
+    succ = np.searchsorted(codes, bl.codes_of_keys(ek)) if ek.size else np.zeros(0, dtype=np.int64)
+    row_of_edge = rs[es] * O + ra[es]
+    srt = np.lexsort((succ, row_of_edge))
+    counts = np.bincount(row_of_edge, minlength=n * O)
+    indptr = np.zeros(n * O + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    P = sp.csr_array((ew[srt] / gamma, succ[srt], indptr), shape=(n * O, n))
+    R = np.zeros((n, O))
+    mask = np.zeros((n, O), dtype=bool)
+    R[rs, ra] = rr
+    mask[rs, ra] = True
+    codec = StateCodec(bl.codec.components, bl.codec.order, codes)
+    roots = np.unique(bl.roots())
+    init = codec.index_of_code(roots)
+    init = init[init >= 0]
+    clock = bl.ir.clock
+    t = bl._clock_of(codes)
+    layers = np.searchsorted(t, np.arange(clock.size + 1), side="left").astype(np.int64)
+    parts = RewardParts(["option_reward"], [None], n, O)
+    for o in range(O):
+        parts.set("option_reward", o, R[:, o])
+    return CompiledModel(f"{bl.ir.name}.high", gamma, list(bl.option_labels), P, R, mask, ~mask.any(axis=1), init,
+                         np.full(init.size, 1.0 / max(init.size, 1)), codec, parts, layers, clock.name,
+                         reachable_only=True)
+
+
+class ExactView:
+    """The exact fidelity's high level seen as flat codes (what the reports and the decision graph read)."""
+
+    def __init__(self, bl):
+        self.bl = bl
+
+    @property
+    def _table(self):
+        return self.bl.exact.table
+
+    @property
+    def keys(self) -> np.ndarray:
+        return self._table[2][:self._table[5]]
+
+    @property
+    def codes(self) -> np.ndarray:
+        return self.bl.codes_of_keys(self.keys)
+
+    @property
+    def values(self) -> np.ndarray:
+        return self.bl.exact.known()[1]
+
+    @property
+    def best(self) -> np.ndarray:
+        return self.bl.exact.known()[2].astype(np.int64)
+
+    def edges(self):
+        """Yield (state code, option, next code or None, weight, reward) for every offered option and step."""
+        keys = self.keys.copy()
+        rs, ra, rr, es, ek, ew = self.bl.exact.edges(keys)
+        codes = self.bl.codes_of_keys(keys)
+        nxt = self.bl.codes_of_keys(ek) if ek.size else ek
+        by_row = np.split(np.arange(es.size), np.searchsorted(es, np.arange(1, rs.size)))
+        for r in range(rs.size):
+            idx = by_row[r]
+            if idx.size == 0:
+                yield int(codes[rs[r]]), int(ra[r]), None, 0.0, float(rr[r])
+            for e in idx:
+                yield int(codes[rs[r]]), int(ra[r]), int(nxt[e]), float(ew[e]), float(rr[r])
+
+    def ensure(self, codes) -> int:
+        return self.bl.exact.ensure(self.bl.keys_of_codes(codes))
+
+    def value_of(self, codes) -> np.ndarray:
+        return self.bl.exact.values(self.bl.keys_of_codes(codes))
+
+    def best_of(self, codes) -> np.ndarray:
+        return self.bl.exact.best(self.bl.keys_of_codes(codes))
