@@ -40,7 +40,8 @@ def optimal_values(model, tol: float = 1e-13, max_iter: int = 100_000) -> np.nda
         return V
     for _ in range(max_iter):
         new = backup(0, S, V)
-        if np.max(np.abs(new - V)) < tol * (1 - gamma) / max(gamma, 1e-12):
+        # With discount 1 (allowed only where every policy ends, E409) the change itself is the stopping rule.
+        if np.max(np.abs(new - V)) < (tol if gamma >= 1 else tol * (1 - gamma) / max(gamma, 1e-12)):
             return new
         V = new
     raise RuntimeError("value iteration did not converge")

@@ -18,8 +18,11 @@ from mdpdsl.parse import parse
 
 ROOT = Path(__file__).resolve().parent.parent
 MODELS = sorted((ROOT / "examples").glob("*.mdp")) + sorted((ROOT / "tests" / "fixtures").glob("*.mdp"))
-# Golden cases that parse (the others are syntax errors on purpose).
-MODELS += [p for p in sorted((ROOT / "tests" / "golden").glob("*.mdp")) if not p.name.startswith("syntax_")]
+# Golden cases that parse (the others are syntax errors on purpose); the over-long and over-deep
+# expressions have their own round trips in tests/test_fuzz.py (this test's helpers recurse).
+_NOT_ROUND_TRIPPED = {"long_line.mdp", "nesting_too_deep.mdp"}
+MODELS += [p for p in sorted((ROOT / "tests" / "golden").glob("*.mdp"))
+           if not p.name.startswith("syntax_") and p.name not in _NOT_ROUND_TRIPPED]
 COMMENTS_FIXTURE = ROOT / "tests" / "fixtures" / "fmt_comments.mdp"
 
 

@@ -44,8 +44,9 @@ def fingerprint_of(path, text=None, **params):
 def test_the_fingerprint_is_of_the_semantics_not_the_text(rover):
     base = fingerprint_of(rover)
     assert fingerprint_of(rover, "// a comment on top\n" + ROVER.replace("\n", "   \n")) == base
-    formatted = format_model(parse(ROVER))
-    assert formatted != ROVER and fingerprint_of(rover, formatted) == base
+    messy = ROVER.replace(" = ", "  =  ").replace(", ", " ,  ")  # the same model, not in canonical form
+    formatted = format_model(parse(messy))
+    assert formatted != messy and fingerprint_of(rover, messy) == base and fingerprint_of(rover, formatted) == base
     assert fingerprint_of(rover, ROVER, SHADOW=-100) != base
     assert fingerprint_of(rover, ROVER, SHADOW=-5) == base  # the default, given explicitly
     assert fingerprint_of(rover, ROVER.replace("param ROCK = -20", "param ROCK = -21")) != base
