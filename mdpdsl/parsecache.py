@@ -75,9 +75,16 @@ def parse_file_text(text: str, path: str) -> "Model":
     from .parse import parse
 
     tree = parse(text, path)
-    if entry is not None and cache.publish(entry, lambda f: pickle.dump(tree, f, protocol=pickle.HIGHEST_PROTOCOL)):
+    if entry is not None and cache.publish(entry, lambda f: _dump(tree, f)):
         _prune(entry.parent)
     return tree
+
+
+def _dump(tree, f) -> None:
+    try:
+        pickle.dump(tree, f, protocol=pickle.HIGHEST_PROTOCOL)
+    except RecursionError as exc:  # a syntax tree nested deeper than pickle recurses: not cached
+        raise OSError("the syntax tree is too deep to cache") from exc
 
 
 def _load(entry: Path):

@@ -159,6 +159,10 @@ def test_scheduler_without_dask_keeps_its_command_line_wording(forest):
 
 def test_actions_dir_needs_the_streamed_backward_solve(forest):
     err = diagnostic(run("solve", forest, "--actions-dir", "acts"), "E804")
+    assert "the model has no clock" in err
+    err = diagnostic(run("solve", forest, "--backend", "vi", "--actions-dir", "acts"), "E804")
+    assert "the model has no clock" in err
+    err = diagnostic(run("solve", ROVER, "-p", "N=4", "--backend", "vi", "--actions-dir", "acts"), "E804")
     assert "'vi' does not stream clock layers" in err
     err = diagnostic(run("solve", ROVER, "-p", "N=4", "--reachable", "--actions-dir", "acts"), "E804")
     assert "--reachable builds the model in memory" in err

@@ -118,11 +118,14 @@ def cmd_solve(args) -> int:
     name = choose_backend(mir) if args.backend == "auto" else args.backend
     backend = get_backend(name)
     streamed = backend.streaming and not args.reachable
-    if args.actions_dir is not None and not streamed:
-        why = "--reachable builds the model in memory" if backend.streaming else f"'{name}' does not stream clock layers"
-        raise MdpdslError(Diagnostic("E804", f"--actions-dir applies to the streamed backward solve only ({why})",
-                                     hint="use --backend backward without --reachable, or drop --actions-dir "
-                                          "(-o writes the policy with its actions)"))
+    clocked = any(c.is_clock for c in mir.components)
+    if args.actions_dir is not None and not (streamed and clocked):
+        why = ("the model has no clock, so nothing is solved layer by layer" if not clocked
+               else "--reachable builds the model in memory" if backend.streaming
+               else f"'{name}' does not stream clock layers")
+        hint = ("drop --actions-dir" if not clocked else "use --backend backward without --reachable, or drop --actions-dir")
+        raise MdpdslError(Diagnostic("E804", f"--actions-dir applies to solves that stream clock layers only ({why})",
+                                     hint=hint + " (-o writes the policy with its actions)"))
     if not args.reachable:  # a reachable build is estimated once built: its size is unknown until then
         check_solve_memory(mir, name, streamed, args.max_memory)
     build_seconds = 0.0
