@@ -288,6 +288,17 @@ def test_parsed_files_are_cached_and_lark_is_not_imported_again(tmp_path):
     assert len(list((tmp_path / "cache" / "ast").glob("*.pickle"))) == 2
 
 
+def test_a_syntax_tree_too_deep_to_pickle_is_checked_and_not_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("MDPDSL_CACHE_DIR", str(tmp_path / "cache"))
+    model = tmp_path / "long.mdp"
+    model.write_text("mdp long\ndiscount 0.9\nstate x : 0..3 init 0\naction a : x' = min(x + 1, 3)\n"
+                     "reward r : " + " + ".join(["1"] * 3000) + "\n")
+    for _ in range(2):
+        mir = mdpdsl.check_file(model)
+        assert compile_ir(mir).R[0, 0] == 3000
+    assert not list((tmp_path / "cache" / "ast").glob("*.pickle"))
+
+
 def test_a_small_solve_imports_nothing_heavy(tmp_path):
     env = dict(os.environ, MDPDSL_CACHE_DIR=str(tmp_path))
     probe = ("import sys; from mdpdsl.cli import main; code = main(['solve', sys.argv[1]]); "
