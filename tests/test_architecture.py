@@ -8,7 +8,10 @@ later); only ``if TYPE_CHECKING:`` blocks are left out.  The graph must have
 - no library module importing the command line (``mdpdsl.cli``),
 - no import of another module's ``_private`` names,
 
-except for the edges in :data:`ALLOWED_EDGES`, each with its reason.
+except for the edges in :data:`ALLOWED_EDGES`, each with its reason.  And no
+function over :data:`MAX_FUNCTION_LINES` lines or class over
+:data:`MAX_CLASS_LINES` lines anywhere in the package, except those in
+:data:`ALLOWED_LONG`, which say why at their top.
 """
 
 from __future__ import annotations
@@ -32,6 +35,25 @@ ALLOWED_EDGES = {
     # Entry points and the old import path of the CLI's doc generator belong to the CLI.
     ("mdpdsl.__main__", "mdpdsl.cli"): "python -m mdpdsl runs the CLI",
     ("mdpdsl.docgen", "mdpdsl.cli.docgen"): "old public path of the CLI reference generator",
+}
+
+
+#: Longest function and class (lines from ``def``/``class`` to the last line, docstring included).
+MAX_FUNCTION_LINES = 80
+MAX_CLASS_LINES = 600
+
+#: Definitions that may stay longer: numba kernels (a kernel split in two passes its whole loop state between
+#: the halves) and generated-code emitters.  Each carries a ``(Long: ...)`` reason at the top of its docstring.
+ALLOWED_LONG = {
+    "mdpdsl/bilevel/kernels.py::ctrl_values": "numba kernel: one loop over an explicit stack and its memo",
+    "mdpdsl/bilevel/kernels.py::option_model": "numba kernel: a count pass and a fill pass share their loop state",
+}
+
+#: Long definitions in modules that another branch (bilevel2: bi-level cost and memory) rewrites at the same
+#: time; split them once it is merged, then delete this list.
+DEFERRED_LONG = {
+    "mdpdsl/bilevel/core.py::BiLevel": "the bilevel2 branch changes this class; split after merging it",
+    "mdpdsl/bilevel/exact.py::flat_step": "the bilevel2 branch changes this function; split after merging it",
 }
 
 
@@ -161,3 +183,75 @@ def test_the_checker_sees_function_level_imports_and_private_names(tmp_path):
     got = imports_of("mdpdsl.sub.a", src, modules)
     assert Import("mdpdsl.sub.a", "mdpdsl.sub.b", "_hidden", 2) in got
     assert Import("mdpdsl.sub.a", "mdpdsl.other", None, 3) in got
+
+
+# ---------------------------------------------------------------- long functions and classes
+
+
+@dataclass(frozen=True)
+class Definition:
+    where: str  # "path::Qualified.name"
+    kind: str  # "function" or "class"
+    lines: int
+    node: ast.AST
+
+
+def definitions(path: Path, rel: str) -> list[Definition]:
+    """Every function, method and class in ``path``, nested ones included, with its length in lines."""
+    found: list[Definition] = []
+
+    def visit(node: ast.AST, prefix: str) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                name = f"{prefix}{child.name}"
+                kind = "class" if isinstance(child, ast.ClassDef) else "function"
+                found.append(Definition(f"{rel}::{name}", kind, child.end_lineno - child.lineno + 1, child))
+                visit(child, name + ".")
+            else:
+                visit(child, prefix)
+
+    visit(ast.parse(path.read_text(encoding="utf-8"), str(path)), "")
+    return found
+
+
+def too_long(defs: list[Definition]) -> list[Definition]:
+    return [d for d in defs if d.lines > (MAX_CLASS_LINES if d.kind == "class" else MAX_FUNCTION_LINES)]
+
+
+@pytest.fixture(scope="module")
+def long_definitions():
+    return {d.where: d for p in sorted(PACKAGE.rglob("*.py"))
+            for d in too_long(definitions(p, p.relative_to(ROOT).as_posix()))}
+
+
+def test_no_long_functions_or_classes(long_definitions):
+    bad = [f"{d.where}: {d.kind} of {d.lines} lines" for w, d in long_definitions.items()
+           if w not in ALLOWED_LONG and w not in DEFERRED_LONG]
+    assert not bad, (f"split these into named helpers (functions <= {MAX_FUNCTION_LINES} lines, classes <= "
+                     f"{MAX_CLASS_LINES}):\n" + "\n".join(bad))
+
+
+def reason_at_top(node: ast.AST) -> bool:
+    """A ``(Long: ...)`` line among the first paragraphs of the docstring (summary line, then the reason)."""
+    return "(Long:" in "\n".join((ast.get_docstring(node) or "").splitlines()[:4])
+
+
+def test_allowed_long_definitions_say_why_at_their_top(long_definitions):
+    missing = [w for w in ALLOWED_LONG if w in long_definitions and not reason_at_top(long_definitions[w].node)]
+    assert not missing, "allowed long definitions without a '(Long: ...)' reason at the top:\n" + "\n".join(missing)
+
+
+def test_every_allowed_long_definition_is_still_long(long_definitions):
+    """An exception for something that is no longer long (or no longer exists) must leave the list."""
+    stale = [w for w in [*ALLOWED_LONG, *DEFERRED_LONG] if w not in long_definitions]
+    assert not stale, "stale entries in ALLOWED_LONG / DEFERRED_LONG:\n" + "\n".join(stale)
+
+
+def test_the_length_check_finds_long_methods_and_nested_functions(tmp_path):
+    """The rule can fail: a long method and a long nested function are both found, a short one is not."""
+    body = "".join(f"        x{i} = {i}\n" for i in range(MAX_FUNCTION_LINES))
+    src = tmp_path / "m.py"
+    src.write_text(f"class C:\n    def long(self):\n{body}\n    def short(self):\n        pass\n"
+                   f"def outer():\n    def inner():\n{body}")
+    got = {d.where for d in too_long(definitions(src, "m.py"))}
+    assert got == {"m.py::C.long", "m.py::outer", "m.py::outer.inner"}

@@ -148,6 +148,24 @@ def derive_structure(m: ir.ModelIR) -> Decomposition:
     fs = m.sets.get(target_set)
     if fs is None:
         _fail(m, "E700", f"the goal set '{target_set}' is not a named set")
+    _check_tags(m)
+    values = fs.values()
+    labels = [fs.label(v) for v in values]
+    telemetry = [c.cid for c in m.components if c.tag == "telemetry"]
+    by_target, hl_only = _split_tracking(m, target_set, values)
+    goals = _target_goals(m, target_set, values, labels, by_target)
+    shared, own = _split_actions(m, target_set, values)
+    obst, tgts = _split_rewards(m, target_set, values)
+    targets = [TargetSpec(v, label, by_target[v], goals[v], tgts[v], own[v]) for v, label in zip(values, labels, strict=True)]
+    dec = Decomposition(m, target_set, targets, telemetry, hl_only, shared, obst, nx.DiGraph())
+    dec.dependencies = dependency_graph(dec)
+    for k in [None] + list(range(len(targets))):
+        check_low_level(dec, k)
+    return dec
+
+
+def _check_tags(m: ir.ModelIR) -> None:
+    """E205 for a component or reward without a tag, E704 for a clock that is not telemetry."""
     untagged = [c for c in m.components if c.tag is None]
     if untagged:
         c = untagged[0]
@@ -162,9 +180,10 @@ def derive_structure(m: ir.ModelIR) -> Decomposition:
     clock = m.clock
     if clock is not None and clock.tag != "telemetry":
         _fail(m, "E704", f"the clock '{clock.name}' must be telemetry (every low level needs the time)", clock.span)
-    values = fs.values()
-    labels = [fs.label(v) for v in values]
-    telemetry = [c.cid for c in m.components if c.tag == "telemetry"]
+
+
+def _split_tracking(m: ir.ModelIR, target_set: str, values) -> tuple[dict, list[int]]:
+    """Each target's tracking components, and the tracking only the high level keeps (E704 if actions change it)."""
     by_target = {v: [] for v in values}
     hl_only = []
     for c in m.components:
@@ -181,7 +200,11 @@ def derive_structure(m: ir.ModelIR) -> Decomposition:
             _fail(m, "E704", f"tracking component '{c.name}' is not indexed by the target set '{target_set}', "
                              "yet actions change it: no level of the split can track it", c.span,
                   hint=f"index it by the targets (state {c.family}[k in {target_set}] ...) or make it telemetry")
-    # Goals: declared, or every bool tracking component of the target is true.
+    return by_target, hl_only
+
+
+def _target_goals(m: ir.ModelIR, target_set: str, values, labels, by_target) -> dict:
+    """Each target's goal: declared, or every bool tracking component of the target is true (E702 if neither)."""
     goals = {}
     for v, label in zip(values, labels, strict=True):
         if m.goals and v in m.goals:
@@ -193,13 +216,22 @@ def derive_structure(m: ir.ModelIR) -> Decomposition:
                       hint=f"declare 'goal[k in {target_set}] : ...'")
             items = tuple(ir.Comp(cid, ir.BOOL) for cid in bools)
             goals[v] = items[0] if len(items) == 1 else ir.And(items)
-    # Actions belonging to one target: members of an action family indexed by the target set.
+    return goals
+
+
+def _split_actions(m: ir.ModelIR, target_set: str, values) -> tuple[list[int], dict]:
+    """Shared actions, and each target's own: members of an action family indexed by the target set."""
     shared, own = [], {v: [] for v in values}
     for a in m.actions:
         if a.index_set == target_set and a.index_value:
             own[a.index_value[0]].append(a.aid)
         else:
             shared.append(a.aid)
+    return shared, own
+
+
+def _split_rewards(m: ir.ModelIR, target_set: str, values) -> tuple[list[str], dict]:
+    """The obst rewards, and each target's tgts rewards (E701 for a tgts reward no low level would pay)."""
     obst, tgts = [], {v: [] for v in values}
     for r in m.rewards:
         if r.tag == "obst":
@@ -210,12 +242,7 @@ def derive_structure(m: ir.ModelIR) -> Decomposition:
             _fail(m, "E701", f"tgts reward '{r.name}' is not indexed by the target set '{target_set}', so no low level "
                              "would ever pay it", r.span,
                   hint=f"index it by the targets (reward tgts {r.family}[k in {target_set}] ...) or tag it obst")
-    targets = [TargetSpec(v, label, by_target[v], goals[v], tgts[v], own[v]) for v, label in zip(values, labels, strict=True)]
-    dec = Decomposition(m, target_set, targets, telemetry, hl_only, shared, obst, nx.DiGraph())
-    dec.dependencies = dependency_graph(dec)
-    for k in [None] + list(range(len(targets))):
-        check_low_level(dec, k)
-    return dec
+    return obst, tgts
 
 
 # ---------------------------------------------------------------- dependencies and soundness

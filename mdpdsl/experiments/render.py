@@ -273,9 +273,6 @@ def render_episodes(model: CompiledModel, episodes: list, path, xname: str = "x"
                     title: Optional[str] = None):
     """Episodes side by side on the grid: targets, obstacles and shadow over the episodes' times, the paths and marks."""
     plt = pyplot()
-    from matplotlib.collections import LineCollection
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch, Rectangle
 
     f = reward_field(model, xname, yname)
     codec = model.codec
@@ -285,6 +282,26 @@ def render_episodes(model: CompiledModel, episodes: list, path, xname: str = "x"
     axes = axes[0]
     t_all = [int(v) for ep in episodes for v in codec.values(np.asarray(ep.states[:-1] or ep.states), clock)]
     t0, t1 = min(t_all), max(t_all)
+    always, onset = _shadow_onset(f, t0, t1)
+    targets = f.targets()
+    vmax_t = max([tg["value"] for tg in targets] or [1.0])
+    time_cmap = plt.get_cmap("viridis")
+    tnorm = plt.Normalize(t0, t1 + 1)
+    for ax, ep in zip(axes, episodes, strict=True):
+        _draw_grid(ax, f, always, onset, (t0, t1), targets, vmax_t, xname, yname)
+        _draw_episode(ax, model, ep, xname, yname, time_cmap, tnorm, vmax_t)
+    fig.subplots_adjust(left=0.06, right=0.9, bottom=0.2, top=0.86, wspace=0.18)
+    sm = plt.cm.ScalarMappable(cmap=time_cmap, norm=tnorm)
+    cb = fig.colorbar(sm, cax=fig.add_axes([0.92, 0.27, 0.012, 0.52]))
+    cb.set_label(f"path colour: time ({clock})")
+    fig.legend(handles=_episode_legend(clock, any(ep.options for ep in episodes)), loc="upper center", ncol=3,
+               fontsize=8, bbox_to_anchor=(0.45, 0.08))
+    fig.suptitle(title or f"{model.name}: episode from {_short_state(model, int(episodes[0].states[0]))}", fontsize=11)
+    return save_figure(fig, path)
+
+
+def _shadow_onset(f: RewardField, t0: int, t1: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell over times ``t0..t1``: blocked at all of them, and else the first time it is blocked (NaN: never)."""
     window = (f.ts >= t0) & (f.ts <= t1)
     ob = np.nan_to_num(f.obst[window], nan=0.0)  # [t, x, y]
     tw = f.ts[window]
@@ -293,105 +310,124 @@ def render_episodes(model: CompiledModel, episodes: list, path, xname: str = "x"
     onset = np.where(blocked.any(axis=0), tw[np.argmax(blocked, axis=0)], 0).astype(float)
     onset[always] = np.nan
     onset[~blocked.any(axis=0)] = np.nan
-    # Shadow onset during the episode: light (late) to darker (early) reds.
-    cmap = plt.get_cmap("Reds")
-    targets = f.targets()
-    vmax_t = max([tg["value"] for tg in targets] or [1.0])
-    time_cmap = plt.get_cmap("viridis")
-    tnorm = plt.Normalize(t0, t1 + 1)
-    for ax, ep in zip(axes, episodes, strict=True):
-        X, Y = f.xs, f.ys
-        ax.set_xlim(X[0] - 0.5, X[-1] + 0.5)
-        ax.set_ylim(Y[0] - 0.5, Y[-1] + 0.5)
-        ax.set_aspect("equal")
-        for i, x in enumerate(X):
-            for j, y in enumerate(Y):
-                if always[i, j]:
-                    ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, color="#7f0000", lw=0))
-                elif np.isfinite(onset[i, j]):
-                    frac = 0.15 + 0.45 * (1 - (onset[i, j] - t0) / max(t1 - t0, 1))
-                    ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, color=cmap(frac), lw=0))
-                    if X.size <= 12:
-                        ax.text(x, y - 0.33, f"{int(onset[i, j])}", ha="center", va="center", fontsize=5, color="#7f0000")
-        for tg in targets:
-            shade = 0.3 + 0.4 * tg["value"] / vmax_t
-            for (x, y) in tg["cells"]:
-                ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, facecolor=plt.get_cmap("Greens")(shade), edgecolor="#00441b",
-                                       lw=1.5, zorder=2))
-                until = f" ≤{tg['until']}" if tg["until"] else ""
-                top = y >= Y[-1]  # no room above the top row: label below the cell
-                ax.text(x, y - 0.62 if top else y + 0.62, f"{tg['target']}: {tg['value']:g}{until}", ha="center",
-                        va="top" if top else "bottom", fontsize=6.5,
-                        color="#00441b", fontweight="bold", zorder=8,
-                        bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
-        ax.set_xticks(np.asarray(X)[:: max(1, X.size // 10)])
-        ax.set_yticks(np.asarray(Y)[:: max(1, Y.size // 10)])
-        ax.set_xticks(np.asarray(X) - 0.5, minor=True)
-        ax.set_yticks(np.asarray(Y) - 0.5, minor=True)
-        ax.grid(which="minor", color="0.85", lw=0.5)
-        ax.tick_params(which="minor", length=0)
-        ax.set_xlabel(xname)
-        ax.set_ylabel(yname)
-        # The path.
-        idx = np.asarray(ep.states, dtype=np.int64)
-        live = ~model.terminal[idx]
-        px = np.asarray(codec.values(idx, xname), dtype=float)
-        py = np.asarray(codec.values(idx, yname), dtype=float)
-        pt = np.asarray(codec.values(idx, clock), dtype=float)
-        # Draw only the states where steps were taken, plus the last live one.
-        k = int(live.sum())
-        px, py, pt = px[:k], py[:k], pt[:k]
-        if k >= 2:
-            segs = np.stack([np.column_stack([px[:-1], py[:-1]]), np.column_stack([px[1:], py[1:]])], axis=1)
-            moving = np.any(segs[:, 0] != segs[:, 1], axis=1)
-            lc = LineCollection(segs[moving], cmap=time_cmap, norm=tnorm, lw=3, capstyle="round", zorder=3)
-            lc.set_array(pt[:-1][moving])
-            ax.add_collection(lc)
-        for s_i in range(len(ep.actions)):
-            if s_i >= k:
-                break
-            a = ep.actions[s_i]
-            x, y, t = px[s_i], py[s_i], pt[s_i]
-            st = idx[s_i]
-            parts = model.reward_parts
-            tg_r = sum(float(parts[nm][st, model.action_names.index(a)]) for nm in parts.by_tag("tgts"))
-            ob_r = sum(float(parts[nm][st, model.action_names.index(a)]) for nm in parts.by_tag("obst"))
-            if _is_measure(a):
-                ax.plot(x + 0.2, y + 0.2, marker="^", ms=9, mfc="#1f77b4", mec="k", zorder=5)
-                ax.annotate(f"M {clock}={int(t)}", (x + 0.2, y + 0.2), xytext=(5, 3), textcoords="offset points",
-                            fontsize=6.5, color="#08306b", zorder=9, bbox=_BOX)
-            elif _is_drill(a) or tg_r >= 0.5 * vmax_t:
-                ax.plot(x, y, marker="*", ms=16, mfc="gold", mec="k", zorder=5)
-                ax.annotate(f"{'D ' if _is_drill(a) else ''}+{tg_r:g} {clock}={int(t)}", (x, y), xytext=(7, -12),
-                            textcoords="offset points", fontsize=6.5, zorder=9, bbox=_BOX)
-            elif tg_r > 0:
-                ax.plot(x, y, marker="P", ms=8, mfc="#98df8a", mec="k", zorder=5)
-            if ob_r < 0:
-                ax.plot(x - 0.2, y - 0.2, marker="x", ms=6, mew=2, color="#d62728", zorder=5)
-        if k:
-            ax.plot(px[0], py[0], "o", ms=11, mfc="white", mec="k", mew=2, zorder=6)
-            ax.annotate(f"start {clock}={int(pt[0])}", (px[0], py[0]), xytext=(7, 7), textcoords="offset points", fontsize=7,
-                        zorder=9, bbox=_BOX)
-            ax.plot(px[-1], py[-1], "s", ms=10, mfc="none", mec="k", mew=2, zorder=6)
-            ax.annotate(f"end {clock}={int(pt[-1])}", (px[-1], py[-1]), xytext=(-52, 6), textcoords="offset points",
-                        fontsize=7, zorder=9, bbox=_BOX)
-        if ep.options:
-            prev = None
-            for s_i, o in enumerate(ep.options[:k]):
-                if o != prev:
-                    ax.plot(px[s_i], py[s_i], "D", ms=7, mfc="#ff7f0e", mec="k", zorder=7)
-                    ax.annotate(f"→{o}", (px[s_i], py[s_i]), xytext=(-22, 5), textcoords="offset points", fontsize=7,
-                                color="#a04000", zorder=9, bbox=_BOX)
-                prev = o
-        secs = f", solved in {ep.compute_seconds:.3g} s" if ep.compute_seconds is not None else ""
-        ax.set_title(f"{ep.title}\ndiscounted return {ep.ret:.4f}{secs}", fontsize=10)
-    fig.subplots_adjust(left=0.06, right=0.9, bottom=0.2, top=0.86, wspace=0.18)
-    sm = plt.cm.ScalarMappable(cmap=time_cmap, norm=tnorm)
-    cb = fig.colorbar(sm, cax=fig.add_axes([0.92, 0.27, 0.012, 0.52]))
-    cb.set_label(f"path colour: time ({clock})")
+    return always, onset
+
+
+def _draw_grid(ax, f: RewardField, always, onset, window: tuple[int, int], targets, vmax_t: float, xname: str,
+               yname: str) -> None:
+    """One episode's background: permanent obstacles, shadow by onset time, the targets, ticks and grid lines."""
+    plt = pyplot()
+    from matplotlib.patches import Rectangle
+
+    t0, t1 = window
+    cmap = plt.get_cmap("Reds")  # shadow onset during the episode: light (late) to darker (early) reds
+    X, Y = f.xs, f.ys
+    ax.set_xlim(X[0] - 0.5, X[-1] + 0.5)
+    ax.set_ylim(Y[0] - 0.5, Y[-1] + 0.5)
+    ax.set_aspect("equal")
+    for i, x in enumerate(X):
+        for j, y in enumerate(Y):
+            if always[i, j]:
+                ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, color="#7f0000", lw=0))
+            elif np.isfinite(onset[i, j]):
+                frac = 0.15 + 0.45 * (1 - (onset[i, j] - t0) / max(t1 - t0, 1))
+                ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, color=cmap(frac), lw=0))
+                if X.size <= 12:
+                    ax.text(x, y - 0.33, f"{int(onset[i, j])}", ha="center", va="center", fontsize=5, color="#7f0000")
+    for tg in targets:
+        shade = 0.3 + 0.4 * tg["value"] / vmax_t
+        for (x, y) in tg["cells"]:
+            ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, facecolor=plt.get_cmap("Greens")(shade), edgecolor="#00441b",
+                                   lw=1.5, zorder=2))
+            until = f" ≤{tg['until']}" if tg["until"] else ""
+            top = y >= Y[-1]  # no room above the top row: label below the cell
+            ax.text(x, y - 0.62 if top else y + 0.62, f"{tg['target']}: {tg['value']:g}{until}", ha="center",
+                    va="top" if top else "bottom", fontsize=6.5,
+                    color="#00441b", fontweight="bold", zorder=8,
+                    bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
+    ax.set_xticks(np.asarray(X)[:: max(1, X.size // 10)])
+    ax.set_yticks(np.asarray(Y)[:: max(1, Y.size // 10)])
+    ax.set_xticks(np.asarray(X) - 0.5, minor=True)
+    ax.set_yticks(np.asarray(Y) - 0.5, minor=True)
+    ax.grid(which="minor", color="0.85", lw=0.5)
+    ax.tick_params(which="minor", length=0)
+    ax.set_xlabel(xname)
+    ax.set_ylabel(yname)
+
+
+def _draw_episode(ax, model: CompiledModel, ep: Episode, xname: str, yname: str, time_cmap, tnorm,
+                  vmax_t: float) -> None:
+    """One episode's path coloured by time, its step marks, start and end, and (bi-level) option switches."""
+    from matplotlib.collections import LineCollection
+
+    codec = model.codec
+    clock = model.clock
+    idx = np.asarray(ep.states, dtype=np.int64)
+    live = ~model.terminal[idx]
+    px = np.asarray(codec.values(idx, xname), dtype=float)
+    py = np.asarray(codec.values(idx, yname), dtype=float)
+    pt = np.asarray(codec.values(idx, clock), dtype=float)
+    # Draw only the states where steps were taken, plus the last live one.
+    k = int(live.sum())
+    px, py, pt = px[:k], py[:k], pt[:k]
+    if k >= 2:
+        segs = np.stack([np.column_stack([px[:-1], py[:-1]]), np.column_stack([px[1:], py[1:]])], axis=1)
+        moving = np.any(segs[:, 0] != segs[:, 1], axis=1)
+        lc = LineCollection(segs[moving], cmap=time_cmap, norm=tnorm, lw=3, capstyle="round", zorder=3)
+        lc.set_array(pt[:-1][moving])
+        ax.add_collection(lc)
+    for s_i in range(min(len(ep.actions), k)):
+        _mark_step(ax, model, ep.actions[s_i], int(idx[s_i]), (px[s_i], py[s_i], pt[s_i]), vmax_t)
+    if k:
+        ax.plot(px[0], py[0], "o", ms=11, mfc="white", mec="k", mew=2, zorder=6)
+        ax.annotate(f"start {clock}={int(pt[0])}", (px[0], py[0]), xytext=(7, 7), textcoords="offset points", fontsize=7,
+                    zorder=9, bbox=_BOX)
+        ax.plot(px[-1], py[-1], "s", ms=10, mfc="none", mec="k", mew=2, zorder=6)
+        ax.annotate(f"end {clock}={int(pt[-1])}", (px[-1], py[-1]), xytext=(-52, 6), textcoords="offset points",
+                    fontsize=7, zorder=9, bbox=_BOX)
+    if ep.options:
+        prev = None
+        for s_i, o in enumerate(ep.options[:k]):
+            if o != prev:
+                ax.plot(px[s_i], py[s_i], "D", ms=7, mfc="#ff7f0e", mec="k", zorder=7)
+                ax.annotate(f"→{o}", (px[s_i], py[s_i]), xytext=(-22, 5), textcoords="offset points", fontsize=7,
+                            color="#a04000", zorder=9, bbox=_BOX)
+            prev = o
+    secs = f", solved in {ep.compute_seconds:.3g} s" if ep.compute_seconds is not None else ""
+    ax.set_title(f"{ep.title}\ndiscounted return {ep.ret:.4f}{secs}", fontsize=10)
+
+
+def _mark_step(ax, model: CompiledModel, action: str, state: int, where, vmax_t: float) -> None:
+    """The mark of one step: a measurement, a collected or drilled target, a smaller target reward, an obstacle."""
+    x, y, t = where
+    clock = model.clock
+    parts = model.reward_parts
+    a = model.action_names.index(action)
+    tg_r = sum(float(parts[nm][state, a]) for nm in parts.by_tag("tgts"))
+    ob_r = sum(float(parts[nm][state, a]) for nm in parts.by_tag("obst"))
+    if _is_measure(action):
+        ax.plot(x + 0.2, y + 0.2, marker="^", ms=9, mfc="#1f77b4", mec="k", zorder=5)
+        ax.annotate(f"M {clock}={int(t)}", (x + 0.2, y + 0.2), xytext=(5, 3), textcoords="offset points",
+                    fontsize=6.5, color="#08306b", zorder=9, bbox=_BOX)
+    elif _is_drill(action) or tg_r >= 0.5 * vmax_t:
+        ax.plot(x, y, marker="*", ms=16, mfc="gold", mec="k", zorder=5)
+        ax.annotate(f"{'D ' if _is_drill(action) else ''}+{tg_r:g} {clock}={int(t)}", (x, y), xytext=(7, -12),
+                    textcoords="offset points", fontsize=6.5, zorder=9, bbox=_BOX)
+    elif tg_r > 0:
+        ax.plot(x, y, marker="P", ms=8, mfc="#98df8a", mec="k", zorder=5)
+    if ob_r < 0:
+        ax.plot(x - 0.2, y - 0.2, marker="x", ms=6, mew=2, color="#d62728", zorder=5)
+
+
+def _episode_legend(clock: str, with_options: bool) -> list:
+    """The legend's handles of :func:`render_episodes`."""
+    plt = pyplot()
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
     handles = [
         Patch(color="#7f0000", label="permanent obstacle (all times)"),
-        Patch(color=cmap(0.45), label=f"shadow during the episode (number: from {clock}=)"),
+        Patch(color=plt.get_cmap("Reds")(0.45), label=f"shadow during the episode (number: from {clock}=)"),
         Patch(facecolor=plt.get_cmap("Greens")(0.9), edgecolor="k", label="target (value; last time it pays)"),
         Line2D([], [], marker="o", ls="", mfc="white", mec="k", label="start"),
         Line2D([], [], marker="s", ls="", mfc="none", mec="k", label="end (last step)"),
@@ -399,11 +435,9 @@ def render_episodes(model: CompiledModel, episodes: list, path, xname: str = "x"
         Line2D([], [], marker="*", ls="", ms=12, mfc="gold", mec="k", label="target collected / drilled"),
         Line2D([], [], marker="x", ls="", color="#d62728", mew=2, label="step on an obstacle or in shadow"),
     ]
-    if any(ep.options for ep in episodes):
+    if with_options:
         handles.append(Line2D([], [], marker="D", ls="", mfc="#ff7f0e", mec="k", label="bi-level decision: next option"))
-    fig.legend(handles=handles, loc="upper center", ncol=3, fontsize=8, bbox_to_anchor=(0.45, 0.08))
-    fig.suptitle(title or f"{model.name}: episode from {_short_state(model, int(episodes[0].states[0]))}", fontsize=11)
-    return save_figure(fig, path)
+    return handles
 
 
 _BOX = dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.75)

@@ -417,13 +417,19 @@ def build_server(data_root: Optional[str] = None):
 
 def _register_editing_features(server, types, analyses: dict, lookup) -> None:
     """Completion, formatting, document symbols, references, rename and semantic tokens (see :mod:`.lsp_features`)."""
-    from pygls.exceptions import JsonRpcInvalidParams
+    _register_text_features(server, types, analyses)
+    _register_symbol_features(server, types, analyses, lookup)
 
+
+def _span_range(types, an, span):
+    """The LSP range of a source span of the analysed document ``an``."""
+    (sl, sc), (el, ec) = _lsp_range(an.text.splitlines(), span)
+    return types.Range(start=types.Position(line=sl, character=sc), end=types.Position(line=el, character=ec))
+
+
+def _register_text_features(server, types, analyses: dict) -> None:
+    """Completion, formatting and semantic tokens: features over the document's text."""
     from . import lsp_features as features
-
-    def rng(an, span):
-        (sl, sc), (el, ec) = _lsp_range(an.text.splitlines(), span)
-        return types.Range(start=types.Position(line=sl, character=sc), end=types.Position(line=el, character=ec))
 
     @server.feature(types.TEXT_DOCUMENT_COMPLETION, types.CompletionOptions(trigger_characters=["[", "("]))
     def completion(ls, params: types.CompletionParams):
@@ -448,6 +454,26 @@ def _register_editing_features(server, types, analyses: dict, lookup) -> None:
         lines = text.splitlines()
         end = types.Position(line=len(lines), character=0)
         return [types.TextEdit(range=types.Range(start=types.Position(line=0, character=0), end=end), new_text=out)]
+
+    legend = types.SemanticTokensLegend(token_types=list(features.TOKEN_TYPES),
+                                        token_modifiers=list(features.TOKEN_MODIFIERS))
+
+    @server.feature(types.TEXT_DOCUMENT_SEMANTIC_TOKENS_FULL, legend)
+    def semantic_tokens_full(ls, params: types.SemanticTokensParams):
+        an = analyses.get(params.text_document.uri)
+        if an is None:
+            return types.SemanticTokens(data=[])
+        return types.SemanticTokens(data=_encode_tokens(an.text.splitlines(), features.semantic_tokens(an)))
+
+
+def _register_symbol_features(server, types, analyses: dict, lookup) -> None:
+    """Document symbols, references and rename: features over the names the analysis found."""
+    from pygls.exceptions import JsonRpcInvalidParams
+
+    from . import lsp_features as features
+
+    def rng(an, span):
+        return _span_range(types, an, span)
 
     @server.feature(types.TEXT_DOCUMENT_DOCUMENT_SYMBOL)
     def document_symbol(ls, params: types.DocumentSymbolParams):
@@ -493,16 +519,6 @@ def _register_editing_features(server, types, analyses: dict, lookup) -> None:
             raise JsonRpcInvalidParams(why)
         edits = [types.TextEdit(range=rng(an, s), new_text=params.new_name) for s in features.rename_spans(an, hit[0])]
         return types.WorkspaceEdit(changes={params.text_document.uri: edits})
-
-    legend = types.SemanticTokensLegend(token_types=list(features.TOKEN_TYPES),
-                                        token_modifiers=list(features.TOKEN_MODIFIERS))
-
-    @server.feature(types.TEXT_DOCUMENT_SEMANTIC_TOKENS_FULL, legend)
-    def semantic_tokens_full(ls, params: types.SemanticTokensParams):
-        an = analyses.get(params.text_document.uri)
-        if an is None:
-            return types.SemanticTokens(data=[])
-        return types.SemanticTokens(data=_encode_tokens(an.text.splitlines(), features.semantic_tokens(an)))
 
 
 def _encode_tokens(lines: list[str], tokens) -> list[int]:

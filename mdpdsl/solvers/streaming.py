@@ -29,27 +29,15 @@ def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions
     from . import layerops
 
     small = layerops.use_numpy(low.n_codes * low.n_actions * low.max_outcomes)
-    if not small:
-        from . import kernels
-
     t0 = time.perf_counter()
     S, A, L = low.n_codes, low.n_actions, low.layer_size
     gamma = model_ir.discount
     n_layers = low.shape[0]
     init = low.initial_codes()
-    init_layers = set(int(u) for u in np.unique(init // L))
-    if keep == "auto":
-        keep = "all" if S <= 50_000_000 else "initial"
-    if keep not in ("all", "initial"):
-        raise MdpdslError(Diagnostic("E804", f"keep_values must be 'auto', 'all' or 'initial', not '{keep}'"))
-    wanted = set(range(n_layers)) if keep == "all" else (init_layers | set(int(u) for u in keep_layers))
+    keep, wanted = _kept_layers(low, init, keep, keep_layers)
     # Which layers does each layer reach?  Values are dropped after their last reader.
     reaches = {t: low.clock_successors(t) for t in range(n_layers)}
-    last_reader = {}
-    for t in range(n_layers):
-        for u in reaches[t]:
-            if u != t:
-                last_reader[int(u)] = min(last_reader.get(int(u), n_layers), t)
+    last_reader = _last_readers(reaches, n_layers)
     dtype = np.int8 if A < 127 else np.int16
     out_dir = None
     if actions_dir is not None:
@@ -63,35 +51,9 @@ def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions
     peak_live = 0
     for lo_t, hi_t in reversed(list(low.block_ranges())):
         block = low.dense_layer(lo_t, hi_t)
-        unit = block.probs is None
-        probs = block.probs if not unit else np.zeros((1, 1, 1))
         for t in range(hi_t - 1, lo_t - 1, -1):
-            a, b = (t - lo_t) * L, (t - lo_t + 1) * L
-            cols = block.cols[a:b]
-            # Gather the live successor layers into one buffer; successors are re-indexed into it.
-            succ = [int(u) for u in reaches[t] if u != t]
-            for u in succ:
-                if u not in live:  # never written (nothing reaches it from later layers): a fresh layer of zeros
-                    live[u] = np.zeros(L)
-            buf = np.concatenate([live[u] for u in succ]) if succ else np.zeros(1)
-            base = np.full(n_layers, -1, dtype=np.int64)
-            for i, u in enumerate(succ):
-                base[u] = i * L
-            ent = block.entries[a:b]
-            if small:
-                bad = np.zeros(L, dtype=np.bool_)
-                read = _live_reader(buf, base, L, bad)
-                V_t, pol_t = layerops.backup_dense(cols, None if unit else block.probs[a:b], ent, block.R[a:b],
-                                                   block.mask[a:b], gamma, read)
-            else:
-                V_t = np.empty(L)
-                pol_t = np.empty(L, dtype=np.int64)
-                bad = np.zeros(L, dtype=np.bool_)
-                kernels.backup_dense_layered(cols, probs if unit else probs[a:b], ent, block.R[a:b], block.mask[a:b],
-                                             gamma, buf, base, L, unit, V_t, pol_t, bad)
-            if bad.any():  # pragma: no cover - the clock analysis over-approximates the successors
-                raise MdpdslError(Diagnostic("E404", "a transition reaches a clock layer the clock updates do not allow",
-                                             model_ir.spans.get("model"), model_ir.path))
+            buf, base = _successor_buffer(live, [int(u) for u in reaches[t] if u != t], n_layers, L)
+            V_t, pol_t = _backup_layer(block, t - lo_t, L, gamma, buf, base, small, model_ir)
             live[t] = V_t
             if t in wanted:
                 kept[t] = V_t
@@ -124,6 +86,67 @@ def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions
                   seconds=time.perf_counter() - t0, codec=low.codec, action_names=[a.name for a in model_ir.actions],
                   discount=gamma, model_name=model_ir.name, init_index=init, init_prob=np.full(init.size, 1.0 / init.size),
                   init_defaults=defaults, info=info)
+
+
+def _kept_layers(low, init: np.ndarray, keep: str, keep_layers) -> tuple[str, set[int]]:
+    """``keep`` with ``"auto"`` decided (``E804`` for an unknown mode), and the layers whose values the result keeps."""
+    n_layers = low.shape[0]
+    init_layers = set(int(u) for u in np.unique(init // low.layer_size))
+    if keep == "auto":
+        keep = "all" if low.n_codes <= 50_000_000 else "initial"
+    if keep not in ("all", "initial"):
+        raise MdpdslError(Diagnostic("E804", f"keep_values must be 'auto', 'all' or 'initial', not '{keep}'"))
+    return keep, set(range(n_layers)) if keep == "all" else (init_layers | set(int(u) for u in keep_layers))
+
+
+def _last_readers(reaches: dict, n_layers: int) -> dict[int, int]:
+    """For each layer another layer reaches: the earliest (last processed) layer that reads its values."""
+    last_reader = {}
+    for t in range(n_layers):
+        for u in reaches[t]:
+            if u != t:
+                last_reader[int(u)] = min(last_reader.get(int(u), n_layers), t)
+    return last_reader
+
+
+def _successor_buffer(live: dict, succ: list[int], n_layers: int, L: int) -> tuple[np.ndarray, np.ndarray]:
+    """The live successor layers gathered into one buffer, and each layer's offset in it (-1: not a successor)."""
+    for u in succ:
+        if u not in live:  # never written (nothing reaches it from later layers): a fresh layer of zeros
+            live[u] = np.zeros(L)
+    buf = np.concatenate([live[u] for u in succ]) if succ else np.zeros(1)
+    base = np.full(n_layers, -1, dtype=np.int64)
+    for i, u in enumerate(succ):
+        base[u] = i * L
+    return buf, base
+
+
+def _backup_layer(block, i: int, L: int, gamma: float, buf: np.ndarray, base: np.ndarray, small: bool,
+                  model_ir) -> tuple[np.ndarray, np.ndarray]:
+    """Values and actions of layer ``i`` of ``block`` from its successors' values (numpy when small, else numba)."""
+    a, b = i * L, (i + 1) * L
+    cols = block.cols[a:b]
+    unit = block.probs is None
+    ent = block.entries[a:b]
+    bad = np.zeros(L, dtype=np.bool_)
+    if small:
+        from . import layerops
+
+        read = _live_reader(buf, base, L, bad)
+        V_t, pol_t = layerops.backup_dense(cols, None if unit else block.probs[a:b], ent, block.R[a:b],
+                                           block.mask[a:b], gamma, read)
+    else:
+        from . import kernels
+
+        V_t = np.empty(L)
+        pol_t = np.empty(L, dtype=np.int64)
+        probs = np.zeros((1, 1, 1)) if unit else block.probs[a:b]
+        kernels.backup_dense_layered(cols, probs, ent, block.R[a:b], block.mask[a:b],
+                                     gamma, buf, base, L, unit, V_t, pol_t, bad)
+    if bad.any():  # pragma: no cover - the clock analysis over-approximates the successors
+        raise MdpdslError(Diagnostic("E404", "a transition reaches a clock layer the clock updates do not allow",
+                                     model_ir.spans.get("model"), model_ir.path))
+    return V_t, pol_t
 
 
 def _live_reader(buf: np.ndarray, base: np.ndarray, L: int, bad: np.ndarray):
