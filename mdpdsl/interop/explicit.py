@@ -7,7 +7,9 @@ self-loop choice labelled :data:`~.naming.TERMINAL_LABEL` with reward 0.
 
 from __future__ import annotations
 
-from typing import Optional, Sequence
+import io
+from pathlib import Path
+from typing import Iterator, Optional, Sequence
 
 import numpy as np
 
@@ -17,12 +19,14 @@ from .naming import (
     TERMINAL_LABEL,
     action_labels,
     digit_texts,
+    number_texts,
     reward_names,
     storm_property,
     variable_names,
 )
 
-__all__ = ["Choices", "valuation_texts", "label_rows", "state_rewards", "manifest"]
+__all__ = ["Choices", "valuation_texts", "label_rows", "transition_lines", "transition_rewards", "state_rewards",
+           "check_reward_mode", "remove_other_reward_file", "manifest"]
 
 
 def valuation_texts(model, sep: str, template: str) -> list[str]:
@@ -146,6 +150,47 @@ def label_rows(labels: Sequence, ids: Sequence, sep: str = ": "):
         has = stack[part]
         yield "".join(f"{s}{sep}{' '.join(t for t, h in zip(texts, row, strict=True) if h)}\n"
                       for s, row in zip(part.tolist(), has.tolist(), strict=True))
+
+
+def transition_lines(model, ch: "Choices") -> Iterator[str]:
+    """``src choice dst prob action`` per transition (PRISM's and Storm's ``.tra`` body), in chunks of 100,000 lines."""
+    labels = ch.labels(model)
+    src = ch.state[ch.tchoice]
+    loc = ch.local[ch.tchoice]
+    probs = number_texts(ch.prob)
+    buf = io.StringIO()
+    rows = zip(src.tolist(), loc.tolist(), ch.dst.tolist(), probs, ch.tchoice.tolist(), strict=True)
+    for i, (s, c, t, p, k) in enumerate(rows):
+        buf.write(f"{s} {c} {t} {p} {labels[k]}\n")
+        if i % 100000 == 99999:
+            yield buf.getvalue()
+            buf = io.StringIO()
+    yield buf.getvalue()
+
+
+def transition_rewards(ch: "Choices", offset: float = 0.0) -> tuple[int, str]:
+    """``src choice dst r`` with ``r = R(s, a) + offset`` on every transition whose reward is not 0, and their number."""
+    src = ch.state[ch.tchoice]
+    loc = ch.local[ch.tchoice]
+    rew = ch.reward[ch.tchoice] + offset
+    nz = np.flatnonzero(rew != 0)
+    rs = number_texts(rew[nz])
+    return nz.size, "".join(f"{s} {c} {t} {r}\n" for s, c, t, r in
+                            zip(src[nz].tolist(), loc[nz].tolist(), ch.dst[nz].tolist(), rs, strict=True))
+
+
+def check_reward_mode(rewards: str) -> None:
+    """``E804`` unless ``rewards`` is ``"transition"`` or ``"state"``."""
+    if rewards not in ("transition", "state"):
+        raise MdpdslError(Diagnostic("E804", f"unknown reward mode '{rewards}'", hint="use 'transition' or 'state'"))
+
+
+def remove_other_reward_file(directory: Path, stem: str, rewards: str) -> None:
+    """Remove a reward file of the other kind (``.srew`` / ``.trew``) that an earlier export left in ``directory``:
+    a tool reading the directory would count the reward twice."""
+    other = directory / f"{stem}.{'srew' if rewards == 'transition' else 'trew'}"
+    if other.is_file():
+        other.unlink()
 
 
 def state_rewards(model) -> np.ndarray:

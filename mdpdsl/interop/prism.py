@@ -5,7 +5,6 @@ The conventions shared with the other formats are in :mod:`mdpdsl.interop.export
 
 from __future__ import annotations
 
-import io
 import json
 import os
 from pathlib import Path
@@ -13,9 +12,18 @@ from typing import Optional
 
 import numpy as np
 
-from ..errors import Diagnostic, MdpdslError
 from ..files import atomic_write_text, ensure_directory
-from .explicit import Choices, label_rows, manifest, state_rewards, valuation_texts
+from .explicit import (
+    Choices,
+    check_reward_mode,
+    label_rows,
+    manifest,
+    remove_other_reward_file,
+    state_rewards,
+    transition_lines,
+    transition_rewards,
+    valuation_texts,
+)
 from .labels import state_labels
 from .naming import (
     number_text,
@@ -76,8 +84,7 @@ def export_prism(model, directory: str | os.PathLike, *, rewards: str = "transit
     other kind left in ``directory`` by an earlier export is removed, so that
     importing the directory never counts the reward twice.
     """
-    if rewards not in ("transition", "state"):
-        raise MdpdslError(Diagnostic("E804", f"unknown reward mode '{rewards}'", hint="use 'transition' or 'state'"))
+    check_reward_mode(rewards)
     ch = Choices(model)
     state_r = state_rewards(model) if rewards == "state" else None
     d = ensure_directory(directory)
@@ -95,10 +102,7 @@ def export_prism(model, directory: str | os.PathLike, *, rewards: str = "transit
         nz = np.flatnonzero(state_r != 0)
         files["srew"] = atomic_write_text(d / f"{stem}.srew", [f"{model.n_states} {nz.size}\n"] +
                                           [f"{s} {r}\n" for s, r in zip(nz.tolist(), number_texts(state_r[nz]), strict=True)])
-    # A reward file of the other kind left by an earlier export would be imported twice.
-    stale = d / f"{stem}.{'srew' if rewards == 'transition' else 'trew'}"
-    if stale.is_file():
-        stale.unlink()
+    remove_other_reward_file(d, stem, rewards)
     files["props"] = atomic_write_text(d / f"{stem}.props", [
         f"// mdpdsl's discounted optimum (gamma = {number_text(model.discount)}); Storm syntax, PRISM has no discount operator\n",
         storm_property(model) + "\n",
@@ -110,20 +114,8 @@ def export_prism(model, directory: str | os.PathLike, *, rewards: str = "transit
 
 def _tra_lines(model, ch: Choices):
     """The ``.tra`` file in chunks: header, then ``src choice dst prob action`` per transition."""
-    labels = ch.labels(model)
-    src = ch.state[ch.tchoice]
-    loc = ch.local[ch.tchoice]
-    lab = [labels[c] for c in ch.tchoice.tolist()]
     yield f"{model.n_states} {ch.n_choices} {ch.n_transitions}\n"
-    buf = io.StringIO()
-    probs = number_texts(ch.prob)
-    rows = zip(src.tolist(), loc.tolist(), ch.dst.tolist(), probs, lab, strict=True)
-    for i, (s, c, t, p, a) in enumerate(rows):
-        buf.write(f"{s} {c} {t} {p} {a}\n")
-        if i % 100000 == 99999:
-            yield buf.getvalue()
-            buf = io.StringIO()
-    yield buf.getvalue()
+    yield from transition_lines(model, ch)
 
 
 def _lab_lines(model):
@@ -137,11 +129,6 @@ def _lab_lines(model):
 
 def _trew_lines(model, ch: Choices):
     """The ``.trew`` file: ``r(s, a, s') = R(s, a)`` on every transition with a nonzero reward."""
-    src = ch.state[ch.tchoice]
-    loc = ch.local[ch.tchoice]
-    rew = ch.reward[ch.tchoice]
-    nz = np.flatnonzero(rew != 0)
-    yield f"{model.n_states} {ch.n_choices} {nz.size}\n"
-    rs = number_texts(rew[nz])
-    yield "".join(f"{s} {c} {t} {r}\n" for s, c, t, r in
-                  zip(src[nz].tolist(), loc[nz].tolist(), ch.dst[nz].tolist(), rs, strict=True))
+    n, body = transition_rewards(ch)
+    yield f"{model.n_states} {ch.n_choices} {n}\n"
+    yield body

@@ -28,7 +28,6 @@ The files hold one unnamed reward structure, so the property is
 
 from __future__ import annotations
 
-import io
 import json
 import os
 from pathlib import Path
@@ -38,7 +37,16 @@ import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
 from ..files import atomic_write_text, ensure_directory
-from .explicit import Choices, label_rows, manifest, state_rewards
+from .explicit import (
+    Choices,
+    check_reward_mode,
+    label_rows,
+    manifest,
+    remove_other_reward_file,
+    state_rewards,
+    transition_lines,
+    transition_rewards,
+)
 from .labels import state_labels
 from .naming import TERMINAL_LABEL, action_labels, number_text, number_texts, prism_identifier, storm_property
 
@@ -111,8 +119,7 @@ def export_storm_explicit(model, directory: str | os.PathLike, *, rewards: str =
         m = stormpy.build_model_from_explicit("out/x.tra", "out/x.lab", transition_rewards="out/x.trew",
                                               choice_labeling="out/x.chlab")
     """
-    if rewards not in ("transition", "state"):
-        raise MdpdslError(Diagnostic("E804", f"unknown reward mode '{rewards}'", hint="use 'transition' or 'state'"))
+    check_reward_mode(rewards)
     ch = Choices(model)
     state_r = state_rewards(model) if rewards == "state" else None
     # Terminal self-loops earn 0, so a shift applies to them too (``ch.reward`` includes them).
@@ -127,9 +134,7 @@ def export_storm_explicit(model, directory: str | os.PathLike, *, rewards: str =
         files["trew"] = atomic_write_text(d / f"{stem}.trew", _trew_lines(ch, offset))
     else:
         files["srew"] = atomic_write_text(d / f"{stem}.srew", _srew_lines(state_r + offset))
-    stale = d / f"{stem}.{'srew' if rewards == 'transition' else 'trew'}"
-    if stale.is_file():  # a reward file of the other kind from an earlier export would be loaded by mistake
-        stale.unlink()
+    remove_other_reward_file(d, stem, rewards)
     prop = storm_property(model, reward=None)
     files["props"] = atomic_write_text(d / f"{stem}.props", _props_lines(model, prop, offset))
     extra = {"rewards": rewards, "reward_shift": offset,
@@ -141,19 +146,8 @@ def export_storm_explicit(model, directory: str | os.PathLike, *, rewards: str =
 
 def _tra_lines(model, ch: Choices):
     """``mdp``, then ``src choice dst prob action`` per transition (no size header: Storm reads the hint there)."""
-    labels = ch.labels(model)
-    src = ch.state[ch.tchoice]
-    loc = ch.local[ch.tchoice]
     yield "mdp\n"
-    probs = number_texts(ch.prob)
-    buf = io.StringIO()
-    rows = zip(src.tolist(), loc.tolist(), ch.dst.tolist(), probs, ch.tchoice.tolist(), strict=True)
-    for i, (s, c, t, p, k) in enumerate(rows):
-        buf.write(f"{s} {c} {t} {p} {labels[k]}\n")
-        if i % 100000 == 99999:
-            yield buf.getvalue()
-            buf = io.StringIO()
-    yield buf.getvalue()
+    yield from transition_lines(model, ch)
 
 
 def _lab_lines(model):
@@ -178,13 +172,7 @@ def _choice_label_lines(model, ch: Choices):
 
 def _trew_lines(ch: Choices, offset: float):
     """``src choice dst r`` with ``r = R(s, a) + offset`` on every transition whose reward is not 0."""
-    src = ch.state[ch.tchoice]
-    loc = ch.local[ch.tchoice]
-    rew = ch.reward[ch.tchoice] + offset
-    nz = np.flatnonzero(rew != 0)
-    rs = number_texts(rew[nz])
-    yield "".join(f"{s} {c} {t} {r}\n" for s, c, t, r in
-                  zip(src[nz].tolist(), loc[nz].tolist(), ch.dst[nz].tolist(), rs, strict=True))
+    yield transition_rewards(ch, offset)[1]
 
 
 def _srew_lines(state_r: np.ndarray):

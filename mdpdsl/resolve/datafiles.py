@@ -469,20 +469,3 @@ def _index_text(where: tuple) -> str:
 def _clip(text: str, limit: int = 40) -> str:
     """``text`` cut to ``limit`` characters (a cell in a message, not the whole of a huge one)."""
     return text if len(text) <= limit else text[:limit] + "..."
-
-
-def _is_cell_value(cell: str) -> bool:
-    """Whether a CSV cell holds a value (a number, ``true`` or ``false``) rather than a column name."""
-    try:
-        float(cell)
-        return True
-    except ValueError:
-        return cell.strip().lower() in ("true", "false")
-
-
-def _sha256(f) -> str:
-    """Hex SHA-256 of the rest of a binary file, read in chunks (a .npy file may be large)."""
-    h = hashlib.sha256()
-    for chunk in iter(lambda: f.read(1 << 20), b""):
-        h.update(chunk)
-    return h.hexdigest()
