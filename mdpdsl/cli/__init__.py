@@ -3,18 +3,9 @@
 The library never prints or exits; this package does both.  :func:`main` is
 the console script; :func:`build_parser` assembles the parser from the
 command modules in :data:`COMMAND_MODULES`, each with ``register(subparsers)``
-and command functions decorated with :func:`~.common.command`.  Exit codes,
-the registry and the helpers every command shares are in :mod:`.common`:
-
-====  =====================================================================
-0     success
-1     the model, a data file, a state or an option is wrong (diagnostics printed)
-2     the command line itself is malformed (usage printed by argparse)
-3     a solver stopped before reaching its tolerance (result written, warning printed)
-70    internal error (a bug in mdpdsl; set MDPDSL_DEBUG=1 for the traceback)
-130   interrupted (Ctrl-C)
-143   terminated (SIGTERM; temporary files are removed as on Ctrl-C)
-====  =====================================================================
+and command functions decorated with :func:`~.common.command`.  Exit codes
+(documented there), the registry and the helpers every command shares are in
+:mod:`.common`.
 
 While a command runs, its outputs are guarded (:func:`mdpdsl.files.guard_outputs`):
 inputs are never overwritten, existing files only with ``--force``

@@ -16,10 +16,10 @@ from .common import (
     check_solve_memory,
     command,
     emit_json,
+    episode_stats_text,
     executor_choice,
     parse_params,
     peak_memory_mb,
-    stat_text,
 )
 
 
@@ -157,7 +157,7 @@ def simulate_bilevel(args, mir) -> int:
         emit_json(out)
     else:
         print(f"{mir.name}: {res.n} episodes with the bi-level controller ({bl.fidelity}, seed {res.seed}): "
-              f"mean {res.mean:.6g}, std {stat_text(res.std, '.6g')}, stderr {stat_text(res.stderr, '.3g')}")
+              f"{episode_stats_text(res)}")
     return EXIT_OK
 
 

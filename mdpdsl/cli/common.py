@@ -9,7 +9,7 @@ Exit codes:
 3     a solver stopped before reaching its tolerance (result written, warning printed)
 70    internal error (a bug in mdpdsl; set MDPDSL_DEBUG=1 for the traceback)
 130   interrupted (Ctrl-C)
-143   terminated (SIGTERM)
+143   terminated (SIGTERM; temporary files are removed as on Ctrl-C)
 ====  =====================================================================
 
 Also here: the :func:`command` registry, the argument helpers shared by
@@ -195,26 +195,25 @@ def add_max_states_arg(p: argparse.ArgumentParser, help: str) -> None:
     p.add_argument("--max-states", type=max_states, default=50_000_000, metavar="N", help=help)
 
 
-def positive_int(value: str) -> int:
-    """The argparse type of counts (``-n``, ``--max-iter``, ``--workers``, ...): a whole number >= 1."""
+def _whole_number(value: str, lowest: int, too_low: str) -> int:
+    """``value`` as an int for argparse; ``too_low`` (formatted with ``v``) when it is below ``lowest``."""
     try:
         v = int(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"'{value}' is not a whole number") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, not {v}")
+    if v < lowest:
+        raise argparse.ArgumentTypeError(too_low.format(v=v))
     return v
+
+
+def positive_int(value: str) -> int:
+    """The argparse type of counts (``-n``, ``--max-iter``, ``--workers``, ...): a whole number >= 1."""
+    return _whole_number(value, 1, "must be at least 1, not {v}")
 
 
 def seed_value(value: str) -> int:
     """The argparse type of ``--seed``: a whole number >= 0 (what numpy's generators take)."""
-    try:
-        v = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{value}' is not a whole number") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"a seed is a whole number >= 0, not {v}")
-    return v
+    return _whole_number(value, 0, "a seed is a whole number >= 0, not {v}")
 
 
 def tolerance(value: str) -> float:
@@ -281,6 +280,11 @@ def stat_text(value: Optional[float], spec: str) -> str:
     if value is None or not math.isfinite(value):
         return "n/a"
     return format(value, spec)
+
+
+def episode_stats_text(res) -> str:
+    """``mean M, std S, stderr E`` of a simulation result (``n/a`` where undefined, see :func:`stat_text`)."""
+    return f"mean {res.mean:.6g}, std {stat_text(res.std, '.6g')}, stderr {stat_text(res.stderr, '.3g')}"
 
 
 def fmt_count(n: int) -> str:

@@ -19,13 +19,13 @@ from .common import (
     check_solve_memory,
     command,
     emit_json,
+    episode_stats_text,
     memory_size,
     parse_params,
     peak_memory_mb,
     positive_int,
     refuse_without,
     seed_value,
-    stat_text,
     tolerance,
 )
 from .mpi import solve_mpi
@@ -217,8 +217,7 @@ def cmd_simulate(args) -> int:
     if args.json:
         emit_json(out)
     else:
-        print(f"{mir.name}: {res.n} episodes with '{policy.backend}' (seed {res.seed}): mean {res.mean:.6g}, "
-              f"std {stat_text(res.std, '.6g')}, stderr {stat_text(res.stderr, '.3g')}")
+        print(f"{mir.name}: {res.n} episodes with '{policy.backend}' (seed {res.seed}): {episode_stats_text(res)}")
     return EXIT_OK
 
 

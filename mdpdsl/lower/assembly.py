@@ -13,12 +13,15 @@ from typing import TYPE_CHECKING, Callable, Optional, Sequence
 
 import numpy as np
 
+from ..model import CompiledModel
+
 if TYPE_CHECKING:  # scipy is imported where matrices are built (importing it costs ~0.25 s of start-up)
     import scipy.sparse as sp
 
     from .evaluation import BlockResult
 
-__all__ = ["Layer", "DenseLayer", "canonical_outcomes", "csr_rows", "join_layers", "concat_compact"]
+__all__ = ["Layer", "DenseLayer", "canonical_outcomes", "csr_rows", "join_layers", "concat_compact", "assemble_model",
+           "full_layer_bounds"]
 
 
 @dataclass
@@ -212,3 +215,27 @@ def concat_compact(arrs: Sequence, sizes: Sequence[int], full_shape: tuple) -> n
         target = (n,) + tuple(max(x.shape[k] for x in fixed) for k in range(1, ndim))
         widened.append(np.broadcast_to(a, target))
     return np.concatenate(widened, axis=0)
+
+
+def full_layer_bounds(low) -> Optional[np.ndarray]:
+    """Where each clock layer starts in a full-product model (state index = code), and its end; ``None`` without a clock."""
+    if low.ir.clock is None:
+        return None
+    return np.arange(0, low.n_codes + 1, low.layer_size, dtype=np.int64)
+
+
+def assemble_model(low, *, P, R, mask, terminal, init_index: np.ndarray, parts, layers: Optional[np.ndarray],
+                   labels: Optional[dict] = None, codec=None, reachable_only: bool = False) -> CompiledModel:
+    """The :class:`~mdpdsl.model.CompiledModel` of ``low``'s IR from its built arrays (uniform over ``init_index``).
+
+    ``codec`` defaults to ``low.codec`` (a reachable-only build has its own).
+    """
+    mir = low.ir
+    clock = mir.clock
+    return CompiledModel(
+        name=mir.name, discount=mir.discount, action_names=[a.name for a in mir.actions], P=P, R=R, mask=mask,
+        terminal=terminal, init_index=init_index, init_prob=np.full(init_index.size, 1.0 / init_index.size),
+        codec=low.codec if codec is None else codec, reward_parts=parts, layers=layers,
+        clock=clock.name if clock is not None else None, params=dict(mir.params), source_path=mir.path,
+        reachable_only=reachable_only, ir=mir, labels={} if labels is None else labels,
+    )

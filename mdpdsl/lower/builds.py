@@ -15,7 +15,7 @@ from .. import ir
 from ..errors import Diagnostic, MdpdslError
 from ..model import CompiledModel, RewardParts, StateCodec
 from . import checks
-from .assembly import Layer, concat_compact, join_layers
+from .assembly import Layer, assemble_model, concat_compact, full_layer_bounds, join_layers
 from .lowering import BLOCK_ENTRIES, Lowering
 
 __all__ = ["compile_ir", "validate", "iter_layers", "reachable_codes", "DEFAULT_MAX_STATES"]
@@ -106,14 +106,8 @@ def _compile_full(low: Lowering, progress: Progress) -> CompiledModel:
             arrs = [bp[name][a] for bp in block_parts]
             if any(x is not None for x in arrs):
                 parts.set(name, a, concat_compact(arrs, sizes, low.shape))
-    clock = mir.clock
-    layer_bounds = np.arange(0, S + 1, low.layer_size, dtype=np.int64) if clock is not None else None
-    return CompiledModel(
-        name=mir.name, discount=mir.discount, action_names=[a.name for a in mir.actions], P=P, R=R, mask=mask,
-        terminal=terminal, init_index=codes, init_prob=np.full(codes.size, 1.0 / codes.size), codec=low.codec,
-        reward_parts=parts, layers=layer_bounds, clock=clock.name if clock is not None else None,
-        params=dict(mir.params), source_path=mir.path, ir=mir, labels=labels,
-    )
+    return assemble_model(low, P=P, R=R, mask=mask, terminal=terminal, init_index=codes, parts=parts,
+                          layers=full_layer_bounds(low), labels=labels)
 
 
 def join_labels(mir: ir.ModelIR, per_block: list) -> dict:
@@ -193,13 +187,8 @@ def _compile_reachable(low: Lowering, max_states: Optional[int], progress: Progr
     if clock is not None:
         layer_of = codes // low.layer_size
         layer_bounds = np.searchsorted(layer_of, np.arange(low.shape[0] + 1), side="left").astype(np.int64)
-    return CompiledModel(
-        name=mir.name, discount=mir.discount, action_names=[a.name for a in mir.actions], P=P, R=R, mask=mask,
-        terminal=terminal, init_index=init_index, init_prob=np.full(init_index.size, 1.0 / init_index.size),
-        codec=codec, reward_parts=parts, layers=layer_bounds, clock=clock.name if clock is not None else None,
-        params=dict(mir.params), source_path=mir.path, reachable_only=True, ir=mir,
-        labels=join_labels(mir, block_labels),
-    )
+    return assemble_model(low, P=P, R=R, mask=mask, terminal=terminal, init_index=init_index, parts=parts,
+                          layers=layer_bounds, labels=join_labels(mir, block_labels), codec=codec, reachable_only=True)
 
 
 def validate(model_ir: ir.ModelIR, *, max_states: Optional[int] = DEFAULT_MAX_STATES, progress: Progress = None,

@@ -359,16 +359,25 @@ class _Emitter:
     def w(self, text: str) -> None:
         self.lines.append("    " * self.depth + text)
 
-    @contextmanager
-    def block(self, header: str) -> Iterator[None]:
+    def open(self, header: str) -> None:
+        """Write ``header`` and indent what follows, in a scope of its own, until :meth:`close`."""
         self.w(header)
         self.depth += 1
         self.scopes.append({})
+
+    def close(self, n: int = 1) -> None:
+        """End the ``n`` innermost blocks that :meth:`open` began."""
+        for _ in range(n):
+            self.scopes.pop()
+            self.depth -= 1
+
+    @contextmanager
+    def block(self, header: str) -> Iterator[None]:
+        self.open(header)
         try:
             yield
         finally:
-            self.scopes.pop()
-            self.depth -= 1
+            self.close()
 
     def tmp(self) -> str:
         self.n_tmp += 1
@@ -448,14 +457,10 @@ def _logic(e: _Emitter, n) -> str:
     e.w(f"{res} = {e.val(n.items[0])}")
     opened = 0
     for item in n.items[1:]:
-        e.w(f"if {res}:" if word == "and" else f"if not {res}:")
-        e.depth += 1
-        e.scopes.append({})
+        e.open(f"if {res}:" if word == "and" else f"if not {res}:")
         opened += 1
         e.w(f"{res} = {e.val(item)}")
-    for _ in range(opened):
-        e.scopes.pop()
-        e.depth -= 1
+    e.close(opened)
     return res
 
 
@@ -504,14 +509,10 @@ def _cases(e: _Emitter, n: ir.Cases) -> str:
         t = e.val(test)
         with e.block(f"if {t}:"):
             e.w(f"{res} = {e.as_ty(e.val(val), n.ty)}")
-        e.w("else:")
-        e.depth += 1
-        e.scopes.append({})
+        e.open("else:")
         opened += 1
     e.w(f"{res} = {e.as_ty(e.val(n.default), n.ty)}")
-    for _ in range(opened):
-        e.scopes.pop()
-        e.depth -= 1
+    e.close(opened)
     return res
 
 

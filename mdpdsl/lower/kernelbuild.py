@@ -27,6 +27,7 @@ import numpy as np
 from .. import ir
 from ..model import CompiledModel, RewardParts
 from . import checks, jit
+from .assembly import assemble_model, full_layer_bounds
 from .lowering import Lowering
 
 __all__ = ["compile_full", "validate", "numpy_verdict", "chunks", "reward_loader", "initial_codes"]
@@ -131,14 +132,8 @@ def _model(low: Lowering, mir: ir.ModelIR, indptr, indices, data, R, mask, termi
     P = sp.csr_array((data, indices, indptr), shape=(S * A, S))
     parts = RewardParts([t.name for t in mir.rewards], [t.tag for t in mir.rewards], S, A, grid_shape=low.shape,
                         mask=mask, loader=reward_loader(low))
-    clock = mir.clock
-    layer_bounds = np.arange(0, S + 1, low.layer_size, dtype=np.int64) if clock is not None else None
-    return CompiledModel(
-        name=mir.name, discount=mir.discount, action_names=[a.name for a in mir.actions], P=P, R=R, mask=mask,
-        terminal=terminal, init_index=codes, init_prob=np.full(codes.size, 1.0 / codes.size), codec=low.codec,
-        reward_parts=parts, layers=layer_bounds, clock=clock.name if clock is not None else None,
-        params=dict(mir.params), source_path=mir.path, ir=mir,
-    )
+    return assemble_model(low, P=P, R=R, mask=mask, terminal=terminal, init_index=codes, parts=parts,
+                          layers=full_layer_bounds(low))
 
 
 def reward_loader(low: Lowering) -> Callable[[str], list]:
