@@ -173,3 +173,21 @@ def test_cli_options_that_do_not_apply(tmp_path, capsys):
     assert "--reward-shift does not apply to --format drn (only to --format storm-explicit)" in capsys.readouterr().err
     assert main(["export", model, "-f", "storm-explicit", "-o", str(tmp_path / "s")]) == 1
     assert "E801" in capsys.readouterr().err
+
+
+def test_declared_labels_survive_npz_and_an_older_file_has_none(tmp_path):
+    """A saved model keeps its ``label`` declarations; an ``.npz`` from before labels existed loads with none."""
+    gambler = mdpdsl.compile_file(Path(__file__).resolve().parent.parent / "examples" / "gambler.mdp")
+    gambler.save(tmp_path / "g.npz")
+    loaded = mdpdsl.load(tmp_path / "g.npz")
+    assert list(loaded.labels) == ["won"] and (loaded.labels["won"] == gambler.labels["won"]).all()
+    assert [lab.name for lab in state_labels(loaded)] == ["init", "terminal", "won"]
+    with np.load(tmp_path / "g.npz") as z:
+        arrays = {k: z[k] for k in z.files if not k.startswith("label_")}
+    meta = json.loads(bytes(arrays["meta"]).decode())
+    del meta["labels"]
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    np.savez_compressed(tmp_path / "old.npz", **arrays)
+    old = mdpdsl.load(tmp_path / "old.npz")
+    assert old.labels == {}
+    assert [lab.name for lab in state_labels(old)] == ["init", "terminal"]

@@ -67,11 +67,11 @@ def declared_labels(model) -> dict[str, np.ndarray]:
     """The model's own labels (``label`` declarations): name -> ``(n_states,)`` boolean array.
 
     This is the one place the exporters read :attr:`CompiledModel.labels`
-    (empty for a model without labels, or one compiled before labels existed).
+    (empty for a model without labels, or one loaded from an ``.npz`` written
+    before labels existed).
     """
-    labels = getattr(model, "labels", None) or {}
     out = {}
-    for name, states in labels.items():
+    for name, states in model.labels.items():
         arr = np.asarray(states, dtype=bool)
         if arr.shape != (model.n_states,):
             raise ValueError(f"label {name!r} has shape {arr.shape}, expected ({model.n_states},)")
@@ -83,7 +83,7 @@ def declared_label_nodes(mir) -> dict[str, ir.Node]:
     """The IR conditions of the model's ``label`` declarations, by label name (empty without an IR)."""
     if mir is None:
         return {}
-    return {str(lab.name): lab.node for lab in getattr(mir, "labels", None) or ()}
+    return {str(lab.name): lab.node for lab in mir.labels}
 
 
 def state_labels(model) -> list[StateLabel]:
@@ -101,7 +101,7 @@ def state_labels(model) -> list[StateLabel]:
     S = model.n_states
     init = np.zeros(S, dtype=bool)
     init[np.asarray(model.init_index, dtype=np.int64)] = True
-    mir = getattr(model, "ir", None)
+    mir = model.ir  # None for a model loaded from .npz: no goals, no label conditions
     out = [(INIT_LABEL, INIT_LABEL, init, None),
            (TERMINAL_LABEL, TERMINAL_LABEL, np.asarray(model.terminal, dtype=bool).copy(),
             mir.terminal if mir is not None else None)]
