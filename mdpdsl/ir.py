@@ -268,8 +268,28 @@ def chain_types(items: tuple, ops: tuple) -> list[Ty]:
     return out
 
 
+class _Chain:
+    """What :class:`Sum` and :class:`Product` share: their items are their children, and each step has a span and a type."""
+
+    def children(self):
+        return self.items
+
+    def step_span(self, k: int) -> Optional[Span]:
+        """Where step ``k`` (``... ops[k] items[k + 1]``) is in the source (the whole chain if unknown)."""
+        return self.step_spans[k] if k < len(self.step_spans) else self.span
+
+    def step_types(self) -> list[Ty]:
+        """:func:`chain_types` of this chain (computed once)."""
+        try:
+            return object.__getattribute__(self, "_tys")
+        except AttributeError:
+            tys = chain_types(self.items, self.ops)
+            object.__setattr__(self, "_tys", tys)
+            return tys
+
+
 @_node
-class Sum(Node):
+class Sum(_Chain, Node):
     """``items[0] ops[0] items[1] ops[1] ...`` with ``ops`` of ``+`` and ``-``, evaluated left to right.
 
     ``len(ops) == len(items) - 1``; the same value as the left-nested
@@ -283,25 +303,9 @@ class Sum(Node):
     #: The span of each step (``items[0] .. items[k + 1]``), for diagnostics about step ``k``.
     step_spans: tuple = field(default=(), compare=False, repr=False)
 
-    def children(self):
-        return self.items
-
-    def step_span(self, k: int) -> Optional[Span]:
-        """Where step ``k`` (``... ops[k] items[k + 1]``) is in the source (the whole chain if unknown)."""
-        return self.step_spans[k] if k < len(self.step_spans) else self.span
-
-    def step_types(self) -> list[Ty]:
-        """:func:`chain_types` of this chain (computed once)."""
-        try:
-            return object.__getattribute__(self, "_tys")
-        except AttributeError:
-            tys = chain_types(self.items, self.ops)
-            object.__setattr__(self, "_tys", tys)
-            return tys
-
 
 @_node
-class Product(Node):
+class Product(_Chain, Node):
     """``items[0] ops[0] items[1] ...`` with ``ops`` of ``*``, ``/``, ``//`` and ``%``, evaluated left to right.
 
     Each step has the type :func:`chain_types` gives it (as the left-nested
@@ -314,22 +318,6 @@ class Product(Node):
     span: Optional[Span] = field(default=None, compare=False, repr=False)
     #: The span of each step (``items[0] .. items[k + 1]``), for diagnostics about step ``k``.
     step_spans: tuple = field(default=(), compare=False, repr=False)
-
-    def children(self):
-        return self.items
-
-    def step_span(self, k: int) -> Optional[Span]:
-        """Where step ``k`` (``... ops[k] items[k + 1]``) is in the source (the whole chain if unknown)."""
-        return self.step_spans[k] if k < len(self.step_spans) else self.span
-
-    def step_types(self) -> list[Ty]:
-        """:func:`chain_types` of this chain (computed once)."""
-        try:
-            return object.__getattribute__(self, "_tys")
-        except AttributeError:
-            tys = chain_types(self.items, self.ops)
-            object.__setattr__(self, "_tys", tys)
-            return tys
 
 
 @_node
