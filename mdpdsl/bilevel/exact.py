@@ -256,7 +256,7 @@ class ExactLow:
     goal: np.ndarray  # (nZ * Y,) goal[k] holds (reported; the low level runs on past it)
     requires: tuple = (-1, 0)  # (target j, digit): offered only where j has that digit (-1: anywhere)
     stop: Optional[np.ndarray] = field(default=None, repr=False)
-    om: Optional[tuple] = field(default=None, repr=False)  # option model (eptr, ends, weights, rewards) until the
+    om: Optional[tuple] = field(default=None, repr=False)  # option model ends and weights (build_options) until the
     # high level takes it over (see ExactHighLevel.option_arrays)
     iterations: int = 0
     solve_seconds: float = 0.0
@@ -467,22 +467,35 @@ def _generic_solve(bl, F, t, Y, allowed, exit_h, reach):
     return np.asarray(values, dtype=np.float64), actions.astype(np.int64), int(pol.iterations)
 
 
-def build_options(bl, F, lows) -> None:
-    """Stops and option models of every option (in place)."""
+def build_options(bl, F, lows) -> tuple:
+    """Stops and option models of every option (in place).
+
+    The high level's own options (the first ``n_hl``) write their rewards and
+    row pointers straight into one array each over all of them, returned as
+    ``(loff, eptr, rewards)``; their ends stay per option (``low.om``) until
+    :meth:`ExactHighLevel._concatenate`.
+    """
     from . import kernels
 
     gamma = float(bl.ir.discount)
     ev_count = F.ev.sum(axis=0).astype(np.int32) if bl.n_targets else np.zeros((int(F.nZ), int(F.n_actions)),
                                                                                dtype=np.int32)
-    for low in lows:
+    loff = np.zeros(len(lows) + 1, dtype=np.int64)
+    np.cumsum([low.n_states for low in lows], out=loff[1:])
+    n_hl = sum(1 for low in lows if low.exit in HIGH_LEVEL_EXITS)
+    eptr = np.zeros(int(loff[n_hl]) + 1, dtype=np.int64)
+    ropt = np.empty(int(loff[n_hl]))
+    for o, low in enumerate(lows):
         t0 = time.perf_counter()
         t = -1 if low.target is None else low.target
         stop = np.zeros(low.n_states, dtype=bool)
         kernels.option_stops(F, t, low.ysize, low.actions, low.reach, ev_count, stop)
         low.stop = stop
-        if low.exit in HIGH_LEVEL_EXITS:  # the controller's own options get their models where it goes
-            low.om = kernels.option_model(F, t, low.ysize, low.actions, stop, gamma)
+        if o < n_hl:  # the controller's own options get their models where it goes
+            lo, hi = int(loff[o]), int(loff[o + 1])
+            low.om = kernels.option_model(F, t, low.ysize, low.actions, stop, gamma, ropt[lo:hi], eptr[lo:hi + 1])
         low.option_seconds = time.perf_counter() - t0
+    return loff, eptr, ropt
 
 
 def _prim_states(F):
@@ -493,8 +506,8 @@ def _prim_states(F):
 
 
 def build_high_level(bl, F, lows) -> "ExactHighLevel":
-    build_options(bl, F, lows)
-    return ExactHighLevel(bl, F, lows)
+    built = build_options(bl, F, lows)
+    return ExactHighLevel(bl, F, lows, built=built)
 
 
 class ExactHighLevel:
@@ -504,14 +517,14 @@ class ExactHighLevel:
     :class:`~mdpdsl.bilevel.BiLevel` converts flat codes.
     """
 
-    def __init__(self, bl, F, lows, opts=None):
+    def __init__(self, bl, F, lows, opts=None, built=None):
         from . import kernels
 
         K = bl.n_targets
         NO = len(lows)
         n_hl = sum(1 for low in lows if low.exit in HIGH_LEVEL_EXITS)  # the high level's own options come first
         if opts is None:
-            opts = self._concatenate(bl, F, lows, n_hl)
+            opts = self._concatenate(bl, F, lows, n_hl, *built)
         self.opts = opts
         for o, low in enumerate(lows):  # the options' arrays now live in ``opts`` (views, not copies)
             lo, hi = int(opts.loff[o]), int(opts.loff[o + 1])
@@ -520,7 +533,9 @@ class ExactHighLevel:
             low.om = None
             low._hl, low._o = self, o
         eptr = opts.Eptr
-        max_row = int(np.diff(eptr).max(initial=0)) * n_hl
+        step = 1 << 20  # the longest row, a chunk at a time: a diff of the whole array would be its size again
+        max_row = max((int(np.diff(eptr[i:i + step + 1]).max(initial=0)) for i in range(0, max(eptr.size - 1, 1), step)),
+                      default=0) * n_hl
         nZ = int(F.nZ)
         n_keys = nZ * int(bl.n_contexts)
         self.dense = DENSE_BYTES_PER_KEY * n_keys <= dense_limit()
@@ -539,31 +554,24 @@ class ExactHighLevel:
         self._memo = None
 
     @staticmethod
-    def _concatenate(bl, F, lows, n_hl):
-        """One array per field over all options (the high level's own first, with their end distributions)."""
+    def _concatenate(bl, F, lows, n_hl, loff, eptr, ropt):
+        """One array per field over all options (the high level's own first, with their end distributions);
+        ``loff``, ``eptr`` and ``ropt`` are already joined (:func:`build_options`)."""
         from . import kernels
 
-        NO = len(lows)
-        loff = np.zeros(NO + 1, dtype=np.int64)
-        np.cumsum([low.n_states for low in lows], out=loff[1:])
         eager = lows[:n_hl]
         ydt = np.int8 if int(bl.ysize.max(initial=1)) <= 127 else np.int32
-        n_e = sum(int(low.om[0][-1]) for low in eager)
-        eptr = np.zeros(int(loff[n_hl]) + 1, dtype=np.int64)
+        n_e = int(eptr[-1])
         ez = np.empty(n_e, dtype=np.int32)
         ey = np.empty(n_e, dtype=ydt)
         ew = np.empty(n_e)
-        ropt = np.empty(int(loff[n_hl]))
         e_off = 0
-        for o, low in enumerate(eager):
-            a, b, c, r = low.om
-            lo, hi = int(loff[o]), int(loff[o + 1])
-            eptr[lo + 1:hi + 1] = a[1:] + e_off
-            m = int(a[-1])
+        for low in eager:
+            b, c = low.om
+            m = int(b.size)
             ez[e_off:e_off + m] = b // low.ysize
             ey[e_off:e_off + m] = b % low.ysize
             ew[e_off:e_off + m] = c
-            ropt[lo:hi] = r
             e_off += m
             low.om = None  # free as we go
         adt = np.int16 if F.n_actions < 2 ** 15 else np.int64

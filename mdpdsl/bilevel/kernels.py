@@ -972,18 +972,22 @@ def option_stops(F, t, Y, pol, reach, ev_count, stop):
 
 
 @njit(cache=True, nogil=True)
-def option_model(F, t, Y, pol, stop, gamma):
+def option_model(F, t, Y, pol, stop, gamma, reward, eptr):
     """End distributions (CSR over local states, weights ``P * gamma^tau``) and rewards of following ``pol``.
 
     (Long: a numba kernel whose two passes, count then fill, share their loop state.)
 
-    States with ``stop`` do not run and get empty rows; ends where the flat
-    model is over are left out (they are worth 0).
+    Writes the expected discounted reward of each state into ``reward`` (``S``)
+    and the row pointers into ``eptr`` (``S + 1``, counted on from
+    ``eptr[0]``: slices of the high level's concatenated arrays, so no copy
+    of these per-state arrays is ever made); returns the ends (local states)
+    and weights.  States with ``stop`` do not run and get empty rows; ends
+    where the flat model is over are left out (they are worth 0).
     """
     term_z, pp, pz, pg, r0, rrow, rrv = F.term_z, F.pp, F.pz, F.pg, F.r0, F.rrow, F.rrv
     nO = F.n_out
     S = stop.size
-    reward = np.zeros(S)
+    reward[:] = 0.0
     scratch = np.zeros(S)
     mark = np.full(S, -1, dtype=np.int64)
     touched = np.empty(S, dtype=np.int64)
@@ -1044,18 +1048,18 @@ def option_model(F, t, Y, pol, stop, gamma):
             buf_i[used] = h
             buf_w[used] = gamma * scratch[h]
             used += 1
-    eptr = np.zeros(S + 1, dtype=np.int64)
     for s in range(S):
         eptr[s + 1] = eptr[s] + row_len[s]
-    eidx = np.empty(eptr[S], dtype=np.int32)
-    ew = np.empty(eptr[S])
+    base = eptr[0]
+    eidx = np.empty(eptr[S] - base, dtype=np.int32)
+    ew = np.empty(eptr[S] - base)
     for s in range(S):
         a0 = row_start[s]
-        b0 = eptr[s]
+        b0 = eptr[s] - base
         for i in range(row_len[s]):
             eidx[b0 + i] = buf_i[a0 + i]
             ew[b0 + i] = buf_w[a0 + i]
-    return eptr, eidx, ew, reward
+    return eidx, ew
 
 
 # ---------------------------------------------------------------- building the flat step
