@@ -121,3 +121,22 @@ def test_the_audit_refuses_a_flat_model_over_the_memory_limit():
     with pytest.raises(MdpdslError) as err:
         bl.audit(5, max_memory=1 << 20)
     assert err.value.diagnostics[0].code == "E601"
+
+
+@pytest.mark.parametrize("name, params", [
+    ("rover_visit.mdp", {"N": 20}),  # deterministic moves: at most one end per option state
+    ("helicopter.mdp", {}),  # wind failures: end distributions spread over arrival times
+    ("rover_measure.mdp", {"N": 30, "T": 60}),
+])
+def test_the_bilevel_memory_estimate_is_within_1_5x_of_the_measured_peak(name, params):
+    # E601 refuses a split on this estimate: it must not be below what the solve really takes (measured as
+    # the peak resident set of a fresh `mdpdsl solve --bilevel`, the command it guards), nor far above it.
+    from mdpdsl.parallel.memory import estimate
+
+    est = estimate(mdpdsl.check_file(EXAMPLES / name, params), "bilevel").bytes / 2**20
+    pargs = [x for k, v in params.items() for x in ("-p", f"{k}={v}")]
+    r = subprocess.run([sys.executable, "-m", "mdpdsl", "solve", EXAMPLES / name, *pargs, "--bilevel", "--json"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stderr
+    peak = json.loads(r.stdout)["peak_memory_mb"]
+    assert peak <= est <= 1.5 * peak, (est, peak)

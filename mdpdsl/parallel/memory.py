@@ -5,7 +5,9 @@ The estimates count the arrays each path allocates (CSR transitions with
 per-block build buffers) from the state count, the number of actions and the
 outcomes per action — all known from the IR before lowering.  They are upper
 bounds for the transition arrays (every action counted as available) and
-leave out the Python interpreter and imported libraries (~150 MB).
+leave out the Python interpreter and imported libraries (~80 MB), except
+the bi-level estimate (:mod:`mdpdsl.bilevel.footprint`), which counts the
+process as a whole: numba and its LLVM alone are ~150 MB.
 """
 
 from __future__ import annotations
@@ -90,21 +92,10 @@ def estimate(m: ModelIR, backend: str, reachable: bool = False) -> Estimate:
     nnz = S * outs
     block = min(S * A * O, _BLOCK_ENTRIES) * (idx + 8 + 1 + 8) + min(S * A, _BLOCK_ENTRIES) * (8 + 1)
     if backend == "bilevel":
+        from ..bilevel.footprint import estimate_bilevel
         from ..bilevel.structure import derive_structure
 
-        dec = derive_structure(m)
-        total, parts = 0, {}
-        for k in list(range(len(dec.targets))) + [None]:
-            comps = dec.low_level_components(k)
-            s = 1
-            for c in comps:
-                s *= m.components[c].size
-            a = len(dec.low_level_actions(k))
-            ll = s * (a + 1) * idx + s * outs * (idx + 8) + s * a * (8 + 8 + 1 + 1) + s * (8 * 10)
-            total += ll
-        parts["low levels"] = total
-        parts["high level (typical)"] = total // 2
-        parts["build buffers"] = block
+        parts = estimate_bilevel(derive_structure(m), workers=os.cpu_count() or 1)
         return Estimate("bilevel", int(sum(parts.values())), parts)
     if backend == "matrixfree":
         L = max(S // max(n_layers, 1), 1)

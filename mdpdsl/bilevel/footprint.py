@@ -1,0 +1,118 @@
+"""The peak memory of a bi-level solve, estimated from the split's sizes before anything is allocated.
+
+The ``exact`` fidelity (:mod:`.exact`) keeps, per process:
+
+- the interpreter, numpy, scipy and numba with its LLVM (a fixed base,
+  :data:`PROCESS_BASE_BYTES`: the peak resident set of ``mdpdsl solve
+  --bilevel`` on the smallest example is 244 MB, ~150 MB of it numba);
+- the factored flat step (:class:`~.kernels.FlatStep`): per telemetry state
+  ``z``, action ``a``, outcome ``i`` and digit ``v`` a probability, the next
+  telemetry index and every target's next digit, plus rewards, masks and event
+  flags per ``(z, a)``; while it is filled, one chunk of the flat block
+  evaluator;
+- per option (each target's ``continue``, ``finish``, the ``next`` options
+  and, where affordable, the ``k, then j`` pairs) a policy and a stop flag per
+  low-level state; the high level's own options also a reward, a row pointer
+  and their end distributions; the ``continue`` options their values;
+- the high level's tables (dense up to :func:`~.exact.dense_limit`).
+
+The end distributions' size depends on the dynamics.  Where every action
+has one outcome an option state has at most one end, and that is counted;
+where outcomes branch, the ends of one state spread over the arrival times
+and resources, and grow with the horizon: :data:`ENDS_PER_CLOCK2` times the
+square of the clock's size per state is counted, an allowance fitted to
+the helicopter (0.64, 4.2 and 13.4 ends per state at 26, 62 and 102 clock
+values) and above every example's.  Stochastic models also discover more
+decision points and controller states: a hashed high level gets
+:data:`KEY_BYTES_STOCHASTIC` bytes per possible key on top of a fixed
+16 MB.  :func:`estimate_bilevel` is used by
+:func:`mdpdsl.parallel.memory.estimate` (``"bilevel"``), so ``E601`` refuses a
+split that would not fit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..ir import outcome_slots
+
+__all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2", "KEY_BYTES_STOCHASTIC"]
+
+#: Resident memory of a process that has imported the bi-level kernels (interpreter, numpy, scipy, numba, LLVM).
+PROCESS_BASE_BYTES = 245 << 20
+#: End-distribution entries per option state per squared clock size where outcomes branch (see above).
+ENDS_PER_CLOCK2 = 0.0016
+#: Hashed high-level tables and lazily modelled controller options, per possible key, where outcomes branch.
+KEY_BYTES_STOCHASTIC = 8
+#: Rows of the flat block evaluator alive at once while the flat step is filled (see ``exact.flat_step``),
+#: and the bytes each keeps per action and outcome.
+_BLOCK_ROWS = 1 << 18
+_BLOCK_BYTES = 200
+
+
+def _size(m, cids) -> float:
+    return float(np.prod([m.components[c].size for c in cids], dtype=np.float64))
+
+
+def estimate_bilevel(dec, workers: int = 2) -> dict:
+    """Estimated peak bytes of ``derive(...).solve()`` and the controller's evaluation, by part.
+
+    Parameters
+    ----------
+    dec:
+        The :class:`~.structure.Decomposition` (from the tags; nothing is built).
+    workers:
+        This machine's cores: the thread pool solves up to ``min(K + 1, workers)`` low levels at once.
+
+    Returns
+    -------
+    dict
+        Part name -> bytes; the estimate is their sum.
+    """
+    from .exact import DENSE_BYTES_PER_KEY, dense_limit, pairs_affordable
+
+    m = dec.ir
+    K = len(dec.targets)
+    A = len(m.actions)
+    O = max((outcome_slots(a) for a in m.actions), default=1)
+    nZ = _size(m, dec.low_level_components(None))
+    ys = [_size(m, t.tracking) for t in dec.targets]
+    V = max(ys, default=1.0)
+    yb = 1 if V <= 127 else (2 if V <= 32767 else 4)
+    zb = 4 if nZ < 2 ** 31 else 8
+    flat_step = nZ * (1 + A * V + A * O * V * (8 + zb + K * yb) + A * (8 + 4 + 1 + K))
+    # One evaluator chunk, the ``rr`` reward block of that chunk, and the event counts built from it.
+    chunk = max(1.0, _BLOCK_ROWS / max(1.0, A * O * V))
+    fill = min(nZ, chunk) * V * (A * O * _BLOCK_BYTES + A * K * 8) + nZ * A * 8
+    # Options: continue (K targets + finish), next (K), pairs (per k, each other target's open digits).
+    cont = [nZ * y for y in ys] + [nZ]
+    nxt = [nZ * y for y in ys] if K >= 2 else []
+    pairs = []
+    if K >= 2 and pairs_affordable(dec):
+        pairs = [nZ * ys[k] * max(1.0, ys[j] - 1) for k in range(K) for j in range(K) if j != k]
+    eager = sum(cont) + sum(nxt)
+    every = eager + sum(pairs)
+    lows = sum(cont) * (8 + 8 + 3) + K * nZ * V  # values, int64 actions, reach/own/goal; the goal masks
+    # A target's exit-value solve holds its (states x options) values and actions twice (solved, transposed).
+    per_target = [nZ * ys[k] * ((1 if nxt else 0) + sum(max(1.0, ys[j] - 1) for j in range(K) if j != k and pairs))
+                  for k in range(K)]
+    variants = (sum(nxt) + sum(pairs)) * 2
+    exits_peak = sum(sorted(per_target, reverse=True)[:max(1, min(K + 1, workers))]) * 32
+    branching = O > 1
+    ends = eager * (max(1.0, ENDS_PER_CLOCK2 * float(m.clock.size) ** 2) if branching else 1.0)
+    options = every * 1 + eager * (8 + 8) + ends * (12 + 13)
+    # The option model's scratch (one option at a time) and the joined policy and stop arrays
+    # (made while the per-option ones still exist).
+    build = max(cont, default=0.0) * (40 + 24) + every * 3
+    n_keys = nZ * float(np.prod(ys, dtype=np.float64))
+    tables = min(DENSE_BYTES_PER_KEY * n_keys, dense_limit()) if DENSE_BYTES_PER_KEY * n_keys <= dense_limit() \
+        else (16 << 20) + (KEY_BYTES_STOCHASTIC * n_keys if branching else 0.0)
+    parts = {
+        "process (numba, numpy)": PROCESS_BASE_BYTES,
+        "flat step": flat_step,
+        "low levels": lows + variants,
+        "options": options,
+        "high level tables": tables,
+        "peak while solving": max(fill, exits_peak, build),
+    }
+    return {k: int(v) for k, v in parts.items()}
