@@ -485,7 +485,9 @@ def build_options(bl, F, lows) -> tuple:
     n_hl = sum(1 for low in lows if low.exit in HIGH_LEVEL_EXITS)
     eptr = np.zeros(int(loff[n_hl]) + 1, dtype=np.int64)
     ropt = np.empty(int(loff[n_hl]))
-    for o, low in enumerate(lows):
+
+    def build(o):
+        low = lows[o]
         t0 = time.perf_counter()
         t = -1 if low.target is None else low.target
         stop = np.zeros(low.n_states, dtype=bool)
@@ -493,8 +495,21 @@ def build_options(bl, F, lows) -> tuple:
         low.stop = stop
         if o < n_hl:  # the controller's own options get their models where it goes
             lo, hi = int(loff[o]), int(loff[o + 1])
-            low.om = kernels.option_model(F, t, low.ysize, low.actions, stop, gamma, ropt[lo:hi], eptr[lo:hi + 1])
+            low.om = kernels.option_model(F, t, low.ysize, low.actions, stop, gamma, ropt[lo:hi], eptr[lo + 1:hi + 1])
         low.option_seconds = time.perf_counter() - t0
+
+    workers = max(1, min(len(lows), os.cpu_count() or 1))
+    if workers > 1:  # the kernels release the GIL; each option writes its own slices
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            list(pool.map(build, range(len(lows))))
+    else:
+        for o in range(len(lows)):
+            build(o)
+    for o in range(1, n_hl):  # each option's row ends count from 0: shift them past the options before it
+        lo, hi = int(loff[o]), int(loff[o + 1])
+        eptr[lo + 1:hi + 1] += eptr[lo]
     return loff, eptr, ropt
 
 

@@ -27,7 +27,9 @@ decision points and controller states: a hashed high level gets
 :data:`KEY_BYTES_STOCHASTIC` bytes per possible key on top of a fixed
 16 MB.  :func:`estimate_bilevel` is used by
 :func:`mdpdsl.parallel.memory.estimate` (``"bilevel"``), so ``E601`` refuses a
-split that would not fit.
+split that would not fit.  Not counted: the first solve with a cold numba
+cache compiles the kernels it uses for the model's array types (once per
+machine and set of types; LLVM then takes up to ~250 MB more).
 """
 
 from __future__ import annotations
@@ -101,9 +103,9 @@ def estimate_bilevel(dec, workers: int = 2) -> dict:
     branching = O > 1
     ends = eager * (max(1.0, ENDS_PER_CLOCK2 * float(m.clock.size) ** 2) if branching else 1.0)
     options = every * 1 + eager * (8 + 8) + ends * (12 + 13)
-    # The option model's scratch (one option at a time) and the joined policy and stop arrays
+    # The option models' scratch (one option per worker at a time) and the joined policy and stop arrays
     # (made while the per-option ones still exist).
-    build = max(cont, default=0.0) * (40 + 24) + every * 3
+    build = sum(sorted(cont, reverse=True)[:max(1, workers)]) * (40 + 24) + every * 3
     n_keys = nZ * float(np.prod(ys, dtype=np.float64))
     tables = min(DENSE_BYTES_PER_KEY * n_keys, dense_limit()) if DENSE_BYTES_PER_KEY * n_keys <= dense_limit() \
         else (16 << 20) + (KEY_BYTES_STOCHASTIC * n_keys if branching else 0.0)

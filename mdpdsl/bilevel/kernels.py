@@ -972,16 +972,15 @@ def option_stops(F, t, Y, pol, reach, ev_count, stop):
 
 
 @njit(cache=True, nogil=True)
-def option_model(F, t, Y, pol, stop, gamma, reward, eptr):
+def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
     """End distributions (CSR over local states, weights ``P * gamma^tau``) and rewards of following ``pol``.
 
     (Long: a numba kernel whose two passes, count then fill, share their loop state.)
 
     Writes the expected discounted reward of each state into ``reward`` (``S``)
-    and the row pointers into ``eptr`` (``S + 1``, counted on from
-    ``eptr[0]``: slices of the high level's concatenated arrays, so no copy
-    of these per-state arrays is ever made); returns the ends (local states)
-    and weights.  States with ``stop`` do not run and get empty rows; ends
+    and where each state's row ends into ``row_end`` (``S``, counted from 0):
+    slices of the high level's joined arrays, so no copy of these per-state
+    arrays is made; returns the ends (local states) and weights.  States with ``stop`` do not run and get empty rows; ends
     where the flat model is over are left out (they are worth 0).
     """
     term_z, pp, pz, pg, r0, rrow, rrv = F.term_z, F.pp, F.pz, F.pg, F.r0, F.rrow, F.rrv
@@ -1048,14 +1047,15 @@ def option_model(F, t, Y, pol, stop, gamma, reward, eptr):
             buf_i[used] = h
             buf_w[used] = gamma * scratch[h]
             used += 1
+    acc = 0
     for s in range(S):
-        eptr[s + 1] = eptr[s] + row_len[s]
-    base = eptr[0]
-    eidx = np.empty(eptr[S] - base, dtype=np.int32)
-    ew = np.empty(eptr[S] - base)
+        acc += row_len[s]
+        row_end[s] = acc
+    eidx = np.empty(acc, dtype=np.int32)
+    ew = np.empty(acc)
     for s in range(S):
         a0 = row_start[s]
-        b0 = eptr[s] - base
+        b0 = row_end[s] - row_len[s]
         for i in range(row_len[s]):
             eidx[b0 + i] = buf_i[a0 + i]
             ew[b0 + i] = buf_w[a0 + i]

@@ -289,7 +289,19 @@ def fmt_count(n: int) -> str:
 
 
 def peak_memory_mb() -> float:
-    """Peak resident memory of this process so far, in MiB."""
+    """Peak resident memory of this process so far, in MiB.
+
+    Read from ``VmHWM`` in ``/proc/self/status`` where there is one: Linux
+    carries ``ru_maxrss`` over ``fork`` and ``exec``, so a process started
+    by a large one (a benchmark, a test runner) would report its parent's peak.
+    """
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
