@@ -70,6 +70,9 @@ def derive(model: Union[CompiledModel, ir.ModelIR], fidelity: str = "exact", **o
 class BiLevel:
     """The decomposition of one model, solved once and queried many times.
 
+    (Long: the public face of every fidelity -- solve, controller, values, plans, audit, save/load and the
+    state-code helpers they share; each method is short and delegates to its module.)
+
     Attributes
     ----------
     structure:

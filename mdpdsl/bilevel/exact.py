@@ -134,7 +134,7 @@ def flat_step(bl):
     m = dec.ir
     K = bl.n_targets
     A = len(m.actions)
-    O = max((len(a.outcomes) for a in m.actions), default=1)
+    O = max(bl.flat.max_outcomes, 1)  # outcome slots: an outcome family has one per member
     nZ = bl.nZ
     ysize = bl.ysize
     V = int(ysize.max()) if K else 1
