@@ -4,7 +4,8 @@ The ``exact`` fidelity (:mod:`.exact`) keeps, per process:
 
 - the interpreter, numpy, scipy and numba with its LLVM (a fixed base,
   :data:`PROCESS_BASE_BYTES`: the peak resident set of ``mdpdsl solve
-  --bilevel`` on the smallest example is 244 MB, ~150 MB of it numba);
+  --bilevel`` on the smallest example is 195-245 MB with a warm numba cache, depending on the
+  machine, ~150 MB of it numba; the base is set between the two);
 - the factored flat step (:class:`~.kernels.FlatStep`): per telemetry state
   ``z``, action ``a``, outcome ``i`` and digit ``v`` a probability, the next
   telemetry index and every target's next digit, plus rewards, masks and event
@@ -41,7 +42,7 @@ from ..ir import outcome_slots
 __all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2", "KEY_BYTES_STOCHASTIC"]
 
 #: Resident memory of a process that has imported the bi-level kernels (interpreter, numpy, scipy, numba, LLVM).
-PROCESS_BASE_BYTES = 245 << 20
+PROCESS_BASE_BYTES = 215 << 20
 #: End-distribution entries per option state per squared clock size where outcomes branch (see above).
 ENDS_PER_CLOCK2 = 0.0016
 #: Hashed high-level tables and lazily modelled controller options, per possible key, where outcomes branch.
