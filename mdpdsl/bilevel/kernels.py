@@ -44,6 +44,11 @@ from collections import namedtuple
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np  # noqa: E402
+
+from ..lower.jit import prepare_numba  # noqa: E402
+
+prepare_numba()  # numba's registries without its BLAS probe's import of scipy.linalg (start-up time)
+
 from numba import njit, types  # noqa: E402
 from numba.typed import Dict  # noqa: E402
 
