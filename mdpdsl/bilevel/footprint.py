@@ -39,7 +39,7 @@ import numpy as np
 
 from ..ir import outcome_slots
 
-__all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2", "KEY_BYTES_STOCHASTIC"]
+__all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2", "KEY_BYTES_STOCHASTIC", "KEY_BYTES_DETERMINISTIC"]
 
 #: Resident memory of a process that has imported the bi-level kernels (interpreter, numpy, scipy, numba, LLVM).
 PROCESS_BASE_BYTES = 215 << 20
@@ -47,6 +47,9 @@ PROCESS_BASE_BYTES = 215 << 20
 ENDS_PER_CLOCK2 = 0.0016
 #: Hashed high-level tables and lazily modelled controller options, per possible key, where outcomes branch.
 KEY_BYTES_STOCHASTIC = 8
+#: The same where every action has one outcome (fewer keys are visited: measured 1.3 bytes per key on
+#: rover_targets with 10 targets, 53.8 M keys, where the tables grew to ~85 MB).
+KEY_BYTES_DETERMINISTIC = 2
 #: Rows of the flat block evaluator alive at once while the flat step is filled (see ``exact.flat_step``),
 #: and the bytes each keeps per action and outcome.
 _BLOCK_ROWS = 1 << 18
@@ -109,7 +112,7 @@ def estimate_bilevel(dec, workers: int = 2) -> dict:
     build = sum(sorted(cont, reverse=True)[:max(1, workers)]) * (40 + 24) + every * 3
     n_keys = nZ * float(np.prod(ys, dtype=np.float64))
     tables = min(DENSE_BYTES_PER_KEY * n_keys, dense_limit()) if DENSE_BYTES_PER_KEY * n_keys <= dense_limit() \
-        else (16 << 20) + (KEY_BYTES_STOCHASTIC * n_keys if branching else 0.0)
+        else (16 << 20) + (KEY_BYTES_STOCHASTIC if branching else KEY_BYTES_DETERMINISTIC) * n_keys
     parts = {
         "process (numba, numpy)": PROCESS_BASE_BYTES,
         "flat step": flat_step,
