@@ -1,12 +1,9 @@
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parent.parent
-EXAMPLES = ROOT / "examples"
+from support.paths import ROOT
 
 
 def run_cli(*args, cwd=None, timeout=600):

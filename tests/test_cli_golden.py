@@ -8,7 +8,7 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
-from cli_golden_runner import CASES, expected_path, run
+from support.cli_golden_runner import CASES, expected_path, run
 
 NAMES = sorted(CASES)
 

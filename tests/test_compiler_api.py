@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from indep import EXAMPLES
+from support.paths import EXAMPLES
 
 import mdpdsl
 from mdpdsl.lower import Lowering, iter_layers

@@ -14,7 +14,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed", reason="dask.distributed is not installed (pip install 'mdpdsl[dask]')")
 
-import dist_helpers as H  # noqa: E402
+import support.dist_helpers as H  # noqa: E402
 from test_executors import _same_bilevel  # noqa: E402
 
 import mdpdsl  # noqa: E402

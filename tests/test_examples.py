@@ -9,7 +9,7 @@ import subprocess
 import sys
 
 import pytest
-from indep import EXAMPLES, ROOT
+from support.paths import EXAMPLES, ROOT
 
 import mdpdsl
 

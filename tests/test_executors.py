@@ -6,9 +6,9 @@ import pickle
 import shutil
 from pathlib import Path
 
-import dist_helpers as H
 import numpy as np
 import pytest
+import support.dist_helpers as H
 
 import mdpdsl
 from mdpdsl.bilevel import derive

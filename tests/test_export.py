@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ecosystem_helpers import read_prism_explicit
+from support.ecosystem_helpers import read_prism_explicit
 
 import mdpdsl
 from mdpdsl.cli import main

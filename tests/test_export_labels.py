@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ecosystem_helpers import read_prism_explicit, read_storm_explicit, with_labels
+from support.ecosystem_helpers import read_prism_explicit, read_storm_explicit, with_labels
 
 import mdpdsl
 from mdpdsl.cli import main

@@ -11,7 +11,7 @@ import re
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
-from golden_runner import EXPECTED_EXIT, cases, command, expected_path, run
+from support.golden_runner import EXPECTED_EXIT, cases, command, expected_path, run
 
 CASES = cases()
 # Model errors are found by evaluating the states, so they must show one.

@@ -17,7 +17,7 @@ import re
 
 import numpy as np
 import pytest
-from indep import EXAMPLES
+from support.paths import EXAMPLES
 
 import mdpdsl
 from mdpdsl.solvers import solve

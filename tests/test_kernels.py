@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
+from support import kernel_models
 
 import mdpdsl
 from mdpdsl import ir
@@ -27,9 +28,6 @@ from mdpdsl.errors import MdpdslError
 from mdpdsl.lower import Lowering, compile_ir, jit, kernelbuild, validate
 from mdpdsl.lower.codegen import Unsupported, generate
 from mdpdsl.solvers import solve
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import kernel_models  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"

@@ -498,7 +498,7 @@ def test_fmt_round_trip_keeps_the_meaning(text):
 
 def test_the_family_benchmark_model_compiles():
     """bench/family_441.mdp (bench/family_bench.py times it): a 441-outcome family on 441 states x 6 actions."""
-    from indep import ROOT
+    from support.paths import ROOT
 
     m = mdpdsl.compile_file(f"{ROOT}/bench/family_441.mdp")
     assert (m.n_states, m.n_actions, m.n_transitions) == (441, 6, 441 * 441 * 6)

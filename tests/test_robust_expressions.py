@@ -14,9 +14,9 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support.paths import ROOT
 
 import mdpdsl
 from mdpdsl import MdpdslError, ir

@@ -12,7 +12,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import EXAMPLES
+from support.paths import EXAMPLES
 
 import mdpdsl
 from mdpdsl import MdpdslError

@@ -21,7 +21,7 @@ import shutil
 
 import numpy as np
 import pytest
-from indep import EXAMPLES
+from support.paths import EXAMPLES
 
 import mdpdsl
 

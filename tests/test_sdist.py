@@ -27,8 +27,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 SUBSET = ["tests/test_golden.py", "tests/test_fmt.py", "tests/test_diagnostics.py", "tests/test_examples.py",
           "tests/test_export.py", "tests/test_export_labels.py"]
 
-MUST_HAVE = ["LICENSE", "tests/conftest.py", "tests/ecosystem_helpers.py", "tests/dist_helpers.py", "tests/indep.py",
-             "tests/golden_runner.py", "tests/golden/syntax_missing_value.mdp", "tests/golden/syntax_missing_value.txt",
+MUST_HAVE = ["LICENSE", "tests/conftest.py", "tests/support/__init__.py", "tests/support/paths.py",
+             "tests/support/ecosystem_helpers.py", "tests/support/dist_helpers.py", "tests/support/indep.py",
+             "tests/support/golden_runner.py", "tests/golden/syntax_missing_value.mdp", "tests/golden/syntax_missing_value.txt",
              "tests/fixtures/design_example.mdp", "examples/rover_visit.mdp", "examples/data",
              "grammars/mdp.lark", "editors/textmate/mdp.tmLanguage.json"]
 

@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 import pytest
-from indep import EXAMPLES
+from support.paths import EXAMPLES
 
 import mdpdsl
 from mdpdsl.interop.export import export
@@ -115,7 +115,7 @@ def test_labels_are_on_the_model_and_saved_with_it(tmp_path):
 
 def test_drn_labels_answer_storm_reachability(tmp_path):
     stormpy = pytest.importorskip("stormpy", reason="stormpy is not installed (pip install 'mdpdsl[storm]')")
-    from ecosystem_helpers import storm_values
+    from support.ecosystem_helpers import storm_values
 
     m = mdpdsl.compile_file(SURVEY)
     drn = export(m, "drn", tmp_path / "survey.drn")["drn"]
@@ -131,7 +131,7 @@ def test_drn_labels_answer_storm_reachability(tmp_path):
 
 def test_gambler_label_in_storm_is_the_probability_of_winning(tmp_path):
     stormpy = pytest.importorskip("stormpy", reason="stormpy is not installed (pip install 'mdpdsl[storm]')")
-    from ecosystem_helpers import storm_values
+    from support.ecosystem_helpers import storm_values
 
     m = mdpdsl.compile_file(os.path.join(EXAMPLES, "gambler.mdp"))
     sm = stormpy.build_model_from_drn(str(export(m, "drn", tmp_path / "g.drn")["drn"]))
@@ -141,7 +141,7 @@ def test_gambler_label_in_storm_is_the_probability_of_winning(tmp_path):
 
 
 def test_prism_explicit_and_language_exports_carry_the_labels(tmp_path):
-    from ecosystem_helpers import read_prism_explicit
+    from support.ecosystem_helpers import read_prism_explicit
 
     m = mdpdsl.compile_file(SURVEY)
     export(m, "prism", tmp_path)
@@ -156,7 +156,7 @@ def test_prism_explicit_and_language_exports_carry_the_labels(tmp_path):
 def test_prism_language_export_expands_families_and_successor_rewards(tmp_path):
     """Storm builds the PRISM-language export of a model with an outcome family and a reward on s'; same optimum."""
     stormpy = pytest.importorskip("stormpy", reason="stormpy is not installed (pip install 'mdpdsl[storm]')")
-    from ecosystem_helpers import storm_values
+    from support.ecosystem_helpers import storm_values
 
     from mdpdsl.interop.naming import storm_property
     from mdpdsl.solvers import solve

@@ -21,7 +21,7 @@ import pytest
 
 stormpy = pytest.importorskip("stormpy", reason="stormpy is not installed (pip install 'mdpdsl[storm]')")
 
-from ecosystem_helpers import (  # noqa: E402
+from support.ecosystem_helpers import (  # noqa: E402
     optimal_values,
     storm_model_from_prism_explicit,
     storm_state_indices,

@@ -7,7 +7,8 @@ import os
 
 import numpy as np
 import pytest
-from indep import EXAMPLES, best_over_policies, dense_model, q_values, value_iteration
+from support.indep import best_over_policies, dense_model, q_values, value_iteration
+from support.paths import EXAMPLES
 
 import mdpdsl
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from cli_golden_runner import CASES, expected_path, run  # noqa: E402
+from support.cli_golden_runner import CASES, expected_path, run  # noqa: E402
 
 
 def main(argv: list[str]) -> int:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from golden_runner import EXPECTED_EXIT, GOLDEN_DIR, cases, expected_path, run  # noqa: E402
+from support.golden_runner import EXPECTED_EXIT, GOLDEN_DIR, cases, expected_path, run  # noqa: E402
 
 
 def main(argv: list[str]) -> int:

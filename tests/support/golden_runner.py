@@ -20,7 +20,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-GOLDEN_DIR = Path(__file__).resolve().parent / "golden"
+from .paths import GOLDEN
+
+GOLDEN_DIR = GOLDEN
 EXPECTED_EXIT = 1
 _RUN = re.compile(r"^//\s*run:\s*mdpdsl\s+(?P<args>.+?)\s*$")
 

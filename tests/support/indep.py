@@ -8,12 +8,8 @@ action are worth 0 (terminal).
 from __future__ import annotations
 
 import itertools
-import os
 
 import numpy as np
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-EXAMPLES = os.path.join(ROOT, "examples")
 
 
 def dense_model(model):

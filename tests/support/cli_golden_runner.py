@@ -23,7 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
-GOLDEN_CLI_DIR = Path(__file__).resolve().parent / "golden_cli"
+from .paths import GOLDEN_CLI
+
+GOLDEN_CLI_DIR = GOLDEN_CLI
 MODEL = GOLDEN_CLI_DIR / "forest.mdp"
 
 
