@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
-# VS Code's TextMate engine, for tests/test_textmate_grammar.py (skipped without npm).
+# VS Code's TextMate engine, for tests/interop/test_textmate_grammar.py (skipped without npm).
 TM_TEST  := editors/textmate/test
 TM_STAMP := $(TM_TEST)/node_modules/.installed
 
@@ -18,8 +18,8 @@ $(STAMP): pyproject.toml
 $(TM_STAMP): $(TM_TEST)/package.json $(TM_TEST)/package-lock.json
 	@if command -v npm >/dev/null 2>&1; then \
 		npm ci --prefix $(TM_TEST) --no-audit --no-fund --silent && touch $@ \
-		|| echo "npm ci failed: tests/test_textmate_grammar.py will skip its engine tests"; \
-	else echo "npm not found: tests/test_textmate_grammar.py will skip its engine tests"; fi
+		|| echo "npm ci failed: tests/interop/test_textmate_grammar.py will skip its engine tests"; \
+	else echo "npm not found: tests/interop/test_textmate_grammar.py will skip its engine tests"; fi
 
 setup: $(STAMP) $(TM_STAMP)
 

@@ -1,0 +1,121 @@
+"""Issue 13: the exact bi-level controller off-nominal — the audit, plan = controller, simulation, memory.
+
+Every figure is the controller's exact value (not a sample) against the flat
+optimum (exact backward induction), except the simulation check, which is a
+Monte-Carlo run of the controller on the model text compared within 4
+standard errors.
+"""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from support.paths import MISSIONS, ROOT
+
+import mdpdsl
+from mdpdsl.bilevel import derive
+from mdpdsl.errors import MdpdslError
+from mdpdsl.simulate import simulate
+
+EXAMPLES = ROOT / "examples"
+
+#: Every example with a bi-level structure (small sizes), and the test missions that are not examples.
+CASES = [
+    (EXAMPLES / "rover_visit.mdp", {}),
+    (EXAMPLES / "rover_measure.mdp", {}),
+    (EXAMPLES / "rover_measure_drill.mdp", {}),
+    (EXAMPLES / "rover_targets.mdp", {"TARGETS": 5, "T": 8}),
+    (EXAMPLES / "helicopter.mdp", {}),
+    (MISSIONS / "drill3.mdp", {}),
+    (MISSIONS / "patrol.mdp", {}),
+    (MISSIONS / "relay.mdp", {}),
+]
+IDS = [f"{p.stem}-{'-'.join(f'{k}{v}' for k, v in q.items()) or 'defaults'}" for p, q in CASES]
+
+_SOLVED: dict = {}
+
+
+def solved(path, params):
+    key = (str(path), tuple(sorted(params.items())))
+    if key not in _SOLVED:
+        bl = derive(mdpdsl.check_file(path, params))
+        bl.solve()
+        _SOLVED.clear()  # keep one solved model at a time
+        _SOLVED[key] = (bl, bl.audit(60, seed=3))
+    return _SOLVED[key]
+
+
+@pytest.mark.parametrize("path,params", CASES, ids=IDS)
+def test_the_controller_is_near_optimal_from_random_states(path, params):
+    bl, audit = solved(path, params)
+    assert audit.n == 60
+    assert audit.mean_ratio >= 0.995
+    assert audit.within_1pct >= 0.99
+    assert audit.worst_ratio >= 0.9
+    assert audit.init_ratio >= 0.999
+    # Re-deciding at every step never lowers the exact value against re-deciding only where options stop.
+    assert np.all(audit.controller >= audit.high_level - 1e-9 * np.maximum(1.0, np.abs(audit.high_level)))
+
+
+@pytest.mark.parametrize("path,params", CASES[:5], ids=IDS[:5])
+def test_the_plan_value_is_the_controller_value_and_a_simulation_agrees(path, params):
+    bl, audit = solved(path, params)
+    rng = np.random.default_rng(11)
+    for code in rng.choice(audit.codes, size=3, replace=False):
+        code = int(code)
+        exact = bl.value(code)
+        plan = bl.plan(code)
+        assert abs(plan.value - exact) <= 1e-9 * max(1.0, abs(exact))
+        assert abs(plan.to_json()["value"] - exact) <= 1e-9 * max(1.0, abs(exact))
+        n = 2000
+        res = simulate(bl.ir, bl.controller(None), n=n, seed=5, start=np.full(n, code, dtype=np.int64))
+        assert abs(res.mean - exact) <= 4 * res.stderr + 1e-9, (bl.codec.state(code), res.mean, res.stderr, exact)
+
+
+def test_the_audit_can_fail():
+    # The same audit against a made-up optimum twice the real one: every ratio is about 1/2.
+    bl, audit = solved(*CASES[0])
+    from mdpdsl.bilevel.audit import flat_optimum
+
+    V, _ = flat_optimum(bl.ir)
+    worse = bl.audit(40, seed=3, flat=2 * V)
+    assert worse.mean_ratio == pytest.approx(0.5, abs=1e-9)
+    assert worse.within_1pct == 0.0
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "mdpdsl", *map(str, args)], capture_output=True, text=True, cwd=ROOT)
+
+
+def test_solve_audit_json_and_text():
+    out = _cli("solve", EXAMPLES / "rover_measure.mdp", "--bilevel", "--audit", "25", "--seed", "2", "--json")
+    assert out.returncode == 0, out.stderr
+    a = json.loads(out.stdout)["audit"]
+    assert a["n"] == 25 and a["seed"] == 2
+    for key in ("mean_ratio", "worst_ratio", "within_1pct", "init_ratio"):
+        assert 0.99 <= a[key] <= 1.0 + 1e-9, key
+    text = _cli("solve", EXAMPLES / "rover_measure.mdp", "--bilevel", "--audit", "25", "--seed", "2")
+    assert text.returncode == 0, text.stderr
+    assert "audit over 25 random non-terminal states" in text.stdout
+    assert "within 1 %: 100.0 %" in text.stdout
+
+
+@pytest.mark.parametrize("args,message", [
+    (("--audit", "5"), "--audit only applies with --bilevel"),
+    (("--bilevel", "--audit", "0"), "must be at least 1"),
+    (("--bilevel", "--audit-min-value", "1"), "--audit-min-value only applies with --audit"),
+])
+def test_solve_audit_refusals(args, message):
+    out = _cli("solve", EXAMPLES / "rover_visit.mdp", *args)
+    assert out.returncode != 0
+    assert message in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_the_audit_refuses_a_flat_model_over_the_memory_limit():
+    bl, _ = solved(*CASES[0])
+    with pytest.raises(MdpdslError) as err:
+        bl.audit(5, max_memory=1 << 20)
+    assert err.value.diagnostics[0].code == "E601"
