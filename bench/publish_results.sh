@@ -2,7 +2,7 @@
 # Copy a reproduction run (bench/reproduce_paper.sh OUT) into docs/results, the run docs/results.md reports:
 # the CSV, JSON and PNG files and runtime.txt, keeping the folder layout.  Then regenerate the tables with
 #     .venv/bin/python bench/results_tables.py docs/results
-# and paste them into docs/results.md (tests/test_results_doc.py checks that they match).
+# and paste them into docs/results.md (tests/docs/test_results_doc.py checks that they match).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 SRC="${1:?usage: bench/publish_results.sh OUT}"

@@ -9,7 +9,7 @@ copied there by bench/publish_results.sh).  The reference's numbers come from
 bench/reference_numbers.json (transcribed from shared/reference/semantics.md section 6).  Apart from
 those, every number printed here is read from RESULTS, except the table "exp2-episodes", which also
 runs the reference bookkeeping (ReferenceBiLevel, cap 200) from the two starts of the paper's figure.
-tests/test_results_doc.py checks that every table in docs/results.md is what this script prints.
+tests/docs/test_results_doc.py checks that every table in docs/results.md is what this script prints.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """MkDocs hooks: pages generated from the code when the site is built, if they are not in ``docs/``.
 
 - ``cli.md`` is committed (``python -m mdpdsl.cli.docgen cli > docs/cli.md``;
-  ``tests/test_docs.py`` fails when it is not what the CLI generates), so the
+  ``tests/docs/test_docs.py`` fails when it is not what the CLI generates), so the
   site uses that file; only a checkout without it gets it rendered here from
   :func:`mdpdsl.cli.docgen.cli_markdown` -- the same text.
 - ``language.md`` is written by the language's authors; until it exists in

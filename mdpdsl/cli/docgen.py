@@ -4,7 +4,7 @@
 parser (:func:`mdpdsl.cli.build_parser`), including every command that a
 module in :data:`mdpdsl.cli.COMMAND_MODULES` registers.  ``docs/cli.md`` is
 its output, committed so that links to it work outside the site too, and kept
-current by a test (``tests/test_docs.py``); regenerate it with::
+current by a test (``tests/docs/test_docs.py``); regenerate it with::
 
     python -m mdpdsl.cli.docgen cli > docs/cli.md
 

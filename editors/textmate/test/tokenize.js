@@ -3,7 +3,7 @@
 //   node tokenize.js GRAMMAR.json FILE...
 //
 // Prints one JSON object: {FILE: [[line, start, end, [scope, ...]], ...], ...}, lines 0-based,
-// columns in UTF-16 code units (as VS Code counts them).  Used by tests/test_textmate_grammar.py.
+// columns in UTF-16 code units (as VS Code counts them).  Used by tests/interop/test_textmate_grammar.py.
 "use strict";
 const fs = require("fs");
 const path = require("path");
