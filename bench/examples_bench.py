@@ -9,7 +9,10 @@ of ``--repeat`` runs after one warm-up.  The checkouts run in turn,
 ``--rounds`` times, so a change in machine load hits both; the best of the
 rounds is reported.  It prints both times and their ratio
 (this / other), and a digest of each compiled model's matrices (P, R, mask,
-terminal, initial distribution): the digests must agree -- the same numbers.
+terminal, initial distribution; integers hashed as int64 and reals as float64,
+so a narrower index type is still the same numbers): the digests must agree.
+An example the other checkout does not have is timed here only and left out
+of the ratios.
 """
 
 from __future__ import annotations
@@ -50,7 +53,8 @@ check, mir = timed(lambda: mdpdsl.check_file(path, params))
 build, m = timed(lambda: compile_ir(mir, max_states=None))
 h = hashlib.sha256()
 for a in (m.P.indptr, m.P.indices, m.P.data, m.R, m.mask, m.terminal, m.init_index, m.init_prob):
-    a = np.ascontiguousarray(a)
+    a = np.asarray(a)
+    a = np.ascontiguousarray(a.astype({"i": np.int64, "u": np.int64, "f": np.float64}.get(a.dtype.kind, a.dtype)))
     h.update(str(a.dtype).encode() + str(a.shape).encode() + a.tobytes())
 print(json.dumps({"check": check, "compile": build, "states": m.n_states, "digest": h.hexdigest()}))
 """
@@ -76,14 +80,19 @@ def main() -> None:
     ratios = {"check": [], "compile": []}
     same = True
     for name, params in CASES:
+        here = {k: root for k, root in roots.items() if (root / "examples" / name).is_file()}
         got: dict = {}
         for _ in range(args.rounds):
-            for k, root in roots.items():
+            for k, root in here.items():
                 run = _run(root, name, params, args.repeat)
                 best = got.setdefault(k, run)
                 for key in ("check", "compile"):
                     best[key] = min(best[key], run[key])
-        t, o = got["this"], got["other"]
+        t, o = got["this"], got.get("other")
+        if o is None:
+            print(f"| {name} | {' '.join(f'{k}={v}' for k, v in params.items())} | {t['states']:,} "
+                  f"| {t['check']:.4f} / — | — | {t['compile']:.4f} / — | — | not in other |", flush=True)
+            continue
         for key in ratios:
             ratios[key].append(t[key] / o[key])
         same &= t["digest"] == o["digest"]
