@@ -161,37 +161,14 @@ def _rehash(tkeys, tslot, need):
 
 
 @njit(cache=True, nogil=True)
-def _grow_i64(a, n, need):
+def _grow(a, n, need):
+    """``a`` with room for ``need`` entries (its first ``n`` kept): doubled as often as needed, same dtype."""
     if need <= a.size:
         return a
     cap = max(a.size, 16)
     while cap < need:
         cap *= 2
     b = np.empty(cap, dtype=a.dtype)
-    b[:n] = a[:n]
-    return b
-
-
-@njit(cache=True, nogil=True)
-def _grow_f64(a, n, need):
-    if need <= a.size:
-        return a
-    cap = max(a.size, 16)
-    while cap < need:
-        cap *= 2
-    b = np.empty(cap)
-    b[:n] = a[:n]
-    return b
-
-
-@njit(cache=True, nogil=True)
-def _grow_i32(a, n, need):
-    if need <= a.size:
-        return a
-    cap = max(a.size, 16)
-    while cap < need:
-        cap *= 2
-    b = np.empty(cap, dtype=np.int32)
     b[:n] = a[:n]
     return b
 
@@ -226,10 +203,10 @@ def _tres(dense, tkeys, tslot, skey, V, best, n, extra):
     """Room for ``extra`` more states."""
     need = n + extra
     if dense:
-        return tkeys, tslot, _grow_i64(skey, n, need), V, best
+        return tkeys, tslot, _grow(skey, n, need), V, best
     else:
         tkeys, tslot = _rehash(tkeys, tslot, need)
-        return tkeys, tslot, _grow_i64(skey, n, need), _grow_f64(V, n, need), _grow_i32(best, n, need)
+        return tkeys, tslot, _grow(skey, n, need), _grow(V, n, need), _grow(best, n, need)
 
 
 @njit(cache=True, nogil=True)
@@ -249,8 +226,8 @@ def _mins(dense, mkeys, mslot, mval, mdec, key, mn):
         return mkeys, mslot, mval, mdec
     else:
         mkeys, mslot = _rehash(mkeys, mslot, mn + 1)
-        mval = _grow_f64(mval, mn, mn + 1)
-        mdec = _grow_i32(mdec, mn, mn + 1)
+        mval = _grow(mval, mn, mn + 1)
+        mdec = _grow(mdec, mn, mn + 1)
         _hput(mkeys, mslot, key, mn)
         mval[mn] = np.nan
         mdec[mn] = -1
@@ -384,11 +361,11 @@ def _lz_build(Dm, Op, St, Lz, o, g, z0, y0):
         ne = ptr[nrow]
         m = len(acc)
         if nrow + 2 > ptr.size:
-            ptr = _grow_i64(ptr, nrow + 1, 2 * ptr.size)
-        ez = _grow_i64(ez, ne, ne + m)
-        ey = _grow_i64(ey, ne, ne + m)
-        ew = _grow_f64(ew, ne, ne + m)
-        er = _grow_f64(er, nrow, nrow + 1)
+            ptr = _grow(ptr, nrow + 1, 2 * ptr.size)
+        ez = _grow(ez, ne, ne + m)
+        ey = _grow(ey, ne, ne + m)
+        ew = _grow(ew, ne, ne + m)
+        er = _grow(er, nrow, nrow + 1)
         for h, w in acc.items():
             ez[ne] = h // Y
             ey[ne] = h % Y
@@ -588,14 +565,14 @@ def hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, queries):
             continue
         _tins(dense, tkeys, tslot, skey, V, q, n)
         n += 1
-        stack = _grow_i64(stack, top, top + 1)
+        stack = _grow(stack, top, top + 1)
         stack[top] = q
         top += 1
     while top > 0:
         top -= 1
         key = stack[top]
         tkeys, tslot, skey, V, best = _tres(dense, tkeys, tslot, skey, V, best, n, Dm.max_succ)
-        stack = _grow_i64(stack, top, top + Dm.max_succ)
+        stack = _grow(stack, top, top + Dm.max_succ)
         top, n = _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, n, dig, 0, Dm.NO, True)
     new = n - n0
     if new:
@@ -723,7 +700,7 @@ def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
             for e in range(ptr[row], ptr[row + 1]):
                 k2 = (base + ey[e] * st) * nZ + ez[e]
                 if _tfind(dense, tkeys, tslot, V, k2) < 0:
-                    fresh = _grow_i64(fresh, nf, nf + 1)
+                    fresh = _grow(fresh, nf, nf + 1)
                     fresh[nf] = k2
                     nf += 1
     if nf:
@@ -753,7 +730,7 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
             continue
         mkeys, mslot, mval, mdec = _mins(dense, mkeys, mslot, mval, mdec, q, mn)  # visited, not evaluated yet
         mn += 1
-        visited = _grow_i64(visited, nvis, nvis + 1)
+        visited = _grow(visited, nvis, nvis + 1)
         visited[nvis] = q
         nvis += 1
     out_keys = np.empty(max(16, Dm.n_out + 1), dtype=np.int64)
@@ -783,11 +760,11 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
                 if d != b and (d < NC or np.isnan(qa[d])):
                     continue
                 m, r, _a = _step(Dm, Op, St, q, d, out_keys, out_p, dig)
-                c_dec = _grow_i64(c_dec, nc, nc + 1)
-                c_rew = _grow_f64(c_rew, nc, nc + 1)
-                c_ptr = _grow_i64(c_ptr, nc + 1, nc + 2)
-                e_key = _grow_i64(e_key, ne, ne + m)
-                e_p = _grow_f64(e_p, ne, ne + m)
+                c_dec = _grow(c_dec, nc, nc + 1)
+                c_rew = _grow(c_rew, nc, nc + 1)
+                c_ptr = _grow(c_ptr, nc + 1, nc + 2)
+                e_key = _grow(e_key, ne, ne + m)
+                e_p = _grow(e_p, ne, ne + m)
                 c_dec[nc] = d
                 c_rew[nc] = r
                 for i in range(m):
@@ -799,13 +776,13 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
                         continue
                     mkeys, mslot, mval, mdec = _mins(dense, mkeys, mslot, mval, mdec, k2, mn)
                     mn += 1
-                    visited = _grow_i64(visited, nvis, nvis + 1)
+                    visited = _grow(visited, nvis, nvis + 1)
                     visited[nvis] = k2
                     nvis += 1
                 nc += 1
                 c_ptr[nc] = ne
             done += 1
-            st_ptr = _grow_i64(st_ptr, done, done + 1)
+            st_ptr = _grow(st_ptr, done, done + 1)
             st_ptr[done] = nc
     if nvis:
         clocks = np.empty(nvis, dtype=np.int64)
@@ -1185,9 +1162,9 @@ def ctrl_path(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, m
         prob[m] = out_p[j]
         for i in range(cnt):
             if i != j and out_p[i] >= threshold and out_keys[i] >= 0:
-                alt_step = _grow_i64(alt_step, na, na + 1)
-                alt_key = _grow_i64(alt_key, na, na + 1)
-                alt_p = _grow_f64(alt_p, na, na + 1)
+                alt_step = _grow(alt_step, na, na + 1)
+                alt_key = _grow(alt_key, na, na + 1)
+                alt_p = _grow(alt_p, na, na + 1)
                 alt_step[na] = m
                 alt_key[na] = out_keys[i]
                 alt_p[na] = out_p[i]
@@ -1276,17 +1253,17 @@ def hl_edges(Dm, Op, St, dense, tkeys, tslot, V, best, keys):
             g, y, st = _gid(Op.otarget, Op.loff, St.cstride, St.ysize, dig, o, z)
             if not _offered(Op.stop, Op.oreq_t, Op.oreq_y, dig, o, g):
                 continue
-            rs = _grow_i64(rs, nr, nr + 1)
-            ra = _grow_i64(ra, nr, nr + 1)
-            rr = _grow_f64(rr, nr, nr + 1)
+            rs = _grow(rs, nr, nr + 1)
+            ra = _grow(ra, nr, nr + 1)
+            rr = _grow(rr, nr, nr + 1)
             rs[nr] = si
             ra[nr] = o
             rr[nr] = Op.Ropt[g]
             base = c - y * st
             for e in range(Op.Eptr[g], Op.Eptr[g + 1]):
-                es = _grow_i64(es, ne, ne + 1)
-                ek = _grow_i64(ek, ne, ne + 1)
-                ew = _grow_f64(ew, ne, ne + 1)
+                es = _grow(es, ne, ne + 1)
+                ek = _grow(ek, ne, ne + 1)
+                ew = _grow(ew, ne, ne + 1)
                 es[ne] = nr
                 ek[ne] = (base + Op.Ey[e] * st) * nZ + Op.Ez[e]
                 ew[ne] = Op.Ew[e]
@@ -1299,18 +1276,18 @@ def hl_edges(Dm, Op, St, dense, tkeys, tslot, V, best, keys):
                     continue
                 m, r, _a = _step(Dm, Op, St, key, Dm.NC + a, out_keys, out_p, dig)
                 _digits(St.cstride, St.ysize, K, c, dig)
-                rs = _grow_i64(rs, nr, nr + 1)
-                ra = _grow_i64(ra, nr, nr + 1)
-                rr = _grow_f64(rr, nr, nr + 1)
+                rs = _grow(rs, nr, nr + 1)
+                ra = _grow(ra, nr, nr + 1)
+                rr = _grow(rr, nr, nr + 1)
                 rs[nr] = si
                 ra[nr] = Dm.NC + a
                 rr[nr] = r
                 for i in range(m):
                     if out_keys[i] < 0:
                         continue
-                    es = _grow_i64(es, ne, ne + 1)
-                    ek = _grow_i64(ek, ne, ne + 1)
-                    ew = _grow_f64(ew, ne, ne + 1)
+                    es = _grow(es, ne, ne + 1)
+                    ek = _grow(ek, ne, ne + 1)
+                    ew = _grow(ew, ne, ne + 1)
                     es[ne] = nr
                     ek[ne] = out_keys[i]
                     ew[ne] = Dm.gamma * out_p[i]
