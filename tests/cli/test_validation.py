@@ -21,6 +21,7 @@ import threading
 import numpy as np
 import pytest
 from support.paths import ROOT
+from support.texts import FOREST
 
 import mdpdsl
 from mdpdsl.cli import main as cli_main
@@ -33,17 +34,6 @@ from mdpdsl.solvers import solve
 EXAMPLES = ROOT / "examples"
 ROVER = EXAMPLES / "rover_visit.mdp"
 
-FOREST = """\
-mdp forest
-param S = 3
-param p = 0.1
-discount 0.96
-state age : 0..S - 1 init 0
-action wait : p : age' = 0 | 1 - p : age' = min(age + 1, S - 1)
-action cut  : age' = 0
-reward wait_old : 4 when age == S - 1 on wait
-reward cut_wood : (if age == S - 1 then 2.0 else if age == 0 then 0.0 else 1.0) on cut
-"""
 
 
 def run(*argv) -> tuple[int, str, str]:
