@@ -261,6 +261,34 @@ def test_all_exact_backends_agree_on_every_example(example, params):
         assert pol.converged, b
 
 
+EVERY_EXAMPLE = [
+    ("puterman.mdp", {}), ("forest.mdp", {}), ("slippery_grid.mdp", {}), ("rover_visit.mdp", {"N": 8}),
+    ("rover_measure.mdp", {"N": 6}), ("rover_measure_drill.mdp", {}), ("rover_targets.mdp", {"N": 8, "TARGETS": 3}),
+    ("helicopter.mdp", {}), ("jack_car_rental.mdp", {}), ("gambler.mdp", {}), ("site_survey.mdp", {}),
+]
+
+
+@pytest.mark.parametrize("example,params", EVERY_EXAMPLE, ids=lambda v: v if isinstance(v, str) else "")
+def test_every_exact_backend_agrees_to_1e_12_on_every_example(example, params):
+    """vi, gs, numba, pi, matrixfree (and backward with a clock) against each other, relative to the values' size,
+    and against an independent dense value iteration where the model is small enough to hold densely."""
+    from support.indep import dense_model, value_iteration
+
+    mir = mdpdsl.check_file(EXAMPLES / example, params)
+    m = mdpdsl.lower.compile_ir(mir)
+    names = EXACT + (["backward"] if m.layers is not None else [])
+    values = {b: solve(m, b, **exact_options(b)).values for b in names}
+    values["matrixfree"] = solve(mir, "matrixfree", **exact_options("vi")).values
+    ref = values["backward" if m.layers is not None else "pi"]
+    scale = max(1.0, float(np.max(np.abs(ref))))
+    for b, v in values.items():
+        assert np.max(np.abs(v - ref)) <= 1e-12 * scale, (b, np.max(np.abs(v - ref)))
+    if m.n_states * m.n_states * m.n_actions <= 3e7:
+        P, R, mask = dense_model(m)
+        indep = value_iteration(P, R, mask, m.discount, tol=1e-14 * scale)
+        assert np.max(np.abs(indep - ref)) <= 1e-12 * scale
+
+
 def test_simulate_does_not_modify_the_start_states_it_is_given():
     # Experiments reuse one array of start states for every solver.
     m = mdpdsl.compile_file(EXAMPLES / "rover_visit.mdp")
