@@ -16,8 +16,6 @@ files, even for root) and ``/proc`` stand in for an unwritable directory.
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import os
 import signal
@@ -29,11 +27,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support.inprocess import run
 from support.paths import ROOT
 from support.texts import FOREST
 
 import mdpdsl
-from mdpdsl.cli import main as cli_main
 from mdpdsl.errors import MdpdslError
 from mdpdsl.files import atomic_write, check_output, dumps_json, guard_outputs, note_input
 from mdpdsl.policy import load_policy
@@ -55,15 +53,6 @@ reward r : W[k]
 """
 
 
-def run(*argv) -> tuple[int, str, str]:
-    """``mdpdsl ARGV`` in this process: (exit code, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = cli_main([str(a) for a in argv])
-        except SystemExit as exc:  # argparse: a malformed command line
-            rc = exc.code
-    return rc, out.getvalue(), err.getvalue()
 
 
 def assert_diagnostic(result, code: str, *fragments: str) -> None:

@@ -10,8 +10,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import os
 import subprocess
@@ -20,11 +18,11 @@ import threading
 
 import numpy as np
 import pytest
+from support.inprocess import run
 from support.paths import ROOT
 from support.texts import FOREST
 
 import mdpdsl
-from mdpdsl.cli import main as cli_main
 from mdpdsl.errors import MdpdslError
 from mdpdsl.parallel.executors import make_executor
 from mdpdsl.parallel.study import study
@@ -36,15 +34,6 @@ ROVER = EXAMPLES / "rover_visit.mdp"
 
 
 
-def run(*argv) -> tuple[int, str, str]:
-    """``mdpdsl ARGV`` in this process: (exit code, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = cli_main([str(a) for a in argv])
-        except SystemExit as exc:  # argparse: a malformed command line
-            rc = exc.code
-    return rc, out.getvalue(), err.getvalue()
 
 
 def diagnostic(result, code: str) -> str:
