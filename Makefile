@@ -26,7 +26,7 @@ setup: $(STAMP) $(TM_STAMP)
 demo: $(STAMP)
 	@mkdir -p out
 	$(BIN)/mdpdsl solve examples/rover_visit.mdp --at x=6,y=7
-	$(BIN)/mdpdsl solve examples/rover_visit.mdp --bilevel -o out/mission.npz
+	$(BIN)/mdpdsl solve examples/rover_visit.mdp --bilevel -o out/mission.npz --force
 	$(BIN)/mdpdsl plan examples/rover_visit.mdp --policy out/mission.npz --from x=2,y=9,t=5,visited[2]=true
 
 test: $(STAMP) $(TM_STAMP)
