@@ -12,9 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
-import threading
 
 import numpy as np
 import pytest
@@ -382,47 +379,16 @@ def test_lsp_data_root_end_to_end(tree):
     doc = tree / "root" / "models" / "m.mdp"
     text = LOADS.replace("{path}", "../../outside.csv")
     doc.write_text(text)
-    proc = subprocess.Popen([sys.executable, "-m", "mdpdsl", "lsp", "--data-root", str(tree / "root")],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    messages: list = []
-    got = threading.Event()
+    from support.lsp_client import Client
 
-    def read():
-        out = proc.stdout
-        while True:
-            length = None
-            while True:
-                line = out.readline()
-                if not line:
-                    return
-                line = line.decode().strip()
-                if not line:
-                    break
-                key, value = line.split(":", 1)
-                if key.lower() == "content-length":
-                    length = int(value)
-            msg = json.loads(out.read(length))
-            messages.append(msg)
-            if msg.get("method") == "textDocument/publishDiagnostics":
-                got.set()
-
-    def send(obj):
-        data = json.dumps(obj).encode()
-        proc.stdin.write(f"Content-Length: {len(data)}\r\n\r\n".encode() + data)
-        proc.stdin.flush()
-
-    threading.Thread(target=read, daemon=True).start()
+    c = Client("--data-root", str(tree / "root"))
     try:
-        send({"jsonrpc": "2.0", "id": 1, "method": "initialize",
-              "params": {"processId": os.getpid(), "rootUri": tree.as_uri(), "capabilities": {}}})
-        send({"jsonrpc": "2.0", "method": "initialized", "params": {}})
-        send({"jsonrpc": "2.0", "method": "textDocument/didOpen",
-              "params": {"textDocument": {"uri": doc.as_uri(), "languageId": "mdp", "version": 1, "text": text}}})
-        assert got.wait(60), messages
-        (diag,) = [m for m in messages if m.get("method") == "textDocument/publishDiagnostics"][0]["params"]["diagnostics"]
+        c.request("initialize", {"processId": os.getpid(), "rootUri": tree.as_uri(), "capabilities": {}}, timeout=60)
+        c.notify("initialized", {})
+        c.notify("textDocument/didOpen",
+                 {"textDocument": {"uri": doc.as_uri(), "languageId": "mdp", "version": 1, "text": text}})
+        (diag,) = c.diagnostics(doc.as_uri(), timeout=60)
         assert diag["code"] == "E806"
         assert diag["message"].startswith("data file outside the data root: ../../outside.csv"), diag["message"]
     finally:
-        proc.kill()
-        proc.communicate()
+        c.close()
