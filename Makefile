@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 TM_TEST  := editors/textmate/test
 TM_STAMP := $(TM_TEST)/node_modules/.installed
 
-.PHONY: setup demo test test-slow docs bench clean reproduce
+.PHONY: setup bytecode demo test test-slow docs bench clean reproduce
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,15 +21,21 @@ $(TM_STAMP): $(TM_TEST)/package.json $(TM_TEST)/package-lock.json
 		|| echo "npm ci failed: tests/interop/test_textmate_grammar.py will skip its engine tests"; \
 	else echo "npm not found: tests/interop/test_textmate_grammar.py will skip its engine tests"; fi
 
-setup: $(STAMP) $(TM_STAMP)
+# Byte-compile the package: an editable install leaves that to the first import, which writes nothing
+# when PYTHONDONTWRITEBYTECODE is set, and then every mdpdsl process compiles ~50 modules afresh (~0.1 s
+# of start-up).  Quick when nothing changed.
+bytecode: $(STAMP)
+	@$(BIN)/python -m compileall -q mdpdsl
 
-demo: $(STAMP)
+setup: $(STAMP) $(TM_STAMP) bytecode
+
+demo: $(STAMP) bytecode
 	@mkdir -p out
 	$(BIN)/mdpdsl solve examples/rover_visit.mdp --at x=6,y=7
 	$(BIN)/mdpdsl solve examples/rover_visit.mdp --bilevel -o out/mission.npz --force
 	$(BIN)/mdpdsl plan examples/rover_visit.mdp --policy out/mission.npz --from x=2,y=9,t=5,visited[2]=true
 
-test: $(STAMP) $(TM_STAMP)
+test: $(STAMP) $(TM_STAMP) bytecode
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 

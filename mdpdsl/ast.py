@@ -7,56 +7,57 @@ the source it came from so later stages can point at it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import field
 from typing import Optional, Union
 
 from .errors import Span
+from .records import Record, record
 
 # --------------------------------------------------------------------- expressions
 
 
-@dataclass
-class Name:
+@record
+class Name(Record):
     ident: str
     span: Span
 
 
-@dataclass
-class IntLit:
+@record
+class IntLit(Record):
     value: int
     span: Span
 
 
-@dataclass
-class RealLit:
+@record
+class RealLit(Record):
     value: float
     text: str
     span: Span
 
 
-@dataclass
-class BoolLit:
+@record
+class BoolLit(Record):
     value: bool
     span: Span
 
 
-@dataclass
-class ActionVar:
+@record
+class ActionVar(Record):
     """The keyword ``action`` inside a reward: the action being taken."""
 
     span: Span
 
 
-@dataclass
-class Call:
+@record
+class Call(Record):
     fn: str
     args: list["Expr"]
     span: Span
     fn_span: Span
 
 
-@dataclass
-class Index:
+@record
+class Index(Record):
     """``name[args]``: a table lookup or a member of a state family."""
 
     name: str
@@ -65,46 +66,46 @@ class Index:
     name_span: Span
 
 
-@dataclass
-class Unary:
+@record
+class Unary(Record):
     op: str  # "-" or "not"
     operand: "Expr"
     span: Span
 
 
-@dataclass
-class Binary:
+@record
+class Binary(Record):
     op: str  # + - * / // % ^ and or
     left: "Expr"
     right: "Expr"
     span: Span
 
 
-@dataclass
-class Compare:
+@record
+class Compare(Record):
     op: str
     left: "Expr"
     right: "Expr"
     span: Span
 
 
-@dataclass
-class Member:
+@record
+class Member(Record):
     item: "Expr"
     container: "SetExpr"
     span: Span
 
 
-@dataclass
-class Cond:
+@record
+class Cond(Record):
     test: "Expr"
     then: "Expr"
     orelse: "Expr"
     span: Span
 
 
-@dataclass
-class Aggregate:
+@record
+class Aggregate(Record):
     kind: str  # sum exists forall count min max
     var: str
     domain: "SetExpr"
@@ -112,22 +113,22 @@ class Aggregate:
     span: Span
 
 
-@dataclass
-class Tuple:
+@record
+class Tuple(Record):
     items: list["Expr"]
     span: Span
 
 
-@dataclass
-class StrLit:
+@record
+class StrLit(Record):
     """A string literal ``"..."`` (compile-time text: string parameters, comparisons)."""
 
     value: str
     span: Span
 
 
-@dataclass
-class Primed:
+@record
+class Primed(Record):
     """``x'`` or ``visited[k]'`` in an expression: the component's value in the successor state (rewards only)."""
 
     name: str
@@ -142,23 +143,23 @@ Expr = Union[Name, IntLit, RealLit, BoolLit, ActionVar, Call, Index, Unary, Bina
 # --------------------------------------------------------------------- set expressions
 
 
-@dataclass
-class SetNamed:
+@record
+class SetNamed(Record):
     """A lone expression in set position: a set's name, or a single value."""
 
     expr: Expr
     span: Span
 
 
-@dataclass
-class SetRange:
+@record
+class SetRange(Record):
     lo: Expr
     hi: Expr
     span: Span
 
 
-@dataclass
-class SetLiteral:
+@record
+class SetLiteral(Record):
     items: list[Expr]
     span: Span
 
@@ -168,29 +169,29 @@ SetExpr = Union[SetNamed, SetRange, SetLiteral]
 # --------------------------------------------------------------------- declarations
 
 
-@dataclass
-class Binder:
+@record
+class Binder(Record):
     var: str
     domain: SetExpr
     span: Span
 
 
-@dataclass
-class Discount:
+@record
+class Discount(Record):
     expr: Expr
     span: Span
 
 
-@dataclass
-class Param:
+@record
+class Param(Record):
     name: str
     expr: Expr
     span: Span
     name_span: Span
 
 
-@dataclass
-class SetDecl:
+@record
+class SetDecl(Record):
     name: str
     value: Union[SetExpr, "Load"]  # a Load: the elements come from a data file's column
     span: Span
@@ -218,35 +219,35 @@ class ElseKey:
 ELSE = ElseKey()
 
 
-@dataclass
-class MapEntry:
+@record
+class MapEntry(Record):
     key: object  # str | int | tuple | ELSE
     value: Expr
     span: Span
 
 
-@dataclass
-class Mapping:
+@record
+class Mapping(Record):
     entries: list[MapEntry]
     span: Span
 
 
-@dataclass
-class ArrayLit:
+@record
+class ArrayLit(Record):
     items: list[object]  # Expr | ArrayLit
     span: Span
 
 
-@dataclass
-class Load:
+@record
+class Load(Record):
     path: str
     column: Optional[str]
     rows: Optional["SetExpr"]
     span: Span
 
 
-@dataclass
-class ConstDecl:
+@record
+class ConstDecl(Record):
     name: str
     domains: list[tuple[Optional[str], SetExpr]]
     value: object  # Expr | Mapping | ArrayLit | Load
@@ -254,8 +255,8 @@ class ConstDecl:
     name_span: Span
 
 
-@dataclass
-class Formula:
+@record
+class Formula(Record):
     name: str
     params: list[str]
     body: Expr
@@ -263,13 +264,13 @@ class Formula:
     name_span: Span
 
 
-@dataclass
-class BoolDomain:
+@record
+class BoolDomain(Record):
     span: Span
 
 
-@dataclass
-class StateDecl:
+@record
+class StateDecl(Record):
     name: str
     binder: Optional[Binder]
     domain: Union[BoolDomain, SetExpr]
@@ -280,14 +281,14 @@ class StateDecl:
     name_span: Span
 
 
-@dataclass
-class InitDecl:
+@record
+class InitDecl(Record):
     expr: Expr
     span: Span
 
 
-@dataclass
-class Assign:
+@record
+class Assign(Record):
     target: str
     target_args: list[Expr]
     value: Expr
@@ -295,24 +296,24 @@ class Assign:
     target_span: Span
 
 
-@dataclass
-class ForUpdate:
+@record
+class ForUpdate(Record):
     var: str
     domain: SetExpr
     updates: list["Update"]
     span: Span
 
 
-@dataclass
-class Skip:
+@record
+class Skip(Record):
     span: Span
 
 
 Update = Union[Assign, ForUpdate, Skip]
 
 
-@dataclass
-class FamilyVar:
+@record
+class FamilyVar(Record):
     """One variable of an outcome family: ``r in SET``."""
 
     var: str
@@ -320,8 +321,8 @@ class FamilyVar:
     span: Span
 
 
-@dataclass
-class Outcome:
+@record
+class Outcome(Record):
     prob: Optional[Expr]
     updates: list[Update]
     span: Span
@@ -329,8 +330,8 @@ class Outcome:
     family: list[FamilyVar] = field(default_factory=list)
 
 
-@dataclass
-class ActionDecl:
+@record
+class ActionDecl(Record):
     name: str
     binder: Optional[Binder]
     guard: Optional[Expr]
@@ -339,21 +340,21 @@ class ActionDecl:
     name_span: Span
 
 
-@dataclass
-class TerminalDecl:
+@record
+class TerminalDecl(Record):
     expr: Expr
     span: Span
 
 
-@dataclass
-class ActionRef:
+@record
+class ActionRef(Record):
     name: str
     args: list[Expr]
     span: Span
 
 
-@dataclass
-class RewardDecl:
+@record
+class RewardDecl(Record):
     tag: Optional[str]
     tag_span: Optional[Span]
     name: str
@@ -365,8 +366,8 @@ class RewardDecl:
     name_span: Span
 
 
-@dataclass
-class LabelDecl:
+@record
+class LabelDecl(Record):
     """``label NAME = EXPR`` or ``label NAME[k in S] = EXPR``: a named set of states, for exports and the API."""
 
     name: str
@@ -376,41 +377,41 @@ class LabelDecl:
     name_span: Span
 
 
-@dataclass
-class GoalDecl:
+@record
+class GoalDecl(Record):
     binder: Binder
     expr: Expr
     span: Span
 
 
-@dataclass
-class HeuristicDiscount:
+@record
+class HeuristicDiscount(Record):
     mode: str
     span: Span
     mode_span: Span
 
 
-@dataclass
-class HeuristicReward:
+@record
+class HeuristicReward(Record):
     expr: Expr
     span: Span
 
 
-@dataclass
-class HeuristicLeg:
+@record
+class HeuristicLeg(Record):
     binder: Binder
     updates: list[Update]
     span: Span
 
 
-@dataclass
-class HeuristicFinish:
+@record
+class HeuristicFinish(Record):
     updates: list[Update]
     span: Span
 
 
-@dataclass
-class HeuristicArrive:
+@record
+class HeuristicArrive(Record):
     binder: Binder
     expr: Expr
     span: Span
@@ -423,8 +424,8 @@ Item = Union[
 ]
 
 
-@dataclass
-class Model:
+@record
+class Model(Record):
     name: str
     items: list[Item]
     span: Span

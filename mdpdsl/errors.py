@@ -9,7 +9,6 @@ user as a traceback.
 
 from __future__ import annotations
 
-import difflib
 import json
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping, Sequence
@@ -201,6 +200,8 @@ class MdpdslError(Exception):
 def suggest(name: str, candidates: Iterable[str]) -> str | None:
     """Return a "did you mean" hint for ``name`` among ``candidates``."""
     pool = sorted(set(candidates))
+    import difflib  # only when there is a misspelling to suggest for (start-up time)
+
     close = difflib.get_close_matches(name, pool, n=3, cutoff=0.6)
     if not close:
         lowered = {c.lower(): c for c in pool}

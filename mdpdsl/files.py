@@ -22,7 +22,6 @@ import json
 import math
 import os
 import stat
-import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -157,6 +156,8 @@ def _check_target(path: Path) -> None:
 def _temporary_beside(path: Path, prefix: Optional[str] = None) -> tuple[int, str]:
     """A new temporary file in ``path``'s directory (``E803`` when none can be created there)."""
     try:
+        import tempfile  # only commands that write files need it (start-up time)
+
         return tempfile.mkstemp(prefix=prefix or f".{path.name}.", suffix=".tmp", dir=str(path.parent))
     except OSError as exc:
         raise MdpdslError(Diagnostic("E803", f"cannot write {path}: cannot create a file in {path.parent} "

@@ -25,19 +25,20 @@ keeps working everywhere.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import field, fields, replace
 from typing import Optional
 
 import numpy as np
 
 from .errors import Span
+from .records import Record, record
 from .values import ValueDomain
 
 # --------------------------------------------------------------------- types
 
 
-@dataclass(frozen=True)
-class Ty:
+@record(frozen=True)
+class Ty(Record):
     """A value type: ``int``, ``real``, ``bool``, ``enum`` (with its set) or ``tuple``."""
 
     kind: str
@@ -70,8 +71,8 @@ def enum_ty(set_name: str) -> Ty:
 # --------------------------------------------------------------------- sets and tables
 
 
-@dataclass
-class FiniteSet:
+@record
+class FiniteSet(Record):
     """A finite, constant index set.
 
     ``kind`` is ``"enum"`` (named symbols, values are ordinals), ``"range"``
@@ -129,8 +130,8 @@ class FiniteSet:
         return self.elements.index(value)
 
 
-@dataclass
-class Table:
+@record
+class Table(Record):
     """A constant table: ``array`` indexed by ``domains`` (ranges or enums)."""
 
     name: str
@@ -143,7 +144,7 @@ class Table:
 # --------------------------------------------------------------------- expressions
 
 
-class Node:
+class Node(Record):
     """Base of IR expression nodes (structural equality, cached hash)."""
 
     __slots__ = ()
@@ -159,7 +160,7 @@ class Node:
 
 
 def _node(cls):
-    cls = dataclass(frozen=True, eq=True)(cls)
+    cls = record(cls, frozen=True)
     plain_hash = cls.__hash__
 
     def cached_hash(self):
@@ -542,8 +543,8 @@ def successor_substitute(node: Node, updates: dict, memo: Optional[dict] = None)
 # --------------------------------------------------------------------- model
 
 
-@dataclass
-class Component(ValueDomain):
+@record
+class Component(Record, ValueDomain):
     """One state component (a scalar ``state`` or one member of a family).
 
     Values are stored as *digits* ``0..size-1``: ``value - lo`` for ranges,
@@ -569,8 +570,8 @@ class Component(ValueDomain):
     ty: Ty = INT
 
 
-@dataclass(frozen=True)
-class OutcomeFamily:
+@record(frozen=True)
+class OutcomeFamily(Record):
     """The variables of an outcome family ``for r in R, q in Q: PROB : UPDATES``, outermost first.
 
     The family has one member per combination of the variables' values
@@ -591,8 +592,8 @@ class OutcomeFamily:
         return n
 
 
-@dataclass
-class OutcomeIR:
+@record
+class OutcomeIR(Record):
     prob: Node
     updates: dict  # cid -> Node (new value)
     span: Optional[Span]
@@ -610,8 +611,8 @@ def outcome_slots(action: "ActionIR") -> int:
     return sum(o.count for o in action.outcomes)
 
 
-@dataclass
-class ActionIR:
+@record
+class ActionIR(Record):
     aid: int
     name: str
     family: str
@@ -624,8 +625,8 @@ class ActionIR:
     guard_span: Optional[Span] = None
 
 
-@dataclass
-class RewardTerm:
+@record
+class RewardTerm(Record):
     name: str  # e.g. "drilling[a]"
     tag: Optional[str]  # "tgts" | "obst" | None
     family: str
@@ -637,8 +638,8 @@ class RewardTerm:
     span: Optional[Span]
 
 
-@dataclass
-class LabelIR:
+@record
+class LabelIR(Record):
     """One label: a named set of states (``label NAME = EXPR``; one per member of a family ``label NAME[k in S]``).
 
     ``name`` is the member's name (``sampled[crater]``), ``family`` the declared
@@ -654,8 +655,8 @@ class LabelIR:
     span: Optional[Span]
 
 
-@dataclass
-class HeuristicIR:
+@record
+class HeuristicIR(Record):
     discount_mode: str = "per_step"  # or "per_leg"
     reward: Optional[Node] = None
     legs: dict = field(default_factory=dict)  # target value -> OutcomeIR-like {cid: Node}
@@ -665,8 +666,8 @@ class HeuristicIR:
     spans: dict = field(default_factory=dict)
 
 
-@dataclass(frozen=True)
-class DataFileRecord:
+@record(frozen=True)
+class DataFileRecord(Record):
     """One data file a model read while it was resolved (``const ... = load "..."``).
 
     Attributes
@@ -688,8 +689,8 @@ class DataFileRecord:
     sha256: str
 
 
-@dataclass
-class ModelIR:
+@record
+class ModelIR(Record):
     """A resolved model: what :mod:`mdpdsl.lower` turns into matrices."""
 
     name: str

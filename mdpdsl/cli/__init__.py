@@ -25,7 +25,6 @@ from typing import Optional, Sequence
 
 from ..errors import MdpdslError, render
 from ..files import guard_outputs
-from .check import cmd_check, cmd_compile, cmd_fmt
 from .common import (
     COMMANDS,
     EXIT_ERROR,
@@ -46,7 +45,7 @@ from .common import (
     peak_memory_mb,
 )
 
-__all__ = ["main", "build_parser", "COMMAND_MODULES", "COMMANDS", "command", "Progress", "emit_json", "parse_params",
+__all__ = ["main", "build_parser", "command_of", "COMMAND_INDEX", "COMMAND_MODULES", "COMMANDS", "command", "Progress", "emit_json", "parse_params",
            "peak_memory_mb", "fmt_count", "EXIT_OK", "EXIT_ERROR", "EXIT_USAGE", "EXIT_NOT_CONVERGED", "EXIT_INTERNAL",
            "EXIT_INTERRUPTED", "EXIT_TERMINATED", "cmd_check", "cmd_compile", "cmd_fmt"]
 
@@ -56,8 +55,40 @@ COMMAND_MODULES: tuple[str, ...] = ("mdpdsl.cli.check", "mdpdsl.cli.solve", "mdp
                                      "mdpdsl.cli.study", "mdpdsl.cli.experiment")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``mdpdsl`` argument parser, with every subcommand of :data:`COMMAND_MODULES`."""
+#: The module that registers each subcommand, in the order ``mdpdsl --help`` lists them (a test checks this
+#: against what the modules register): a command line naming one of them imports that module only, since
+#: importing all of them costs start-up time (``mdpdsl check`` needs none of the solvers or exporters).
+COMMAND_INDEX: dict[str, str] = {
+    "check": "mdpdsl.cli.check", "compile": "mdpdsl.cli.check", "fmt": "mdpdsl.cli.check",
+    "solve": "mdpdsl.cli.solve", "simulate": "mdpdsl.cli.solve", "backends": "mdpdsl.cli.solve",
+    "plan": "mdpdsl.cli.bilevel", "export": "mdpdsl.cli.ecosystem", "lsp": "mdpdsl.cli.ecosystem",
+    "study": "mdpdsl.cli.study", "experiment": "mdpdsl.cli.experiment", "render": "mdpdsl.cli.experiment",
+}
+
+_LAZY_EXPORTS = {"cmd_check": "mdpdsl.cli.check", "cmd_compile": "mdpdsl.cli.check", "cmd_fmt": "mdpdsl.cli.check"}
+
+
+def __getattr__(name: str):
+    # ``mdpdsl.cli.cmd_check`` and friends stay importable without loading their module with the package.
+    if name in _LAZY_EXPORTS:
+        return getattr(importlib.import_module(_LAZY_EXPORTS[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def command_of(argv: Sequence[str]) -> Optional[str]:
+    """The subcommand ``argv`` runs if it names one first (options before it mean ``None``)."""
+    return argv[0] if argv and argv[0] in COMMAND_INDEX else None
+
+
+def build_parser(command: Optional[str] = None) -> argparse.ArgumentParser:
+    """The ``mdpdsl`` argument parser.
+
+    Parameters
+    ----------
+    command : str, optional
+        A subcommand of :data:`COMMAND_INDEX`: only the module registering it is imported, so the parser
+        knows that module's subcommands only.  By default every module of :data:`COMMAND_MODULES` is.
+    """
     from .. import __version__
 
     parser = argparse.ArgumentParser(
@@ -69,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"mdpdsl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
+    for name in COMMAND_MODULES if command not in COMMAND_INDEX else (COMMAND_INDEX[command],):
         importlib.import_module(name).register(sub)
     return parser
 
@@ -100,7 +131,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     # Numba colours its error messages through colorama, whose exit handler then writes ESC[0m to a
     # stdout that is a terminal -- and under mpiexec it is one (a pty), so `--json | json.tool` broke.
     os.environ.setdefault("NUMBA_DISABLE_ERROR_MESSAGE_HIGHLIGHTING", "1")
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(command_of(argv))
     args = parser.parse_args(argv)
     if not args.command:
         parser.print_help(sys.stderr)

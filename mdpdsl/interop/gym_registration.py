@@ -14,8 +14,6 @@ environment either; :mod:`mdpdsl.interop.gym_env` is imported by
 
 from __future__ import annotations
 
-import importlib.abc
-import importlib.util
 import sys
 import warnings
 
@@ -42,7 +40,9 @@ def _register_quietly(gym) -> None:
         warnings.warn(f"mdpdsl could not register {ENV_ID} with Gymnasium: {exc}", RuntimeWarning, stacklevel=2)
 
 
-class _RegisteringLoader(importlib.abc.Loader):
+# The import protocol is duck-typed: plain classes, since importing importlib.abc would cost every
+# ``import mdpdsl`` ~9 ms (it imports importlib.resources).
+class _RegisteringLoader:
     """Gymnasium's own loader, followed by the registration."""
 
     def __init__(self, loader):
@@ -59,12 +59,14 @@ class _RegisteringLoader(importlib.abc.Loader):
         return getattr(self._loader, name)
 
 
-class _GymnasiumHook(importlib.abc.MetaPathFinder):
+class _GymnasiumHook:
     """Finds ``gymnasium`` like the other finders would, with a loader that registers after executing it."""
 
     def find_spec(self, fullname, path=None, target=None):
         if fullname != "gymnasium":
             return None
+        import importlib.util
+
         _uninstall()  # one shot; also keeps find_spec below from finding this hook again
         spec = importlib.util.find_spec(fullname)
         if spec is None or spec.loader is None:

@@ -7,7 +7,6 @@ file read on the context (see :class:`~mdpdsl.ir.DataFileRecord`).
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import io
 import math
@@ -249,6 +248,8 @@ class DataFileLoader(Job):
 
     def csv_grid(self, path: Path, text: str, load: ast.Load) -> Optional[tuple]:
         """``(header or None, data rows)`` of a CSV file, cells stripped; ``None`` (reported) if empty or ragged."""
+        import csv  # only models with CSV data files pay for it (start-up time)
+
         rows = [[c.strip() for c in r] for r in csv.reader(io.StringIO(text)) if r and any(c.strip() for c in r)]
         if not rows:
             self.ctx.error("E503", f"{path.name} is empty", load.span)

@@ -166,7 +166,8 @@ class StateBuilder(Job):
             if d is None:
                 return None
             digits.append(d)
-        return np.unique(np.asarray(digits, dtype=np.int64))
+        # sorted(set()) rather than np.unique, whose first call imports numpy.ma (start-up time)
+        return np.array(sorted(set(digits)), dtype=np.int64)
 
     def init_digit(self, comp: ir.Component, fs: ir.FiniteSet, v, span) -> Optional[int]:
         error = self.ctx.error
