@@ -1,6 +1,7 @@
 """Bi-level quality, speed and memory (not a test): the exact fidelity against the flat optimum.
 
     python bench/bilevel_bench.py [--write docs/bilevel.md] [--audit 200] [--only helicopter]
+    python bench/bilevel_bench.py --audit 0 --only "rover_visit.mdp N=50" --only "helicopter.mdp defaults"
 
 For every example with a bi-level structure and the Experiment 3 ladder
 (rover_visit N = 10..50, T = 2N), three fresh processes each: the flat model
@@ -43,12 +44,16 @@ COLUMNS = [("model", "model"), ("params", "params"), ("K", "K"), ("flat states",
            ("within", "audit within 1 %")]
 
 
+def _params_text(params: dict) -> str:
+    return " ".join(f"{k}={v}" for k, v in params.items()) or "defaults"
+
+
 def run_case(name: str, params: dict, n_audit: int) -> dict:
     """One row: flat and bi-level solves in separate processes, then the audit."""
     pargs = [x for k, v in params.items() for x in ("-p", f"{k}={v}")]
     flat = cli_json("solve", EXAMPLES / name, *pargs, "--backend", "backward")
     bl = cli_json("solve", EXAMPLES / name, *pargs, "--bilevel")
-    row = {"model": name, "params": " ".join(f"{k}={v}" for k, v in params.items()) or "defaults",
+    row = {"model": name, "params": _params_text(params),
            "K": None, "flat states": flat["states"], "flat optimum": flat["value_at_init"],
            "flat s": flat["solve_seconds"], "bi-level s": bl["solve_seconds"],
            "time fraction": bl["solve_seconds"] / flat["solve_seconds"],
@@ -65,13 +70,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--write", metavar="MD", help="also write the table to this markdown file")
     ap.add_argument("--audit", type=int, default=200, help="audited states per case (0: no audit)")
-    ap.add_argument("--only", default=None, help="only the cases whose model name contains this")
+    ap.add_argument("--only", action="append", default=None,
+                    help="only the cases whose 'model params' text contains this, e.g. 'helicopter' or "
+                         "'rover_targets.mdp TARGETS=5' ('defaults' for no parameters); may be repeated")
     args = ap.parse_args()
     note = load_note()
     print(f"# bi-level benchmark ({note})")
     rows = []
     for name, params in CASES:
-        if args.only and args.only not in name:
+        if args.only and not any(o in f"{name} {_params_text(params)}" for o in args.only):
             continue
         r = run_case(name, params, args.audit)
         r["K"] = derive(mdpdsl.check_file(EXAMPLES / name, params)).n_targets

@@ -301,9 +301,11 @@ class BiLevel:
         t0 = time.perf_counter()
         exact = self.fidelity == "exact"
         ks = list(range(len(self.structure.targets))) + [None]
-        from ..parallel.executors import as_executor
+        ex = executor or self.executor
+        if ex is not None:
+            from ..parallel.executors import as_executor
 
-        ex = as_executor(executor or self.executor)
+            ex = as_executor(ex)
         own = ex is None
         if own:
             ex = ThreadPoolExecutor(max_workers=max(1, min(len(ks), os.cpu_count() or 1)))

@@ -200,6 +200,7 @@ def flat_step(bl):
                 if arr is None:
                     continue
                 val = np.ascontiguousarray(np.broadcast_to(np.asarray(arr, dtype=np.float64), (n * V,)))
+                val.flags.writeable = False  # copied or not, one array type: one numba signature to load
                 bad = kernels.add_term(val, av2, V, a, -1 if j is None else j, name in obst, owner, ysize, r0, lo, rr)
                 if bad >= 0:
                     _unsound(bl, a, j, "pays a reward of", int(codes[bad]))
@@ -223,7 +224,32 @@ def flat_step(bl):
     kernels.step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch)
     F = kernels.FlatStep(np.int64(nZ), np.int64(nZ // m.clock.size), np.int64(K), np.int64(A), np.int64(O),
                          ysize, term_z, avail, pp, pz, pg, r0, rrow, rrv, owner, touch, ev)
+    _return_freed_memory()
     return F, goals
+
+
+def _return_freed_memory() -> None:
+    """Hand the memory the chunks above freed back to the operating system (glibc only; elsewhere nothing).
+
+    The evaluator's chunk arrays are freed into the heap between the small
+    arrays that stay (the paid rows), which keeps glibc from trimming it:
+    ~40 MB on a 250 k-state telemetry, which the options built next (larger
+    arrays, other threads) would not reuse and the peak would count.
+    """
+    global _MALLOC_TRIM
+    if _MALLOC_TRIM is None:
+        try:
+            import ctypes
+
+            _MALLOC_TRIM = ctypes.CDLL(None).malloc_trim
+            _MALLOC_TRIM.argtypes = [ctypes.c_size_t]
+        except (OSError, AttributeError):  # not glibc
+            _MALLOC_TRIM = False
+    if _MALLOC_TRIM:
+        _MALLOC_TRIM(0)
+
+
+_MALLOC_TRIM = None
 
 
 def _unsound(bl, a: int, i: int, what: str, code: int):
@@ -301,6 +327,11 @@ class ExactLow:
             got = to_compiled(self._bl, self)[0]
             self.__dict__["_model"] = got
         return got
+
+
+def action_dtype(F) -> type:
+    """The dtype of the options' flat actions (``-1``: none): int16 while the actions fit."""
+    return np.int16 if int(F.n_actions) < 2 ** 15 else np.int64
 
 
 def _allowed(bl, k: Optional[int]) -> np.ndarray:
@@ -381,11 +412,10 @@ def solve_variants(bl, F, base: list, executor=None) -> list:
         t0 = time.perf_counter()
         lk = base[k]
         Hm = np.stack([h for *_x, h in todo])
-        values, actions, iterations = _solve_exits(bl, F, k, lk.ysize, _allowed(bl, k), Hm, lk.reach)
+        actions, iterations = _solve_exits(bl, F, k, lk.ysize, _allowed(bl, k), Hm, lk.reach)
         dt = (time.perf_counter() - t0) / len(todo)
-        adt = np.int16 if F.n_actions < 2 ** 15 else np.int64
         # these options' values are not used again (only their policies): not kept
-        return [ExactLow(label, k, exit, lk.ysize, None, actions[m].astype(adt), lk.reach, lk.goal, req,
+        return [ExactLow(label, k, exit, lk.ysize, None, actions[m], lk.reach, lk.goal, req,
                          iterations=iterations, solve_seconds=dt)
                 for m, (label, exit, req, _h) in enumerate(todo)]
 
@@ -395,17 +425,19 @@ def solve_variants(bl, F, base: list, executor=None) -> list:
 
 
 def _solve_exits(bl, F, t, Y, allowed, H, reach):
-    """Values, flat actions and sweeps of a target's low level for each exit value ``H[m]``."""
+    """Flat actions (one row per exit value ``H[m]``) and sweeps of a target's low level (the values are
+    not kept: only these options' policies are used)."""
     from . import kernels
 
     if bl.backend != "backward" or bl.max_iter is not None:
         got = [_generic_solve(bl, F, t, Y, allowed, h, reach) for h in H]
-        return np.stack([g[0] for g in got]), np.stack([g[1] for g in got]), got[0][2]
+        return np.stack([g[1] for g in got]), got[0][2]
     S = int(F.nZ) * Y
     values = np.zeros((S, H.shape[0]))
-    actions = np.full((S, H.shape[0]), -1, dtype=np.int64)
+    actions = np.full((S, H.shape[0]), -1, dtype=action_dtype(F))
     kernels.low_solve_exits(F, t, Y, allowed, np.ascontiguousarray(H.T), reach, float(bl.ir.discount), values, actions)
-    return np.ascontiguousarray(values.T), np.ascontiguousarray(actions.T), int(bl.ir.clock.size)
+    del values
+    return np.ascontiguousarray(actions.T), int(bl.ir.clock.size)
 
 
 def _solve(bl, F, t, Y, allowed, exit_h, reach):
@@ -416,7 +448,7 @@ def _solve(bl, F, t, Y, allowed, exit_h, reach):
         return _generic_solve(bl, F, t, Y, allowed, exit_h, reach)
     nZ = int(F.nZ)
     values = np.zeros(nZ * Y)
-    actions = np.full(nZ * Y, -1, dtype=np.int64)
+    actions = np.full(nZ * Y, -1, dtype=action_dtype(F))
     h = exit_h if exit_h is not None else np.zeros(nZ)
     kernels.low_solve(F, t, Y, allowed, h, exit_h is not None, reach, float(bl.ir.discount), values, actions)
     return values, actions, int(bl.ir.clock.size)
@@ -464,7 +496,7 @@ def _generic_solve(bl, F, t, Y, allowed, exit_h, reach):
     pol = solve(model, bl.backend, max_iter=bl.max_iter)
     actions = np.where(pol.actions >= 0, acts[np.maximum(pol.actions, 0)], -1)
     values = np.where(done & ~F.term_z[z], exit_h[z] if exit_h is not None else 0.0, pol.values)
-    return np.asarray(values, dtype=np.float64), actions.astype(np.int64), int(pol.iterations)
+    return np.asarray(values, dtype=np.float64), actions.astype(action_dtype(F)), int(pol.iterations)
 
 
 def build_options(bl, F, lows) -> tuple:
@@ -589,8 +621,7 @@ class ExactHighLevel:
             ew[e_off:e_off + m] = c
             e_off += m
             low.om = None  # free as we go
-        adt = np.int16 if F.n_actions < 2 ** 15 else np.int64
-        pol = np.empty(int(loff[-1]), dtype=adt)
+        pol = np.empty(int(loff[-1]), dtype=action_dtype(F))
         stop = np.empty(int(loff[-1]), dtype=bool)
         for o, low in enumerate(lows):
             pol[loff[o]:loff[o + 1]] = low.actions

@@ -2,10 +2,11 @@
 
 The ``exact`` fidelity (:mod:`.exact`) keeps, per process:
 
-- the interpreter, numpy, scipy and numba with its LLVM (a fixed base,
+- the interpreter, numpy and numba with its LLVM (a fixed base,
   :data:`PROCESS_BASE_BYTES`: the peak resident set of ``mdpdsl solve
-  --bilevel`` on the smallest example is 195-245 MB with a warm numba cache, depending on the
-  machine, ~150 MB of it numba; the base is set between the two);
+  --bilevel`` on the smallest example is 165-220 MB with a warm numba cache, depending on the
+  machine, ~110 MB of it numba and LLVM; the base is set between the two; the exact fidelity
+  imports neither scipy nor networkx);
 - the factored flat step (:class:`~.kernels.FlatStep`): per telemetry state
   ``z``, action ``a``, outcome ``i`` and digit ``v`` a probability, the next
   telemetry index and every target's next digit, plus rewards, masks and event
@@ -41,8 +42,8 @@ from ..ir import outcome_slots
 
 __all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2", "KEY_BYTES_STOCHASTIC", "KEY_BYTES_DETERMINISTIC"]
 
-#: Resident memory of a process that has imported the bi-level kernels (interpreter, numpy, scipy, numba, LLVM).
-PROCESS_BASE_BYTES = 215 << 20
+#: Resident memory of a process that has imported the bi-level kernels (interpreter, numpy, numba, LLVM).
+PROCESS_BASE_BYTES = 190 << 20
 #: End-distribution entries per option state per squared clock size where outcomes branch (see above).
 ENDS_PER_CLOCK2 = 0.0016
 #: Hashed high-level tables and lazily modelled controller options, per possible key, where outcomes branch.
@@ -98,18 +99,18 @@ def estimate_bilevel(dec, workers: int = 2) -> dict:
         pairs = [nZ * ys[k] * max(1.0, ys[j] - 1) for k in range(K) for j in range(K) if j != k]
     eager = sum(cont) + sum(nxt)
     every = eager + sum(pairs)
-    lows = sum(cont) * (8 + 8 + 3) + K * nZ * V  # values, int64 actions, reach/own/goal; the goal masks
-    # A target's exit-value solve holds its (states x options) values and actions twice (solved, transposed).
+    lows = sum(cont) * (8 + 2 + 3) + K * nZ * V  # values, int16 actions, reach/own/goal; the goal masks
+    # A target's exit-value solve holds its (states x options) values and its actions twice (solved, transposed).
     per_target = [nZ * ys[k] * ((1 if nxt else 0) + sum(max(1.0, ys[j] - 1) for j in range(K) if j != k and pairs))
                   for k in range(K)]
     variants = (sum(nxt) + sum(pairs)) * 2
-    exits_peak = sum(sorted(per_target, reverse=True)[:max(1, min(K + 1, workers))]) * 32
+    exits_peak = sum(sorted(per_target, reverse=True)[:max(1, min(K + 1, workers))]) * (8 + 2 + 2)
     branching = O > 1
     ends = eager * (max(1.0, ENDS_PER_CLOCK2 * float(m.clock.size) ** 2) if branching else 1.0)
     options = every * 1 + eager * (8 + 8) + ends * (12 + 13)
     # The option models' scratch (one option per worker at a time) and the joined policy and stop arrays
     # (made while the per-option ones still exist).
-    build = sum(sorted(cont, reverse=True)[:max(1, workers)]) * (40 + 24) + every * 3
+    build = sum(sorted(cont, reverse=True)[:max(1, workers)]) * (28 + 12) + every * 3
     n_keys = nZ * float(np.prod(ys, dtype=np.float64))
     tables = min(DENSE_BYTES_PER_KEY * n_keys, dense_limit()) if DENSE_BYTES_PER_KEY * n_keys <= dense_limit() \
         else (16 << 20) + (KEY_BYTES_STOCHASTIC if branching else KEY_BYTES_DETERMINISTIC) * n_keys

@@ -15,7 +15,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..errors import Diagnostic, MdpdslError
 from ..files import atomic_write, make_directory, open_npz
@@ -164,6 +163,8 @@ def _load_into(bl, path, z, meta) -> None:
         bl.stats.update(meta.get("stats", {}))
         bl.stats["loaded_from"] = str(path)
         return
+    import scipy.sparse as sp  # the other fidelities' option models are sparse matrices
+
     dec = bl.structure
     lows = []
     for i, info in enumerate(meta["lows"]):
@@ -263,6 +264,8 @@ def high_level_model(bl) -> CompiledModel:
         from .exact import high_level_compiled
 
         return high_level_compiled(bl)
+    import scipy.sparse as sp
+
     codes, tr = bl.high.arrays()
     n, O = tr.offered.shape
     gamma = bl.ir.discount

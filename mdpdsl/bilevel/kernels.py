@@ -969,12 +969,14 @@ def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
     nO = F.n_out
     S = stop.size
     reward[:] = 0.0
+    # Local states fit int32 (the ends are stored as int32); the buffer starts at one end per state, all a
+    # deterministic option needs, and doubles where outcomes branch.
     scratch = np.zeros(S)
-    mark = np.full(S, -1, dtype=np.int64)
-    touched = np.empty(S, dtype=np.int64)
+    mark = np.full(S, -1, dtype=np.int32)
+    touched = np.empty(S, dtype=np.int32)
     row_start = np.zeros(S, dtype=np.int64)
-    row_len = np.zeros(S, dtype=np.int64)
-    cap = max(16, 2 * S)
+    row_len = np.zeros(S, dtype=np.int32)
+    cap = max(16, S)
     buf_i = np.empty(cap, dtype=np.int32)
     buf_w = np.empty(cap)
     used = 0

@@ -12,10 +12,9 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..errors import MdpdslError
 from ..lower import Lowering, compile_ir
@@ -23,6 +22,9 @@ from ..model import CompiledModel
 from ..policy import Policy
 from ..solvers.registry import solve
 from .structure import FINISH, Decomposition, LowLevelIR, low_level_ir
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 __all__ = ["LowLevel", "solve_low_level", "OptionModel"]
 
@@ -140,6 +142,8 @@ def _reach(model: CompiledModel, goal: np.ndarray) -> np.ndarray:
 
 def option_model(model: CompiledModel, actions: np.ndarray, stops: np.ndarray) -> OptionModel:
     """End distribution, discounted reward and duration of following ``actions`` until a stop state."""
+    import scipy.sparse as sp  # the exact fidelity builds no option matrices: not imported on its path
+
     S, A, gamma = model.n_states, model.n_actions, model.discount
     P = model.P
     act = np.where(stops, 0, np.maximum(actions.astype(np.int64), 0))

@@ -20,16 +20,18 @@ neighbours.)
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
-from typing import Optional
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Optional
 
-import networkx as nx
 import numpy as np
 
 from .. import ir
 from ..errors import Diagnostic, MdpdslError, Span
 from ..evaluate import Evaluator
 from ..values import format_value
+
+if TYPE_CHECKING:
+    import networkx as nx
 
 __all__ = ["TargetSpec", "Decomposition", "derive_structure", "substitute", "low_level_ir", "FINISH"]
 
@@ -61,7 +63,15 @@ class Decomposition:
     high_level_only: list[int]
     shared_actions: list[int]
     obst_rewards: list[str]
-    dependencies: nx.DiGraph = field(repr=False)
+
+    @property
+    def dependencies(self) -> nx.DiGraph:
+        """Expressions -> the state components they read (:func:`dependency_graph`; built on first use)."""
+        got = self.__dict__.get("_dependencies")
+        if got is None:
+            got = dependency_graph(self)
+            self.__dict__["_dependencies"] = got
+        return got
 
     @property
     def codec(self):
@@ -157,8 +167,7 @@ def derive_structure(m: ir.ModelIR) -> Decomposition:
     shared, own = _split_actions(m, target_set, values)
     obst, tgts = _split_rewards(m, target_set, values)
     targets = [TargetSpec(v, label, by_target[v], goals[v], tgts[v], own[v]) for v, label in zip(values, labels, strict=True)]
-    dec = Decomposition(m, target_set, targets, telemetry, hl_only, shared, obst, nx.DiGraph())
-    dec.dependencies = dependency_graph(dec)
+    dec = Decomposition(m, target_set, targets, telemetry, hl_only, shared, obst)
     for k in [None] + list(range(len(targets))):
         check_low_level(dec, k)
     return dec
@@ -280,6 +289,8 @@ def _expressions(dec: Decomposition, k: Optional[int]):
 
 def dependency_graph(dec: Decomposition) -> nx.DiGraph:
     """Expressions -> the state components they read (edges), for every part of the model."""
+    import networkx as nx  # a record for readers of the split: the checks below walk the expressions themselves
+
     g = nx.DiGraph()
     m = dec.ir
     for c in m.components:
