@@ -308,6 +308,34 @@ def test_graph_and_exported_levels(tmp_path):
     assert low.n_states == bl.lows[0].model.n_states
 
 
+def test_the_dependency_graph_records_what_each_expression_reads():
+    dec = derive(mdpdsl.check_file(EXAMPLES / "rover_measure.mdp", {})).structure
+    g = dec.dependencies  # built on first use, then kept
+    assert g is dec.dependencies
+    components = {n for n, d in g.nodes(data=True) if d["kind"] == "component"}
+    assert components == {f"state:{c.name}" for c in dec.ir.components}
+    expressions = [n for n, d in g.nodes(data=True) if d["kind"] == "expression"]
+    assert expressions
+    assert all(u in expressions and v in components for u, v in g.edges())
+    assert any(v == "state:x" for _u, v in g.edges())
+
+
+def test_the_exact_solve_imports_neither_networkx_nor_scipy_sparse():
+    # Both cost start-up time and memory in every `solve --bilevel` process; the exact fidelity needs neither.
+    import subprocess
+    import sys
+
+    code = ("import sys, mdpdsl\n"
+            "from mdpdsl.bilevel import derive\n"
+            "bl = derive(mdpdsl.check_file(sys.argv[1], {'N': 6, 'T': 12}))\n"
+            "bl.solve(); bl.value_at_init(); bl.plan('x=2,y=2,t=1')\n"
+            "print(' '.join(m for m in ('networkx', 'scipy.sparse') if m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code, str(EXAMPLES / "rover_visit.mdp")], capture_output=True,
+                         text=True, cwd=ROOT, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == ""
+
+
 # ---------------------------------------------------------------- errors
 
 def err(text_or_ir, fidelity="exact"):
