@@ -11,7 +11,8 @@ the same two figures), and ``solve --bilevel --audit N`` — the controller's
 exact value against the flat optimum from N random non-terminal states (mean
 and worst ratio, share within 1 %) and at the initial distribution.  The time
 and memory ratios compare the first two runs, made one after the other on the
-same machine (the load average is printed).
+same machine (the load average is printed); each process's wall time (start-up,
+compile, solve, report) is printed too, not tabled.
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ def run_case(name: str, params: dict, n_audit: int) -> dict:
            "flat s": flat["solve_seconds"], "bi-level s": bl["solve_seconds"],
            "time fraction": bl["solve_seconds"] / flat["solve_seconds"],
            "flat MB": flat["peak_memory_mb"], "bi-level MB": bl["peak_memory_mb"],
+           "flat wall s": flat["wall_seconds"], "bi-level wall s": bl["wall_seconds"],
            "memory fraction": bl["peak_memory_mb"] / flat["peak_memory_mb"],
            "bi-level value": bl["value_at_init"], "init ratio": bl["value_at_init"] / flat["value_at_init"]}
     if n_audit and flat["states"] <= AUDIT_MAX_STATES:
@@ -86,7 +88,8 @@ def main() -> None:
         audit = (f"; audit mean {r['mean']:.6f}, worst {r['worst']:.6f}, within 1 % {100 * r['within']:.1f} %"
                  if "mean" in r else "")
         print(f"{name} {r['params']}: flat {r['flat s']:.3f} s {r['flat MB']:.0f} MB; bi-level {r['bi-level s']:.3f} s "
-              f"{r['bi-level MB']:.0f} MB (time {r['time fraction']:.3f}x, memory {r['memory fraction']:.3f}x); "
+              f"{r['bi-level MB']:.0f} MB (time {r['time fraction']:.3f}x, memory {r['memory fraction']:.3f}x; whole "
+              f"processes {r['flat wall s']:.2f} s and {r['bi-level wall s']:.2f} s); "
               f"init {r['bi-level value']:.8g} / {r['flat optimum']:.8g} = {r['init ratio']:.6f}{audit}", flush=True)
     for r in rows:  # ratios to six places: "1.000" would hide a loss of 0.04 %
         for key in ("init ratio", "mean", "worst", "within"):

@@ -224,32 +224,7 @@ def flat_step(bl):
     kernels.step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch)
     F = kernels.FlatStep(np.int64(nZ), np.int64(nZ // m.clock.size), np.int64(K), np.int64(A), np.int64(O),
                          ysize, term_z, avail, pp, pz, pg, r0, rrow, rrv, owner, touch, ev)
-    _return_freed_memory()
     return F, goals
-
-
-def _return_freed_memory() -> None:
-    """Hand the memory the chunks above freed back to the operating system (glibc only; elsewhere nothing).
-
-    The evaluator's chunk arrays are freed into the heap between the small
-    arrays that stay (the paid rows), which keeps glibc from trimming it:
-    ~40 MB on a 250 k-state telemetry, which the options built next (larger
-    arrays, other threads) would not reuse and the peak would count.
-    """
-    global _MALLOC_TRIM
-    if _MALLOC_TRIM is None:
-        try:
-            import ctypes
-
-            _MALLOC_TRIM = ctypes.CDLL(None).malloc_trim
-            _MALLOC_TRIM.argtypes = [ctypes.c_size_t]
-        except (OSError, AttributeError):  # not glibc
-            _MALLOC_TRIM = False
-    if _MALLOC_TRIM:
-        _MALLOC_TRIM(0)
-
-
-_MALLOC_TRIM = None
 
 
 def _unsound(bl, a: int, i: int, what: str, code: int):
