@@ -133,12 +133,12 @@ def test_the_bilevel_memory_estimate_is_within_1_5x_of_the_measured_peak(name, p
 
     mir = mdpdsl.check_file(EXAMPLES / name, params)
     est = estimate(mir, "bilevel").bytes / 2**20
-    bl = derive(mir)  # here first: a cold numba cache compiles the kernels once (LLVM takes ~200 MB more, once)
-    bl.solve()
-    bl.value_at_init()
     pargs = [x for k, v in params.items() for x in ("-p", f"{k}={v}")]
-    r = subprocess.run([sys.executable, "-m", "mdpdsl", "solve", EXAMPLES / name, *pargs, "--bilevel", "--json"],
-                       capture_output=True, text=True, cwd=ROOT, timeout=600)
-    assert r.returncode == 0, r.stderr
+    command = [sys.executable, "-m", "mdpdsl", "solve", EXAMPLES / name, *pargs, "--bilevel", "--json"]
+    # Run twice, measure the second: with a cold numba cache the first compiles the kernels it uses (LLVM takes
+    # ~50-250 MB more, once per machine), which the estimate does not count.
+    for _ in range(2):
+        r = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, timeout=600)
+        assert r.returncode == 0, r.stderr
     peak = json.loads(r.stdout)["peak_memory_mb"]
     assert peak <= est <= 1.5 * peak, (est, peak)
