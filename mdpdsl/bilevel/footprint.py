@@ -43,7 +43,7 @@ from ..ir import outcome_slots
 __all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2", "KEY_BYTES_STOCHASTIC", "KEY_BYTES_DETERMINISTIC"]
 
 #: Resident memory of a process that has imported the bi-level kernels (interpreter, numpy, numba, LLVM).
-PROCESS_BASE_BYTES = 180 << 20
+PROCESS_BASE_BYTES = 190 << 20
 #: End-distribution entries per option state per squared clock size where outcomes branch (see above).
 ENDS_PER_CLOCK2 = 0.0016
 #: Hashed high-level tables and lazily modelled controller options, per possible key, where outcomes branch.
