@@ -59,7 +59,9 @@ def derive(model: Union[CompiledModel, ir.ModelIR], fidelity: str = "exact", **o
         ``"exact"``, ``"optimistic"`` or ``"declared"``.
     **options:
         ``backend`` (low-level solver, default ``"backward"``), ``max_iter``,
-        ``executor`` (a ``concurrent.futures.Executor`` for the low-level solves).
+        ``executor`` (a ``concurrent.futures.Executor`` for the low-level solves), ``exits``, and
+        ``engine`` (``"auto"``, ``"numba"`` or ``"numpy"``: what runs the exact fidelity's kernels, see
+        :mod:`mdpdsl.bilevel.engines`; both give the same results).
     """
     mir = model.ir if isinstance(model, CompiledModel) else model
     if mir is None:
@@ -87,7 +89,7 @@ class BiLevel:
 
     def __init__(self, model_ir: ir.ModelIR, fidelity: str = "exact", flat_model: Optional[CompiledModel] = None,
                  backend: str = "backward", max_iter: Optional[int] = None, executor: Optional[Executor] = None,
-                 exits="auto"):
+                 exits="auto", engine: str = "auto"):
         if fidelity not in FIDELITIES:
             from ..errors import suggest
 
@@ -125,6 +127,7 @@ class BiLevel:
         self.exact = None  # the exact fidelity's high level and controller (.exact.ExactHighLevel)
         self._roots: Optional[np.ndarray] = None
         self._setup_keys()
+        self.engine = self._choose_engine(engine)
 
     def _check_fidelity(self):
         m = self.ir
@@ -142,6 +145,24 @@ class BiLevel:
                     hint=f"declare 'heuristic leg[k in {self.structure.target_set}] : x' = ..., t' = ...' "
                          "(and optionally 'heuristic reward', 'heuristic finish', 'heuristic discount per_leg'), "
                          "or use --fidelity exact"), {m.path: m.text})
+
+    def _choose_engine(self, engine: str) -> str:
+        from .engines import ENGINES, choose_engine
+        from .exact import DENSE_BYTES_PER_KEY, dense_limit
+
+        if engine not in ENGINES:
+            raise MdpdslError(Diagnostic("E703", f"unknown engine '{engine}'", hint=f"use one of: {', '.join(ENGINES)}"))
+        if self.ir.clock is None:
+            return "numba"
+        n_keys = self.nZ * self.n_contexts
+        return choose_engine(engine, n_keys, DENSE_BYTES_PER_KEY * n_keys <= dense_limit())
+
+    @property
+    def kernels(self):
+        """The module of the exact fidelity's kernels of this split's engine (:mod:`.engines`)."""
+        from .engines import engine_module
+
+        return engine_module(self.engine)
 
     # ---------------------------------------------------------------- states as (telemetry, context) keys
     def _setup_keys(self):

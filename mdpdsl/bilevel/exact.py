@@ -128,7 +128,7 @@ def flat_step(bl):
     when a target's own action changes another target's tracking or pays
     its reward (the options rely on it).
     """
-    from . import kernels
+    kernels = bl.kernels
 
     dec = bl.structure
     m = dec.ir
@@ -322,7 +322,7 @@ def solve_target(bl, F, goals, k: Optional[int]) -> ExactLow:
 
     Raises ``E702`` when the target's goal can never hold.
     """
-    from . import kernels
+    kernels = bl.kernels
 
     t0 = time.perf_counter()
     nZ = int(F.nZ)
@@ -402,7 +402,7 @@ def solve_variants(bl, F, base: list, executor=None) -> list:
 def _solve_exits(bl, F, t, Y, allowed, H, reach):
     """Flat actions (one row per exit value ``H[m]``) and sweeps of a target's low level (the values are
     not kept: only these options' policies are used)."""
-    from . import kernels
+    kernels = bl.kernels
 
     if bl.backend != "backward" or bl.max_iter is not None:
         got = [_generic_solve(bl, F, t, Y, allowed, h, reach) for h in H]
@@ -417,7 +417,7 @@ def _solve_exits(bl, F, t, Y, allowed, H, reach):
 
 def _solve(bl, F, t, Y, allowed, exit_h, reach):
     """Values, flat actions and sweeps of a low level (with the leg's exit value ``exit_h``, if any)."""
-    from . import kernels
+    kernels = bl.kernels
 
     if bl.backend != "backward" or bl.max_iter is not None:
         return _generic_solve(bl, F, t, Y, allowed, exit_h, reach)
@@ -482,7 +482,7 @@ def build_options(bl, F, lows) -> tuple:
     ``(loff, eptr, rewards)``; their ends stay per option (``low.om``) until
     :meth:`ExactHighLevel._concatenate`.
     """
-    from . import kernels
+    kernels = bl.kernels
 
     gamma = float(bl.ir.discount)
     ev_count = F.ev.sum(axis=0).astype(np.int32) if bl.n_targets else np.zeros((int(F.nZ), int(F.n_actions)),
@@ -540,7 +540,7 @@ class ExactHighLevel:
     """
 
     def __init__(self, bl, F, lows, opts=None, built=None):
-        from . import kernels
+        kernels = bl.kernels
 
         K = bl.n_targets
         NO = len(lows)
@@ -563,6 +563,7 @@ class ExactHighLevel:
         self.dense = DENSE_BYTES_PER_KEY * n_keys <= dense_limit()
         self.n_keys = n_keys
         self.flat = F
+        self.kernels = bl.kernels
         self.dims = kernels.Dims(nZ=F.nZ, zlayer=F.zlayer, K=np.int64(K), NO=np.int64(n_hl), NC=np.int64(NO),
                                  gamma=np.float64(bl.ir.discount), n_actions=F.n_actions, n_out=F.n_out,
                                  max_succ=np.int64(max_row + int(F.n_actions) * int(F.n_out) + 1))
@@ -579,7 +580,7 @@ class ExactHighLevel:
     def _concatenate(bl, F, lows, n_hl, loff, eptr, ropt):
         """One array per field over all options (the high level's own first, with their end distributions);
         ``loff``, ``eptr`` and ``ropt`` are already joined (:func:`build_options`)."""
-        from . import kernels
+        kernels = bl.kernels
 
         eager = lows[:n_hl]
         ydt = np.int8 if int(bl.ysize.max(initial=1)) <= 127 else np.int32
@@ -624,7 +625,7 @@ class ExactHighLevel:
     @property
     def memo(self):
         if self._memo is None:
-            from . import kernels
+            kernels = self.kernels
 
             self._memo = kernels.new_memo(self.dense, self.n_keys)
         return self._memo
@@ -636,7 +637,7 @@ class ExactHighLevel:
     # ---------------------------------------------------------------- the high level
     def ensure(self, keys) -> int:
         """Discover and solve the high level at ``keys`` (and everything they lead to); returns how many are new."""
-        from . import kernels
+        kernels = self.kernels
 
         keys = np.ascontiguousarray(keys, dtype=np.int64)
         *tab, new = kernels.hl_ensure(*self.data, self.dense, *self.table, keys)
@@ -648,7 +649,7 @@ class ExactHighLevel:
         return int(self.table[5])
 
     def slots(self, keys) -> np.ndarray:
-        from . import kernels
+        kernels = self.kernels
 
         keys = np.ascontiguousarray(keys, dtype=np.int64)
         self.ensure(keys)
@@ -665,7 +666,7 @@ class ExactHighLevel:
 
     def q_values(self, key: int) -> np.ndarray:
         """Q of every option and primitive step at one key (NaN: not offered)."""
-        from . import kernels
+        kernels = self.kernels
 
         self.decide(np.array([key], dtype=np.int64))  # solves what the controller's options need
         return kernels.state_q(*self.data, self.dense, self.table[0], self.table[1], self.table[3], self.table[4],
@@ -674,7 +675,7 @@ class ExactHighLevel:
     # ---------------------------------------------------------------- the controller
     def decide(self, keys):
         """``(decision, flat action)`` of the controller at each key (-1 at terminal states)."""
-        from . import kernels
+        kernels = self.kernels
 
         keys = np.ascontiguousarray(keys, dtype=np.int64)
         out = kernels.ctrl_steps(*self.data, self.dense, *self.table, *self.memo, self.lazy, keys)
@@ -685,7 +686,7 @@ class ExactHighLevel:
 
     def controller_values(self, keys) -> np.ndarray:
         """Exact expected discounted return of the (interrupting) controller from each key."""
-        from . import kernels
+        kernels = self.kernels
 
         keys = np.ascontiguousarray(keys, dtype=np.int64)
         out = kernels.ctrl_values(*self.data, self.dense, *self.table, *self.memo, self.lazy, keys)
@@ -696,7 +697,7 @@ class ExactHighLevel:
 
     def path(self, key: int, threshold: float, max_steps: int):
         """The controller's most likely path from ``key`` (see :func:`.kernels.ctrl_path`)."""
-        from . import kernels
+        kernels = self.kernels
 
         out = kernels.ctrl_path(*self.data, self.dense, *self.table, *self.memo, self.lazy, np.int64(key),
                                 float(threshold), int(max_steps))
@@ -708,7 +709,7 @@ class ExactHighLevel:
 
     def edges(self, keys):
         """Offered actions and successors of solved states (see :func:`.kernels.hl_edges`)."""
-        from . import kernels
+        kernels = self.kernels
 
         keys = np.ascontiguousarray(keys, dtype=np.int64)
         self.ensure(keys)
@@ -722,7 +723,7 @@ class ExactHighLevel:
 
     def restore(self, keys, values, decisions, memo_keys=None, memo_values=None, memo_decisions=None) -> None:
         """Fill the tables from saved arrays (see :mod:`mdpdsl.bilevel.io`)."""
-        from . import kernels
+        kernels = self.kernels
 
         self.table = tuple(kernels.hl_restore(self.dense, *self.table, np.asarray(keys, dtype=np.int64),
                                               np.asarray(values, dtype=np.float64),
@@ -734,7 +735,7 @@ class ExactHighLevel:
 
     def memo_items(self):
         """``(keys, values, decisions)`` of the controller computed so far."""
-        from . import kernels
+        kernels = self.kernels
 
         if self._memo is None:
             return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0, dtype=np.int32)
@@ -742,7 +743,7 @@ class ExactHighLevel:
 
     def step(self, key: int, decision: int):
         """Successor keys (-1: the flat model ended), probabilities, reward and flat action of one decision."""
-        from . import kernels
+        kernels = self.kernels
 
         ks, ps, r, a = kernels.step(*self.data, np.int64(key), np.int64(decision))
         return ks, ps, float(r), int(a)

@@ -71,7 +71,7 @@ def _exact_arrays(bl) -> tuple[dict, dict]:
 
 
 def _load_exact(bl, z, meta) -> None:
-    from . import kernels
+    from . import layout as kernels
     from .exact import ExactHighLevel, ExactLow
 
     m = bl.ir

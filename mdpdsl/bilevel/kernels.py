@@ -39,7 +39,6 @@ flat model's own outcomes.  ``best`` is an option index ``0..NO-1`` or
 from __future__ import annotations
 
 import os
-from collections import namedtuple
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
@@ -55,63 +54,7 @@ from numba.typed import Dict  # noqa: E402
 __all__ = ["FlatStep", "Dims", "Opts", "Steps", "new_table", "new_memo", "new_lazy", "hl_ensure", "hl_lookup", "ctrl_values", "ctrl_steps",
            "state_q", "step", "low_solve", "low_reach", "option_stops", "option_model", "UNKNOWN"]
 
-#: The flat model's step, evaluated per telemetry state ``z`` and *representative digit* ``v`` (every
-#: target's own tracking set to its combination number ``v``; a target's updates and rewards read only its
-#: own tracking, so one evaluation gives every target's): availability ``avail[z, a, v]``, outcome
-#: probabilities ``pp[z, a, i, v]``, next telemetry ``pz[z, a, i, v]``, each target's next digit
-#: ``pg[z, a, i, j, v]``, obstacle rewards ``r0[z, a]``, target rewards ``rrv[rrow[z, a], j, v]`` (rows only
-#: where some target is paid), ``owner[a]`` (the target an action belongs to, or -1), ``touch[z, a]`` (the
-#: step may change a digit or pay a target), ``ev[j, z, a]`` (shared action ``a`` at ``z`` is an event of
-#: target ``j`` for some digit), ``term_z[z]`` (the flat model is over).
-FlatStep = namedtuple("FlatStep", [
-    "nZ", "zlayer", "K", "n_actions", "n_out", "ysize", "term_z", "avail", "pp", "pz", "pg", "r0", "rrow", "rrv",
-    "owner", "touch", "ev",
-])
-
-# The high level's data comes in three parts: numba passes one large tuple to a helper function very
-# slowly (it copies it), small ones fast.
-#: Sizes: telemetry states, states per clock layer, targets, options of the high level (the first ``NO``),
-#: options of the controller (all ``NC``), discount, flat actions, outcomes per action, most successors of one
-#: high-level state.
-Dims = namedtuple("Dims", ["nZ", "zlayer", "K", "NO", "NC", "gamma", "n_actions", "n_out", "max_succ"])
-#: The options: target (or -1), required other target and digit, offsets of their low-level states, policy
-#: (flat action), stop, option reward, end distribution (CSR: each end's telemetry ``Ez`` and own digit ``Ey``).
-Opts = namedtuple("Opts", ["otarget", "oreq_t", "oreq_y", "loff", "pol", "stop", "Ropt", "Eptr", "Ez", "Ey", "Ew"])
-#: The flat step (see :data:`FlatStep`) with the context numbering, where primitive steps are offered
-#: (``prim[z]``) and which (``pact[z, a]``: the events — a target's own action, or a step that may change a
-#: target's tracking or pay it).
-Steps = namedtuple("Steps", ["term_z", "prim", "pact", "owner", "avail", "pp", "pz", "pg", "r0", "rrow", "rrv",
-                             "touch", "cstride", "ysize"])
-
-_EMPTY = -1
-#: ``best`` where no decision has been taken (a state not solved yet).
-UNKNOWN = -2
-_MULT = np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15, Fibonacci hashing
-
-
-def new_table(dense: bool, n_keys: int, capacity: int = 4096):
-    """An empty high-level table ``(tkeys, tslot, skey, V, best, n)``."""
-    if dense:
-        return (np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(capacity, dtype=np.int64),
-                np.full(n_keys, np.nan), np.full(n_keys, UNKNOWN, dtype=np.int32), 0)
-    cap = 1
-    while cap < 2 * capacity:
-        cap *= 2
-    return (np.full(cap, _EMPTY, dtype=np.int64), np.zeros(cap, dtype=np.int64),
-            np.zeros(capacity, dtype=np.int64), np.zeros(capacity), np.zeros(capacity, dtype=np.int32), 0)
-
-
-def new_memo(dense: bool, n_keys: int, capacity: int = 4096):
-    """An empty memo of the controller's values and decisions ``(mkeys, mslot, mval, mdec, mn)``."""
-    if dense:
-        return (np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.full(n_keys, np.nan),
-                np.full(n_keys, -1, dtype=np.int32), 0)
-    cap = 1
-    while cap < 2 * capacity:
-        cap *= 2
-    return (np.full(cap, _EMPTY, dtype=np.int64), np.zeros(cap, dtype=np.int64), np.zeros(capacity),
-            np.full(capacity, -1, dtype=np.int32), 0)
-
+from .layout import _EMPTY, _MULT, UNKNOWN, Dims, FlatStep, Opts, Steps, new_lazy, new_memo, new_table  # noqa: E402,F401
 
 # ---------------------------------------------------------------- hashing
 
@@ -292,15 +235,6 @@ def _action_v(owner, a, dig):
 # their end distributions are built there, by running the option forward, and memoised per low-level
 # state: ``Lz = (tkeys, tslot, ptr, z, y, w, R, n)`` — a hash from the option's global low-level id to a
 # row, the rows' ends (telemetry, own digit, weight ``P * gamma^tau``) and option rewards.
-
-def new_lazy(capacity: int = 1024):
-    cap = 1
-    while cap < 2 * capacity:
-        cap *= 2
-    return (np.full(cap, _EMPTY, dtype=np.int64), np.zeros(cap, dtype=np.int64), np.zeros(capacity + 1, dtype=np.int64),
-            np.zeros(capacity, dtype=np.int64), np.zeros(capacity, dtype=np.int64), np.zeros(capacity),
-            np.zeros(capacity), 0)
-
 
 @njit(cache=True, nogil=True)
 def _lz_build(Dm, Op, St, Lz, o, g, z0, y0):
