@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from .layout import UNKNOWN, Dims, FlatStep, Opts, Steps, new_lazy, new_memo, new_table  # noqa: F401
+from .nphigh import *  # noqa: F401,F403
+from .nplow import *  # noqa: F401,F403
 
 
 def __getattr__(name):
