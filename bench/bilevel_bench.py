@@ -38,7 +38,7 @@ CASES = [("rover_visit.mdp", {"N": n}) for n in (10, 20, 30, 40, 50)] + [
     ("helicopter.mdp", {}),
     ("helicopter.mdp", {"TARGETS": 8, "T": 60, "B": 20}),
 ]
-COLUMNS = [("model", "model"), ("params", "params"), ("K", "K"), ("flat states", "flat states"),
+COLUMNS = [("model", "model"), ("params", "params"), ("K", "K"), ("flat states", "flat states"), ("engine", "engine"),
            ("flat s", "flat s"), ("bi-level s", "bi-level s"), ("time fraction", "time / flat"),
            ("flat MB", "flat peak MB"), ("bi-level MB", "bi-level peak MB"), ("memory fraction", "memory / flat"),
            ("init ratio", "value / optimum at init"), ("mean", "audit mean"), ("worst", "audit worst"),
@@ -55,7 +55,7 @@ def run_case(name: str, params: dict, n_audit: int) -> dict:
     flat = cli_json("solve", EXAMPLES / name, *pargs, "--backend", "backward")
     bl = cli_json("solve", EXAMPLES / name, *pargs, "--bilevel")
     row = {"model": name, "params": _params_text(params),
-           "K": None, "flat states": flat["states"], "flat optimum": flat["value_at_init"],
+           "K": None, "flat states": flat["states"], "engine": bl.get("engine", ""), "flat optimum": flat["value_at_init"],
            "flat s": flat["solve_seconds"], "bi-level s": bl["solve_seconds"],
            "time fraction": bl["solve_seconds"] / flat["solve_seconds"],
            "flat MB": flat["peak_memory_mb"], "bi-level MB": bl["peak_memory_mb"],
@@ -87,7 +87,7 @@ def main() -> None:
         rows.append(r)
         audit = (f"; audit mean {r['mean']:.6f}, worst {r['worst']:.6f}, within 1 % {100 * r['within']:.1f} %"
                  if "mean" in r else "")
-        print(f"{name} {r['params']}: flat {r['flat s']:.3f} s {r['flat MB']:.0f} MB; bi-level {r['bi-level s']:.3f} s "
+        print(f"{name} {r['params']} ({r['engine']} engine): flat {r['flat s']:.3f} s {r['flat MB']:.0f} MB; bi-level {r['bi-level s']:.3f} s "
               f"{r['bi-level MB']:.0f} MB (time {r['time fraction']:.3f}x, memory {r['memory fraction']:.3f}x; whole "
               f"processes {r['flat wall s']:.2f} s and {r['bi-level wall s']:.2f} s); "
               f"init {r['bi-level value']:.8g} / {r['flat optimum']:.8g} = {r['init ratio']:.6f}{audit}", flush=True)
