@@ -650,9 +650,12 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
     (Long: one numba loop over an explicit stack; splitting it would pass the whole memo state between kernels.)
 
     The controller's decision at a state: the best option by the high level's values (over all options,
-    :func:`_decide`); where primitive steps are offered (events), the best of that option's first action
-    and the primitive steps by their exact one-step value ``r + gamma * sum p W(s')`` with the
-    controller's own value ``W`` afterwards — the primitive step only if strictly better.  Forward over
+    :func:`_decide`), unless another candidate has a strictly larger exact one-step value
+    ``r + gamma * sum p W(s')`` (``W`` the controller's own value afterwards).  The candidates: that
+    option's next action, the next actions of the ``Dm.n_alt`` next best options by the high level's
+    value (skipping options whose next action is already a candidate), and where primitive steps are
+    offered (events) every primitive step.  The best option comes first, so ``W`` is never below the
+    value of following it (nor below the high level's).  Forward over
     the states this can visit (each solved in the high level first, batch by batch), then backward in
     clock order.
     """
@@ -671,6 +674,9 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
     out_p = np.empty(max(16, Dm.n_out + 1))
     dig = np.empty(max(1, Dm.K), dtype=np.int64)
     qa = np.empty(NC + Dm.n_actions)
+    cand = np.empty(NC + Dm.n_actions + 1, dtype=np.int64)
+    seen = np.zeros(max(1, Dm.n_actions), dtype=np.bool_)
+    used = np.zeros(max(1, NC), dtype=np.bool_)
     # candidates per visited state (CSR): decision, reward, successor entries
     st_ptr = np.zeros(max(16, nvis + 1), dtype=np.int64)
     c_dec = np.empty(16, dtype=np.int64)
@@ -688,11 +694,38 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
             z = q % nZ
             _v, b = _decide(Dm, Op, St, dense, q, tkeys, tslot, V, best, dig, qa, NC, Lz)
             # the candidates: the best decision, and at an event state every primitive step too
-            first = b
-            last = NC + Dm.n_actions if (St.prim[z] and b < NC) else b + 1
-            for d in range(first, last):
-                if d != b and (d < NC or np.isnan(qa[d])):
-                    continue
+            ncand = 0
+            if b >= 0:
+                cand[0] = b
+                ncand = 1
+                seen[:] = False
+                seen[_ctrl_action(Dm, Op, St, q, b, dig)] = True
+                used[:] = False
+                if b < NC:
+                    used[b] = True
+                extra = 0
+                while extra < Dm.n_alt:  # the next best options by Q whose next action is another flat action
+                    bo = -1
+                    for o in range(NC):
+                        if not used[o] and not np.isnan(qa[o]) and (bo < 0 or qa[o] > qa[bo]):
+                            bo = o
+                    if bo < 0:
+                        break
+                    used[bo] = True
+                    a_o = _ctrl_action(Dm, Op, St, q, bo, dig)
+                    if seen[a_o]:
+                        continue
+                    seen[a_o] = True
+                    cand[ncand] = bo
+                    ncand += 1
+                    extra += 1
+                if St.prim[z] and b < NC:
+                    for d in range(NC, NC + Dm.n_actions):
+                        if not np.isnan(qa[d]):
+                            cand[ncand] = d
+                            ncand += 1
+            for ci in range(ncand):
+                d = cand[ci]
                 m, r, _a = _step(Dm, Op, St, q, d, out_keys, out_p, dig)
                 c_dec = _grow(c_dec, nc, nc + 1)
                 c_rew = _grow(c_rew, nc, nc + 1)
