@@ -61,7 +61,10 @@ def derive(model: Union[CompiledModel, ir.ModelIR], fidelity: str = "exact", **o
         ``backend`` (low-level solver, default ``"backward"``), ``max_iter``,
         ``executor`` (a ``concurrent.futures.Executor`` for the low-level solves), ``exits``, and
         ``engine`` (``"auto"``, ``"numba"`` or ``"numpy"``: what runs the exact fidelity's kernels, see
-        :mod:`mdpdsl.bilevel.engines`; both give the same results).
+        :mod:`mdpdsl.bilevel.engines`; both give the same results), ``alternatives`` (how many options
+        besides its best one the exact fidelity's controller weighs at every step, default
+        :data:`~mdpdsl.bilevel.exact.CONTROLLER_ALTERNATIVES`; more can only raise its value, and costs
+        more states).
     """
     mir = model.ir if isinstance(model, CompiledModel) else model
     if mir is None:
@@ -89,7 +92,7 @@ class BiLevel:
 
     def __init__(self, model_ir: ir.ModelIR, fidelity: str = "exact", flat_model: Optional[CompiledModel] = None,
                  backend: str = "backward", max_iter: Optional[int] = None, executor: Optional[Executor] = None,
-                 exits="auto", engine: str = "auto"):
+                 exits="auto", engine: str = "auto", alternatives: int = 1):
         if fidelity not in FIDELITIES:
             from ..errors import suggest
 
@@ -128,6 +131,9 @@ class BiLevel:
         self._roots: Optional[np.ndarray] = None
         self._setup_keys()
         self.engine = self._choose_engine(engine)
+        if isinstance(alternatives, bool) or not isinstance(alternatives, (int, np.integer)) or alternatives < 0:
+            raise MdpdslError(Diagnostic("E703", f"alternatives must be a whole number >= 0, not {alternatives!r}"))
+        self.alternatives = int(alternatives)  # see exact.CONTROLLER_ALTERNATIVES
 
     def _check_fidelity(self):
         m = self.ir

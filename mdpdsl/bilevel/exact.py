@@ -67,10 +67,11 @@ HIGH_LEVEL_EXITS = ("continue", "next")
 THEN = ">"
 #: Label suffix of a "k, then the best next leg" option: ``a>*``.
 NEXT = ">*"
-#: How many options besides its best one the controller weighs at every step, by their exact one-step
-#: value (see :func:`.kernels.ctrl_values`): the next best by the high level's value whose next action differs.
-#: One is what it takes for a mission whose optimum keeps two targets open a while (e.g. heading between two
-#: sites until the battery or a slip decides); more costs more states and has not been needed.
+#: How many options besides its best one the controller weighs at every step by their exact one-step value
+#: (see :func:`.kernels.ctrl_values`), by default: the next best by the high level's value whose next action
+#: differs.  One is what a mission whose optimum keeps two targets open for a while takes (heading between
+#: two sites until a slip or the battery decides); a mission that keeps three open may need two (the audit
+#: shows it; ``--alternatives``), at up to ~4x the controller's states (the 8-target helicopter).
 CONTROLLER_ALTERNATIVES = 1
 #: Bytes per key of a dense high-level table (value, best) plus the controller's memo (value, decision).
 DENSE_BYTES_PER_KEY = 24
@@ -572,7 +573,7 @@ class ExactHighLevel:
         self.dims = kernels.Dims(nZ=F.nZ, zlayer=F.zlayer, K=np.int64(K), NO=np.int64(n_hl), NC=np.int64(NO),
                                  gamma=np.float64(bl.ir.discount), n_actions=F.n_actions, n_out=F.n_out,
                                  max_succ=np.int64(max_row + int(F.n_actions) * int(F.n_out) + 1),
-                                 n_alt=np.int64(CONTROLLER_ALTERNATIVES))
+                                 n_alt=np.int64(getattr(bl, "alternatives", CONTROLLER_ALTERNATIVES)))
         prim, pact = _prim_states(F)
         self.steps = kernels.Steps(term_z=F.term_z, prim=prim, pact=pact, owner=F.owner, avail=F.avail, pp=F.pp,
                                    pz=F.pz, pg=F.pg, r0=F.r0, rrow=F.rrow, rrv=F.rrv, touch=F.touch,

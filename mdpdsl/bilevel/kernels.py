@@ -54,7 +54,9 @@ from numba.typed import Dict  # noqa: E402
 __all__ = ["FlatStep", "Dims", "Opts", "Steps", "new_table", "new_memo", "new_lazy", "hl_ensure", "hl_lookup", "ctrl_values", "ctrl_steps",
            "state_q", "step", "low_solve", "low_reach", "option_stops", "option_model", "UNKNOWN"]
 
-from .layout import _EMPTY, _MULT, UNKNOWN, Dims, FlatStep, Opts, Steps, new_lazy, new_memo, new_table  # noqa: E402,F401
+from .layout import EMPTY_KEY as _EMPTY  # noqa: E402
+from .layout import HASH_MULTIPLIER as _MULT  # noqa: E402
+from .layout import UNKNOWN, Dims, FlatStep, Opts, Steps, new_lazy, new_memo, new_table  # noqa: E402,F401
 
 # ---------------------------------------------------------------- hashing
 

@@ -9,7 +9,8 @@ from collections import namedtuple
 
 import numpy as np
 
-__all__ = ["FlatStep", "Dims", "Opts", "Steps", "UNKNOWN", "new_table", "new_memo", "new_lazy"]
+__all__ = ["FlatStep", "Dims", "Opts", "Steps", "UNKNOWN", "EMPTY_KEY", "HASH_MULTIPLIER", "new_table", "new_memo",
+           "new_lazy"]
 
 #: The flat model's step, evaluated per telemetry state ``z`` and *representative digit* ``v`` (every
 #: target's own tracking set to its combination number ``v``; a target's updates and rewards read only its
@@ -39,10 +40,11 @@ Opts = namedtuple("Opts", ["otarget", "oreq_t", "oreq_y", "loff", "pol", "stop",
 Steps = namedtuple("Steps", ["term_z", "prim", "pact", "owner", "avail", "pp", "pz", "pg", "r0", "rrow", "rrv",
                              "touch", "cstride", "ysize"])
 
-_EMPTY = -1
+#: An empty slot of a hash table's keys.
+EMPTY_KEY = -1
 #: ``best`` where no decision has been taken (a state not solved yet).
 UNKNOWN = -2
-_MULT = np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15, Fibonacci hashing
+HASH_MULTIPLIER = np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15, Fibonacci hashing
 
 
 def new_table(dense: bool, n_keys: int, capacity: int = 4096):
@@ -53,7 +55,7 @@ def new_table(dense: bool, n_keys: int, capacity: int = 4096):
     cap = 1
     while cap < 2 * capacity:
         cap *= 2
-    return (np.full(cap, _EMPTY, dtype=np.int64), np.zeros(cap, dtype=np.int64),
+    return (np.full(cap, EMPTY_KEY, dtype=np.int64), np.zeros(cap, dtype=np.int64),
             np.zeros(capacity, dtype=np.int64), np.zeros(capacity), np.zeros(capacity, dtype=np.int32), 0)
 
 
@@ -65,7 +67,7 @@ def new_memo(dense: bool, n_keys: int, capacity: int = 4096):
     cap = 1
     while cap < 2 * capacity:
         cap *= 2
-    return (np.full(cap, _EMPTY, dtype=np.int64), np.zeros(cap, dtype=np.int64), np.zeros(capacity),
+    return (np.full(cap, EMPTY_KEY, dtype=np.int64), np.zeros(cap, dtype=np.int64), np.zeros(capacity),
             np.full(capacity, -1, dtype=np.int32), 0)
 
 
@@ -73,6 +75,6 @@ def new_lazy(capacity: int = 1024):
     cap = 1
     while cap < 2 * capacity:
         cap *= 2
-    return (np.full(cap, _EMPTY, dtype=np.int64), np.zeros(cap, dtype=np.int64), np.zeros(capacity + 1, dtype=np.int64),
+    return (np.full(cap, EMPTY_KEY, dtype=np.int64), np.zeros(cap, dtype=np.int64), np.zeros(capacity + 1, dtype=np.int64),
             np.zeros(capacity, dtype=np.int64), np.zeros(capacity, dtype=np.int64), np.zeros(capacity),
             np.zeros(capacity), 0)

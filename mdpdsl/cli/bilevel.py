@@ -61,8 +61,10 @@ def derive_and_solve(args, mir, backend: Optional[str] = None) -> SolvedMission:
     executor = None if kind == "local" and scheduler is None else make_executor(kind, scheduler=scheduler)
     bl = None
     try:
+        alt = getattr(args, "alternatives", None)
         bl = derive(mir, fidelity=args.fidelity or "exact", backend=backend or "backward",
-                    max_iter=getattr(args, "max_iter", None), executor=executor)
+                    max_iter=getattr(args, "max_iter", None), executor=executor,
+                    **({} if alt is None else {"alternatives": alt}))
         return SolvedMission(bl, bl.solve())
     finally:
         if executor is not None:

@@ -211,6 +211,11 @@ def positive_int(value: str) -> int:
     return _whole_number(value, 1, "must be at least 1, not {v}")
 
 
+def nonnegative_int(value: str) -> int:
+    """The argparse type of counts that may be zero (``--alternatives``): a whole number >= 0."""
+    return _whole_number(value, 0, "must be at least 0, not {v}")
+
+
 def seed_value(value: str) -> int:
     """The argparse type of ``--seed``: a whole number >= 0 (what numpy's generators take)."""
     return _whole_number(value, 0, "a seed is a whole number >= 0, not {v}")

@@ -21,6 +21,7 @@ from .common import (
     emit_json,
     episode_stats_text,
     memory_size,
+    nonnegative_int,
     parse_params,
     peak_memory_mb,
     positive_int,
@@ -70,6 +71,7 @@ def _register_solve(sub) -> None:
     add_force_arg(p)
     p.add_argument("--bilevel", action="store_true", help="solve the bi-level decomposition instead of the flat model")
     p.add_argument("--fidelity", default=None, help="with --bilevel: exact (default), optimistic or declared")
+    _add_alternatives_arg(p)
     add_executor_args(p, "with --bilevel: where the low-level solves run")
     p.add_argument("--audit", type=positive_int, default=None, metavar="N",
                    help="with --bilevel: also solve the flat model exactly and compare the controller's exact "
@@ -98,6 +100,13 @@ def _register_simulate(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--bilevel", action="store_true", help="score the bi-level controller")
     p.add_argument("--fidelity", default=None, help="with --bilevel: exact (default), optimistic or declared")
+    _add_alternatives_arg(p)
+
+
+def _add_alternatives_arg(p) -> None:
+    p.add_argument("--alternatives", type=nonnegative_int, default=None, metavar="N",
+                   help="with --bilevel: options besides its best one the exact controller weighs at every step "
+                        "(default 1; more can only raise its value, and costs more states)")
 
 
 @command("solve")
@@ -107,7 +116,7 @@ def cmd_solve(args) -> int:
     from ..lower import compile_ir
     from ..solvers.registry import choose_backend, get_backend, solve
 
-    refuse_without(args, "--bilevel", "fidelity", "executor", "scheduler", "audit")
+    refuse_without(args, "--bilevel", "fidelity", "executor", "scheduler", "audit", "alternatives")
     refuse_without(args, "--audit", "audit_min_value")
     if not args.bilevel and args.backend in MPI_BACKENDS:
         return solve_mpi(args, report_solve)
@@ -198,7 +207,7 @@ def cmd_simulate(args) -> int:
     from ..simulate import simulate
     from ..solvers.registry import solve
 
-    refuse_without(args, "--bilevel", "fidelity")
+    refuse_without(args, "--bilevel", "fidelity", "alternatives")
     mir = check_file(args.file, parse_params(args.param))
     if args.bilevel:  # the controller is simulated on the model text: no flat matrices needed
         return simulate_bilevel(args, mir)

@@ -144,3 +144,37 @@ def test_the_bilevel_memory_estimate_is_within_1_5x_of_the_measured_peak(name, p
         assert r.returncode == 0, r.stderr
     peak = json.loads(r.stdout)["peak_memory_mb"]
     assert peak <= est <= 1.5 * peak, (est, peak)
+
+
+def test_more_alternatives_never_lower_the_controller_value_and_the_mission_keeps_them(tmp_path):
+    # The controller's candidates with N alternatives include those with fewer, and it takes the best option
+    # unless another candidate is strictly better by its exact one-step value: more can only raise its value.
+    mir = mdpdsl.check_file(MISSIONS / "sample_return.mdp", {"T": 30})
+    codes = None
+    values = []
+    for alt in (0, 1, 2):
+        bl = derive(mir, alternatives=alt)
+        bl.solve()
+        if codes is None:
+            codes = bl.audit(40, seed=1).codes
+        values.append(bl.values(codes))
+        hl = bl.high_level_values(codes)
+        assert np.all(values[-1] >= hl - 1e-9 * np.maximum(1.0, np.abs(hl)))
+    tol = 1e-9 * np.maximum(1.0, np.abs(values[0]))
+    assert np.all(values[1] >= values[0] - tol) and np.all(values[2] >= values[1] - tol)
+    assert np.any(values[1] > values[0] + tol)  # and on this mission it matters
+    path = bl.save(tmp_path / "m.npz")
+    back = derive(mir).load(path)
+    assert back.alternatives == 2
+    code = int(codes[0])
+    assert abs(back.plan(code).value - values[2][0]) <= 1e-9 * max(1.0, abs(values[2][0]))
+
+
+def test_alternatives_is_checked():
+    mir = mdpdsl.check_file(MISSIONS / "sample_return.mdp", {"T": 30})
+    for bad in (-1, 1.5, True):
+        with pytest.raises(MdpdslError) as err:
+            derive(mir, alternatives=bad)
+        assert err.value.diagnostics[0].code == "E703"
+    r = _cli("solve", MISSIONS / "sample_return.mdp", "--alternatives", "2")
+    assert r.returncode != 0 and "E804" in r.stderr and "--alternatives only applies with --bilevel" in r.stderr
