@@ -645,6 +645,10 @@ def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
     return tkeys, tslot, skey, V, best, n, Lz
 
 
+#: Relative tolerance of a tie between one-step values (see :func:`ctrl_values`).
+_TIE = 1e-12
+
+
 @njit(cache=True, nogil=True)
 def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, starts):
     """Exact expected return and decision of the controller from each of ``starts`` (memoised in the ``m*`` memo).
@@ -655,8 +659,11 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
     :func:`_decide`), unless another candidate has a strictly larger exact one-step value
     ``r + gamma * sum p W(s')`` (``W`` the controller's own value afterwards).  The candidates: that
     option's next action, the next actions of the ``Dm.n_alt`` next best options by the high level's
-    value (skipping options whose next action is already a candidate), and where primitive steps are
-    offered (events) every primitive step.  The best option comes first, so ``W`` is never below the
+    value (skipping options whose next action is already a candidate), where primitive steps are
+    offered (events) every primitive step, and every other flat action whose one-step value by the high
+    level's values (``r + gamma * sum p V(s')``, :func:`_greedy_q`) is at least that of the best option's
+    action (to :data:`_TIE`): a low level breaks ties between moves equally good for its own leg by
+    action order, and the legs after it may prefer the other move.  The best option comes first, so ``W`` is never below the
     value of following it (nor below the high level's).  Forward over
     the states this can visit (each solved in the high level first, batch by batch), then backward in
     clock order.
@@ -692,6 +699,9 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
     while done < nvis:
         batch = visited[done:nvis].copy()
         tkeys, tslot, skey, V, best, n, Lz = ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, batch, Lz)
+        succ = _prim_successors(Dm, Op, St, batch)
+        if succ.size:
+            tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, succ)
         for q in batch:
             z = q % nZ
             _v, b = _decide(Dm, Op, St, dense, q, tkeys, tslot, V, best, dig, qa, NC, Lz)
@@ -725,7 +735,18 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
                     for d in range(NC, NC + Dm.n_actions):
                         if not np.isnan(qa[d]):
                             cand[ncand] = d
+                            seen[d - NC] = True
                             ncand += 1
+                ab = _ctrl_action(Dm, Op, St, q, b, dig)
+                gb = _greedy_q(Dm, Op, St, dense, tkeys, tslot, V, q, ab, out_keys, out_p, dig)
+                for a in range(Dm.n_actions):
+                    if seen[a]:
+                        continue
+                    g = _greedy_q(Dm, Op, St, dense, tkeys, tslot, V, q, a, out_keys, out_p, dig)
+                    if g >= gb - _TIE * max(1.0, abs(gb)):
+                        seen[a] = True
+                        cand[ncand] = NC + a
+                        ncand += 1
             for ci in range(ncand):
                 d = cand[ci]
                 m, r, _a = _step(Dm, Op, St, q, d, out_keys, out_p, dig)
@@ -780,6 +801,46 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
         if not St.term_z[q % nZ]:
             out[i] = mval[_mfind(dense, mkeys, mslot, mval, q)]
     return tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, out
+
+
+@njit(cache=True, nogil=True)
+def _prim_successors(Dm, Op, St, batch):
+    """Every successor key of every available flat action at the non-terminal states of ``batch``."""
+    out = np.empty(16, dtype=np.int64)
+    m = 0
+    ks = np.empty(max(16, Dm.n_out + 1), dtype=np.int64)
+    ps = np.empty(max(16, Dm.n_out + 1))
+    dig = np.empty(max(1, Dm.K), dtype=np.int64)
+    for q in batch:
+        z = q % Dm.nZ
+        if St.term_z[z]:
+            continue
+        _digits(St.cstride, St.ysize, Dm.K, q // Dm.nZ, dig)
+        for a in range(Dm.n_actions):
+            if not St.avail[z, a, _action_v(St.owner, a, dig)]:
+                continue
+            c, _r, _a = _step(Dm, Op, St, q, Dm.NC + a, ks, ps, dig)
+            out = _grow(out, m, m + c)
+            for i in range(c):
+                if ks[i] >= 0:
+                    out[m] = ks[i]
+                    m += 1
+    return out[:m].copy()
+
+
+@njit(cache=True, nogil=True)
+def _greedy_q(Dm, Op, St, dense, tkeys, tslot, V, q, a, ks, ps, dig):
+    """``r + gamma * sum p V(s')`` of flat action ``a`` at ``q`` by the high level's values (-inf: not available)."""
+    z = q % Dm.nZ
+    _digits(St.cstride, St.ysize, Dm.K, q // Dm.nZ, dig)
+    if a < 0 or not St.avail[z, a, _action_v(St.owner, a, dig)]:
+        return -np.inf
+    c, r, _a = _step(Dm, Op, St, q, Dm.NC + a, ks, ps, dig)
+    acc = 0.0
+    for i in range(c):
+        if ks[i] >= 0:
+            acc += ps[i] * V[_tfind(dense, tkeys, tslot, V, ks[i])]
+    return r + Dm.gamma * acc
 
 
 @njit(cache=True, nogil=True)

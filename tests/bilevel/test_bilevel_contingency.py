@@ -61,6 +61,17 @@ def test_the_controller_is_near_optimal_from_random_states(path, params):
     assert np.all(audit.controller >= audit.high_level - 1e-9 * np.maximum(1.0, np.abs(audit.high_level)))
 
 
+def test_moves_tied_for_the_leg_are_weighed_by_what_follows():
+    # patrol with a longer horizon and a larger battery: from the start, option 3's leg is as short going down
+    # as going right, its low level takes the first (down, through the rough terrain) and the optimum the other.
+    # Weighing every flat action as good by one step and the high level's values took the ratio at the initial
+    # distribution from 0.9941 to 0.9996.  (Its audit is weaker than the other cases': a few states in a hundred
+    # stay more than 1 % below the optimum.)
+    bl, audit = solved(MISSIONS / "patrol.mdp", {"T": 34, "B": 18})
+    assert audit.init_ratio >= 0.999
+    assert audit.mean_ratio >= 0.995 and audit.worst_ratio >= 0.9
+
+
 @pytest.mark.parametrize("path,params", CASES[:5], ids=IDS[:5])
 def test_the_plan_value_is_the_controller_value_and_a_simulation_agrees(path, params):
     bl, audit = solved(path, params)
@@ -156,7 +167,7 @@ def test_more_alternatives_never_lower_the_controller_value_and_the_mission_keep
         bl = derive(mir, alternatives=alt)
         bl.solve()
         if codes is None:
-            codes = bl.audit(40, seed=1).codes
+            codes = bl.audit(200, seed=1).codes
         values.append(bl.values(codes))
         hl = bl.high_level_values(codes)
         assert np.all(values[-1] >= hl - 1e-9 * np.maximum(1.0, np.abs(hl)))
