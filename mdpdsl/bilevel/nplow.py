@@ -1,6 +1,351 @@
 """numpy engine, low-level side: the flat step, the low levels' solves and the option models
-(the functions of the same names in :mod:`.kernels`; see :mod:`.engines`)."""
+(the functions of the same names in :mod:`.kernels`; see :mod:`.engines`).
+
+Same arguments, same in-place writes and the same floating-point operations in the same order as the
+numba kernels, so the results agree to the last bit: a sum over outcomes is accumulated one outcome at a
+time from 0.0 (never ``np.sum``, which sums pairwise), skipped terms are left out rather than added as
+0.0, ties go to the first action (strict ``>`` from ``-inf``).  The kernels' loops over states become one
+vectorised step per clock layer: the clock increases on every non-terminal transition, so a layer's
+states read only later layers.
+"""
 
 from __future__ import annotations
 
-__all__: list = []
+import numpy as np
+
+__all__ = ["fill_step", "add_term", "step_events", "low_solve", "low_solve_exits", "low_reach", "option_stops",
+           "option_model"]
+
+#: Elements of the largest temporary of a chunked elementwise pass (bounds the working memory).
+_CHUNK_ELEMS = 1 << 22
+
+
+def _layers(F):
+    """``(lo, hi)`` telemetry ranges of the clock layers, last layer first (the order successors need)."""
+    nZ, zl = int(F.nZ), int(F.zlayer)
+    return [(lo, min(lo + zl, nZ)) for lo in range(((nZ - 1) // zl) * zl, -1, -zl)] if nZ else []
+
+
+def _treward(F, zs, t, Y):
+    """Target ``t``'s reward ``(nz, A, Y)`` at telemetry ``zs`` (a slice) and digits ``0..Y-1`` (0.0 where no
+    target is paid, as the kernel's ``_treward``)."""
+    rows = F.rrow[zs]
+    got = F.rrv[np.maximum(rows, 0), t, :Y]
+    return np.where((rows >= 0)[:, :, None], got, 0.0)
+
+
+# ---------------------------------------------------------------- building the flat step
+
+def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz, trk_mul, owner, ysize, pz, pg, pp):
+    """Decode one chunk of flat successor codes into ``pz``/``pg``/``pp`` (see :func:`.kernels.fill_step`).
+
+    Returns the first ``(row, action, outcome, target)`` in the kernel's loop order where a target's own
+    action changes another target's tracking, or ``(-1, -1, -1, -1)``.
+    """
+    R, A, O = cols.shape
+    K = trk_ptr.size - 1
+    V = int(V)
+    n = R // V
+    sl = slice(z0, z0 + n)
+    live = ~(prob <= 0.0)  # NaN counts as live, as in the kernel
+    # (n, V, A, O) -> (n, A, O, V): the flat step's layout
+    to_step = lambda x: x.reshape(n, V, A, O).transpose(0, 2, 3, 1)  # noqa: E731
+    pp[sl] = to_step(np.where(live, prob, 0.0))
+    zn = np.zeros(cols.shape, dtype=np.int64)
+    for q in range(tel_fs.size):
+        zn += ((cols // tel_fs[q]) % tel_sz[q]) * tel_zs[q]
+    pz[sl] = to_step(np.where(live, zn, 0))
+    del zn
+    v = np.arange(R, dtype=np.int64) % V
+    vv = np.broadcast_to(v[:, None, None], cols.shape)
+    own = owner[None, :, None] >= 0
+    bad = None
+    for j in range(K):
+        yj = np.zeros(cols.shape, dtype=np.int64)
+        for q in range(trk_ptr[j], trk_ptr[j + 1]):
+            yj += ((cols // trk_fs[q]) % trk_sz[q]) * trk_mul[q]
+        other = own & (owner[None, :, None] != j)  # an own action of another target: leaves j's digit alone
+        wrong = live & other & (v < ysize[j])[:, None, None] & (yj != vv)
+        if wrong.any():
+            first = int(np.flatnonzero(wrong.reshape(-1))[0])
+            cand = (first // (A * O), (first // O) % A, first % O, j)
+            if bad is None or cand[:3] < bad[:3]:  # loop order (row, action, outcome, target)
+                bad = cand
+        pg[sl, :, :, j, :] = to_step(np.where(live & ~other, yj, vv))
+    return bad if bad is not None else (-1, -1, -1, -1)
+
+
+def add_term(val, avail, V, a, j, is_obst, owner, ysize, r0, z0, rr):
+    """Add one reward term's values for flat action ``a`` to ``r0`` or target ``j``'s ``rr`` (see
+    :func:`.kernels.add_term`); returns the first row where a target's own action pays another target, or -1."""
+    V = int(V)
+    n = val.size // V
+    av = avail[:n * V, a].reshape(n, V)
+    if is_obst:
+        has = av.any(axis=1)
+        zi = np.flatnonzero(has)
+        first = np.argmax(av, axis=1)[zi]  # the first digit where the action is available
+        r0[z0 + zi, a] += val[zi * V + first]
+        return -1
+    x = val[:n * V].reshape(n, V)
+    paid = av & (x != 0.0)
+    if owner[a] >= 0 and owner[a] != j:
+        wrong = paid & (np.arange(V) < ysize[j])[None, :]
+        hit = np.flatnonzero(wrong.reshape(-1))
+        return int(hit[0]) if hit.size else -1
+    zi, vi = np.nonzero(paid)
+    rr[zi, a, j, vi] += x[zi, vi]
+    return -1
+
+
+def step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch):
+    """``ev[j, z, a]`` and ``touch[z, a]`` (see :func:`.kernels.step_events`)."""
+    nZ, A, O, V = pp.shape
+    K = ysize.size
+    chunk = max(1, _CHUNK_ELEMS // max(1, A * O * V))
+    digit = np.arange(V)
+    shared = owner < 0
+    for lo in range(0, nZ, chunk):
+        sl = slice(lo, min(nZ, lo + chunk))
+        rows = rrow[sl]
+        live = pp[sl] > 0.0
+        t = np.zeros(rows.shape, dtype=bool)
+        for j in range(K):
+            ok = avail[sl] & (digit < ysize[j])[None, None, :]
+            paid = (rows >= 0)[:, :, None] & (rrv[np.maximum(rows, 0), j, :] != 0.0)
+            moved = (live & (pg[sl, :, :, j, :] != digit)).any(axis=2)
+            e = (ok & (paid | moved)).any(axis=2)
+            t |= e
+            ev[j, sl] |= e & shared[None, :]
+        touch[sl] = t
+
+
+# ---------------------------------------------------------------- low levels on the flat step
+
+def _successors(F, zs, t, Y, i):
+    """Outcome ``i`` at telemetry ``zs`` (a slice), digits ``0..Y-1``: probability, next telemetry and next
+    local state ``z2 * Y + y2``, each ``(nz, A, Y)``."""
+    p = F.pp[zs, :, i, :Y]
+    z2 = F.pz[zs, :, i, :Y].astype(np.int64)
+    l2 = z2 * Y + F.pg[zs, :, i, t, :Y] if t >= 0 else z2
+    return p, z2, l2
+
+
+def low_solve(F, t, Y, allowed, exit_h, use_exit, reach, gamma, V, pol):
+    """Backward induction of target ``t``'s low level (``t < 0``: finish) on the flat step ``F`` (see
+    :func:`.kernels.low_solve`), one clock layer at a time."""
+    Y = int(Y)
+    A = int(F.n_actions)
+    term_z = F.term_z
+    for lo, hi in _layers(F):
+        zs = slice(lo, hi)
+        nz = hi - lo
+        acc = np.zeros((nz, A, Y))
+        with np.errstate(all="ignore"):
+            for i in range(int(F.n_out)):
+                p, z2, l2 = _successors(F, zs, t, Y, i)
+                on = (p > 0.0) & ~term_z[z2]
+                np.add(acc, p * V[l2], out=acc, where=on)
+            tr = _treward(F, zs, t, Y) if t >= 0 else np.zeros((nz, A, Y))
+            q = F.r0[zs][:, :, None] + tr + gamma * acc
+        ok = allowed[None, :, None] & F.avail[zs, :, :Y]
+        bv = np.full((nz, Y), -np.inf)
+        bi = np.full((nz, Y), -1, dtype=np.int64)
+        for a in range(A):
+            better = ok[:, a] & (q[:, a] > bv)
+            bv = np.where(better, q[:, a], bv)
+            bi = np.where(better, a, bi)
+        val = np.where(bi >= 0, bv, 0.0)
+        done = np.broadcast_to(term_z[zs][:, None], (nz, Y))
+        val = np.where(done, 0.0, val)
+        bi = np.where(done, -1, bi)
+        if use_exit:
+            out = ~reach[lo * Y:hi * Y].reshape(nz, Y) & ~done
+            val = np.where(out, exit_h[zs][:, None], val)
+            bi = np.where(out, -1, bi)
+        V[lo * Y:hi * Y] = val.reshape(-1)
+        pol[lo * Y:hi * Y] = bi.reshape(-1)
+
+
+def low_solve_exits(F, t, Y, allowed, H, reach, gamma, V, pol):
+    """:func:`low_solve` for several exit values at once (``H[z, m]``; ``V``/``pol`` are ``(nZ * Y, M)``, see
+    :func:`.kernels.low_solve_exits`)."""
+    Y = int(Y)
+    A = int(F.n_actions)
+    M = H.shape[1]
+    term_z = F.term_z
+    for lo, hi in _layers(F):
+        zs = slice(lo, hi)
+        nz = hi - lo
+        acc = np.zeros((nz, A, Y, M))
+        with np.errstate(all="ignore"):
+            for i in range(int(F.n_out)):
+                p, z2, l2 = _successors(F, zs, t, Y, i)
+                on = (p > 0.0) & ~term_z[z2]
+                np.add(acc, p[..., None] * V[l2], out=acc, where=on[..., None])
+            r = F.r0[zs][:, :, None] + _treward(F, zs, t, Y)
+            q = r[..., None] + gamma * acc
+        ok = allowed[None, :, None] & F.avail[zs, :, :Y]
+        bv = np.full((nz, Y, M), -np.inf)
+        bi = np.full((nz, Y, M), -1, dtype=np.int64)
+        for a in range(A):
+            better = ok[:, a, :, None] & (q[:, a] > bv)
+            bv = np.where(better, q[:, a], bv)
+            bi = np.where(better, a, bi)
+        val = np.where(bi >= 0, bv, 0.0)
+        out = ~reach[lo * Y:hi * Y].reshape(nz, Y, 1)
+        val = np.where(out, H[zs][:, None, :], val)
+        bi = np.where(out, -1, bi)
+        done = term_z[zs][:, None, None]
+        val = np.where(done, 0.0, val)
+        bi = np.where(done, -1, bi)
+        V[lo * Y:hi * Y] = val.reshape(nz * Y, M)
+        pol[lo * Y:hi * Y] = bi.reshape(nz * Y, M)
+
+
+def low_reach(F, t, Y, allowed, own_event, reach):
+    """``own_event[l]`` and ``reach[l]`` of target ``t``'s low level (see :func:`.kernels.low_reach`)."""
+    Y = int(Y)
+    term_z = F.term_z
+    digit = np.arange(Y)
+    for lo, hi in _layers(F):
+        zs = slice(lo, hi)
+        ok = allowed[None, :, None] & F.avail[zs, :, :Y]
+        ev = (F.owner == t)[None, :, None] | (_treward(F, zs, t, Y) != 0.0)
+        r = np.zeros(ok.shape, dtype=bool)
+        for i in range(int(F.n_out)):
+            p, z2, l2 = _successors(F, zs, t, Y, i)
+            live = p > 0.0
+            ev |= live & (F.pg[zs, :, i, t, :Y] != digit)
+            r |= live & ~term_z[z2] & reach[l2]
+        alive = ~term_z[zs][:, None]
+        e = (ok & ev).any(axis=1) & alive
+        own_event[lo * Y:hi * Y] = e.reshape(-1)
+        reach[lo * Y:hi * Y] = (e | ((ok & r).any(axis=1) & alive)).reshape(-1)
+
+
+# ---------------------------------------------------------------- options
+
+def _at_policy(F, t, Y, s, a, i):
+    """Outcome ``i`` of action ``a[n]`` at local states ``s[n]``: probability, next telemetry, next local state."""
+    z, y = s // Y, s % Y
+    p = F.pp[z, a, i, y]
+    z2 = F.pz[z, a, i, y].astype(np.int64)
+    s2 = z2 * Y + F.pg[z, a, i, t, y] if t >= 0 else z2
+    return p, z2, s2
+
+
+def option_stops(F, t, Y, pol, reach, ev_count, stop):
+    """Where an option following ``pol`` hands back control (see :func:`.kernels.option_stops`)."""
+    Y = int(Y)
+    S = pol.size
+    step = 1 << 20
+    for lo in range(0, S, step):
+        s = np.arange(lo, min(S, lo + step), dtype=np.int64)
+        z, y = s // Y, s % Y
+        a0 = pol[s].astype(np.int64)
+        a = np.maximum(a0, 0)
+        out = F.term_z[z] | (a0 < 0)
+        others = ev_count[z, a].astype(np.int64)
+        if t >= 0:
+            own = F.owner[a]
+            out |= ~reach[s] | (own == t)
+            for i in range(int(F.n_out)):
+                out |= (F.pp[z, a, i, y] > 0.0) & (F.pg[z, a, i, t, y] != y)
+            others -= (own < 0) & F.ev[t, z, a]
+        stop[s] = out | (others > 0)
+
+
+def _layer_rows(F, t, Y, s, a, stop, reward, row_start, row_len, buf_i, buf_w):
+    """One layer of :func:`option_model`: ``r_next`` of running states ``s`` (policy ``a``) and their successors'
+    contributions ``(state position, end, weight)`` in generation order (per state: outcomes in order, a
+    running successor's row entries in order)."""
+    n = s.size
+    r_next = np.zeros(n)
+    who, end, wt = [], [], []
+    for i in range(int(F.n_out)):
+        p, z2, s2 = _at_policy(F, t, Y, s, a, i)
+        live = p > 0.0
+        halt = stop[s2]
+        into = np.flatnonzero(live & halt & ~F.term_z[z2])
+        run = np.flatnonzero(live & ~halt)
+        r_next[run] += p[run] * reward[s2[run]]
+        # a stop successor gives one entry (itself, weight p), a running one its row (weights p * w)
+        lens = np.zeros(n, dtype=np.int64)
+        lens[into] = 1
+        lens[run] = row_len[s2[run]]
+        tot = int(lens.sum())
+        if tot == 0:
+            continue
+        rows = np.repeat(np.arange(n), lens)
+        k = np.arange(tot) - (np.cumsum(lens) - lens)[rows]  # position within the successor's row
+        is_run = ~halt[rows]
+        f = np.where(is_run, row_start[s2[rows]] + k, 0)
+        end.append(np.where(is_run, buf_i[f], s2[rows]).astype(np.int64))
+        wt.append(np.where(is_run, p[rows] * buf_w[f], p[rows]))
+        who.append(rows)
+    if not who:
+        return r_next, None
+    return r_next, (np.concatenate(who), np.concatenate(end), np.concatenate(wt))
+
+
+def _merge(who, end, wt):
+    """Rows of unique ends, ascending per state: ``(state position, end, summed weight)``, the duplicates of a
+    (state, end) summed in their generation order from 0.0 (the kernel's ``scratch``)."""
+    order = np.lexsort((end, who))  # stable: duplicates keep their generation order
+    who, end, wt = who[order], end[order], wt[order]
+    new = np.ones(who.size, dtype=bool)
+    new[1:] = (who[1:] != who[:-1]) | (end[1:] != end[:-1])
+    acc = np.zeros(int(np.count_nonzero(new)))
+    np.add.at(acc, np.cumsum(new) - 1, wt)  # unbuffered: one element at a time, in order
+    return who[new], end[new], acc
+
+
+def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
+    """End distributions (CSR over local states, weights ``P * gamma^tau``) and rewards of following ``pol``
+    (see :func:`.kernels.option_model`): writes ``reward`` and ``row_end`` in place, returns ``(ends, weights)``.
+
+    One clock layer at a time: every contribution of a state's successors (a stop successor's ``p``, a
+    running successor's row entries times ``p``) is keyed by (state, end) in the kernel's order — outcomes
+    in order, a successor row's entries in order — then summed per key in that order from 0.0.
+    """
+    Y = int(Y)
+    S = stop.size
+    reward[:] = 0.0
+    row_start = np.zeros(S, dtype=np.int64)
+    row_len = np.zeros(S, dtype=np.int64)
+    buf_i, buf_w = np.empty(max(16, S), dtype=np.int32), np.empty(max(16, S))
+    used = 0
+    blocks = []  # (lo, hi) of each layer's rows in the buffer, last layer first
+    for zlo, zhi in _layers(F):
+        s = np.flatnonzero(~stop[zlo * Y:zhi * Y]) + zlo * Y
+        if s.size == 0:
+            continue
+        a = pol[s].astype(np.int64)
+        z, y = s // Y, s % Y
+        r_next, got = _layer_rows(F, t, Y, s, a, stop, reward, row_start, row_len, buf_i, buf_w)
+        row = F.rrow[z, a]
+        tr = np.where(row >= 0, F.rrv[np.maximum(row, 0), t, y], 0.0) if t >= 0 else 0.0
+        reward[s] = F.r0[z, a] + tr + gamma * r_next
+        if got is None:
+            continue
+        rows_of, ends, acc = _merge(*got)
+        m = acc.size
+        if used + m > buf_i.size:
+            cap = buf_i.size
+            while used + m > cap:
+                cap *= 2
+            buf_i = np.concatenate([buf_i[:used], np.empty(cap - used, dtype=np.int32)])
+            buf_w = np.concatenate([buf_w[:used], np.empty(cap - used)])
+        buf_i[used:used + m] = ends
+        buf_w[used:used + m] = gamma * acc
+        cnt = np.bincount(rows_of, minlength=s.size)
+        row_len[s] = cnt
+        row_start[s] = used + np.cumsum(cnt) - cnt
+        blocks.append((used, used + m))
+        used += m
+    np.cumsum(row_len, out=row_end)
+    # rows in state order: the layers' blocks, first layer first (each block is in state order)
+    eidx = np.concatenate([buf_i[lo:hi] for lo, hi in reversed(blocks)]) if blocks else np.zeros(0, dtype=np.int32)
+    ew = np.concatenate([buf_w[lo:hi] for lo, hi in reversed(blocks)]) if blocks else np.zeros(0)
+    return eidx, ew
