@@ -122,106 +122,166 @@ def step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch):
 
 # ---------------------------------------------------------------- low levels on the flat step
 
-def _successors(F, zs, t, Y, i):
-    """Outcome ``i`` at telemetry ``zs`` (a slice), digits ``0..Y-1``: probability, next telemetry and next
-    local state ``z2 * Y + y2``, each ``(nz, A, Y)``."""
-    p = F.pp[zs, :, i, :Y]
-    z2 = F.pz[zs, :, i, :Y].astype(np.int64)
-    l2 = z2 * Y + F.pg[zs, :, i, t, :Y] if t >= 0 else z2
-    return p, z2, l2
+def _blocks(F, per_z):
+    """Runs of whole clock layers, last first, of at most ~:data:`_CHUNK_ELEMS` elements (``per_z`` per
+    telemetry state): ``(lo, hi, layers)``, the layers (each ``(lo, hi)``) last first."""
+    out, cur = [], []
+    limit = max(1, _CHUNK_ELEMS // max(1, per_z))
+    for lo, hi in _layers(F):
+        if cur and cur[0][1] - lo > limit:
+            out.append((cur[-1][0], cur[0][1], cur))
+            cur = []
+        cur.append((lo, hi))
+    if cur:
+        out.append((cur[-1][0], cur[0][1], cur))
+    return out
+
+
+def _action_major(x):
+    """``(nz, A, O, Y)`` -> ``(A, O, nz * Y)``: the per-layer steps then work on contiguous runs of states."""
+    nz, A, O, Y = x.shape
+    return np.ascontiguousarray(x.transpose(1, 2, 0, 3)).reshape(A, O, nz * Y)
+
+
+def _block_successors(F, zs, t, Y, dummy):
+    """Every outcome at telemetry ``zs`` (a slice), digits ``0..Y-1``, each ``(A, O, nz * Y)``: the probability
+    where the kernel counts the outcome (``p > 0`` and the flat model goes on) else 0.0, the next local state
+    ``z2 * Y + y2`` there else ``dummy`` (an extra slot holding 0), and whether the outcome is live (``p > 0``)."""
+    p = _action_major(F.pp[zs, :, :, :Y])
+    z2 = _action_major(F.pz[zs, :, :, :Y]).astype(np.int64)
+    live = p > 0.0
+    on = live & ~F.term_z[z2]
+    if t >= 0:
+        z2 *= Y
+        z2 += _action_major(F.pg[zs, :, :, t, :Y])
+    return np.where(on, p, 0.0), np.where(on, z2, dummy), live
+
+
+def _block_treward(F, zs, t, Y):
+    """Target ``t``'s reward ``(A, nz * Y)`` at telemetry ``zs`` (a slice), digits ``0..Y-1``: 0.0 where no
+    target is paid, as the kernel's ``_treward`` (few rows are paid: only those are read)."""
+    rows = F.rrow[zs].T  # (A, nz)
+    out = np.zeros(rows.shape + (Y,))
+    hit = rows >= 0
+    if hit.any():
+        out[hit] = F.rrv[rows[hit], t, :Y]
+    return out.reshape(rows.shape[0], -1)
+
+
+def _block_reward(F, zs, t, Y):
+    """``r0 + treward`` per ``(A, nz * Y)`` as the kernels add them (``+ 0.0`` for finish)."""
+    r0 = np.repeat(F.r0[zs].T, Y, axis=1)
+    return r0 + (_block_treward(F, zs, t, Y) if t >= 0 else np.zeros(r0.shape))
+
+
+def _block_allowed(F, zs, Y, allowed):
+    """``(A, nz * Y)``: the action belongs to the low level and is available."""
+    av = np.ascontiguousarray(F.avail[zs, :, :Y].transpose(1, 0, 2)).reshape(int(F.n_actions), -1)
+    return av & allowed[:, None]
+
+
+def _first_best(q, ok):
+    """The kernels' choice over actions (axis 0, in order): the first ``ok`` action with the largest ``q``
+    (strict ``>`` from ``-inf``: NaN never chosen), its value, or ``(-1, 0.0)`` where there is none."""
+    bv = np.full(q.shape[1:], -np.inf)
+    bi = np.full(q.shape[1:], -1, dtype=np.int64)
+    for a in range(q.shape[0]):
+        better = q[a] > bv
+        better &= ok[a]
+        np.copyto(bv, q[a], where=better)
+        np.copyto(bi, a, where=better)
+    return bi, np.where(bi >= 0, bv, 0.0)
 
 
 def low_solve(F, t, Y, allowed, exit_h, use_exit, reach, gamma, V, pol):
     """Backward induction of target ``t``'s low level (``t < 0``: finish) on the flat step ``F`` (see
     :func:`.kernels.low_solve`), one clock layer at a time."""
     Y = int(Y)
-    A = int(F.n_actions)
-    term_z = F.term_z
-    for lo, hi in _layers(F):
-        zs = slice(lo, hi)
-        nz = hi - lo
-        acc = np.zeros((nz, A, Y))
+    S = int(F.nZ) * Y
+    A, O = int(F.n_actions), int(F.n_out)
+    Vx = np.zeros(S + 1)  # Vx[S] = 0.0: the skipped outcomes' slot
+    for blo, bhi, layers in _blocks(F, A * O * Y):
+        bs = slice(blo, bhi)
         with np.errstate(all="ignore"):
-            for i in range(int(F.n_out)):
-                p, z2, l2 = _successors(F, zs, t, Y, i)
-                on = (p > 0.0) & ~term_z[z2]
-                np.add(acc, p * V[l2], out=acc, where=on)
-            tr = _treward(F, zs, t, Y) if t >= 0 else np.zeros((nz, A, Y))
-            q = F.r0[zs][:, :, None] + tr + gamma * acc
-        ok = allowed[None, :, None] & F.avail[zs, :, :Y]
-        bv = np.full((nz, Y), -np.inf)
-        bi = np.full((nz, Y), -1, dtype=np.int64)
-        for a in range(A):
-            better = ok[:, a] & (q[:, a] > bv)
-            bv = np.where(better, q[:, a], bv)
-            bi = np.where(better, a, bi)
-        val = np.where(bi >= 0, bv, 0.0)
-        done = np.broadcast_to(term_z[zs][:, None], (nz, Y))
-        val = np.where(done, 0.0, val)
-        bi = np.where(done, -1, bi)
-        if use_exit:
-            out = ~reach[lo * Y:hi * Y].reshape(nz, Y) & ~done
-            val = np.where(out, exit_h[zs][:, None], val)
-            bi = np.where(out, -1, bi)
-        V[lo * Y:hi * Y] = val.reshape(-1)
-        pol[lo * Y:hi * Y] = bi.reshape(-1)
+            p0, l2, _live = _block_successors(F, bs, t, Y, S)
+            r = _block_reward(F, bs, t, Y)
+        ok = _block_allowed(F, bs, Y, allowed)
+        done = np.repeat(F.term_z[bs], Y)
+        out = (~reach[blo * Y:bhi * Y] & ~done) if use_exit else None
+        for lo, hi in layers:
+            ls = slice((lo - blo) * Y, (hi - blo) * Y)
+            acc = np.zeros((A, ls.stop - ls.start))
+            with np.errstate(all="ignore"):
+                for i in range(O):
+                    acc += p0[:, i, ls] * Vx[l2[:, i, ls]]
+                q = r[:, ls] + gamma * acc
+            bi, val = _first_best(q, ok[:, ls])
+            val[done[ls]] = 0.0
+            bi[done[ls]] = -1
+            if use_exit:
+                o = out[ls]
+                val[o] = np.repeat(exit_h[lo:hi], Y)[o]
+                bi[o] = -1
+            Vx[lo * Y:hi * Y] = val
+            pol[lo * Y:hi * Y] = bi
+    V[:] = Vx[:S]
 
 
 def low_solve_exits(F, t, Y, allowed, H, reach, gamma, V, pol):
     """:func:`low_solve` for several exit values at once (``H[z, m]``; ``V``/``pol`` are ``(nZ * Y, M)``, see
     :func:`.kernels.low_solve_exits`)."""
     Y = int(Y)
-    A = int(F.n_actions)
+    S = int(F.nZ) * Y
+    A, O = int(F.n_actions), int(F.n_out)
     M = H.shape[1]
-    term_z = F.term_z
-    for lo, hi in _layers(F):
-        zs = slice(lo, hi)
-        nz = hi - lo
-        acc = np.zeros((nz, A, Y, M))
+    Vx = np.zeros((S + 1, M))
+    for blo, bhi, layers in _blocks(F, A * O * Y * M):
+        bs = slice(blo, bhi)
         with np.errstate(all="ignore"):
-            for i in range(int(F.n_out)):
-                p, z2, l2 = _successors(F, zs, t, Y, i)
-                on = (p > 0.0) & ~term_z[z2]
-                np.add(acc, p[..., None] * V[l2], out=acc, where=on[..., None])
-            r = F.r0[zs][:, :, None] + _treward(F, zs, t, Y)
-            q = r[..., None] + gamma * acc
-        ok = allowed[None, :, None] & F.avail[zs, :, :Y]
-        bv = np.full((nz, Y, M), -np.inf)
-        bi = np.full((nz, Y, M), -1, dtype=np.int64)
-        for a in range(A):
-            better = ok[:, a, :, None] & (q[:, a] > bv)
-            bv = np.where(better, q[:, a], bv)
-            bi = np.where(better, a, bi)
-        val = np.where(bi >= 0, bv, 0.0)
-        out = ~reach[lo * Y:hi * Y].reshape(nz, Y, 1)
-        val = np.where(out, H[zs][:, None, :], val)
-        bi = np.where(out, -1, bi)
-        done = term_z[zs][:, None, None]
-        val = np.where(done, 0.0, val)
-        bi = np.where(done, -1, bi)
-        V[lo * Y:hi * Y] = val.reshape(nz * Y, M)
-        pol[lo * Y:hi * Y] = bi.reshape(nz * Y, M)
+            p0, l2, _live = _block_successors(F, bs, t, Y, S)
+            r = _block_reward(F, bs, t, Y)[..., None]
+        ok = _block_allowed(F, bs, Y, allowed)[..., None]
+        done = np.repeat(F.term_z[bs], Y)
+        out = ~reach[blo * Y:bhi * Y]
+        for lo, hi in layers:
+            ls = slice((lo - blo) * Y, (hi - blo) * Y)
+            acc = np.zeros((A, ls.stop - ls.start, M))
+            with np.errstate(all="ignore"):
+                for i in range(O):
+                    acc += p0[:, i, ls, None] * Vx[l2[:, i, ls]]
+                q = r[:, ls] + gamma * acc
+            bi, val = _first_best(q, ok[:, ls])
+            o = out[ls]
+            val[o] = np.repeat(H[lo:hi], Y, axis=0)[o]
+            bi[o] = -1
+            val[done[ls]] = 0.0
+            bi[done[ls]] = -1
+            Vx[lo * Y:hi * Y] = val
+            pol[lo * Y:hi * Y] = bi
+    V[:] = Vx[:S]
 
 
 def low_reach(F, t, Y, allowed, own_event, reach):
     """``own_event[l]`` and ``reach[l]`` of target ``t``'s low level (see :func:`.kernels.low_reach`)."""
     Y = int(Y)
-    term_z = F.term_z
-    digit = np.arange(Y)
-    for lo, hi in _layers(F):
-        zs = slice(lo, hi)
-        ok = allowed[None, :, None] & F.avail[zs, :, :Y]
-        ev = (F.owner == t)[None, :, None] | (_treward(F, zs, t, Y) != 0.0)
-        r = np.zeros(ok.shape, dtype=bool)
-        for i in range(int(F.n_out)):
-            p, z2, l2 = _successors(F, zs, t, Y, i)
-            live = p > 0.0
-            ev |= live & (F.pg[zs, :, i, t, :Y] != digit)
-            r |= live & ~term_z[z2] & reach[l2]
-        alive = ~term_z[zs][:, None]
-        e = (ok & ev).any(axis=1) & alive
-        own_event[lo * Y:hi * Y] = e.reshape(-1)
-        reach[lo * Y:hi * Y] = (e | ((ok & r).any(axis=1) & alive)).reshape(-1)
+    S = int(F.nZ) * Y
+    A, O = int(F.n_actions), int(F.n_out)
+    rx = np.zeros(S + 1, dtype=bool)  # rx[S] = False: the skipped outcomes' slot
+    for blo, bhi, layers in _blocks(F, A * O * Y):
+        bs = slice(blo, bhi)
+        ok = _block_allowed(F, bs, Y, allowed)
+        ok &= ~np.repeat(F.term_z[bs], Y)[None, :]
+        _p0, l2, live = _block_successors(F, bs, t, Y, S)
+        digit = np.tile(np.arange(Y), bhi - blo)
+        moved = (live & (_action_major(F.pg[bs, :, :, t, :Y]) != digit)).any(axis=1)
+        ev = ok & ((F.owner == t)[:, None] | (_block_treward(F, bs, t, Y) != 0.0) | moved)
+        ev = ev.any(axis=0)
+        l2 = np.where(ok[:, None, :], l2, S).reshape(A * O, -1)  # only available actions lead anywhere
+        own_event[blo * Y:bhi * Y] = ev
+        for lo, hi in layers:
+            ls = slice((lo - blo) * Y, (hi - blo) * Y)
+            rx[lo * Y:hi * Y] = ev[ls] | rx[l2[:, ls]].any(axis=0)
+    reach[:] = rx[:S]
 
 
 # ---------------------------------------------------------------- options
