@@ -286,45 +286,54 @@ def low_reach(F, t, Y, allowed, own_event, reach):
 
 # ---------------------------------------------------------------- options
 
-def _at_policy(F, t, Y, s, a, i):
-    """Outcome ``i`` of action ``a[n]`` at local states ``s[n]``: probability, next telemetry, next local state."""
-    z, y = s // Y, s % Y
-    p = F.pp[z, a, i, y]
-    z2 = F.pz[z, a, i, y].astype(np.int64)
-    s2 = z2 * Y + F.pg[z, a, i, t, y] if t >= 0 else z2
-    return p, z2, s2
+def _flat(x):
+    return x.reshape(-1)  # a view: the flat step's arrays are C-contiguous
+
+
+def _at_policy(F, t, Y, za, y, i):
+    """Outcome ``i`` of the policy's action at ``za = z * A + a`` (flat index into ``(z, a)``), digit ``y``:
+    probability, next telemetry, next local state and digit (flat indices: numpy's 4-d fancy indexing is slow)."""
+    O, V = int(F.n_out), F.pp.shape[3]
+    zai = za * O + i
+    p = _flat(F.pp)[zai * V + y]
+    z2 = _flat(F.pz)[zai * V + y].astype(np.int64)
+    y2 = _flat(F.pg)[(zai * F.pg.shape[3] + t) * V + y] if t >= 0 else 0
+    return p, z2, z2 * Y + y2, y2
 
 
 def option_stops(F, t, Y, pol, reach, ev_count, stop):
     """Where an option following ``pol`` hands back control (see :func:`.kernels.option_stops`)."""
     Y = int(Y)
     S = pol.size
+    A = int(F.n_actions)
     step = 1 << 20
     for lo in range(0, S, step):
         s = np.arange(lo, min(S, lo + step), dtype=np.int64)
         z, y = s // Y, s % Y
-        a0 = pol[s].astype(np.int64)
+        a0 = pol[lo:lo + s.size].astype(np.int64)
         a = np.maximum(a0, 0)
+        za = z * A + a
         out = F.term_z[z] | (a0 < 0)
-        others = ev_count[z, a].astype(np.int64)
+        others = _flat(ev_count)[za].astype(np.int64)
         if t >= 0:
             own = F.owner[a]
-            out |= ~reach[s] | (own == t)
+            out |= ~reach[lo:lo + s.size] | (own == t)
             for i in range(int(F.n_out)):
-                out |= (F.pp[z, a, i, y] > 0.0) & (F.pg[z, a, i, t, y] != y)
-            others -= (own < 0) & F.ev[t, z, a]
-        stop[s] = out | (others > 0)
+                p, _z2, _s2, y2 = _at_policy(F, t, Y, za, y, i)
+                out |= (p > 0.0) & (y2 != y)
+            others -= (own < 0) & _flat(F.ev)[t * int(F.nZ) * A + za]
+        stop[lo:lo + s.size] = out | (others > 0)
 
 
-def _layer_rows(F, t, Y, s, a, stop, reward, row_start, row_len, buf_i, buf_w):
-    """One layer of :func:`option_model`: ``r_next`` of running states ``s`` (policy ``a``) and their successors'
-    contributions ``(state position, end, weight)`` in generation order (per state: outcomes in order, a
-    running successor's row entries in order)."""
-    n = s.size
+def _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
+    """One layer of :func:`option_model`: ``r_next`` of running states (policy actions at ``za = z * A + a``,
+    digits ``y``) and their successors' contributions ``(state position, end, weight)`` in generation order
+    (per state: outcomes in order, a running successor's row entries in order)."""
+    n = za.size
     r_next = np.zeros(n)
     who, end, wt = [], [], []
     for i in range(int(F.n_out)):
-        p, z2, s2 = _at_policy(F, t, Y, s, a, i)
+        p, z2, s2, _y2 = _at_policy(F, t, Y, za, y, i)
         live = p > 0.0
         halt = stop[s2]
         into = np.flatnonzero(live & halt & ~F.term_z[z2])
@@ -383,10 +392,11 @@ def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
             continue
         a = pol[s].astype(np.int64)
         z, y = s // Y, s % Y
-        r_next, got = _layer_rows(F, t, Y, s, a, stop, reward, row_start, row_len, buf_i, buf_w)
-        row = F.rrow[z, a]
+        za = z * int(F.n_actions) + a
+        r_next, got = _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w)
+        row = _flat(F.rrow)[za]
         tr = np.where(row >= 0, F.rrv[np.maximum(row, 0), t, y], 0.0) if t >= 0 else 0.0
-        reward[s] = F.r0[z, a] + tr + gamma * r_next
+        reward[s] = _flat(F.r0)[za] + tr + gamma * r_next
         if got is None:
             continue
         rows_of, ends, acc = _merge(*got)
