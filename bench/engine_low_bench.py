@@ -1,11 +1,12 @@
 """The exact fidelity's low-level functions per engine (not a test): numpy (:mod:`mdpdsl.bilevel.nplow`) against
 the numba kernels, in one process, warm (each engine's split is solved once before it is timed).
 
-    python bench/engine_low_bench.py [--only "rover_visit.mdp N=40"] [--repeat 3]
+    python bench/engine_low_bench.py [--only "rover_visit.mdp N=40"] [--repeat 3] [--threads 1]
 
-Each function's time is summed over its calls in one ``BiLevel.solve`` (the option functions run on a
-thread pool, so their sum can exceed the wall time); the best of ``--repeat`` solves is printed, with the
-numpy / numba ratio.  Everything else of the solve (the flat block evaluator, the high level) is left out.
+Each function's time is summed over its calls in one ``BiLevel.solve`` (the low levels and the options run
+on thread pools, so their sum can exceed the wall time; ``--threads 1`` runs them one at a time, which
+compares the engines' work without the pools' contention); the best of ``--repeat`` solves is printed, with
+the numpy / numba ratio.  Everything else of the solve (the flat block evaluator, the high level) is left out.
 """
 
 from __future__ import annotations
@@ -61,14 +62,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", action="append", help="'file.mdp K=V ...' (repeatable)")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=None, help="workers of the solve's thread pools")
     args = ap.parse_args()
+    if args.threads:
+        import os
+
+        os.cpu_count = lambda: args.threads  # the pools size themselves by the core count
     cases = CASES
     if args.only:
         cases = []
         for spec in args.only:
             name, *kv = spec.split()
             cases.append((name, {k: int(v) for k, v in (x.split("=") for x in kv)}))
-    print(load_note())
+    print(load_note() + (f"; thread pools of {args.threads}" if args.threads else ""))
     for name, params in cases:
         ir = mdpdsl.check_file(EXAMPLES / name, params)
         best = {}

@@ -26,14 +26,6 @@ def _layers(F):
     return [(lo, min(lo + zl, nZ)) for lo in range(((nZ - 1) // zl) * zl, -1, -zl)] if nZ else []
 
 
-def _treward(F, zs, t, Y):
-    """Target ``t``'s reward ``(nz, A, Y)`` at telemetry ``zs`` (a slice) and digits ``0..Y-1`` (0.0 where no
-    target is paid, as the kernel's ``_treward``)."""
-    rows = F.rrow[zs]
-    got = F.rrv[np.maximum(rows, 0), t, :Y]
-    return np.where((rows >= 0)[:, :, None], got, 0.0)
-
-
 # ---------------------------------------------------------------- building the flat step
 
 def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz, trk_mul, owner, ysize, pz, pg, pp):
@@ -137,128 +129,215 @@ def _blocks(F, per_z):
     return out
 
 
+def _flat(x):
+    return x.reshape(-1)  # a view: the flat step's arrays are C-contiguous
+
+
+#: Share of a block's (state, action) pairs that must be available for :class:`_Dense` (every pair, laid out
+#: action-major); below it :class:`_Sparse` (the available pairs only) is faster.
+_DENSE_SHARE = 0.5
+
+
+def _pairs(F, blo, bhi, Y, allowed, skip=None):
+    """``(nz, Y, A)``: the (state, action) pairs of telemetry ``blo..bhi-1`` the kernels look at (the action
+    belongs to the low level and is available, the flat model goes on, the state is not ``skip``)."""
+    ok = F.avail[blo:bhi, :, :Y] & allowed[None, :, None] & ~F.term_z[blo:bhi, None, None]
+    ok = ok.transpose(0, 2, 1)
+    if skip is not None:
+        ok = ok & ~skip.reshape(bhi - blo, Y, 1)
+    return ok
+
+
+class _Sparse:
+    """The pairs of a block as a list in the kernels' order (states ascending, then actions), each outcome ``i``
+    in ``(O, n)`` arrays: ``p0`` the probability where the kernel counts the outcome (``p > 0`` and the flat
+    model goes on) else 0.0, ``l2`` the next local state there else ``S`` (a slot holding 0); ``r`` the
+    reward ``r0 + treward`` as the kernels add them, ``ev`` each state's own events (``events=True``)."""
+
+    def __init__(self, F, blo, bhi, t, Y, ok, events=False):
+        A, O, V, K = int(F.n_actions), int(F.n_out), F.pp.shape[3], F.pg.shape[3]
+        S = int(F.nZ) * Y
+        self._blo, self._Y = blo, Y
+        zi, y, self.a = np.nonzero(ok)  # no divisions: numpy's integer // and % are slow
+        self.st = zi * Y + y
+        za = (blo + zi) * A + self.a
+        n = y.size
+        self.p0, self.l2 = np.empty((O, n)), np.empty((O, n), dtype=np.int64)
+        moved = np.zeros(n, dtype=bool)
+        for i in range(O):
+            zai = (za * O + i) * V + y
+            p = _flat(F.pp)[zai]
+            z2 = _flat(F.pz)[zai].astype(np.int64)
+            on = (p > 0.0) & ~F.term_z[z2]
+            if t >= 0:
+                y2 = _flat(F.pg)[((za * O + i) * K + t) * V + y]
+                if events:
+                    moved |= (p > 0.0) & (y2 != y)
+                z2 = z2 * Y + y2
+            self.p0[i] = np.where(on, p, 0.0)
+            self.l2[i] = np.where(on, z2, S)
+        rows = _flat(F.rrow)[za] if t >= 0 else None
+        hit = np.flatnonzero(rows >= 0) if t >= 0 else None  # few (z, a) pay a target: read only those
+        if events:
+            e = (F.owner[self.a] == t) | moved
+            if t >= 0:
+                e[hit] |= F.rrv[rows[hit], t, y[hit]] != 0.0
+            self.ev = np.zeros((bhi - blo) * Y, dtype=bool)
+            self.ev[self.st[e]] = True
+            return
+        tr = np.zeros(n)
+        if t >= 0:
+            tr[hit] = F.rrv[rows[hit], t, y[hit]]
+        with np.errstate(all="ignore"):
+            self.r = _flat(F.r0)[za] + tr
+
+    def _bounds(self, lo, hi):
+        e0, e1 = np.searchsorted(self.st, [(lo - self._blo) * self._Y, (hi - self._blo) * self._Y])
+        return int(e0), int(e1)
+
+    def best(self, Vx, lo, hi, gamma):
+        """The kernels' decision ``(action, value)`` ``(nl, M)`` of each state of telemetry ``lo..hi-1``."""
+        e0, e1 = self._bounds(lo, hi)
+        acc = np.zeros((e1 - e0, Vx.shape[1]))
+        with np.errstate(all="ignore"):
+            for i in range(self.p0.shape[0]):
+                acc += self.p0[i, e0:e1, None] * Vx[self.l2[i, e0:e1]]
+            q = self.r[e0:e1, None] + gamma * acc
+        base = (lo - self._blo) * self._Y
+        return _first_best(q, self.a[e0:e1], self.st[e0:e1] - base, (hi - lo) * self._Y)
+
+    def reach(self, rx, lo, hi):
+        """Whether some pair of each state of telemetry ``lo..hi-1`` leads to a state in ``rx``."""
+        e0, e1 = self._bounds(lo, hi)
+        base = (lo - self._blo) * self._Y
+        out = np.zeros((hi - lo) * self._Y, dtype=bool)
+        out[self.st[e0:e1][rx[self.l2[:, e0:e1]].any(axis=0)] - base] = True
+        return out
+
+
+def _first_best(q, a, seg, nseg):
+    """The kernels' choice per state among its pairs (``q`` ``(n, M)``, action ``a``, state ``seg`` ascending
+    in ``0..nseg-1``): the first action with the largest ``q`` (strict ``>`` from ``-inf``: NaN never
+    chosen), and its value; ``(-1, 0.0)`` where there is none."""
+    n, M = q.shape
+    bi = np.full((nseg, M), -1, dtype=np.int64)
+    val = np.zeros((nseg, M))
+    if n == 0:
+        return bi, val
+    cand = q > -np.inf
+    qm = np.where(cand, q, -np.inf)
+    starts = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
+    top = np.maximum.reduceat(qm, starts, axis=0)  # max is exact: only ties need care
+    best = cand & (qm == np.repeat(top, np.diff(np.r_[starts, n]), axis=0))
+    first = np.minimum.reduceat(np.where(best, np.arange(n)[:, None], n), starts, axis=0)  # the first best pair
+    has = first < n
+    f = np.minimum(first, n - 1)
+    rows = seg[starts]
+    bi[rows] = np.where(has, a[f], -1)
+    val[rows] = np.where(has, np.take_along_axis(q, f, axis=0), 0.0)
+    return bi, val
+
+
 def _action_major(x):
     """``(nz, A, O, Y)`` -> ``(A, O, nz * Y)``: the per-layer steps then work on contiguous runs of states."""
     nz, A, O, Y = x.shape
     return np.ascontiguousarray(x.transpose(1, 2, 0, 3)).reshape(A, O, nz * Y)
 
 
-def _block_successors(F, zs, t, Y, dummy):
-    """Every outcome at telemetry ``zs`` (a slice), digits ``0..Y-1``, each ``(A, O, nz * Y)``: the probability
-    where the kernel counts the outcome (``p > 0`` and the flat model goes on) else 0.0, the next local state
-    ``z2 * Y + y2`` there else ``dummy`` (an extra slot holding 0), and whether the outcome is live (``p > 0``)."""
-    p = _action_major(F.pp[zs, :, :, :Y])
-    z2 = _action_major(F.pz[zs, :, :, :Y]).astype(np.int64)
-    live = p > 0.0
-    on = live & ~F.term_z[z2]
-    if t >= 0:
-        z2 *= Y
-        z2 += _action_major(F.pg[zs, :, :, t, :Y])
-    return np.where(on, p, 0.0), np.where(on, z2, dummy), live
+class _Dense:
+    """Every pair of a block, action-major (``(A, O, nz * Y)``): :class:`_Sparse`'s arrays where most pairs
+    are available (no gathers to build them), ``ok`` marking the pairs the kernels look at."""
+
+    def __init__(self, F, blo, bhi, t, Y, ok, events=False):
+        S = int(F.nZ) * Y
+        zs = slice(blo, bhi)
+        A = int(F.n_actions)
+        self.ok = np.ascontiguousarray(ok.transpose(2, 0, 1)).reshape(A, -1)
+        p = _action_major(F.pp[zs, :, :, :Y])
+        z2 = _action_major(F.pz[zs, :, :, :Y]).astype(np.int64)
+        on = (p > 0.0) & ~F.term_z[z2]
+        if t >= 0:
+            y2 = _action_major(F.pg[zs, :, :, t, :Y])
+            z2 *= Y
+            z2 += y2
+        self.l2 = np.where(on & self.ok[:, None, :], z2, S)
+        rows = F.rrow[zs].T  # (A, nz)
+        tr = np.zeros(rows.shape + (Y,))
+        if t >= 0:
+            hit = rows >= 0
+            tr[hit] = F.rrv[rows[hit], t, :Y]
+        tr = tr.reshape(A, -1)
+        self._blo, self._Y = blo, Y
+        if events:
+            digit = np.tile(np.arange(Y), bhi - blo)
+            moved = ((p > 0.0) & (y2 != digit)).any(axis=1) if t >= 0 else False
+            self.ev = (self.ok & ((F.owner == t)[:, None] | (tr != 0.0) | moved)).any(axis=0)
+            return
+        self.p0 = np.where(on, p, 0.0)
+        with np.errstate(all="ignore"):
+            self.r = np.repeat(F.r0[zs].T, Y, axis=1) + tr
+
+    def best(self, Vx, lo, hi, gamma):
+        ls = slice((lo - self._blo) * self._Y, (hi - self._blo) * self._Y)
+        A, O = self.p0.shape[:2]
+        acc = np.zeros((A, ls.stop - ls.start, Vx.shape[1]))
+        with np.errstate(all="ignore"):
+            for i in range(O):
+                acc += self.p0[:, i, ls, None] * Vx[self.l2[:, i, ls]]
+            q = self.r[:, ls, None] + gamma * acc
+        bv = np.full(q.shape[1:], -np.inf)
+        bi = np.full(q.shape[1:], -1, dtype=np.int64)
+        for a in range(A):  # first maximum, strict >: the kernels' loop
+            better = q[a] > bv
+            better &= self.ok[a, ls, None]
+            np.copyto(bv, q[a], where=better)
+            np.copyto(bi, a, where=better)
+        return bi, np.where(bi >= 0, bv, 0.0)
+
+    def reach(self, rx, lo, hi):
+        ls = slice((lo - self._blo) * self._Y, (hi - self._blo) * self._Y)
+        A, O = self.l2.shape[:2]
+        return rx[self.l2[:, :, ls]].reshape(A * O, -1).any(axis=0)
 
 
-def _block_treward(F, zs, t, Y):
-    """Target ``t``'s reward ``(A, nz * Y)`` at telemetry ``zs`` (a slice), digits ``0..Y-1``: 0.0 where no
-    target is paid, as the kernel's ``_treward`` (few rows are paid: only those are read)."""
-    rows = F.rrow[zs].T  # (A, nz)
-    out = np.zeros(rows.shape + (Y,))
-    hit = rows >= 0
-    if hit.any():
-        out[hit] = F.rrv[rows[hit], t, :Y]
-    return out.reshape(rows.shape[0], -1)
+def _block_pairs(F, blo, bhi, t, Y, allowed, skip=None, events=False):
+    ok = _pairs(F, blo, bhi, Y, allowed, skip)
+    kind = _Dense if np.count_nonzero(ok) >= _DENSE_SHARE * ok.size else _Sparse
+    return kind(F, blo, bhi, t, Y, ok, events)
 
 
-def _block_reward(F, zs, t, Y):
-    """``r0 + treward`` per ``(A, nz * Y)`` as the kernels add them (``+ 0.0`` for finish)."""
-    r0 = np.repeat(F.r0[zs].T, Y, axis=1)
-    return r0 + (_block_treward(F, zs, t, Y) if t >= 0 else np.zeros(r0.shape))
-
-
-def _block_allowed(F, zs, Y, allowed):
-    """``(A, nz * Y)``: the action belongs to the low level and is available."""
-    av = np.ascontiguousarray(F.avail[zs, :, :Y].transpose(1, 0, 2)).reshape(int(F.n_actions), -1)
-    return av & allowed[:, None]
-
-
-def _first_best(q, ok):
-    """The kernels' choice over actions (axis 0, in order): the first ``ok`` action with the largest ``q``
-    (strict ``>`` from ``-inf``: NaN never chosen), its value, or ``(-1, 0.0)`` where there is none."""
-    bv = np.full(q.shape[1:], -np.inf)
-    bi = np.full(q.shape[1:], -1, dtype=np.int64)
-    for a in range(q.shape[0]):
-        better = q[a] > bv
-        better &= ok[a]
-        np.copyto(bv, q[a], where=better)
-        np.copyto(bi, a, where=better)
-    return bi, np.where(bi >= 0, bv, 0.0)
+def _backward(F, t, Y, allowed, H, reach, gamma, V, pol):
+    """Backward induction for the exit values ``H`` (``(nZ, M)``; None: no exit) — the core of
+    :func:`low_solve` and :func:`low_solve_exits`."""
+    Y = int(Y)
+    S = int(F.nZ) * Y
+    A, O = int(F.n_actions), int(F.n_out)
+    M = 1 if H is None else H.shape[1]
+    Vx = np.zeros((S + 1, M))  # Vx[S] = 0.0: the skipped outcomes' slot
+    for blo, bhi, layers in _blocks(F, A * O * Y * M):
+        skip = None if H is None else ~reach[blo * Y:bhi * Y]
+        pairs = _block_pairs(F, blo, bhi, t, Y, allowed, skip)
+        for lo, hi in layers:
+            bi, val = pairs.best(Vx, lo, hi, gamma)
+            if H is not None:  # where nothing of the target is left the leg ends, worth the exit value
+                out = skip[(lo - blo) * Y:(hi - blo) * Y] & ~np.repeat(F.term_z[lo:hi], Y)
+                val[out] = np.repeat(H[lo:hi], Y, axis=0)[out]
+                bi[out] = -1
+            Vx[lo * Y:hi * Y] = val
+            pol[lo * Y:hi * Y] = bi if pol.ndim == 2 else bi[:, 0]
+    V[:] = Vx[:S] if V.ndim == 2 else Vx[:S, 0]
 
 
 def low_solve(F, t, Y, allowed, exit_h, use_exit, reach, gamma, V, pol):
     """Backward induction of target ``t``'s low level (``t < 0``: finish) on the flat step ``F`` (see
     :func:`.kernels.low_solve`), one clock layer at a time."""
-    Y = int(Y)
-    S = int(F.nZ) * Y
-    A, O = int(F.n_actions), int(F.n_out)
-    Vx = np.zeros(S + 1)  # Vx[S] = 0.0: the skipped outcomes' slot
-    for blo, bhi, layers in _blocks(F, A * O * Y):
-        bs = slice(blo, bhi)
-        with np.errstate(all="ignore"):
-            p0, l2, _live = _block_successors(F, bs, t, Y, S)
-            r = _block_reward(F, bs, t, Y)
-        ok = _block_allowed(F, bs, Y, allowed)
-        done = np.repeat(F.term_z[bs], Y)
-        out = (~reach[blo * Y:bhi * Y] & ~done) if use_exit else None
-        for lo, hi in layers:
-            ls = slice((lo - blo) * Y, (hi - blo) * Y)
-            acc = np.zeros((A, ls.stop - ls.start))
-            with np.errstate(all="ignore"):
-                for i in range(O):
-                    acc += p0[:, i, ls] * Vx[l2[:, i, ls]]
-                q = r[:, ls] + gamma * acc
-            bi, val = _first_best(q, ok[:, ls])
-            val[done[ls]] = 0.0
-            bi[done[ls]] = -1
-            if use_exit:
-                o = out[ls]
-                val[o] = np.repeat(exit_h[lo:hi], Y)[o]
-                bi[o] = -1
-            Vx[lo * Y:hi * Y] = val
-            pol[lo * Y:hi * Y] = bi
-    V[:] = Vx[:S]
+    _backward(F, t, Y, allowed, exit_h[:, None] if use_exit else None, reach, gamma, V, pol)
 
 
 def low_solve_exits(F, t, Y, allowed, H, reach, gamma, V, pol):
     """:func:`low_solve` for several exit values at once (``H[z, m]``; ``V``/``pol`` are ``(nZ * Y, M)``, see
     :func:`.kernels.low_solve_exits`)."""
-    Y = int(Y)
-    S = int(F.nZ) * Y
-    A, O = int(F.n_actions), int(F.n_out)
-    M = H.shape[1]
-    Vx = np.zeros((S + 1, M))
-    for blo, bhi, layers in _blocks(F, A * O * Y * M):
-        bs = slice(blo, bhi)
-        with np.errstate(all="ignore"):
-            p0, l2, _live = _block_successors(F, bs, t, Y, S)
-            r = _block_reward(F, bs, t, Y)[..., None]
-        ok = _block_allowed(F, bs, Y, allowed)[..., None]
-        done = np.repeat(F.term_z[bs], Y)
-        out = ~reach[blo * Y:bhi * Y]
-        for lo, hi in layers:
-            ls = slice((lo - blo) * Y, (hi - blo) * Y)
-            acc = np.zeros((A, ls.stop - ls.start, M))
-            with np.errstate(all="ignore"):
-                for i in range(O):
-                    acc += p0[:, i, ls, None] * Vx[l2[:, i, ls]]
-                q = r[:, ls] + gamma * acc
-            bi, val = _first_best(q, ok[:, ls])
-            o = out[ls]
-            val[o] = np.repeat(H[lo:hi], Y, axis=0)[o]
-            bi[o] = -1
-            val[done[ls]] = 0.0
-            bi[done[ls]] = -1
-            Vx[lo * Y:hi * Y] = val
-            pol[lo * Y:hi * Y] = bi
-    V[:] = Vx[:S]
+    _backward(F, t, Y, allowed, H, reach, gamma, V, pol)
 
 
 def low_reach(F, t, Y, allowed, own_event, reach):
@@ -268,27 +347,15 @@ def low_reach(F, t, Y, allowed, own_event, reach):
     A, O = int(F.n_actions), int(F.n_out)
     rx = np.zeros(S + 1, dtype=bool)  # rx[S] = False: the skipped outcomes' slot
     for blo, bhi, layers in _blocks(F, A * O * Y):
-        bs = slice(blo, bhi)
-        ok = _block_allowed(F, bs, Y, allowed)
-        ok &= ~np.repeat(F.term_z[bs], Y)[None, :]
-        _p0, l2, live = _block_successors(F, bs, t, Y, S)
-        digit = np.tile(np.arange(Y), bhi - blo)
-        moved = (live & (_action_major(F.pg[bs, :, :, t, :Y]) != digit)).any(axis=1)
-        ev = ok & ((F.owner == t)[:, None] | (_block_treward(F, bs, t, Y) != 0.0) | moved)
-        ev = ev.any(axis=0)
-        l2 = np.where(ok[:, None, :], l2, S).reshape(A * O, -1)  # only available actions lead anywhere
-        own_event[blo * Y:bhi * Y] = ev
+        pairs = _block_pairs(F, blo, bhi, t, Y, allowed, events=True)
+        own_event[blo * Y:bhi * Y] = pairs.ev
         for lo, hi in layers:
-            ls = slice((lo - blo) * Y, (hi - blo) * Y)
-            rx[lo * Y:hi * Y] = ev[ls] | rx[l2[:, ls]].any(axis=0)
+            base = (lo - blo) * Y
+            rx[lo * Y:hi * Y] = pairs.ev[base:base + (hi - lo) * Y] | pairs.reach(rx, lo, hi)
     reach[:] = rx[:S]
 
 
 # ---------------------------------------------------------------- options
-
-def _flat(x):
-    return x.reshape(-1)  # a view: the flat step's arrays are C-contiguous
-
 
 def _at_policy(F, t, Y, za, y, i):
     """Outcome ``i`` of the policy's action at ``za = z * A + a`` (flat index into ``(z, a)``), digit ``y``:

@@ -138,8 +138,11 @@ def random_allowed(rng, F):
     return allowed
 
 
+@pytest.mark.parametrize("layout", ["auto", "dense", "sparse"])
 @pytest.mark.parametrize("path,params", UNIT, ids=[p.stem for p, _ in UNIT])
-def test_low_solve_and_low_reach_match_their_kernels(path, params):
+def test_low_solve_and_low_reach_match_their_kernels(path, params, layout, monkeypatch):
+    # both layouts of the (state, action) pairs on every model, whatever its share of available pairs
+    monkeypatch.setattr(nplow, "_DENSE_SHARE", {"auto": nplow._DENSE_SHARE, "dense": 0.0, "sparse": 2.0}[layout])
     bl, F = flat_of(path, params)
     rng = np.random.default_rng(5)
     nZ = int(F.nZ)
