@@ -90,26 +90,41 @@ def add_term(val, avail, V, a, j, is_obst, owner, ysize, r0, z0, rr):
     return -1
 
 
+def _any_last(x):
+    """``x.any(axis=-1)`` of a C-contiguous bool array; a short last axis is read as one integer of its bytes
+    (numpy's reductions over a short last axis are slow)."""
+    width = x.shape[-1]
+    if width in (1, 2, 4, 8) and x.flags.c_contiguous:
+        return x.view(np.dtype(f"u{width}"))[..., 0] != 0
+    return x.any(axis=-1)
+
+
 def step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch):
     """``ev[j, z, a]`` and ``touch[z, a]`` (see :func:`.kernels.step_events`)."""
     nZ, A, O, V = pp.shape
     K = ysize.size
-    chunk = max(1, _CHUNK_ELEMS // max(1, A * O * V))
+    if K == 0:
+        touch[:] = False
+        return
+    chunk = max(1, _CHUNK_ELEMS // max(1, A * O * K * V))
     digit = np.arange(V)
+    counted = digit[None, :] < ysize[:, None]  # (K, V): the kernel reads target j's digits below ysize[j]
     shared = owner < 0
     for lo in range(0, nZ, chunk):
         sl = slice(lo, min(nZ, lo + chunk))
-        rows = rrow[sl]
         live = pp[sl] > 0.0
-        t = np.zeros(rows.shape, dtype=bool)
-        for j in range(K):
-            ok = avail[sl] & (digit < ysize[j])[None, None, :]
-            paid = (rows >= 0)[:, :, None] & (rrv[np.maximum(rows, 0), j, :] != 0.0)
-            moved = (live & (pg[sl, :, :, j, :] != digit)).any(axis=2)
-            e = (ok & (paid | moved)).any(axis=2)
-            t |= e
-            ev[j, sl] |= e & shared[None, :]
-        touch[sl] = t
+        moved = np.zeros((sl.stop - sl.start, A, K, V), dtype=bool)
+        for i in range(O):
+            moved |= live[:, :, i, None, :] & (pg[sl, :, i] != digit)
+        rows = rrow[sl]
+        hit = rows >= 0  # few (z, a) pay a target: read only those
+        if hit.any():
+            moved[hit] |= rrv[rows[hit]] != 0.0
+        moved &= avail[sl, :, None, :]
+        moved &= counted
+        e = _any_last(moved)  # (nz, A, K)
+        touch[sl] = _any_last(e)
+        ev[:, sl] |= (e & shared[None, :, None]).transpose(2, 0, 1)
 
 
 # ---------------------------------------------------------------- low levels on the flat step
