@@ -386,34 +386,40 @@ def _at_policy(F, t, Y, za, y, i):
 def option_stops(F, t, Y, pol, reach, ev_count, stop):
     """Where an option following ``pol`` hands back control (see :func:`.kernels.option_stops`)."""
     Y = int(Y)
-    S = pol.size
-    A = int(F.n_actions)
-    step = 1 << 20
-    for lo in range(0, S, step):
-        s = np.arange(lo, min(S, lo + step), dtype=np.int64)
-        z, y = s // Y, s % Y
-        a0 = pol[lo:lo + s.size].astype(np.int64)
+    nZ, A = int(F.nZ), int(F.n_actions)
+    step = max(1, (1 << 20) // Y)
+    for zlo in range(0, nZ, step):
+        zhi = min(nZ, zlo + step)
+        ls = slice(zlo * Y, zhi * Y)
+        z = np.repeat(np.arange(zlo, zhi), Y)  # no divisions: numpy's integer // and % are slow
+        y = np.tile(np.arange(Y), zhi - zlo)
+        a0 = pol[ls].astype(np.int64)
         a = np.maximum(a0, 0)
         za = z * A + a
         out = F.term_z[z] | (a0 < 0)
         others = _flat(ev_count)[za].astype(np.int64)
         if t >= 0:
             own = F.owner[a]
-            out |= ~reach[lo:lo + s.size] | (own == t)
-            for i in range(int(F.n_out)):
-                p, _z2, _s2, y2 = _at_policy(F, t, Y, za, y, i)
-                out |= (p > 0.0) & (y2 != y)
-            others -= (own < 0) & _flat(F.ev)[t * int(F.nZ) * A + za]
-        stop[lo:lo + s.size] = out | (others > 0)
+            out |= ~reach[ls] | (own == t)
+            O, V, K = int(F.n_out), F.pp.shape[3], F.pg.shape[3]
+            for i in range(O):
+                zai = za * O + i
+                moved = _flat(F.pp)[zai * V + y] > 0.0
+                moved &= _flat(F.pg)[(zai * K + t) * V + y] != y
+                out |= moved
+            others -= (own < 0) & _flat(F.ev)[t * nZ * A + za]
+        stop[ls] = out | (others > 0)
 
 
 def _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
     """One layer of :func:`option_model`: ``r_next`` of running states (policy actions at ``za = z * A + a``,
     digits ``y``) and their successors' contributions ``(state position, end, weight)`` in generation order
-    (per state: outcomes in order, a running successor's row entries in order)."""
+    (per state: outcomes in order, a running successor's row entries in order), and whether some state has
+    more than one contributing outcome (else no end repeats within a state)."""
     n = za.size
     r_next = np.zeros(n)
     who, end, wt = [], [], []
+    sources = np.zeros(n, dtype=np.int8)
     for i in range(int(F.n_out)):
         p, z2, s2, _y2 = _at_policy(F, t, Y, za, y, i)
         live = p > 0.0
@@ -428,6 +434,7 @@ def _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
         tot = int(lens.sum())
         if tot == 0:
             continue
+        sources += lens > 0
         rows = np.repeat(np.arange(n), lens)
         k = np.arange(tot) - (np.cumsum(lens) - lens)[rows]  # position within the successor's row
         is_run = ~halt[rows]
@@ -437,16 +444,20 @@ def _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
         who.append(rows)
     if not who:
         return r_next, None
-    return r_next, (np.concatenate(who), np.concatenate(end), np.concatenate(wt))
+    return r_next, (np.concatenate(who), np.concatenate(end), np.concatenate(wt), int(sources.max()) > 1)
 
 
-def _merge(who, end, wt):
+def _merge(who, end, wt, repeats, S):
     """Rows of unique ends, ascending per state: ``(state position, end, summed weight)``, the duplicates of a
     (state, end) summed in their generation order from 0.0 (the kernel's ``scratch``)."""
-    order = np.lexsort((end, who))  # stable: duplicates keep their generation order
-    who, end, wt = who[order], end[order], wt[order]
-    new = np.ones(who.size, dtype=bool)
-    new[1:] = (who[1:] != who[:-1]) | (end[1:] != end[:-1])
+    if not repeats:  # one source per state (its successor's row: ascending, no repeats) or one stop successor
+        order = np.argsort(who, kind="stable")
+        return who[order], end[order], 0.0 + wt[order]
+    key = who * (S + 1) + end
+    order = np.argsort(key, kind="stable")  # stable: duplicates keep their generation order
+    key, who, end, wt = key[order], who[order], end[order], wt[order]
+    new = np.ones(key.size, dtype=bool)
+    new[1:] = key[1:] != key[:-1]
     acc = np.zeros(int(np.count_nonzero(new)))
     np.add.at(acc, np.cumsum(new) - 1, wt)  # unbuffered: one element at a time, in order
     return who[new], end[new], acc
@@ -469,19 +480,19 @@ def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
     used = 0
     blocks = []  # (lo, hi) of each layer's rows in the buffer, last layer first
     for zlo, zhi in _layers(F):
-        s = np.flatnonzero(~stop[zlo * Y:zhi * Y]) + zlo * Y
-        if s.size == 0:
+        zi, y = np.nonzero(~stop[zlo * Y:zhi * Y].reshape(-1, Y))  # no divisions: numpy's // and % are slow
+        if y.size == 0:
             continue
+        s = (zlo + zi) * Y + y
         a = pol[s].astype(np.int64)
-        z, y = s // Y, s % Y
-        za = z * int(F.n_actions) + a
+        za = (zlo + zi) * int(F.n_actions) + a
         r_next, got = _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w)
         row = _flat(F.rrow)[za]
         tr = np.where(row >= 0, F.rrv[np.maximum(row, 0), t, y], 0.0) if t >= 0 else 0.0
         reward[s] = _flat(F.r0)[za] + tr + gamma * r_next
         if got is None:
             continue
-        rows_of, ends, acc = _merge(*got)
+        rows_of, ends, acc = _merge(*got, S)
         m = acc.size
         if used + m > buf_i.size:
             cap = buf_i.size
