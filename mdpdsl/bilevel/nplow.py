@@ -18,6 +18,9 @@ __all__ = ["fill_step", "add_term", "step_events", "low_solve", "low_solve_exits
 
 #: Elements of the largest temporary of a chunked elementwise pass (bounds the working memory).
 _CHUNK_ELEMS = 1 << 22
+#: (state, action, outcome) elements of a block of clock layers in the low levels' solves (~40 bytes each
+#: while the block is set up: several low levels are solved at once on the thread pool).
+_BLOCK_ELEMS = 1 << 20
 
 
 def _layers(F):
@@ -27,6 +30,20 @@ def _layers(F):
 
 
 # ---------------------------------------------------------------- building the flat step
+
+def _digits(cols, specs):
+    """``{(stride, size): (cols // stride) % size}`` for each digit spec: strides ascending, each quotient read
+    off the last one's where the radices chain (``stride == last stride * last size``, and
+    ``(c // f) // s == c // (f * s)`` exactly); ``q % s`` as ``q - (q // s) * s`` (also exact): numpy divides
+    by a scalar fast, its ``%`` and ``divmod`` are several times slower."""
+    out, quot, at = {}, None, None
+    for fs, sz in sorted(set(specs)):
+        q = quot if at == fs else cols // fs
+        quot = q // sz
+        out[fs, sz] = q - quot * sz
+        at = fs * sz
+    return out
+
 
 def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz, trk_mul, owner, ysize, pz, pg, pp):
     """Decode one chunk of flat successor codes into ``pz``/``pg``/``pp`` (see :func:`.kernels.fill_step`).
@@ -43,9 +60,11 @@ def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz
     # (n, V, A, O) -> (n, A, O, V): the flat step's layout
     to_step = lambda x: x.reshape(n, V, A, O).transpose(0, 2, 3, 1)  # noqa: E731
     pp[sl] = to_step(np.where(live, prob, 0.0))
+    digit = _digits(cols, [(int(f), int(z)) for f, z in zip(tel_fs, tel_sz, strict=True)]
+                    + [(int(f), int(z)) for f, z in zip(trk_fs, trk_sz, strict=True)])
     zn = np.zeros(cols.shape, dtype=np.int64)
     for q in range(tel_fs.size):
-        zn += ((cols // tel_fs[q]) % tel_sz[q]) * tel_zs[q]
+        zn += digit[int(tel_fs[q]), int(tel_sz[q])] * tel_zs[q]
     pz[sl] = to_step(np.where(live, zn, 0))
     del zn
     v = np.arange(R, dtype=np.int64) % V
@@ -55,7 +74,7 @@ def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz
     for j in range(K):
         yj = np.zeros(cols.shape, dtype=np.int64)
         for q in range(trk_ptr[j], trk_ptr[j + 1]):
-            yj += ((cols // trk_fs[q]) % trk_sz[q]) * trk_mul[q]
+            yj += digit[int(trk_fs[q]), int(trk_sz[q])] * trk_mul[q]
         other = own & (owner[None, :, None] != j)  # an own action of another target: leaves j's digit alone
         wrong = live & other & (v < ysize[j])[:, None, None] & (yj != vv)
         if wrong.any():
@@ -130,10 +149,10 @@ def step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch):
 # ---------------------------------------------------------------- low levels on the flat step
 
 def _blocks(F, per_z):
-    """Runs of whole clock layers, last first, of at most ~:data:`_CHUNK_ELEMS` elements (``per_z`` per
+    """Runs of whole clock layers, last first, of at most ~:data:`_BLOCK_ELEMS` elements (``per_z`` per
     telemetry state): ``(lo, hi, layers)``, the layers (each ``(lo, hi)``) last first."""
     out, cur = [], []
-    limit = max(1, _CHUNK_ELEMS // max(1, per_z))
+    limit = max(1, _BLOCK_ELEMS // max(1, per_z))
     for lo, hi in _layers(F):
         if cur and cur[0][1] - lo > limit:
             out.append((cur[-1][0], cur[0][1], cur))
@@ -387,7 +406,7 @@ def option_stops(F, t, Y, pol, reach, ev_count, stop):
     """Where an option following ``pol`` hands back control (see :func:`.kernels.option_stops`)."""
     Y = int(Y)
     nZ, A = int(F.nZ), int(F.n_actions)
-    step = max(1, (1 << 20) // Y)
+    step = max(1, (1 << 18) // Y)
     for zlo in range(0, nZ, step):
         zhi = min(nZ, zlo + step)
         ls = slice(zlo * Y, zhi * Y)
