@@ -21,6 +21,8 @@ _CHUNK_ELEMS = 1 << 22
 #: (state, action, outcome) elements of a block of clock layers in the low levels' solves (~40 bytes each
 #: while the block is set up: several low levels are solved at once on the thread pool).
 _BLOCK_ELEMS = 1 << 20
+#: Low-level states of a chunk of :func:`option_stops`.
+_STATES_CHUNK = 1 << 18
 
 
 def _layers(F):
@@ -406,7 +408,7 @@ def option_stops(F, t, Y, pol, reach, ev_count, stop):
     """Where an option following ``pol`` hands back control (see :func:`.kernels.option_stops`)."""
     Y = int(Y)
     nZ, A = int(F.nZ), int(F.n_actions)
-    step = max(1, (1 << 18) // Y)
+    step = max(1, _STATES_CHUNK // Y)
     for zlo in range(0, nZ, step):
         zhi = min(nZ, zlo + step)
         ls = slice(zlo * Y, zhi * Y)

@@ -138,11 +138,14 @@ def random_allowed(rng, F):
     return allowed
 
 
-@pytest.mark.parametrize("layout", ["auto", "dense", "sparse"])
+@pytest.mark.parametrize("layout", ["auto", "dense", "sparse", "small-blocks"])
 @pytest.mark.parametrize("path,params", UNIT, ids=[p.stem for p, _ in UNIT])
 def test_low_solve_and_low_reach_match_their_kernels(path, params, layout, monkeypatch):
-    # both layouts of the (state, action) pairs on every model, whatever its share of available pairs
-    monkeypatch.setattr(nplow, "_DENSE_SHARE", {"auto": nplow._DENSE_SHARE, "dense": 0.0, "sparse": 2.0}[layout])
+    # both layouts of the (state, action) pairs on every model, whatever its share of available pairs, and
+    # blocks of a few clock layers (or one, where a layer alone is larger)
+    monkeypatch.setattr(nplow, "_DENSE_SHARE", {"dense": 0.0, "sparse": 2.0}.get(layout, nplow._DENSE_SHARE))
+    if layout == "small-blocks":
+        monkeypatch.setattr(nplow, "_BLOCK_ELEMS", 3000)
     bl, F = flat_of(path, params)
     rng = np.random.default_rng(5)
     nZ = int(F.nZ)
@@ -183,7 +186,8 @@ def random_policy(rng, F, Y):
 
 
 @pytest.mark.parametrize("path,params", UNIT, ids=[p.stem for p, _ in UNIT])
-def test_option_stops_and_option_model_match_their_kernels(path, params):
+def test_option_stops_and_option_model_match_their_kernels(path, params, monkeypatch):
+    monkeypatch.setattr(nplow, "_STATES_CHUNK", 1000)  # several chunks
     bl, F = flat_of(path, params)
     rng = np.random.default_rng(11)
     nZ = int(F.nZ)
