@@ -440,7 +440,8 @@ def _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
     n = za.size
     r_next = np.zeros(n)
     who, end, wt = [], [], []
-    sources = np.zeros(n, dtype=np.int8)
+    fed = np.zeros(n, dtype=bool)  # some earlier outcome contributed
+    repeats = False
     for i in range(int(F.n_out)):
         p, z2, s2, _y2 = _at_policy(F, t, Y, za, y, i)
         live = p > 0.0
@@ -455,7 +456,9 @@ def _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
         tot = int(lens.sum())
         if tot == 0:
             continue
-        sources += lens > 0
+        gives = lens > 0
+        repeats = repeats or bool((fed & gives).any())
+        fed |= gives
         rows = np.repeat(np.arange(n), lens)
         k = np.arange(tot) - (np.cumsum(lens) - lens)[rows]  # position within the successor's row
         is_run = ~halt[rows]
@@ -465,7 +468,7 @@ def _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
         who.append(rows)
     if not who:
         return r_next, None
-    return r_next, (np.concatenate(who), np.concatenate(end), np.concatenate(wt), int(sources.max()) > 1)
+    return r_next, (np.concatenate(who), np.concatenate(end), np.concatenate(wt), repeats)
 
 
 def _merge(who, end, wt, repeats, S):
