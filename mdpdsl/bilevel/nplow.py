@@ -1,6 +1,538 @@
 """numpy engine, low-level side: the flat step, the low levels' solves and the option models
-(the functions of the same names in :mod:`.kernels`; see :mod:`.engines`)."""
+(the functions of the same names in :mod:`.kernels`; see :mod:`.engines`).
+
+Same arguments, same in-place writes and the same floating-point operations in the same order as the
+numba kernels, so the results agree to the last bit: a sum over outcomes is accumulated one outcome at a
+time from 0.0 (never ``np.sum``, which sums pairwise), skipped terms are left out rather than added as
+0.0, ties go to the first action (strict ``>`` from ``-inf``).  The kernels' loops over states become one
+vectorised step per clock layer: the clock increases on every non-terminal transition, so a layer's
+states read only later layers.
+"""
 
 from __future__ import annotations
 
-__all__: list = []
+import numpy as np
+
+__all__ = ["fill_step", "add_term", "step_events", "low_solve", "low_solve_exits", "low_reach", "option_stops",
+           "option_model"]
+
+#: Elements of the largest temporary of a chunked elementwise pass (bounds the working memory).
+_CHUNK_ELEMS = 1 << 22
+#: (state, action, outcome) elements of a block of clock layers in the low levels' solves (~40 bytes each
+#: while the block is set up: several low levels are solved at once on the thread pool).
+_BLOCK_ELEMS = 1 << 20
+#: Low-level states of a chunk of :func:`option_stops`.
+_STATES_CHUNK = 1 << 18
+
+
+def _layers(F):
+    """``(lo, hi)`` telemetry ranges of the clock layers, last layer first (the order successors need)."""
+    nZ, zl = int(F.nZ), int(F.zlayer)
+    return [(lo, min(lo + zl, nZ)) for lo in range(((nZ - 1) // zl) * zl, -1, -zl)] if nZ else []
+
+
+# ---------------------------------------------------------------- building the flat step
+
+def _digits(cols, specs):
+    """``{(stride, size): (cols // stride) % size}`` for each digit spec: strides ascending, each quotient read
+    off the last one's where the radices chain (``stride == last stride * last size``, and
+    ``(c // f) // s == c // (f * s)`` exactly); ``q % s`` as ``q - (q // s) * s`` (also exact): numpy divides
+    by a scalar fast, its ``%`` and ``divmod`` are several times slower."""
+    out, quot, at = {}, None, None
+    for fs, sz in sorted(set(specs)):
+        q = quot if at == fs else cols // fs
+        quot = q // sz
+        out[fs, sz] = q - quot * sz
+        at = fs * sz
+    return out
+
+
+def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz, trk_mul, owner, ysize, pz, pg, pp):
+    """Decode one chunk of flat successor codes into ``pz``/``pg``/``pp`` (see :func:`.kernels.fill_step`).
+
+    Returns the first ``(row, action, outcome, target)`` in the kernel's loop order where a target's own
+    action changes another target's tracking, or ``(-1, -1, -1, -1)``.
+    """
+    R, A, O = cols.shape
+    K = trk_ptr.size - 1
+    V = int(V)
+    n = R // V
+    sl = slice(z0, z0 + n)
+    live = ~(prob <= 0.0)  # NaN counts as live, as in the kernel
+    # (n, V, A, O) -> (n, A, O, V): the flat step's layout
+    to_step = lambda x: x.reshape(n, V, A, O).transpose(0, 2, 3, 1)  # noqa: E731
+    pp[sl] = to_step(np.where(live, prob, 0.0))
+    digit = _digits(cols, [(int(f), int(z)) for f, z in zip(tel_fs, tel_sz, strict=True)]
+                    + [(int(f), int(z)) for f, z in zip(trk_fs, trk_sz, strict=True)])
+    zn = np.zeros(cols.shape, dtype=np.int64)
+    for q in range(tel_fs.size):
+        zn += digit[int(tel_fs[q]), int(tel_sz[q])] * tel_zs[q]
+    pz[sl] = to_step(np.where(live, zn, 0))
+    del zn
+    v = np.arange(R, dtype=np.int64) % V
+    vv = np.broadcast_to(v[:, None, None], cols.shape)
+    own = owner[None, :, None] >= 0
+    bad = None
+    for j in range(K):
+        yj = np.zeros(cols.shape, dtype=np.int64)
+        for q in range(trk_ptr[j], trk_ptr[j + 1]):
+            yj += digit[int(trk_fs[q]), int(trk_sz[q])] * trk_mul[q]
+        other = own & (owner[None, :, None] != j)  # an own action of another target: leaves j's digit alone
+        wrong = live & other & (v < ysize[j])[:, None, None] & (yj != vv)
+        if wrong.any():
+            first = int(np.flatnonzero(wrong.reshape(-1))[0])
+            cand = (first // (A * O), (first // O) % A, first % O, j)
+            if bad is None or cand[:3] < bad[:3]:  # loop order (row, action, outcome, target)
+                bad = cand
+        pg[sl, :, :, j, :] = to_step(np.where(live & ~other, yj, vv))
+    return bad if bad is not None else (-1, -1, -1, -1)
+
+
+def add_term(val, avail, V, a, j, is_obst, owner, ysize, r0, z0, rr):
+    """Add one reward term's values for flat action ``a`` to ``r0`` or target ``j``'s ``rr`` (see
+    :func:`.kernels.add_term`); returns the first row where a target's own action pays another target, or -1."""
+    V = int(V)
+    n = val.size // V
+    av = avail[:n * V, a].reshape(n, V)
+    if is_obst:
+        has = av.any(axis=1)
+        zi = np.flatnonzero(has)
+        first = np.argmax(av, axis=1)[zi]  # the first digit where the action is available
+        r0[z0 + zi, a] += val[zi * V + first]
+        return -1
+    x = val[:n * V].reshape(n, V)
+    paid = av & (x != 0.0)
+    if owner[a] >= 0 and owner[a] != j:
+        wrong = paid & (np.arange(V) < ysize[j])[None, :]
+        hit = np.flatnonzero(wrong.reshape(-1))
+        return int(hit[0]) if hit.size else -1
+    zi, vi = np.nonzero(paid)
+    rr[zi, a, j, vi] += x[zi, vi]
+    return -1
+
+
+def _any_last(x):
+    """``x.any(axis=-1)`` of a C-contiguous bool array; a short last axis is read as one integer of its bytes
+    (numpy's reductions over a short last axis are slow)."""
+    width = x.shape[-1]
+    if width in (1, 2, 4, 8) and x.flags.c_contiguous:
+        return x.view(np.dtype(f"u{width}"))[..., 0] != 0
+    return x.any(axis=-1)
+
+
+def step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch):
+    """``ev[j, z, a]`` and ``touch[z, a]`` (see :func:`.kernels.step_events`)."""
+    nZ, A, O, V = pp.shape
+    K = ysize.size
+    if K == 0:
+        touch[:] = False
+        return
+    chunk = max(1, _CHUNK_ELEMS // max(1, A * O * K * V))
+    digit = np.arange(V)
+    counted = digit[None, :] < ysize[:, None]  # (K, V): the kernel reads target j's digits below ysize[j]
+    shared = owner < 0
+    for lo in range(0, nZ, chunk):
+        sl = slice(lo, min(nZ, lo + chunk))
+        live = pp[sl] > 0.0
+        moved = np.zeros((sl.stop - sl.start, A, K, V), dtype=bool)
+        for i in range(O):
+            moved |= live[:, :, i, None, :] & (pg[sl, :, i] != digit)
+        rows = rrow[sl]
+        hit = rows >= 0  # few (z, a) pay a target: read only those
+        if hit.any():
+            moved[hit] |= rrv[rows[hit]] != 0.0
+        moved &= avail[sl, :, None, :]
+        moved &= counted
+        e = _any_last(moved)  # (nz, A, K)
+        touch[sl] = _any_last(e)
+        ev[:, sl] |= (e & shared[None, :, None]).transpose(2, 0, 1)
+
+
+# ---------------------------------------------------------------- low levels on the flat step
+
+def _blocks(F, per_z):
+    """Runs of whole clock layers, last first, of at most ~:data:`_BLOCK_ELEMS` elements (``per_z`` per
+    telemetry state): ``(lo, hi, layers)``, the layers (each ``(lo, hi)``) last first."""
+    out, cur = [], []
+    limit = max(1, _BLOCK_ELEMS // max(1, per_z))
+    for lo, hi in _layers(F):
+        if cur and cur[0][1] - lo > limit:
+            out.append((cur[-1][0], cur[0][1], cur))
+            cur = []
+        cur.append((lo, hi))
+    if cur:
+        out.append((cur[-1][0], cur[0][1], cur))
+    return out
+
+
+def _flat(x):
+    return x.reshape(-1)  # a view: the flat step's arrays are C-contiguous
+
+
+#: Share of a block's (state, action) pairs that must be available for :class:`_Dense` (every pair, laid out
+#: action-major); below it :class:`_Sparse` (the available pairs only) is faster.
+_DENSE_SHARE = 0.5
+
+
+def _pairs(F, blo, bhi, Y, allowed, skip=None):
+    """``(nz, Y, A)``: the (state, action) pairs of telemetry ``blo..bhi-1`` the kernels look at (the action
+    belongs to the low level and is available, the flat model goes on, the state is not ``skip``)."""
+    ok = F.avail[blo:bhi, :, :Y] & allowed[None, :, None] & ~F.term_z[blo:bhi, None, None]
+    ok = ok.transpose(0, 2, 1)
+    if skip is not None:
+        ok = ok & ~skip.reshape(bhi - blo, Y, 1)
+    return ok
+
+
+class _Sparse:
+    """The pairs of a block as a list in the kernels' order (states ascending, then actions), each outcome ``i``
+    in ``(O, n)`` arrays: ``p0`` the probability where the kernel counts the outcome (``p > 0`` and the flat
+    model goes on) else 0.0, ``l2`` the next local state there else ``S`` (a slot holding 0); ``r`` the
+    reward ``r0 + treward`` as the kernels add them, ``ev`` each state's own events (``events=True``)."""
+
+    def __init__(self, F, blo, bhi, t, Y, ok, events=False):
+        A, O, V, K = int(F.n_actions), int(F.n_out), F.pp.shape[3], F.pg.shape[3]
+        S = int(F.nZ) * Y
+        self._blo, self._Y = blo, Y
+        zi, y, self.a = np.nonzero(ok)  # no divisions: numpy's integer // and % are slow
+        self.st = zi * Y + y
+        za = (blo + zi) * A + self.a
+        n = y.size
+        self.p0, self.l2 = np.empty((O, n)), np.empty((O, n), dtype=np.int64)
+        moved = np.zeros(n, dtype=bool)
+        for i in range(O):
+            zai = (za * O + i) * V + y
+            p = _flat(F.pp)[zai]
+            z2 = _flat(F.pz)[zai].astype(np.int64)
+            on = (p > 0.0) & ~F.term_z[z2]
+            if t >= 0:
+                y2 = _flat(F.pg)[((za * O + i) * K + t) * V + y]
+                if events:
+                    moved |= (p > 0.0) & (y2 != y)
+                z2 = z2 * Y + y2
+            self.p0[i] = np.where(on, p, 0.0)
+            self.l2[i] = np.where(on, z2, S)
+        rows = _flat(F.rrow)[za] if t >= 0 else None
+        hit = np.flatnonzero(rows >= 0) if t >= 0 else None  # few (z, a) pay a target: read only those
+        if events:
+            e = (F.owner[self.a] == t) | moved
+            if t >= 0:
+                e[hit] |= F.rrv[rows[hit], t, y[hit]] != 0.0
+            self.ev = np.zeros((bhi - blo) * Y, dtype=bool)
+            self.ev[self.st[e]] = True
+            return
+        tr = np.zeros(n)
+        if t >= 0:
+            tr[hit] = F.rrv[rows[hit], t, y[hit]]
+        with np.errstate(all="ignore"):
+            self.r = _flat(F.r0)[za] + tr
+
+    def _bounds(self, lo, hi):
+        e0, e1 = np.searchsorted(self.st, [(lo - self._blo) * self._Y, (hi - self._blo) * self._Y])
+        return int(e0), int(e1)
+
+    def best(self, Vx, lo, hi, gamma):
+        """The kernels' decision ``(action, value)`` ``(nl, M)`` of each state of telemetry ``lo..hi-1``."""
+        e0, e1 = self._bounds(lo, hi)
+        acc = np.zeros((e1 - e0, Vx.shape[1]))
+        with np.errstate(all="ignore"):
+            for i in range(self.p0.shape[0]):
+                acc += self.p0[i, e0:e1, None] * Vx[self.l2[i, e0:e1]]
+            q = self.r[e0:e1, None] + gamma * acc
+        base = (lo - self._blo) * self._Y
+        return _first_best(q, self.a[e0:e1], self.st[e0:e1] - base, (hi - lo) * self._Y)
+
+    def reach(self, rx, lo, hi):
+        """Whether some pair of each state of telemetry ``lo..hi-1`` leads to a state in ``rx``."""
+        e0, e1 = self._bounds(lo, hi)
+        base = (lo - self._blo) * self._Y
+        out = np.zeros((hi - lo) * self._Y, dtype=bool)
+        out[self.st[e0:e1][rx[self.l2[:, e0:e1]].any(axis=0)] - base] = True
+        return out
+
+
+def _first_best(q, a, seg, nseg):
+    """The kernels' choice per state among its pairs (``q`` ``(n, M)``, action ``a``, state ``seg`` ascending
+    in ``0..nseg-1``): the first action with the largest ``q`` (strict ``>`` from ``-inf``: NaN never
+    chosen), and its value; ``(-1, 0.0)`` where there is none."""
+    n, M = q.shape
+    bi = np.full((nseg, M), -1, dtype=np.int64)
+    val = np.zeros((nseg, M))
+    if n == 0:
+        return bi, val
+    cand = q > -np.inf
+    qm = np.where(cand, q, -np.inf)
+    starts = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
+    top = np.maximum.reduceat(qm, starts, axis=0)  # max is exact: only ties need care
+    best = cand & (qm == np.repeat(top, np.diff(np.r_[starts, n]), axis=0))
+    first = np.minimum.reduceat(np.where(best, np.arange(n)[:, None], n), starts, axis=0)  # the first best pair
+    has = first < n
+    f = np.minimum(first, n - 1)
+    rows = seg[starts]
+    bi[rows] = np.where(has, a[f], -1)
+    val[rows] = np.where(has, np.take_along_axis(q, f, axis=0), 0.0)
+    return bi, val
+
+
+def _action_major(x):
+    """``(nz, A, O, Y)`` -> ``(A, O, nz * Y)``: the per-layer steps then work on contiguous runs of states."""
+    nz, A, O, Y = x.shape
+    return np.ascontiguousarray(x.transpose(1, 2, 0, 3)).reshape(A, O, nz * Y)
+
+
+class _Dense:
+    """Every pair of a block, action-major (``(A, O, nz * Y)``): :class:`_Sparse`'s arrays where most pairs
+    are available (no gathers to build them), ``ok`` marking the pairs the kernels look at."""
+
+    def __init__(self, F, blo, bhi, t, Y, ok, events=False):
+        S = int(F.nZ) * Y
+        zs = slice(blo, bhi)
+        A = int(F.n_actions)
+        self.ok = np.ascontiguousarray(ok.transpose(2, 0, 1)).reshape(A, -1)
+        p = _action_major(F.pp[zs, :, :, :Y])
+        z2 = _action_major(F.pz[zs, :, :, :Y]).astype(np.int64)
+        on = (p > 0.0) & ~F.term_z[z2]
+        if t >= 0:
+            y2 = _action_major(F.pg[zs, :, :, t, :Y])
+            z2 *= Y
+            z2 += y2
+        self.l2 = np.where(on & self.ok[:, None, :], z2, S)
+        rows = F.rrow[zs].T  # (A, nz)
+        tr = np.zeros(rows.shape + (Y,))
+        if t >= 0:
+            hit = rows >= 0
+            tr[hit] = F.rrv[rows[hit], t, :Y]
+        tr = tr.reshape(A, -1)
+        self._blo, self._Y = blo, Y
+        if events:
+            digit = np.tile(np.arange(Y), bhi - blo)
+            moved = ((p > 0.0) & (y2 != digit)).any(axis=1) if t >= 0 else False
+            self.ev = (self.ok & ((F.owner == t)[:, None] | (tr != 0.0) | moved)).any(axis=0)
+            return
+        self.p0 = np.where(on, p, 0.0)
+        with np.errstate(all="ignore"):
+            self.r = np.repeat(F.r0[zs].T, Y, axis=1) + tr
+
+    def best(self, Vx, lo, hi, gamma):
+        ls = slice((lo - self._blo) * self._Y, (hi - self._blo) * self._Y)
+        A, O = self.p0.shape[:2]
+        acc = np.zeros((A, ls.stop - ls.start, Vx.shape[1]))
+        with np.errstate(all="ignore"):
+            for i in range(O):
+                acc += self.p0[:, i, ls, None] * Vx[self.l2[:, i, ls]]
+            q = self.r[:, ls, None] + gamma * acc
+        bv = np.full(q.shape[1:], -np.inf)
+        bi = np.full(q.shape[1:], -1, dtype=np.int64)
+        for a in range(A):  # first maximum, strict >: the kernels' loop
+            better = q[a] > bv
+            better &= self.ok[a, ls, None]
+            np.copyto(bv, q[a], where=better)
+            np.copyto(bi, a, where=better)
+        return bi, np.where(bi >= 0, bv, 0.0)
+
+    def reach(self, rx, lo, hi):
+        ls = slice((lo - self._blo) * self._Y, (hi - self._blo) * self._Y)
+        A, O = self.l2.shape[:2]
+        return rx[self.l2[:, :, ls]].reshape(A * O, -1).any(axis=0)
+
+
+def _block_pairs(F, blo, bhi, t, Y, allowed, skip=None, events=False):
+    ok = _pairs(F, blo, bhi, Y, allowed, skip)
+    kind = _Dense if np.count_nonzero(ok) >= _DENSE_SHARE * ok.size else _Sparse
+    return kind(F, blo, bhi, t, Y, ok, events)
+
+
+def _backward(F, t, Y, allowed, H, reach, gamma, V, pol):
+    """Backward induction for the exit values ``H`` (``(nZ, M)``; None: no exit) — the core of
+    :func:`low_solve` and :func:`low_solve_exits`."""
+    Y = int(Y)
+    S = int(F.nZ) * Y
+    A, O = int(F.n_actions), int(F.n_out)
+    M = 1 if H is None else H.shape[1]
+    Vx = np.zeros((S + 1, M))  # Vx[S] = 0.0: the skipped outcomes' slot
+    for blo, bhi, layers in _blocks(F, A * O * Y * M):
+        skip = None if H is None else ~reach[blo * Y:bhi * Y]
+        pairs = _block_pairs(F, blo, bhi, t, Y, allowed, skip)
+        for lo, hi in layers:
+            bi, val = pairs.best(Vx, lo, hi, gamma)
+            if H is not None:  # where nothing of the target is left the leg ends, worth the exit value
+                out = skip[(lo - blo) * Y:(hi - blo) * Y] & ~np.repeat(F.term_z[lo:hi], Y)
+                val[out] = np.repeat(H[lo:hi], Y, axis=0)[out]
+                bi[out] = -1
+            Vx[lo * Y:hi * Y] = val
+            pol[lo * Y:hi * Y] = bi if pol.ndim == 2 else bi[:, 0]
+    V[:] = Vx[:S] if V.ndim == 2 else Vx[:S, 0]
+
+
+def low_solve(F, t, Y, allowed, exit_h, use_exit, reach, gamma, V, pol):
+    """Backward induction of target ``t``'s low level (``t < 0``: finish) on the flat step ``F`` (see
+    :func:`.kernels.low_solve`), one clock layer at a time."""
+    _backward(F, t, Y, allowed, exit_h[:, None] if use_exit else None, reach, gamma, V, pol)
+
+
+def low_solve_exits(F, t, Y, allowed, H, reach, gamma, V, pol):
+    """:func:`low_solve` for several exit values at once (``H[z, m]``; ``V``/``pol`` are ``(nZ * Y, M)``, see
+    :func:`.kernels.low_solve_exits`)."""
+    _backward(F, t, Y, allowed, H, reach, gamma, V, pol)
+
+
+def low_reach(F, t, Y, allowed, own_event, reach):
+    """``own_event[l]`` and ``reach[l]`` of target ``t``'s low level (see :func:`.kernels.low_reach`)."""
+    Y = int(Y)
+    S = int(F.nZ) * Y
+    A, O = int(F.n_actions), int(F.n_out)
+    rx = np.zeros(S + 1, dtype=bool)  # rx[S] = False: the skipped outcomes' slot
+    for blo, bhi, layers in _blocks(F, A * O * Y):
+        pairs = _block_pairs(F, blo, bhi, t, Y, allowed, events=True)
+        own_event[blo * Y:bhi * Y] = pairs.ev
+        for lo, hi in layers:
+            base = (lo - blo) * Y
+            rx[lo * Y:hi * Y] = pairs.ev[base:base + (hi - lo) * Y] | pairs.reach(rx, lo, hi)
+    reach[:] = rx[:S]
+
+
+# ---------------------------------------------------------------- options
+
+def _at_policy(F, t, Y, za, y, i):
+    """Outcome ``i`` of the policy's action at ``za = z * A + a`` (flat index into ``(z, a)``), digit ``y``:
+    probability, next telemetry, next local state and digit (flat indices: numpy's 4-d fancy indexing is slow)."""
+    O, V = int(F.n_out), F.pp.shape[3]
+    zai = za * O + i
+    p = _flat(F.pp)[zai * V + y]
+    z2 = _flat(F.pz)[zai * V + y].astype(np.int64)
+    y2 = _flat(F.pg)[(zai * F.pg.shape[3] + t) * V + y] if t >= 0 else 0
+    return p, z2, z2 * Y + y2, y2
+
+
+def option_stops(F, t, Y, pol, reach, ev_count, stop):
+    """Where an option following ``pol`` hands back control (see :func:`.kernels.option_stops`)."""
+    Y = int(Y)
+    nZ, A = int(F.nZ), int(F.n_actions)
+    step = max(1, _STATES_CHUNK // Y)
+    for zlo in range(0, nZ, step):
+        zhi = min(nZ, zlo + step)
+        ls = slice(zlo * Y, zhi * Y)
+        z = np.repeat(np.arange(zlo, zhi), Y)  # no divisions: numpy's integer // and % are slow
+        y = np.tile(np.arange(Y), zhi - zlo)
+        a0 = pol[ls].astype(np.int64)
+        a = np.maximum(a0, 0)
+        za = z * A + a
+        out = F.term_z[z] | (a0 < 0)
+        others = _flat(ev_count)[za].astype(np.int64)
+        if t >= 0:
+            own = F.owner[a]
+            out |= ~reach[ls] | (own == t)
+            O, V, K = int(F.n_out), F.pp.shape[3], F.pg.shape[3]
+            for i in range(O):
+                zai = za * O + i
+                moved = _flat(F.pp)[zai * V + y] > 0.0
+                moved &= _flat(F.pg)[(zai * K + t) * V + y] != y
+                out |= moved
+            others -= (own < 0) & _flat(F.ev)[t * nZ * A + za]
+        stop[ls] = out | (others > 0)
+
+
+def _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
+    """One layer of :func:`option_model`: ``r_next`` of running states (policy actions at ``za = z * A + a``,
+    digits ``y``) and their successors' contributions ``(state position, end, weight)`` in generation order
+    (per state: outcomes in order, a running successor's row entries in order), and whether some state has
+    more than one contributing outcome (else no end repeats within a state)."""
+    n = za.size
+    r_next = np.zeros(n)
+    who, end, wt = [], [], []
+    fed = np.zeros(n, dtype=bool)  # some earlier outcome contributed
+    repeats = False
+    for i in range(int(F.n_out)):
+        p, z2, s2, _y2 = _at_policy(F, t, Y, za, y, i)
+        live = p > 0.0
+        halt = stop[s2]
+        into = np.flatnonzero(live & halt & ~F.term_z[z2])
+        run = np.flatnonzero(live & ~halt)
+        r_next[run] += p[run] * reward[s2[run]]
+        # a stop successor gives one entry (itself, weight p), a running one its row (weights p * w)
+        lens = np.zeros(n, dtype=np.int64)
+        lens[into] = 1
+        lens[run] = row_len[s2[run]]
+        tot = int(lens.sum())
+        if tot == 0:
+            continue
+        gives = lens > 0
+        repeats = repeats or bool((fed & gives).any())
+        fed |= gives
+        rows = np.repeat(np.arange(n), lens)
+        k = np.arange(tot) - (np.cumsum(lens) - lens)[rows]  # position within the successor's row
+        is_run = ~halt[rows]
+        f = np.where(is_run, row_start[s2[rows]] + k, 0)
+        end.append(np.where(is_run, buf_i[f], s2[rows]).astype(np.int64))
+        wt.append(np.where(is_run, p[rows] * buf_w[f], p[rows]))
+        who.append(rows)
+    if not who:
+        return r_next, None
+    return r_next, (np.concatenate(who), np.concatenate(end), np.concatenate(wt), repeats)
+
+
+def _merge(who, end, wt, repeats, S):
+    """Rows of unique ends, ascending per state: ``(state position, end, summed weight)``, the duplicates of a
+    (state, end) summed in their generation order from 0.0 (the kernel's ``scratch``)."""
+    if not repeats:  # one source per state (its successor's row: ascending, no repeats) or one stop successor
+        order = np.argsort(who, kind="stable")
+        return who[order], end[order], 0.0 + wt[order]
+    key = who * (S + 1) + end
+    order = np.argsort(key, kind="stable")  # stable: duplicates keep their generation order
+    key, who, end, wt = key[order], who[order], end[order], wt[order]
+    new = np.ones(key.size, dtype=bool)
+    new[1:] = key[1:] != key[:-1]
+    acc = np.zeros(int(np.count_nonzero(new)))
+    np.add.at(acc, np.cumsum(new) - 1, wt)  # unbuffered: one element at a time, in order
+    return who[new], end[new], acc
+
+
+def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
+    """End distributions (CSR over local states, weights ``P * gamma^tau``) and rewards of following ``pol``
+    (see :func:`.kernels.option_model`): writes ``reward`` and ``row_end`` in place, returns ``(ends, weights)``.
+
+    One clock layer at a time: every contribution of a state's successors (a stop successor's ``p``, a
+    running successor's row entries times ``p``) is keyed by (state, end) in the kernel's order — outcomes
+    in order, a successor row's entries in order — then summed per key in that order from 0.0.
+    """
+    Y = int(Y)
+    S = stop.size
+    reward[:] = 0.0
+    row_start = np.zeros(S, dtype=np.int64)
+    row_len = np.zeros(S, dtype=np.int64)
+    buf_i, buf_w = np.empty(max(16, S), dtype=np.int32), np.empty(max(16, S))
+    used = 0
+    blocks = []  # (lo, hi) of each layer's rows in the buffer, last layer first
+    for zlo, zhi in _layers(F):
+        zi, y = np.nonzero(~stop[zlo * Y:zhi * Y].reshape(-1, Y))  # no divisions: numpy's // and % are slow
+        if y.size == 0:
+            continue
+        s = (zlo + zi) * Y + y
+        a = pol[s].astype(np.int64)
+        za = (zlo + zi) * int(F.n_actions) + a
+        r_next, got = _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w)
+        row = _flat(F.rrow)[za]
+        tr = np.where(row >= 0, F.rrv[np.maximum(row, 0), t, y], 0.0) if t >= 0 else 0.0
+        reward[s] = _flat(F.r0)[za] + tr + gamma * r_next
+        if got is None:
+            continue
+        rows_of, ends, acc = _merge(*got, S)
+        m = acc.size
+        if used + m > buf_i.size:
+            cap = buf_i.size
+            while used + m > cap:
+                cap *= 2
+            buf_i = np.concatenate([buf_i[:used], np.empty(cap - used, dtype=np.int32)])
+            buf_w = np.concatenate([buf_w[:used], np.empty(cap - used)])
+        buf_i[used:used + m] = ends
+        buf_w[used:used + m] = gamma * acc
+        cnt = np.bincount(rows_of, minlength=s.size)
+        row_len[s] = cnt
+        row_start[s] = used + np.cumsum(cnt) - cnt
+        blocks.append((used, used + m))
+        used += m
+    np.cumsum(row_len, out=row_end)
+    # rows in state order: the layers' blocks, first layer first (each block is in state order)
+    eidx = np.concatenate([buf_i[lo:hi] for lo, hi in reversed(blocks)]) if blocks else np.zeros(0, dtype=np.int32)
+    ew = np.concatenate([buf_w[lo:hi] for lo, hi in reversed(blocks)]) if blocks else np.zeros(0)
+    return eidx, ew
