@@ -1,6 +1,718 @@
 """numpy engine, high-level side: the high level's table, the controller and plans
-(the functions of the same names in :mod:`.kernels`; see :mod:`.engines`)."""
+(the functions of the same names in :mod:`.kernels`; see :mod:`.engines`).
+
+Dense tables only (the numpy engine is chosen only then): ``V``/``best`` and the memo's ``mval``/``mdec`` are
+indexed by key, ``V``/``mval`` NaN where unknown.  The numba kernels walk states one at a time (a depth-first
+stack, descending clock); here every step is vectorised over a *set* of states: discovery goes breadth-first,
+one generation at a time, and solving goes one clock layer at a time (the clock strictly increases on every
+non-terminal transition, so a layer's states read only later layers).
+
+The floating-point operations are the kernels', in the kernels' order, so every value and decision is the
+same to the last bit: a sum over outcomes is a Python loop over the outcome axis, a sum over a variable-length
+row (an option's ends) is :func:`numpy.bincount` with weights, which adds the entries into their bins one
+after another in input order, starting from 0.0 (the kernels' ``acc = 0.0; acc += ...``).
+
+Only the *discovery order* ``skey[:n]`` differs from the kernels' (breadth-first here, depth-first there):
+the same set of states with the same values, listed in another order.  Nothing reads meaning into that
+order: :meth:`~.exact.ExactHighLevel.known` and saved missions list the states with their values (a mission
+saved by either engine loads into either), and :func:`memo_items` follows it.
+"""
 
 from __future__ import annotations
 
-__all__: list = []
+import numpy as np
+
+__all__ = ["new_lazy", "hl_ensure", "hl_lookup", "state_q", "ctrl_ensure", "ctrl_values", "ctrl_steps", "step",
+           "ctrl_path", "hl_restore", "memo_restore", "memo_items", "hl_edges"]
+
+_I64 = np.int64
+
+
+# ---------------------------------------------------------------- small helpers
+
+def _grow(a, n, need):
+    """``a`` with room for ``need`` entries (its first ``n`` kept), doubled as often as needed."""
+    if need <= a.size:
+        return a
+    cap = max(a.size, 16)
+    while cap < need:
+        cap *= 2
+    b = np.empty(cap, dtype=a.dtype)
+    b[:n] = a[:n]
+    return b
+
+
+def _append(a, n, values):
+    """``a`` with ``values`` written after its first ``n`` entries (grown if needed)."""
+    a = _grow(a, n, n + values.size)
+    a[n:n + values.size] = values
+    return a
+
+
+def _expand(starts, counts):
+    """CSR gather: for rows starting at ``starts`` with ``counts`` entries, each entry's row (position in
+    ``starts``) and index, rows in order and each row's entries in order."""
+    counts = counts.astype(_I64)
+    owner = np.repeat(np.arange(counts.size, dtype=_I64), counts)
+    first = np.cumsum(counts) - counts
+    idx = np.arange(owner.size, dtype=_I64) + np.repeat(starts.astype(_I64) - first, counts)
+    return owner, idx
+
+
+def _digits(St, K, c):
+    """Each target's digit of the contexts ``c`` (one array per target)."""
+    return [(c // St.cstride[j]) % St.ysize[j] for j in range(K)]
+
+
+def _gid(Op, St, dig, o, z):
+    """Global low-level id of option ``o`` at telemetry ``z``, its target's digit and that digit's stride."""
+    t = int(Op.otarget[o])
+    if t < 0:
+        return Op.loff[o] + z, np.zeros(z.size, dtype=_I64), _I64(0)
+    y = dig[t]
+    return Op.loff[o] + z * St.ysize[t] + y, y, _I64(St.cstride[t])
+
+
+def _offered(Op, dig, o, g):
+    ok = ~Op.stop[g]
+    j = int(Op.oreq_t[o])
+    if j >= 0:
+        ok &= dig[j] == Op.oreq_y[o]
+    return ok
+
+
+def _action_v(St, dig, a, m):
+    j = int(St.owner[a])
+    return dig[j] if j >= 0 else np.zeros(m, dtype=_I64)
+
+
+def _treward(St, z, a, t, y):
+    r = St.rrow[z, a]
+    return np.where(r >= 0, St.rrv[np.maximum(r, 0), t, y], 0.0)
+
+
+def _step_reward(St, K, z, a, dig):
+    r = St.r0[z, a].astype(np.float64)
+    row = St.rrow[z, a]
+    paid = row >= 0
+    row = np.maximum(row, 0)
+    for j in range(K):  # the kernel adds the targets' rewards one after another
+        r = np.where(paid, r + St.rrv[row, j, dig[j]], r)
+    return r
+
+
+def _step_next(St, K, z, a, i, c, dig):
+    """Contexts after outcome ``i`` of flat action ``a`` (an int) at telemetry ``z``, contexts ``c``."""
+    j = int(St.owner[a])
+    if j >= 0:
+        nxt = c + St.cstride[j] * (St.pg[z, a, i, j, dig[j]].astype(_I64) - dig[j])
+    else:
+        nxt = np.zeros(c.size, dtype=_I64)
+        for k in range(K):
+            nxt += St.cstride[k] * St.pg[z, a, i, k, dig[k]].astype(_I64)
+    return np.where(St.touch[z, a], nxt, c)
+
+
+# ---------------------------------------------------------------- the lazily built rows of the controller's options
+# ``Lz = (row, ptr, ez, ey, ew, er, nrow)``: ``row[g]`` the row of global low-level id ``g`` (-1: not built;
+# allocated on first use, one entry per low-level state of every option), the rows' ends (telemetry, own
+# digit, weight ``P * gamma^tau``) in CSR ``ptr``, and the option rewards ``er``.
+
+def new_lazy(capacity: int = 1024):
+    """An empty store of the controller's lazily built option rows (this engine's own layout)."""
+    return (np.zeros(0, dtype=_I64), np.zeros(capacity + 1, dtype=_I64), np.zeros(capacity, dtype=_I64),
+            np.zeros(capacity, dtype=_I64), np.zeros(capacity), np.zeros(capacity), 0)
+
+
+def _lz_outcome(Dm, Op, St, t, Y, base, z, y, a, i):
+    """Outcome ``i`` of the option's action at local states ``(z, y)``: probability, whether it counts
+    (positive, not ending the flat model) and the successor's local id."""
+    p = St.pp[z, a, i, y]
+    z2 = St.pz[z, a, i, y].astype(_I64)
+    ok = (p > 0.0) & ~St.term_z[z2]
+    l2 = z2 * Y + (St.pg[z, a, i, t, y].astype(_I64) if t >= 0 else 0)
+    return p, ok, l2
+
+
+def _lz_closure(Dm, Op, St, row, o, starts):
+    """The option's low-level states to build: ``starts`` and every non-stop state they run through that
+    has no row yet."""
+    t = int(Op.otarget[o])
+    Y = int(St.ysize[t]) if t >= 0 else 1
+    base = int(Op.loff[o])
+    inset = np.zeros(int(Op.loff[o + 1]) - base, dtype=bool)
+    inset[starts - base] = True
+    frontier = starts
+    while frontier.size:
+        l = frontier - base
+        z, y = l // Y, l % Y
+        a = Op.pol[frontier].astype(_I64)
+        found = []
+        for i in range(int(Dm.n_out)):
+            _p, ok, l2 = _lz_outcome(Dm, Op, St, t, Y, base, z, y, a, i)
+            g2 = base + l2[ok]
+            g2 = g2[~Op.stop[g2] & (row[g2] < 0) & ~inset[g2 - base]]
+            inset[g2 - base] = True
+            found.append(g2)
+        frontier = np.unique(np.concatenate(found))
+    return np.flatnonzero(inset).astype(_I64) + base
+
+
+def _lz_build(Dm, Op, St, Lz, o, starts):
+    """Build the rows of option ``o`` from the low-level states ``starts`` (global ids without a row) and
+    from every state they run through, later clock layers first; returns the grown store.
+
+    A state's row merges its successors' rows in the kernel's order: outcomes in order, each contributing
+    its own end (a stopping successor) or its successor's row's ends; ends keep the order of their first
+    contribution (the kernel's insertion-ordered dict) and their weights add up in contribution order.
+    """
+    row, ptr, ez, ey, ew, er, nrow = Lz
+    t = int(Op.otarget[o])
+    Y = int(St.ysize[t]) if t >= 0 else 1
+    base = int(Op.loff[o])
+    HN = int(Dm.nZ) * Y
+    gamma = Dm.gamma
+    n_out = int(Dm.n_out)
+    todo = _lz_closure(Dm, Op, St, row, o, starts)
+    clock = ((todo - base) // Y) // int(Dm.zlayer)
+    for ck in np.unique(clock)[::-1]:
+        G = todo[clock == ck]
+        m = G.size
+        l = G - base
+        z, y = l // Y, l % Y
+        a = Op.pol[G].astype(_I64)
+        R = St.r0[z, a] + (_treward(St, z, a, t, y) if t >= 0 else 0.0)
+        e_state, e_ord, e_h, e_w = [], [], [], []
+        for i in range(n_out):
+            p, ok, l2 = _lz_outcome(Dm, Op, St, t, Y, base, z, y, a, i)
+            gp = gamma * p
+            stops = Op.stop[base + l2]
+            s = np.flatnonzero(ok & stops)
+            e_state.append(s)
+            e_ord.append(s * n_out + i)
+            e_h.append(l2[s])
+            e_w.append(gp[s])
+            s = np.flatnonzero(ok & ~stops)
+            r2 = row[base + l2[s]]
+            R[s] = R[s] + gp[s] * er[r2]
+            owner, idx = _expand(ptr[r2], ptr[r2 + 1] - ptr[r2])
+            st = s[owner]
+            e_state.append(st)
+            e_ord.append(st * n_out + i)
+            e_h.append(ez[idx] * Y + ey[idx])
+            e_w.append(gp[st] * ew[idx])
+        srt = np.argsort(np.concatenate(e_ord), kind="stable")
+        state = np.concatenate(e_state)[srt]
+        h = np.concatenate(e_h)[srt]
+        w = np.concatenate(e_w)[srt]
+        uniq, first, inv = np.unique(state * HN + h, return_index=True, return_inverse=True)
+        sums = np.bincount(inv.reshape(-1), weights=w, minlength=uniq.size)
+        order = np.argsort(first, kind="stable")
+        uniq, sums = uniq[order], sums[order]
+        gstate, gh = uniq // HN, uniq % HN
+        counts = np.bincount(gstate, minlength=m)
+        ne = int(ptr[nrow])
+        ptr = _grow(ptr, nrow + 1, nrow + m + 1)
+        ptr[nrow + 1:nrow + m + 1] = ne + np.cumsum(counts)
+        ez = _append(ez, ne, gh // Y)
+        ey = _append(ey, ne, gh % Y)
+        ew = _append(ew, ne, sums)
+        er = _append(er, nrow, R)
+        row[G] = nrow + np.arange(m, dtype=_I64)
+        nrow += m
+    return row, ptr, ez, ey, ew, er, nrow
+
+
+# ---------------------------------------------------------------- Q values and decisions
+
+def _options_q(Dm, Op, St, V, z, c, dig, o_hi, out, Lz):
+    """Q of options ``0..o_hi-1`` at states ``(z, c)`` into the columns of ``out`` (NaN: not offered)."""
+    nZ, NO = int(Dm.nZ), int(Dm.NO)
+    for o in range(o_hi):
+        g, y, st = _gid(Op, St, dig, o, z)
+        sel = np.flatnonzero(_offered(Op, dig, o, g))
+        gs = g[sel]
+        if o < NO:
+            owner, idx = _expand(Op.Eptr[gs], Op.Eptr[gs + 1] - Op.Eptr[gs])
+            ey, ez, w, R = Op.Ey, Op.Ez, Op.Ew, Op.Ropt[gs]
+        else:
+            lrow, lptr = Lz[0], Lz[1]
+            r = lrow[gs]
+            owner, idx = _expand(lptr[r], lptr[r + 1] - lptr[r])
+            ey, ez, w, R = Lz[3], Lz[2], Lz[4], Lz[5][r]
+        base = (c[sel] - y[sel] * st)[owner]
+        k2 = (base + ey[idx].astype(_I64) * st) * nZ + ez[idx]
+        acc = np.bincount(owner, weights=w[idx] * V[k2], minlength=sel.size)
+        out[sel, o] = R + acc
+
+
+def _prims_q(Dm, St, V, z, c, dig, out):
+    """Q of every primitive step at states ``(z, c)`` into the columns of ``out`` (NaN: not available)."""
+    nZ, K = int(Dm.nZ), int(Dm.K)
+    m = z.size
+    for a in range(int(Dm.n_actions)):
+        v = _action_v(St, dig, a, m)
+        ok = St.pact[z, a] & St.avail[z, a, v]
+        acc = np.zeros(m)
+        for i in range(int(Dm.n_out)):
+            p = St.pp[z, a, i, v]
+            z2 = St.pz[z, a, i, v].astype(_I64)
+            use = ok & (p > 0.0) & ~St.term_z[z2]
+            k2 = np.where(use, _step_next(St, K, z, a, i, c, dig) * nZ + z2, 0)
+            acc = np.where(use, acc + p * V[k2], acc)
+        out[:, a] = np.where(ok, _step_reward(St, K, z, a, dig) + Dm.gamma * acc, np.nan)
+
+
+def _q_matrix(Dm, Op, St, V, keys, o_hi, Lz):
+    """Q of options ``0..o_hi-1`` (then NaN up to ``NC``) and of the primitive steps (``NC + a``, NaN where no
+    primitive step is offered) at non-terminal ``keys``."""
+    nZ, NC = int(Dm.nZ), int(Dm.NC)
+    z, c = keys % nZ, keys // nZ
+    dig = _digits(St, int(Dm.K), c)
+    qa = np.full((keys.size, NC + int(Dm.n_actions)), np.nan)
+    _options_q(Dm, Op, St, V, z, c, dig, o_hi, qa, Lz)
+    p = np.flatnonzero(St.prim[z])
+    if p.size:
+        sub = np.full((p.size, int(Dm.n_actions)), np.nan)
+        _prims_q(Dm, St, V, z[p], c[p], [d[p] for d in dig], sub)
+        qa[p, NC:] = sub
+    return qa
+
+
+def _decide(Dm, Op, St, V, keys, o_hi, Lz):
+    """(values, best, Q) at ``keys``: the first maximum (strict ``>`` from -inf, NaN never chosen) over
+    options ``0..o_hi-1`` and the primitive steps; value 0.0 and -1 at terminal states and where nothing
+    is offered.  ``Q`` has a row per key (NaN at terminal ones)."""
+    nZ = int(Dm.nZ)
+    qa = np.full((keys.size, int(Dm.NC) + int(Dm.n_actions)), np.nan)
+    live = np.flatnonzero(~St.term_z[keys % nZ])
+    if live.size:
+        qa[live] = _q_matrix(Dm, Op, St, V, keys[live], o_hi, Lz)
+    bv = np.full(keys.size, -np.inf)
+    bi = np.full(keys.size, -1, dtype=_I64)
+    for col in range(qa.shape[1]):
+        q = qa[:, col]
+        better = q > bv
+        bv = np.where(better, q, bv)
+        bi = np.where(better, col, bi)
+    return np.where(bi >= 0, bv, 0.0), bi, qa
+
+
+# ---------------------------------------------------------------- the high level
+
+def _successors(Dm, Op, St, keys):
+    """Every key the high level's options and the primitive steps lead to from ``keys`` (with repeats;
+    like the kernel, options' ends are taken as they are and primitive steps' ends of the flat model left out)."""
+    nZ, K = int(Dm.nZ), int(Dm.K)
+    z, c = keys % nZ, keys // nZ
+    dig = _digits(St, K, c)
+    parts = []
+    for o in range(int(Dm.NO)):
+        g, y, st = _gid(Op, St, dig, o, z)
+        sel = np.flatnonzero(_offered(Op, dig, o, g))
+        gs = g[sel]
+        owner, idx = _expand(Op.Eptr[gs], Op.Eptr[gs + 1] - Op.Eptr[gs])
+        base = (c[sel] - y[sel] * st)[owner]
+        parts.append((base + Op.Ey[idx].astype(_I64) * st) * nZ + Op.Ez[idx])
+    p = np.flatnonzero(St.prim[z])
+    z, c, dig = z[p], c[p], [d[p] for d in dig]
+    for a in range(int(Dm.n_actions)):
+        v = _action_v(St, dig, a, p.size)
+        ok = St.pact[z, a] & St.avail[z, a, v]
+        for i in range(int(Dm.n_out)):
+            z2 = St.pz[z, a, i, v].astype(_I64)
+            use = ok & (St.pp[z, a, i, v] > 0.0) & ~St.term_z[z2]
+            parts.append((_step_next(St, K, z, a, i, c, dig) * nZ + z2)[use])
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=_I64)
+
+
+def hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, queries):
+    """Discover and solve every state reachable from ``queries`` that the table does not hold (dense only).
+
+    Returns the table ``(tkeys, tslot, skey, V, best, n)`` and the number of new states.  Discovery is
+    breadth-first (see the module's note on ``skey``'s order); solving goes one clock layer at a time,
+    the latest first.
+    """
+    nZ, zlayer = int(Dm.nZ), int(Dm.zlayer)
+    n0 = n
+    q = np.asarray(queries, dtype=_I64)
+    q = q[~St.term_z[q % nZ]]
+    frontier = np.unique(q[np.isnan(V[q])])
+    while frontier.size:
+        V[frontier] = 0.0  # discovered; its value comes in clock order, before anything reads it
+        skey = _append(skey, n, frontier)
+        n += frontier.size
+        succ = np.unique(_successors(Dm, Op, St, frontier))
+        frontier = succ[np.isnan(V[succ])]
+    new = n - n0
+    if new:
+        keys = skey[n0:n]
+        clocks = (keys % nZ) // zlayer
+        for ck in np.unique(clocks)[::-1]:
+            layer = keys[clocks == ck]
+            v, b, _q = _decide(Dm, Op, St, V, layer, int(Dm.NO), None)
+            V[layer] = v
+            best[layer] = b
+    return tkeys, tslot, skey, V, best, n, new
+
+
+def hl_lookup(dense, tkeys, tslot, V, keys):
+    """Indices of ``keys`` into ``V``/``best`` (-1 where unknown)."""
+    keys = np.asarray(keys, dtype=_I64)
+    return np.where(np.isnan(V[keys]), _I64(-1), keys)
+
+
+def state_q(Dm, Op, St, dense, tkeys, tslot, V, best, key, Lz):
+    """Q of every option (``0..NC-1``) and primitive action (``NC+a``) at a state the controller has
+    prepared (:func:`ctrl_ensure`); NaN = not offered."""
+    _v, _b, qa = _decide(Dm, Op, St, V, np.array([key], dtype=_I64), int(Dm.NC), Lz)
+    return qa[0]
+
+
+# ---------------------------------------------------------------- the controller on the flat model
+
+def _steps(Dm, Op, St, keys, decs):
+    """Flat steps of decisions ``decs`` at ``keys``: per step and outcome the successor (-1: the flat model
+    ended), probability and whether the outcome occurs (probability > 0); per step the reward and flat action.
+
+    The kernel's ``_step`` lists the occurring outcomes in order: the rows of ``ok`` in order.
+    """
+    nZ, K, NC, n_out = int(Dm.nZ), int(Dm.K), int(Dm.NC), int(Dm.n_out)
+    m = keys.size
+    okey = np.full((m, n_out), -1, dtype=_I64)
+    oprob = np.zeros((m, n_out))
+    ok = np.zeros((m, n_out), dtype=bool)
+    rew = np.zeros(m)
+    act = np.zeros(m, dtype=_I64)
+    z_all, c_all = keys % nZ, keys // nZ
+    dig_all = _digits(St, K, c_all)
+    for d in np.unique(decs):
+        d = int(d)
+        sel = np.flatnonzero(decs == d)
+        z, c, dig = z_all[sel], c_all[sel], [x[sel] for x in dig_all]
+        if d < NC:  # an option's step is event-free: only its target's digit can change, only its target is paid
+            g, y, st = _gid(Op, St, dig, d, z)
+            a = Op.pol[g].astype(_I64)
+            t = int(Op.otarget[d])
+            for i in range(n_out):
+                p = St.pp[z, a, i, y]
+                z2 = St.pz[z, a, i, y].astype(_I64)
+                if t >= 0:
+                    k2 = (c + (St.pg[z, a, i, t, y].astype(_I64) - y) * st) * nZ + z2
+                else:
+                    k2 = c * nZ + z2
+                okey[sel, i] = np.where(St.term_z[z2], -1, k2)
+                oprob[sel, i] = p
+                ok[sel, i] = p > 0.0
+            rew[sel] = St.r0[z, a] + (_treward(St, z, a, t, y) if t >= 0 else 0.0)
+            act[sel] = a
+        else:
+            a = d - NC
+            v = _action_v(St, dig, a, sel.size)
+            for i in range(n_out):
+                p = St.pp[z, a, i, v]
+                z2 = St.pz[z, a, i, v].astype(_I64)
+                okey[sel, i] = np.where(St.term_z[z2], -1, _step_next(St, K, z, a, i, c, dig) * nZ + z2)
+                oprob[sel, i] = p
+                ok[sel, i] = p > 0.0
+            rew[sel] = _step_reward(St, K, z, a, dig)
+            act[sel] = a
+    return okey, oprob, ok, rew, act
+
+
+def step(Dm, Op, St, key, b):
+    """The flat step of decision ``b`` at ``key``: ``(keys, probabilities, reward, flat action)``."""
+    okey, oprob, ok, rew, act = _steps(Dm, Op, St, np.array([key], dtype=_I64), np.array([b], dtype=_I64))
+    return okey[0][ok[0]], oprob[0][ok[0]], float(rew[0]), int(act[0])
+
+
+def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
+    """Prepare the controller's decisions at ``keys``: solve the high level there, build the rows of the
+    controller's own options (``NO..NC-1``) there, and solve the high level at their ends."""
+    keys = np.asarray(keys, dtype=_I64)
+    tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys)
+    NO, NC, nZ = int(Dm.NO), int(Dm.NC), int(Dm.nZ)
+    if NC == NO:
+        return tkeys, tslot, skey, V, best, n, Lz
+    if Lz[0].size < int(Op.loff[-1]):
+        Lz = (np.full(int(Op.loff[-1]), -1, dtype=_I64),) + tuple(Lz[1:])
+    keys = keys[~St.term_z[keys % nZ]]
+    z, c = keys % nZ, keys // nZ
+    dig = _digits(St, int(Dm.K), c)
+    fresh = []
+    for o in range(NO, NC):
+        g, y, st = _gid(Op, St, dig, o, z)
+        sel = np.flatnonzero(_offered(Op, dig, o, g))
+        gs = g[sel]
+        missing = np.unique(gs[Lz[0][gs] < 0])
+        if missing.size:
+            Lz = _lz_build(Dm, Op, St, Lz, o, missing)
+        lrow, lptr = Lz[0], Lz[1]
+        r = lrow[gs]
+        owner, idx = _expand(lptr[r], lptr[r + 1] - lptr[r])
+        base = (c[sel] - y[sel] * st)[owner]
+        k2 = (base + Lz[3][idx] * st) * nZ + Lz[2][idx]
+        fresh.append(k2[np.isnan(V[k2])])
+    fresh = np.concatenate(fresh)
+    if fresh.size:
+        tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, fresh)
+    return tkeys, tslot, skey, V, best, n, Lz
+
+
+def _ctrl_candidates(Dm, Op, St, V, keys, Lz):
+    """The controller's candidates at ``keys`` (prepared): per candidate its state (index into ``keys``),
+    rank among its state's candidates and decision — the best by the high level's values (all options),
+    then at an event state where that is an option every available primitive step, in order.
+
+    (The kernel would step "decision -1" where nothing at all is offered, reading past the options' arrays;
+    here such a state simply has no candidate, value 0.0 and decision -1.)
+    """
+    NC, nZ = int(Dm.NC), int(Dm.nZ)
+    _v, b, qa = _decide(Dm, Op, St, V, keys, NC, Lz)
+    has = b >= 0
+    states = [np.flatnonzero(has)]
+    decs = [b[states[0]]]
+    ranks = [np.zeros(states[0].size, dtype=_I64)]
+    event = has & St.prim[keys % nZ] & (b < NC)
+    count = has.astype(_I64)
+    for a in range(int(Dm.n_actions)):
+        s = np.flatnonzero(event & ~np.isnan(qa[:, NC + a]))
+        states.append(s)
+        decs.append(np.full(s.size, NC + a, dtype=_I64))
+        ranks.append(count[s])
+        count[s] += 1
+    state = np.concatenate(states)
+    srt = np.lexsort((np.concatenate(ranks), state))
+    return state[srt], np.concatenate(ranks)[srt], np.concatenate(decs)[srt]
+
+
+def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, starts):
+    """Exact expected return and decision of the controller from each of ``starts`` (memoised in the memo).
+
+    As the kernel: forward, one generation of newly visited states at a time (prepare them in the high
+    level, decide, list the candidates and step them), then backward one clock layer at a time, the latest
+    first: a state's value is its first candidate's ``r + gamma * sum p W(s')`` unless a later candidate's
+    is strictly larger.
+    """
+    nZ, zlayer, gamma = int(Dm.nZ), int(Dm.zlayer), Dm.gamma
+    starts = np.asarray(starts, dtype=_I64)
+    live = ~St.term_z[starts % nZ]
+    q = starts[live]
+    frontier = np.unique(q[np.isnan(mval[q])])
+    gens = []
+    while frontier.size:
+        mval[frontier] = np.inf  # visited, not evaluated yet
+        mn += frontier.size
+        tkeys, tslot, skey, V, best, n, Lz = ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n,
+                                                         frontier, Lz)
+        cs, cr, cd = _ctrl_candidates(Dm, Op, St, V, frontier, Lz)
+        okey, oprob, ok, rew, _act = _steps(Dm, Op, St, frontier[cs], cd)
+        gens.append((frontier, cs, cr, cd, okey, oprob, ok, rew))
+        nxt = okey[ok & (okey >= 0)]
+        nxt = np.unique(nxt)
+        frontier = nxt[np.isnan(mval[nxt])]
+    if gens:
+        _ctrl_backward(gamma, nZ, zlayer, mval, mdec, gens)
+    out = np.zeros(starts.size)
+    out[live] = mval[q]
+    return tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, out
+
+
+def _ctrl_backward(gamma, nZ, zlayer, mval, mdec, gens):
+    """The controller's values and decisions of the visited states (``gens``, from :func:`ctrl_values`)."""
+    offs = np.cumsum([0] + [g[0].size for g in gens])
+    keys = np.concatenate([g[0] for g in gens])
+    cs = np.concatenate([g[1] + off for g, off in zip(gens, offs[:-1], strict=True)])
+    cr = np.concatenate([g[2] for g in gens])
+    cd = np.concatenate([g[3] for g in gens])
+    okey = np.concatenate([g[4] for g in gens])
+    oprob = np.concatenate([g[5] for g in gens])
+    use = np.concatenate([g[6] for g in gens]) & (okey >= 0)
+    rew = np.concatenate([g[7] for g in gens])
+    n_out = okey.shape[1]
+    clock = (keys % nZ) // zlayer
+    cclock = clock[cs]
+    bv = np.zeros(keys.size)
+    bd = np.full(keys.size, -1, dtype=_I64)
+    for ck in np.unique(clock)[::-1]:
+        cand = np.flatnonzero(cclock == ck)
+        u = use[cand]
+        ent = np.flatnonzero(u.reshape(-1))  # candidate-major, outcomes in order
+        owner = ent // n_out
+        k2 = okey[cand].reshape(-1)[ent]
+        acc = np.bincount(owner, weights=oprob[cand].reshape(-1)[ent] * mval[k2], minlength=cand.size)
+        v = rew[cand] + gamma * acc
+        s, r, d = cs[cand], cr[cand], cd[cand]
+        for rank in range(int(r.max(initial=-1)) + 1):
+            at = np.flatnonzero(r == rank)
+            si, vi = s[at], v[at]
+            if rank:
+                better = vi > bv[si]
+                si, vi, at = si[better], vi[better], at[better]
+            bv[si] = vi
+            bd[si] = d[at]
+        layer = np.flatnonzero(clock == ck)
+        mval[keys[layer]] = np.where(bd[layer] >= 0, bv[layer], 0.0)  # read by the earlier layers
+        mdec[keys[layer]] = bd[layer]
+
+
+def ctrl_steps(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, keys):
+    """The controller's decision at each of ``keys`` (see :func:`ctrl_values`, which it runs first).
+
+    Returns the table, the memo, ``decision`` (``0..NC-1`` an option, ``NC+a`` a primitive step, -1 at
+    terminal states) and the flat action.
+    """
+    keys = np.asarray(keys, dtype=_I64)
+    res = ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, keys)
+    tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, _out = res
+    dec = np.full(keys.size, -1, dtype=_I64)
+    act = np.full(keys.size, -1, dtype=_I64)
+    live = np.flatnonzero(~St.term_z[keys % int(Dm.nZ)])
+    b = mdec[keys[live]].astype(_I64)
+    live, b = live[b >= 0], b[b >= 0]
+    dec[live] = b
+    NC = int(Dm.NC)
+    a = b - NC
+    opt = np.flatnonzero(b < NC)
+    if opt.size:
+        k = keys[live[opt]]
+        z, c = k % int(Dm.nZ), k // int(Dm.nZ)
+        dig = _digits(St, int(Dm.K), c)
+        for o in np.unique(b[opt]):
+            at = np.flatnonzero(b[opt] == o)
+            g, _y, _st = _gid(Op, St, [d[at] for d in dig], int(o), z[at])
+            a[opt[at]] = Op.pol[g]
+    act[live] = a
+    return tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, dec, act
+
+
+def ctrl_path(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, start, threshold,
+              max_steps):
+    """The controller's most likely path from ``start`` and the other likely outcomes on the way.
+
+    Returns the table, the memo, then per step: state key, decision, flat action, reward, probability of
+    the most likely outcome; the key the path ends in (-1: the flat model ended); and the alternatives
+    ``(step, key, probability)`` with probability at least ``threshold`` that do not end the flat model.
+    One path: a loop over its steps.
+    """
+    res = ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz,
+                      np.array([start], dtype=_I64))
+    tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, _out = res
+    keys, dec, act, rew, prob = [], [], [], [], []
+    alt_step, alt_key, alt_p = [], [], []
+    cur = int(start)
+    nZ = int(Dm.nZ)
+    while len(keys) < max_steps and cur >= 0 and not St.term_z[cur % nZ]:
+        b = int(mdec[cur])  # every state on the way was decided above
+        if b < 0:
+            break
+        ks, ps, r, a = step(Dm, Op, St, cur, b)
+        j = int(np.argmax(ps))  # the first most likely outcome
+        m = len(keys)
+        keys.append(cur)
+        dec.append(b)
+        act.append(a)
+        rew.append(r)
+        prob.append(ps[j])
+        for i in range(ks.size):
+            if i != j and ps[i] >= threshold and ks[i] >= 0:
+                alt_step.append(m)
+                alt_key.append(ks[i])
+                alt_p.append(ps[i])
+        cur = int(ks[j])
+    ints = [np.array(x, dtype=_I64) for x in (keys, dec, act)]
+    return (tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, *ints, np.array(rew, dtype=np.float64),
+            np.array(prob, dtype=np.float64), cur, np.array(alt_step, dtype=_I64), np.array(alt_key, dtype=_I64),
+            np.array(alt_p, dtype=np.float64))
+
+
+# ---------------------------------------------------------------- saved tables and the graph
+
+def hl_restore(dense, tkeys, tslot, skey, V, best, n, keys, vals, bests):
+    """Put saved states (keys with their values and decisions) into a table (the first of repeated keys)."""
+    keys = np.asarray(keys, dtype=_I64)
+    _u, first = np.unique(keys, return_index=True)
+    first = np.sort(first)
+    first = first[np.isnan(V[keys[first]])]
+    k = keys[first]
+    skey = _append(skey, n, k)
+    V[k] = vals[first]
+    best[k] = bests[first]
+    return tkeys, tslot, skey, V, best, n + k.size
+
+
+def memo_restore(dense, mkeys, mslot, mval, mdec, mn, keys, vals, decs):
+    """Put saved controller values and decisions into a memo (the first of repeated keys)."""
+    keys = np.asarray(keys, dtype=_I64)
+    _u, first = np.unique(keys, return_index=True)
+    first = np.sort(first)
+    first = first[np.isnan(mval[keys[first]])]
+    k = keys[first]
+    mval[k] = vals[first]
+    mdec[k] = decs[first]
+    return mkeys, mslot, mval, mdec, mn + k.size
+
+
+def memo_items(dense, mkeys, mslot, mval, mdec, mn, candidates):
+    """The memoised ``(keys, values, decisions)`` among ``candidates`` (dense memos are indexed by key)."""
+    candidates = np.asarray(candidates, dtype=_I64)
+    k = candidates[np.isfinite(mval[candidates])]
+    return k, mval[k].copy(), mdec[k].astype(np.int32)
+
+
+def hl_edges(Dm, Op, St, dense, tkeys, tslot, V, best, keys):
+    """Every offered action of every state in ``keys`` (all solved): rows ``(state, action)`` with their reward,
+    and the successors ``(row, next key, weight)`` (weights ``P * gamma^tau``; ends of the flat model left out).
+
+    Actions are the high level's options ``0..NO-1`` and primitive steps ``NC + a``; rows state by state,
+    options first.
+    """
+    nZ, K, NO, NC, nA = int(Dm.nZ), int(Dm.K), int(Dm.NO), int(Dm.NC), int(Dm.n_actions)
+    keys = np.asarray(keys, dtype=_I64)
+    si = np.flatnonzero(~St.term_z[keys % nZ])
+    k = keys[si]
+    z, c = k % nZ, k // nZ
+    dig = _digits(St, K, c)
+    m = k.size
+    offered = np.zeros((m, NO + nA), dtype=bool)
+    reward = np.zeros((m, NO + nA))
+    gids = []
+    for o in range(NO):
+        g, y, st = _gid(Op, St, dig, o, z)
+        offered[:, o] = _offered(Op, dig, o, g)
+        reward[:, o] = np.where(offered[:, o], Op.Ropt[np.where(offered[:, o], g, 0)], 0.0)
+        gids.append((g, y, st))
+    prim = St.prim[z]
+    for a in range(nA):
+        v = _action_v(St, dig, a, m)
+        offered[:, NO + a] = prim & St.pact[z, a] & St.avail[z, a, v]
+    rs_loc, col = np.nonzero(offered)  # state by state, options then primitive steps
+    nr = rs_loc.size
+    row_id = np.full((m, NO + nA), -1, dtype=_I64)
+    row_id[rs_loc, col] = np.arange(nr, dtype=_I64)
+    e_row, e_key, e_w = [], [], []
+    for o in range(NO):
+        g, y, st = gids[o]
+        sel = np.flatnonzero(offered[:, o])
+        gs = g[sel]
+        owner, idx = _expand(Op.Eptr[gs], Op.Eptr[gs + 1] - Op.Eptr[gs])
+        base = (c[sel] - y[sel] * st)[owner]
+        e_row.append(row_id[sel, o][owner])
+        e_key.append((base + Op.Ey[idx].astype(_I64) * st) * nZ + Op.Ez[idx])
+        e_w.append(Op.Ew[idx])
+    ps, pa = np.nonzero(offered[:, NO:])
+    if ps.size:
+        okey, oprob, ok, rew, _act = _steps(Dm, Op, St, k[ps], NC + pa)
+        reward[ps, NO + pa] = rew
+        use = ok & (okey >= 0)
+        cand, out = np.nonzero(use)
+        e_row.append(row_id[ps, NO + pa][cand])
+        e_key.append(okey[cand, out])
+        e_w.append(Dm.gamma * oprob[cand, out])
+    es = np.concatenate(e_row) if e_row else np.zeros(0, dtype=_I64)
+    srt = np.argsort(es, kind="stable")
+    ek = np.concatenate(e_key)[srt] if e_key else np.zeros(0, dtype=_I64)
+    ew = np.concatenate(e_w)[srt] if e_w else np.zeros(0)
+    ra = np.where(col < NO, col, NC + col - NO).astype(_I64)
+    return (si[rs_loc].astype(_I64), ra, reward[rs_loc, col].copy(), es[srt].astype(_I64), ek.astype(_I64),
+            ew.astype(np.float64))

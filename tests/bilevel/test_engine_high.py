@@ -1,0 +1,134 @@
+"""The numpy engine's high-level side (:mod:`mdpdsl.bilevel.nphigh`) against the numba kernels, bit for bit.
+
+Each model is split twice, ``engine="numba"`` and ``engine="numpy"``, and asked the same questions; the
+dense tables are indexed by key, so after the questions the whole of both tables (values, decisions, which
+states are known) and of both controller memos must be the same bytes.
+"""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from support.paths import ROOT
+
+import mdpdsl
+from mdpdsl.bilevel import derive
+from mdpdsl.lower import Lowering
+
+EXAMPLES = ROOT / "examples"
+
+MODELS = [
+    ("rover_visit.mdp", {"N": 10}),
+    ("rover_visit.mdp", {"N": 20}),
+    ("rover_visit.mdp", {"N": 7, "T": 11}),
+    ("rover_measure.mdp", {}),
+    ("rover_measure_drill.mdp", {}),
+    ("rover_targets.mdp", {"TARGETS": 3, "N": 12, "T": 24}),
+    ("rover_targets.mdp", {"TARGETS": 5, "N": 8, "T": 14}),
+    ("helicopter.mdp", {}),
+    ("helicopter.mdp", {"TARGETS": 5, "T": 30}),
+]
+
+
+def same(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def pair(example, params):
+    ir = mdpdsl.check_file(EXAMPLES / example, params)
+    out = []
+    for engine in ("numba", "numpy"):
+        bl = derive(ir, fidelity="exact", engine=engine)
+        assert bl.engine == engine
+        bl.solve()
+        out.append(bl)
+    return ir, out
+
+
+def off_nominal(ir, n, seed):
+    """Codes drawn uniformly from the flat product (as the audit does), without repeats."""
+    total = Lowering(ir).n_codes
+    rng = np.random.default_rng(seed)
+    return np.sort(rng.choice(total, size=min(n, total), replace=False)).astype(np.int64)
+
+
+def assert_same_tables(a, b):
+    ta, tb = a.exact.table, b.exact.table
+    assert same(ta[3], tb[3]) and same(ta[4], tb[4])  # V and best by key: the same states, values and decisions
+    assert ta[5] == tb[5]
+    ka, kb = ta[2][:ta[5]], tb[2][:tb[5]]
+    assert np.array_equal(np.sort(ka), np.sort(kb))
+    assert np.unique(kb).size == kb.size
+    ma, mb = a.exact.memo, b.exact.memo
+    assert same(ma[2], mb[2]) and same(ma[3], mb[3]) and ma[4] == mb[4]
+
+
+@pytest.mark.parametrize("example,params", MODELS, ids=[f"{e}-{p}" for e, p in MODELS])
+def test_numpy_engine_high_level_is_the_numba_engine_bit_for_bit(example, params):
+    ir, (a, b) = pair(example, params)
+    assert same(a.value_at_init(), b.value_at_init())
+    assert same(a.hl_value_at_init(), b.hl_value_at_init())
+    codes = off_nominal(ir, 300, 1)
+    assert same(a.values(codes), b.values(codes))
+    keys = a.keys_of_codes(codes)
+    assert same(keys, b.keys_of_codes(codes))
+    assert same(a.exact.values(keys), b.exact.values(keys))
+    assert same(a.exact.best(keys), b.exact.best(keys))
+    for x, y in zip(a.exact.decide(keys), b.exact.decide(keys), strict=True):
+        assert same(x, y)
+    for k in keys[:: max(1, keys.size // 12)]:
+        assert same(a.exact.q_values(int(k)), b.exact.q_values(int(k)))
+        for d in np.flatnonzero(~np.isnan(a.exact.q_values(int(k)))):
+            sa, sb = a.exact.step(int(k), int(d)), b.exact.step(int(k), int(d))
+            assert all(same(x, y) for x, y in zip(sa, sb, strict=True))
+    for x, y in zip(a.exact.edges(keys[:80]), b.exact.edges(keys[:80]), strict=True):
+        assert same(x, y)
+    for c in list(codes[::60]) + [int(a.roots()[0])]:
+        assert a.plan(int(c)).to_json() == b.plan(int(c)).to_json()
+    assert_same_tables(a, b)
+    ka, kb = a.exact.memo_items(), b.exact.memo_items()
+    oa, ob = np.argsort(ka[0]), np.argsort(kb[0])
+    assert all(same(x[oa], y[ob]) for x, y in zip(ka, kb, strict=True))
+
+
+@pytest.mark.parametrize("example,params", [("rover_visit.mdp", {"N": 10}), ("rover_measure_drill.mdp", {}),
+                                            ("helicopter.mdp", {})])
+def test_numpy_engine_audit_and_graph_match(example, params):
+    _ir, (a, b) = pair(example, params)
+    ra, rb = a.audit(50, 3), b.audit(50, 3)
+    for name in ("codes", "optimum", "controller", "high_level"):
+        assert same(getattr(ra, name), getattr(rb, name))
+    ja, jb = ra.to_json(), rb.to_json()
+    for j in (ja, jb):
+        for k in [k for k in j if k.endswith("seconds")]:
+            del j[k]
+    assert ja == jb
+    ga, gb = a.graph, b.graph
+    assert dict(ga.nodes(data=True)) == dict(gb.nodes(data=True))
+    ea = sorted((u, str(v), tuple(sorted(d.items()))) for u, v, d in ga.edges(data=True))
+    eb = sorted((u, str(v), tuple(sorted(d.items()))) for u, v, d in gb.edges(data=True))
+    assert ea == eb
+    assert_same_tables(a, b)
+
+
+def test_missions_load_and_plan_across_engines(tmp_path):
+    ir, (a, b) = pair("rover_measure_drill.mdp", {})
+    states = ["x=2,y=2,t=9,measured[b]=true", "x=1,y=3,t=4", int(a.roots()[0])]
+    plans = [a.plan(s).to_json() for s in states]
+    assert plans == [b.plan(s).to_json() for s in states]
+    for src, name in ((a, "numba"), (b, "numpy")):
+        path = src.save(tmp_path / f"{name}.npz")
+        for engine in ("numba", "numpy"):
+            again = derive(ir, fidelity="exact", engine=engine).load(path)
+            assert again.engine == engine
+            assert [again.plan(s).to_json() for s in states] == plans
+            codes = off_nominal(ir, 60, 5)
+            assert same(again.values(codes), a.values(codes))
+
+
+def test_nphigh_imports_no_numba():
+    code = "import sys, mdpdsl.bilevel.nphigh; print('numba' in sys.modules, 'scipy' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.split() == ["False", "False"]
