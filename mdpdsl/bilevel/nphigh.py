@@ -113,6 +113,69 @@ def _step_next(St, K, z, a, i, c, dig):
     return np.where(St.touch[z, a], nxt, c)
 
 
+def _digit_matrix(St, K, c):
+    """The digits of the contexts ``c`` as a ``(states, targets)`` matrix (one column of zeros if no target)."""
+    if K == 0:
+        return np.zeros((c.size, 1), dtype=_I64)
+    return (c[:, None] // St.cstride[None, :K]) % St.ysize[None, :K]
+
+
+def _option_table(Op, St, z, D, o_lo, o_hi):
+    """Options ``o_lo..o_hi-1`` at states ``z`` (digits ``D``): ``(states, options)`` matrices of the global
+    low-level id, the target's digit, that digit's stride, and whether the option is offered."""
+    t = Op.otarget[o_lo:o_hi]
+    own = t >= 0
+    tt = np.maximum(t, 0)
+    y = np.where(own, D[:, tt], 0)
+    g = Op.loff[o_lo:o_hi] + z[:, None] * np.where(own, St.ysize[tt], 1) + y
+    st = np.where(own, St.cstride[tt], 0)
+    offered = ~Op.stop[g]
+    rt = Op.oreq_t[o_lo:o_hi]
+    offered &= (rt < 0) | (D[:, np.maximum(rt, 0)] == Op.oreq_y[o_lo:o_hi])
+    return g, y, np.broadcast_to(st, g.shape), offered
+
+
+def _eager_ends(Op, g, y, st, c, nZ):
+    """Ends of the high level's options at the (state, option) pairs with global ids ``g`` (digit ``y``,
+    stride ``st``, context ``c``): each end's pair, key and weight, pairs in order, each pair's ends in order."""
+    owner, idx = _expand(Op.Eptr[g], Op.Eptr[g + 1] - Op.Eptr[g])
+    base = (c - y * st)[owner]
+    return owner, (base + Op.Ey[idx].astype(_I64) * st[owner]) * nZ + Op.Ez[idx], Op.Ew[idx]
+
+
+def _prim_table(Dm, St, z, c, D):
+    """The primitive steps at states ``(z, c)`` (digits ``D``), as ``(states, actions)`` matrices: available,
+    reward, and per outcome ``i`` the probability, next telemetry and next context (lists over ``i``)."""
+    K, A = int(Dm.K), int(Dm.n_actions)
+    ar = np.arange(A)
+    owner = St.owner
+    owned = owner >= 0
+    ow = np.maximum(owner, 0)
+    zc = z[:, None]
+    v = np.where(owned, D[:, ow], 0)
+    ok = St.pact[z] & St.avail[zc, ar, v]
+    r = St.r0[z].astype(np.float64)
+    row = St.rrow[z]
+    paid = row >= 0
+    row = np.maximum(row, 0)
+    for j in range(K):  # the kernel adds the targets' rewards one after another
+        r = np.where(paid, r + St.rrv[row, j, D[:, j:j + 1]], r)
+    touch = St.touch[z]
+    shared = bool((touch & ~owned).any())
+    ps, z2s, cs = [], [], []
+    for i in range(int(Dm.n_out)):
+        ps.append(St.pp[zc, ar, i, v])
+        z2s.append(St.pz[zc, ar, i, v].astype(_I64))
+        nxt = c[:, None] + St.cstride[ow] * (St.pg[zc, ar, i, ow, v].astype(_I64) - v)
+        if shared:
+            other = np.zeros(nxt.shape, dtype=_I64)
+            for j in range(K):
+                other += St.cstride[j] * St.pg[zc, ar, i, j, D[:, j:j + 1]].astype(_I64)
+            nxt = np.where(owned, nxt, other)
+        cs.append(np.where(touch, nxt, c[:, None]))
+    return ok, r, ps, z2s, cs
+
+
 # ---------------------------------------------------------------- the lazily built rows of the controller's options
 # ``Lz = (row, ptr, ez, ey, ew, er, nrow)``: ``row[g]`` the row of global low-level id ``g`` (-1: not built;
 # allocated on first use, one entry per low-level state of every option), the rows' ends (telemetry, own
@@ -225,42 +288,40 @@ def _lz_build(Dm, Op, St, Lz, o, starts):
 
 # ---------------------------------------------------------------- Q values and decisions
 
-def _options_q(Dm, Op, St, V, z, c, dig, o_hi, out, Lz):
-    """Q of options ``0..o_hi-1`` at states ``(z, c)`` into the columns of ``out`` (NaN: not offered)."""
+def _options_q(Dm, Op, St, V, z, c, D, o_hi, out, Lz):
+    """Q of options ``0..o_hi-1`` at states ``(z, c)`` (digits ``D``) into the columns of ``out`` (NaN: not
+    offered): ``R + sum_e w_e V(end_e)``, each pair's ends added in order."""
     nZ, NO = int(Dm.nZ), int(Dm.NO)
-    for o in range(o_hi):
-        g, y, st = _gid(Op, St, dig, o, z)
-        sel = np.flatnonzero(_offered(Op, dig, o, g))
-        gs = g[sel]
-        if o < NO:
-            owner, idx = _expand(Op.Eptr[gs], Op.Eptr[gs + 1] - Op.Eptr[gs])
-            ey, ez, w, R = Op.Ey, Op.Ez, Op.Ew, Op.Ropt[gs]
+    for lo, hi in ((0, min(o_hi, NO)), (NO, o_hi)):
+        if hi <= lo:
+            continue
+        g, y, st, offered = _option_table(Op, St, z, D, lo, hi)
+        s, o = np.nonzero(offered)
+        g, y, st = g[s, o], y[s, o], st[s, o]
+        if lo < NO:
+            owner, k2, w = _eager_ends(Op, g, y, st, c[s], nZ)
+            R = Op.Ropt[g]
         else:
             lrow, lptr = Lz[0], Lz[1]
-            r = lrow[gs]
+            r = lrow[g]
             owner, idx = _expand(lptr[r], lptr[r + 1] - lptr[r])
-            ey, ez, w, R = Lz[3], Lz[2], Lz[4], Lz[5][r]
-        base = (c[sel] - y[sel] * st)[owner]
-        k2 = (base + ey[idx].astype(_I64) * st) * nZ + ez[idx]
-        acc = np.bincount(owner, weights=w[idx] * V[k2], minlength=sel.size)
-        out[sel, o] = R + acc
+            base = (c[s] - y * st)[owner]
+            k2 = (base + Lz[3][idx] * st[owner]) * nZ + Lz[2][idx]
+            w, R = Lz[4][idx], Lz[5][r]
+        acc = np.bincount(owner, weights=w * V[k2], minlength=s.size)
+        out[s, lo + o] = R + acc
 
 
-def _prims_q(Dm, St, V, z, c, dig, out):
-    """Q of every primitive step at states ``(z, c)`` into the columns of ``out`` (NaN: not available)."""
-    nZ, K = int(Dm.nZ), int(Dm.K)
-    m = z.size
-    for a in range(int(Dm.n_actions)):
-        v = _action_v(St, dig, a, m)
-        ok = St.pact[z, a] & St.avail[z, a, v]
-        acc = np.zeros(m)
-        for i in range(int(Dm.n_out)):
-            p = St.pp[z, a, i, v]
-            z2 = St.pz[z, a, i, v].astype(_I64)
-            use = ok & (p > 0.0) & ~St.term_z[z2]
-            k2 = np.where(use, _step_next(St, K, z, a, i, c, dig) * nZ + z2, 0)
-            acc = np.where(use, acc + p * V[k2], acc)
-        out[:, a] = np.where(ok, _step_reward(St, K, z, a, dig) + Dm.gamma * acc, np.nan)
+def _prims_q(Dm, St, V, z, c, D, out):
+    """Q of every primitive step at states ``(z, c)`` into ``out`` (NaN: not available)."""
+    nZ = int(Dm.nZ)
+    ok, r, ps, z2s, cs = _prim_table(Dm, St, z, c, D)
+    acc = np.zeros(ok.shape)
+    for p, z2, c2 in zip(ps, z2s, cs, strict=True):  # outcomes in order
+        use = ok & (p > 0.0) & ~St.term_z[z2]
+        k2 = np.where(use, c2 * nZ + z2, 0)
+        acc = np.where(use, acc + p * V[k2], acc)
+    out[:] = np.where(ok, r + Dm.gamma * acc, np.nan)
 
 
 def _q_matrix(Dm, Op, St, V, keys, o_hi, Lz):
@@ -268,13 +329,13 @@ def _q_matrix(Dm, Op, St, V, keys, o_hi, Lz):
     primitive step is offered) at non-terminal ``keys``."""
     nZ, NC = int(Dm.nZ), int(Dm.NC)
     z, c = keys % nZ, keys // nZ
-    dig = _digits(St, int(Dm.K), c)
+    D = _digit_matrix(St, int(Dm.K), c)
     qa = np.full((keys.size, NC + int(Dm.n_actions)), np.nan)
-    _options_q(Dm, Op, St, V, z, c, dig, o_hi, qa, Lz)
+    _options_q(Dm, Op, St, V, z, c, D, o_hi, qa, Lz)
     p = np.flatnonzero(St.prim[z])
     if p.size:
-        sub = np.full((p.size, int(Dm.n_actions)), np.nan)
-        _prims_q(Dm, St, V, z[p], c[p], [d[p] for d in dig], sub)
+        sub = np.empty((p.size, int(Dm.n_actions)))
+        _prims_q(Dm, St, V, z[p], c[p], D[p], sub)
         qa[p, NC:] = sub
     return qa
 
@@ -288,14 +349,13 @@ def _decide(Dm, Op, St, V, keys, o_hi, Lz):
     live = np.flatnonzero(~St.term_z[keys % nZ])
     if live.size:
         qa[live] = _q_matrix(Dm, Op, St, V, keys[live], o_hi, Lz)
-    bv = np.full(keys.size, -np.inf)
-    bi = np.full(keys.size, -1, dtype=_I64)
-    for col in range(qa.shape[1]):
-        q = qa[:, col]
-        better = q > bv
-        bv = np.where(better, q, bv)
-        bi = np.where(better, col, bi)
-    return np.where(bi >= 0, bv, 0.0), bi, qa
+    # The kernel's scan (``q > best`` from -inf) keeps the first column that attains the maximum.
+    q = np.where(np.isnan(qa), -np.inf, qa)
+    top = q.max(axis=1, initial=-np.inf)
+    bi = np.argmax(q == top[:, None], axis=1) if q.shape[1] else np.zeros(keys.size, dtype=_I64)
+    found = top > -np.inf
+    v = np.where(found, q[np.arange(keys.size), bi] if q.shape[1] else 0.0, 0.0)
+    return v, np.where(found, bi, -1).astype(_I64), qa
 
 
 # ---------------------------------------------------------------- the high level
@@ -303,26 +363,20 @@ def _decide(Dm, Op, St, V, keys, o_hi, Lz):
 def _successors(Dm, Op, St, keys):
     """Every key the high level's options and the primitive steps lead to from ``keys`` (with repeats;
     like the kernel, options' ends are taken as they are and primitive steps' ends of the flat model left out)."""
-    nZ, K = int(Dm.nZ), int(Dm.K)
+    nZ = int(Dm.nZ)
     z, c = keys % nZ, keys // nZ
-    dig = _digits(St, K, c)
+    D = _digit_matrix(St, int(Dm.K), c)
     parts = []
-    for o in range(int(Dm.NO)):
-        g, y, st = _gid(Op, St, dig, o, z)
-        sel = np.flatnonzero(_offered(Op, dig, o, g))
-        gs = g[sel]
-        owner, idx = _expand(Op.Eptr[gs], Op.Eptr[gs + 1] - Op.Eptr[gs])
-        base = (c[sel] - y[sel] * st)[owner]
-        parts.append((base + Op.Ey[idx].astype(_I64) * st) * nZ + Op.Ez[idx])
+    if int(Dm.NO):
+        g, y, st, offered = _option_table(Op, St, z, D, 0, int(Dm.NO))
+        s, o = np.nonzero(offered)
+        parts.append(_eager_ends(Op, g[s, o], y[s, o], st[s, o], c[s], nZ)[1])
     p = np.flatnonzero(St.prim[z])
-    z, c, dig = z[p], c[p], [d[p] for d in dig]
-    for a in range(int(Dm.n_actions)):
-        v = _action_v(St, dig, a, p.size)
-        ok = St.pact[z, a] & St.avail[z, a, v]
-        for i in range(int(Dm.n_out)):
-            z2 = St.pz[z, a, i, v].astype(_I64)
-            use = ok & (St.pp[z, a, i, v] > 0.0) & ~St.term_z[z2]
-            parts.append((_step_next(St, K, z, a, i, c, dig) * nZ + z2)[use])
+    if p.size:
+        ok, _r, ps, z2s, cs = _prim_table(Dm, St, z[p], c[p], D[p])
+        for pr, z2, c2 in zip(ps, z2s, cs, strict=True):
+            use = ok & (pr > 0.0) & ~St.term_z[z2]
+            parts.append((c2 * nZ + z2)[use])
     return np.concatenate(parts) if parts else np.zeros(0, dtype=_I64)
 
 
@@ -438,21 +492,18 @@ def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
         Lz = (np.full(int(Op.loff[-1]), -1, dtype=_I64),) + tuple(Lz[1:])
     keys = keys[~St.term_z[keys % nZ]]
     z, c = keys % nZ, keys // nZ
-    dig = _digits(St, int(Dm.K), c)
-    fresh = []
-    for o in range(NO, NC):
-        g, y, st = _gid(Op, St, dig, o, z)
-        sel = np.flatnonzero(_offered(Op, dig, o, g))
-        gs = g[sel]
-        missing = np.unique(gs[Lz[0][gs] < 0])
-        if missing.size:
-            Lz = _lz_build(Dm, Op, St, Lz, o, missing)
-        lrow, lptr = Lz[0], Lz[1]
-        r = lrow[gs]
-        owner, idx = _expand(lptr[r], lptr[r + 1] - lptr[r])
-        base = (c[sel] - y[sel] * st)[owner]
-        k2 = (base + Lz[3][idx] * st) * nZ + Lz[2][idx]
-        fresh.append(k2[np.isnan(V[k2])])
+    g, y, st, offered = _option_table(Op, St, z, _digit_matrix(St, int(Dm.K), c), NO, NC)
+    s, o = np.nonzero(offered)
+    g, y, st = g[s, o], y[s, o], st[s, o]
+    missing = Lz[0][g] < 0
+    for oo in np.unique(o[missing]):
+        Lz = _lz_build(Dm, Op, St, Lz, NO + int(oo), np.unique(g[missing & (o == oo)]))
+    lrow, lptr = Lz[0], Lz[1]
+    r = lrow[g]
+    owner, idx = _expand(lptr[r], lptr[r + 1] - lptr[r])
+    base = (c[s] - y * st)[owner]
+    k2 = (base + Lz[3][idx] * st[owner]) * nZ + Lz[2][idx]
+    fresh = [k2[np.isnan(V[k2])]]
     fresh = np.concatenate(fresh)
     if fresh.size:
         tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, fresh)
@@ -470,20 +521,16 @@ def _ctrl_candidates(Dm, Op, St, V, keys, Lz):
     NC, nZ = int(Dm.NC), int(Dm.nZ)
     _v, b, qa = _decide(Dm, Op, St, V, keys, NC, Lz)
     has = b >= 0
-    states = [np.flatnonzero(has)]
-    decs = [b[states[0]]]
-    ranks = [np.zeros(states[0].size, dtype=_I64)]
+    first = np.flatnonzero(has)
     event = has & St.prim[keys % nZ] & (b < NC)
-    count = has.astype(_I64)
-    for a in range(int(Dm.n_actions)):
-        s = np.flatnonzero(event & ~np.isnan(qa[:, NC + a]))
-        states.append(s)
-        decs.append(np.full(s.size, NC + a, dtype=_I64))
-        ranks.append(count[s])
-        count[s] += 1
-    state = np.concatenate(states)
-    srt = np.lexsort((np.concatenate(ranks), state))
-    return state[srt], np.concatenate(ranks)[srt], np.concatenate(decs)[srt]
+    prim = event[:, None] & ~np.isnan(qa[:, NC:])
+    ps, pa = np.nonzero(prim)  # state by state, actions in order
+    rank = np.cumsum(prim, axis=1)[ps, pa]
+    state = np.concatenate([first, ps])
+    ranks = np.concatenate([np.zeros(first.size, dtype=_I64), rank.astype(_I64)])
+    decs = np.concatenate([b[first], NC + pa.astype(_I64)])
+    srt = np.lexsort((ranks, state))
+    return state[srt], ranks[srt], decs[srt]
 
 
 def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, starts):
