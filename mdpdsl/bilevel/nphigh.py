@@ -187,82 +187,86 @@ def new_lazy(capacity: int = 1024):
             np.zeros(capacity, dtype=_I64), np.zeros(capacity), np.zeros(capacity), 0)
 
 
-def _lz_outcome(Dm, Op, St, t, Y, base, z, y, a, i):
-    """Outcome ``i`` of the option's action at local states ``(z, y)``: probability, whether it counts
+def _lz_states(Op, St, g):
+    """Per global low-level id ``g`` of the controller's options: target (or -1), number of own digits,
+    offset of the option's states, telemetry, own digit and the policy's flat action."""
+    o = np.searchsorted(Op.loff, g, side="right") - 1
+    t = Op.otarget[o]
+    own = t >= 0
+    tt = np.maximum(t, 0)
+    Y = np.where(own, St.ysize[tt], 1)
+    base = Op.loff[o]
+    l = g - base
+    return own, tt, Y, base, l // Y, l % Y, Op.pol[g].astype(_I64)
+
+
+def _lz_outcome(St, own, tt, Y, z, y, a, i):
+    """Outcome ``i`` of the options' actions at local states ``(z, y)``: probability, whether it counts
     (positive, not ending the flat model) and the successor's local id."""
     p = St.pp[z, a, i, y]
     z2 = St.pz[z, a, i, y].astype(_I64)
     ok = (p > 0.0) & ~St.term_z[z2]
-    l2 = z2 * Y + (St.pg[z, a, i, t, y].astype(_I64) if t >= 0 else 0)
+    l2 = z2 * Y + np.where(own, St.pg[z, a, i, tt, y].astype(_I64), 0)
     return p, ok, l2
 
 
-def _lz_closure(Dm, Op, St, row, o, starts):
-    """The option's low-level states to build: ``starts`` and every non-stop state they run through that
-    has no row yet."""
-    t = int(Op.otarget[o])
-    Y = int(St.ysize[t]) if t >= 0 else 1
-    base = int(Op.loff[o])
-    inset = np.zeros(int(Op.loff[o + 1]) - base, dtype=bool)
-    inset[starts - base] = True
+def _lz_closure(Dm, Op, St, row, starts):
+    """The low-level states to build: ``starts`` and every non-stop state they run through that has no row yet."""
+    inset = np.zeros(int(Op.loff[-1]), dtype=bool)
+    inset[starts] = True
     frontier = starts
     while frontier.size:
-        l = frontier - base
-        z, y = l // Y, l % Y
-        a = Op.pol[frontier].astype(_I64)
+        own, tt, Y, base, z, y, a = _lz_states(Op, St, frontier)
         found = []
         for i in range(int(Dm.n_out)):
-            _p, ok, l2 = _lz_outcome(Dm, Op, St, t, Y, base, z, y, a, i)
-            g2 = base + l2[ok]
-            g2 = g2[~Op.stop[g2] & (row[g2] < 0) & ~inset[g2 - base]]
-            inset[g2 - base] = True
+            _p, ok, l2 = _lz_outcome(St, own, tt, Y, z, y, a, i)
+            g2 = (base + l2)[ok]
+            g2 = g2[~Op.stop[g2] & (row[g2] < 0) & ~inset[g2]]
+            inset[g2] = True
             found.append(g2)
         frontier = np.unique(np.concatenate(found))
-    return np.flatnonzero(inset).astype(_I64) + base
+    return np.flatnonzero(inset).astype(_I64)
 
 
-def _lz_build(Dm, Op, St, Lz, o, starts):
-    """Build the rows of option ``o`` from the low-level states ``starts`` (global ids without a row) and
-    from every state they run through, later clock layers first; returns the grown store.
+def _lz_build(Dm, Op, St, Lz, starts):
+    """Build the rows of the controller's options from the low-level states ``starts`` (global ids without a
+    row) and from every state they run through, later clock layers first; returns the grown store.
 
     A state's row merges its successors' rows in the kernel's order: outcomes in order, each contributing
     its own end (a stopping successor) or its successor's row's ends; ends keep the order of their first
     contribution (the kernel's insertion-ordered dict) and their weights add up in contribution order.
     """
     row, ptr, ez, ey, ew, er, nrow = Lz
-    t = int(Op.otarget[o])
-    Y = int(St.ysize[t]) if t >= 0 else 1
-    base = int(Op.loff[o])
-    HN = int(Dm.nZ) * Y
     gamma = Dm.gamma
     n_out = int(Dm.n_out)
-    todo = _lz_closure(Dm, Op, St, row, o, starts)
-    clock = ((todo - base) // Y) // int(Dm.zlayer)
+    HN = int(Dm.nZ) * int(St.ysize.max(initial=1))
+    todo = _lz_closure(Dm, Op, St, row, starts)
+    own, tt, Y, base, z, y, a = _lz_states(Op, St, todo)
+    clock = z // int(Dm.zlayer)
     for ck in np.unique(clock)[::-1]:
-        G = todo[clock == ck]
+        at = np.flatnonzero(clock == ck)
+        G = todo[at]
         m = G.size
-        l = G - base
-        z, y = l // Y, l % Y
-        a = Op.pol[G].astype(_I64)
-        R = St.r0[z, a] + (_treward(St, z, a, t, y) if t >= 0 else 0.0)
+        o_, t_, Y_, b_, z_, y_, a_ = own[at], tt[at], Y[at], base[at], z[at], y[at], a[at]
+        R = St.r0[z_, a_] + np.where(o_, _treward(St, z_, a_, t_, y_), 0.0)
         e_state, e_ord, e_h, e_w = [], [], [], []
         for i in range(n_out):
-            p, ok, l2 = _lz_outcome(Dm, Op, St, t, Y, base, z, y, a, i)
+            p, ok, l2 = _lz_outcome(St, o_, t_, Y_, z_, y_, a_, i)
             gp = gamma * p
-            stops = Op.stop[base + l2]
+            stops = Op.stop[b_ + l2]
             s = np.flatnonzero(ok & stops)
             e_state.append(s)
             e_ord.append(s * n_out + i)
             e_h.append(l2[s])
             e_w.append(gp[s])
             s = np.flatnonzero(ok & ~stops)
-            r2 = row[base + l2[s]]
+            r2 = row[b_[s] + l2[s]]
             R[s] = R[s] + gp[s] * er[r2]
             owner, idx = _expand(ptr[r2], ptr[r2 + 1] - ptr[r2])
             st = s[owner]
             e_state.append(st)
             e_ord.append(st * n_out + i)
-            e_h.append(ez[idx] * Y + ey[idx])
+            e_h.append(ez[idx] * Y_[st] + ey[idx])
             e_w.append(gp[st] * ew[idx])
         srt = np.argsort(np.concatenate(e_ord), kind="stable")
         state = np.concatenate(e_state)[srt]
@@ -273,12 +277,13 @@ def _lz_build(Dm, Op, St, Lz, o, starts):
         order = np.argsort(first, kind="stable")
         uniq, sums = uniq[order], sums[order]
         gstate, gh = uniq // HN, uniq % HN
+        gY = Y_[gstate]
         counts = np.bincount(gstate, minlength=m)
         ne = int(ptr[nrow])
         ptr = _grow(ptr, nrow + 1, nrow + m + 1)
         ptr[nrow + 1:nrow + m + 1] = ne + np.cumsum(counts)
-        ez = _append(ez, ne, gh // Y)
-        ey = _append(ey, ne, gh % Y)
+        ez = _append(ez, ne, gh // gY)
+        ey = _append(ey, ne, gh % gY)
         ew = _append(ew, ne, sums)
         er = _append(er, nrow, R)
         row[G] = nrow + np.arange(m, dtype=_I64)
@@ -496,8 +501,8 @@ def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
     s, o = np.nonzero(offered)
     g, y, st = g[s, o], y[s, o], st[s, o]
     missing = Lz[0][g] < 0
-    for oo in np.unique(o[missing]):
-        Lz = _lz_build(Dm, Op, St, Lz, NO + int(oo), np.unique(g[missing & (o == oo)]))
+    if missing.any():
+        Lz = _lz_build(Dm, Op, St, Lz, np.unique(g[missing]))
     lrow, lptr = Lz[0], Lz[1]
     r = lrow[g]
     owner, idx = _expand(lptr[r], lptr[r + 1] - lptr[r])
