@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 import pytest
-from support.paths import ROOT
+from support.paths import MISSIONS, ROOT
 
 import mdpdsl
 from mdpdsl.bilevel import derive
@@ -28,6 +28,11 @@ MODELS = [
     ("rover_targets.mdp", {"TARGETS": 5, "N": 8, "T": 14}),
     ("helicopter.mdp", {}),
     ("helicopter.mdp", {"TARGETS": 5, "T": 30}),
+    ("helicopter.mdp", {"T": 14, "B": 6}),
+    # missions the engine was not written against
+    (MISSIONS / "drill3.mdp", {}),
+    (MISSIONS / "patrol.mdp", {}),
+    (MISSIONS / "relay.mdp", {}),
 ]
 
 
@@ -37,7 +42,7 @@ def same(a, b) -> bool:
 
 
 def pair(example, params):
-    ir = mdpdsl.check_file(EXAMPLES / example, params)
+    ir = mdpdsl.check_file(EXAMPLES / example if isinstance(example, str) else example, params)
     out = []
     for engine in ("numba", "numpy"):
         bl = derive(ir, fidelity="exact", engine=engine)
@@ -65,7 +70,7 @@ def assert_same_tables(a, b):
     assert same(ma[2], mb[2]) and same(ma[3], mb[3]) and ma[4] == mb[4]
 
 
-@pytest.mark.parametrize("example,params", MODELS, ids=[f"{e}-{p}" for e, p in MODELS])
+@pytest.mark.parametrize("example,params", MODELS, ids=[f"{getattr(e, 'name', e)}-{p}" for e, p in MODELS])
 def test_numpy_engine_high_level_is_the_numba_engine_bit_for_bit(example, params):
     ir, (a, b) = pair(example, params)
     assert same(a.value_at_init(), b.value_at_init())
