@@ -868,18 +868,23 @@ def high_level_compiled(bl):
 
 
 class ExactView:
-    """The exact fidelity's high level seen as flat codes (what the reports and the decision graph read)."""
+    """The exact fidelity's high level seen as flat codes (what the reports and the decision graph read).
+
+    States are listed in code order: the engines discover them in different orders (:mod:`.engines`), and
+    what is read from here (the decision graph, its drawing) must not depend on which engine ran.
+    """
 
     def __init__(self, bl):
         self.bl = bl
 
-    @property
-    def _table(self):
-        return self.bl.exact.table
+    def _known(self):
+        keys, values, best = self.bl.exact.known()
+        order = np.argsort(self.bl.codes_of_keys(keys), kind="stable")
+        return keys[order], values[order], best[order]
 
     @property
     def keys(self) -> np.ndarray:
-        return self._table[2][:self._table[5]]
+        return self._known()[0]
 
     @property
     def codes(self) -> np.ndarray:
@@ -887,11 +892,11 @@ class ExactView:
 
     @property
     def values(self) -> np.ndarray:
-        return self.bl.exact.known()[1]
+        return self._known()[1]
 
     @property
     def best(self) -> np.ndarray:
-        return self.bl.exact.known()[2].astype(np.int64)
+        return self._known()[2].astype(np.int64)
 
     def edges(self):
         """Yield (state code, option, next code or None, weight, reward) for every offered option and step."""

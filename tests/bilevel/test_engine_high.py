@@ -110,11 +110,10 @@ def test_numpy_engine_audit_and_graph_match(example, params):
         for k in [k for k in j if k.endswith("seconds")]:
             del j[k]
     assert ja == jb
-    ga, gb = a.graph, b.graph
-    assert dict(ga.nodes(data=True)) == dict(gb.nodes(data=True))
-    ea = sorted((u, str(v), tuple(sorted(d.items()))) for u, v, d in ga.edges(data=True))
-    eb = sorted((u, str(v), tuple(sorted(d.items()))) for u, v, d in gb.edges(data=True))
-    assert ea == eb
+    ga, gb = a.graph, b.graph  # the same graph, built in the same order (the engines discover in other orders)
+    assert list(ga.nodes(data=True)) == list(gb.nodes(data=True))
+    assert list(ga.edges(keys=True, data=True)) == list(gb.edges(keys=True, data=True))
+    assert list(ga.pred[int(a.roots()[0])]) == list(gb.pred[int(a.roots()[0])])
     assert_same_tables(a, b)
 
 
