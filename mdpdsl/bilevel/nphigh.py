@@ -487,31 +487,31 @@ def step(Dm, Op, St, key, b):
 
 def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
     """Prepare the controller's decisions at ``keys``: solve the high level there, build the rows of the
-    controller's own options (``NO..NC-1``) there, and solve the high level at their ends."""
+    controller's own options (``NO..NC-1``) there, and solve the high level at their ends.
+
+    The kernel solves at ``keys`` first, then at the ends it does not know yet; the rows do not depend on
+    the values, so here one :func:`hl_ensure` takes both: the same closure, the same values.
+    """
     keys = np.asarray(keys, dtype=_I64)
-    tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys)
     NO, NC, nZ = int(Dm.NO), int(Dm.NC), int(Dm.nZ)
-    if NC == NO:
-        return tkeys, tslot, skey, V, best, n, Lz
-    if Lz[0].size < int(Op.loff[-1]):
-        Lz = (np.full(int(Op.loff[-1]), -1, dtype=_I64),) + tuple(Lz[1:])
-    keys = keys[~St.term_z[keys % nZ]]
-    z, c = keys % nZ, keys // nZ
-    g, y, st, offered = _option_table(Op, St, z, _digit_matrix(St, int(Dm.K), c), NO, NC)
-    s, o = np.nonzero(offered)
-    g, y, st = g[s, o], y[s, o], st[s, o]
-    missing = Lz[0][g] < 0
-    if missing.any():
-        Lz = _lz_build(Dm, Op, St, Lz, np.unique(g[missing]))
-    lrow, lptr = Lz[0], Lz[1]
-    r = lrow[g]
-    owner, idx = _expand(lptr[r], lptr[r + 1] - lptr[r])
-    base = (c[s] - y * st)[owner]
-    k2 = (base + Lz[3][idx] * st[owner]) * nZ + Lz[2][idx]
-    fresh = [k2[np.isnan(V[k2])]]
-    fresh = np.concatenate(fresh)
-    if fresh.size:
-        tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, fresh)
+    if NC > NO:
+        if Lz[0].size < int(Op.loff[-1]):
+            Lz = (np.full(int(Op.loff[-1]), -1, dtype=_I64),) + tuple(Lz[1:])
+        live = keys[~St.term_z[keys % nZ]]
+        z, c = live % nZ, live // nZ
+        g, y, st, offered = _option_table(Op, St, z, _digit_matrix(St, int(Dm.K), c), NO, NC)
+        s, o = np.nonzero(offered)
+        g, y, st = g[s, o], y[s, o], st[s, o]
+        missing = Lz[0][g] < 0
+        if missing.any():
+            Lz = _lz_build(Dm, Op, St, Lz, np.unique(g[missing]))
+        lrow, lptr = Lz[0], Lz[1]
+        r = lrow[g]
+        owner, idx = _expand(lptr[r], lptr[r + 1] - lptr[r])
+        base = (c[s] - y * st)[owner]
+        ends = (base + Lz[3][idx] * st[owner]) * nZ + Lz[2][idx]
+        keys = np.concatenate([keys, ends])
+    tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys)
     return tkeys, tslot, skey, V, best, n, Lz
 
 
