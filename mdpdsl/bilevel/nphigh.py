@@ -120,19 +120,37 @@ def _digit_matrix(St, K, c):
     return (c[:, None] // St.cstride[None, :K]) % St.ysize[None, :K]
 
 
-def _option_table(Op, St, z, D, o_lo, o_hi):
-    """Options ``o_lo..o_hi-1`` at states ``z`` (digits ``D``): ``(states, options)`` matrices of the global
-    low-level id, the target's digit, that digit's stride, and whether the option is offered."""
+_STATIC: dict = {}
+
+
+def _option_static(Op, St, o_lo, o_hi):
+    """The per-option arrays :func:`_option_table` reads (computed once per option block of a split)."""
+    key = (id(Op), id(St), o_lo, o_hi)
+    hit = _STATIC.get(key)
+    if hit is not None and hit[0] is Op and hit[1] is St:
+        return hit[2]
     t = Op.otarget[o_lo:o_hi]
     own = t >= 0
     tt = np.maximum(t, 0)
-    y = np.where(own, D[:, tt], 0)
-    g = Op.loff[o_lo:o_hi] + z[:, None] * np.where(own, St.ysize[tt], 1) + y
-    st = np.where(own, St.cstride[tt], 0)
-    offered = ~Op.stop[g]
     rt = Op.oreq_t[o_lo:o_hi]
-    offered &= (rt < 0) | (D[:, np.maximum(rt, 0)] == Op.oreq_y[o_lo:o_hi])
-    return g, y, np.broadcast_to(st, g.shape), offered
+    out = (own, tt, np.where(own, St.ysize[tt], 1), np.where(own, St.cstride[tt], 0), Op.loff[o_lo:o_hi],
+           bool((rt >= 0).any()), rt < 0, np.maximum(rt, 0), Op.oreq_y[o_lo:o_hi])
+    if len(_STATIC) > 64:
+        _STATIC.clear()
+    _STATIC[key] = (Op, St, out)
+    return out
+
+
+def _option_table(Op, St, z, D, o_lo, o_hi):
+    """Options ``o_lo..o_hi-1`` at states ``z`` (digits ``D``): ``(states, options)`` matrices of the global
+    low-level id, the target's digit and whether the option is offered, and each option's digit stride."""
+    own, tt, Ysz, st, loff, req, free, rt, ry = _option_static(Op, St, o_lo, o_hi)
+    y = D[:, tt] * own
+    g = loff + z[:, None] * Ysz + y
+    offered = ~Op.stop[g]
+    if req:
+        offered &= free | (D[:, rt] == ry)
+    return g, y, st, offered
 
 
 def _eager_ends(Op, g, y, st, c, nZ):
@@ -302,7 +320,7 @@ def _options_q(Dm, Op, St, V, z, c, D, o_hi, out, Lz):
             continue
         g, y, st, offered = _option_table(Op, St, z, D, lo, hi)
         s, o = np.nonzero(offered)
-        g, y, st = g[s, o], y[s, o], st[s, o]
+        g, y, st = g[s, o], y[s, o], st[o]
         if lo < NO:
             owner, k2, w = _eager_ends(Op, g, y, st, c[s], nZ)
             R = Op.Ropt[g]
@@ -350,10 +368,14 @@ def _decide(Dm, Op, St, V, keys, o_hi, Lz):
     options ``0..o_hi-1`` and the primitive steps; value 0.0 and -1 at terminal states and where nothing
     is offered.  ``Q`` has a row per key (NaN at terminal ones)."""
     nZ = int(Dm.nZ)
-    qa = np.full((keys.size, int(Dm.NC) + int(Dm.n_actions)), np.nan)
-    live = np.flatnonzero(~St.term_z[keys % nZ])
-    if live.size:
-        qa[live] = _q_matrix(Dm, Op, St, V, keys[live], o_hi, Lz)
+    term = St.term_z[keys % nZ]
+    if not term.any():
+        qa = _q_matrix(Dm, Op, St, V, keys, o_hi, Lz)
+    else:
+        qa = np.full((keys.size, int(Dm.NC) + int(Dm.n_actions)), np.nan)
+        live = np.flatnonzero(~term)
+        if live.size:
+            qa[live] = _q_matrix(Dm, Op, St, V, keys[live], o_hi, Lz)
     # The kernel's scan (``q > best`` from -inf) keeps the first column that attains the maximum.
     q = np.where(np.isnan(qa), -np.inf, qa)
     top = q.max(axis=1, initial=-np.inf)
@@ -375,7 +397,7 @@ def _successors(Dm, Op, St, keys):
     if int(Dm.NO):
         g, y, st, offered = _option_table(Op, St, z, D, 0, int(Dm.NO))
         s, o = np.nonzero(offered)
-        parts.append(_eager_ends(Op, g[s, o], y[s, o], st[s, o], c[s], nZ)[1])
+        parts.append(_eager_ends(Op, g[s, o], y[s, o], st[o], c[s], nZ)[1])
     p = np.flatnonzero(St.prim[z])
     if p.size:
         ok, _r, ps, z2s, cs = _prim_table(Dm, St, z[p], c[p], D[p])
@@ -407,8 +429,10 @@ def hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, queries):
     if new:
         keys = skey[n0:n]
         clocks = (keys % nZ) // zlayer
-        for ck in np.unique(clocks)[::-1]:
-            layer = keys[clocks == ck]
+        order = np.argsort(-clocks, kind="stable")
+        keys = keys[order]
+        cuts = np.flatnonzero(np.diff(clocks[order])) + 1
+        for layer in np.split(keys, cuts):  # the latest clock first
             v, b, _q = _decide(Dm, Op, St, V, layer, int(Dm.NO), None)
             V[layer] = v
             best[layer] = b
@@ -501,7 +525,7 @@ def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
         z, c = live % nZ, live // nZ
         g, y, st, offered = _option_table(Op, St, z, _digit_matrix(St, int(Dm.K), c), NO, NC)
         s, o = np.nonzero(offered)
-        g, y, st = g[s, o], y[s, o], st[s, o]
+        g, y, st = g[s, o], y[s, o], st[o]
         missing = Lz[0][g] < 0
         if missing.any():
             Lz = _lz_build(Dm, Op, St, Lz, np.unique(g[missing]))
