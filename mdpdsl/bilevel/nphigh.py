@@ -195,13 +195,13 @@ def _prim_table(Dm, St, z, c, D):
 
 
 # ---------------------------------------------------------------- the lazily built rows of the controller's options
-# ``Lz = (row, ptr, ez, ey, ew, er, nrow)``: ``row[g]`` the row of global low-level id ``g`` (-1: not built;
+# ``Lz = (row, ptr, ez, ey, ew, er, nrow)``: ``row[g]`` (int32) the row of global low-level id ``g`` (-1: not built;
 # allocated on first use, one entry per low-level state of every option), the rows' ends (telemetry, own
 # digit, weight ``P * gamma^tau``) in CSR ``ptr``, and the option rewards ``er``.
 
 def new_lazy(capacity: int = 1024):
     """An empty store of the controller's lazily built option rows (this engine's own layout)."""
-    return (np.zeros(0, dtype=_I64), np.zeros(capacity + 1, dtype=_I64), np.zeros(capacity, dtype=_I64),
+    return (np.zeros(0, dtype=np.int32), np.zeros(capacity + 1, dtype=_I64), np.zeros(capacity, dtype=_I64),
             np.zeros(capacity, dtype=_I64), np.zeros(capacity), np.zeros(capacity), 0)
 
 
@@ -520,7 +520,7 @@ def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
     NO, NC, nZ = int(Dm.NO), int(Dm.NC), int(Dm.nZ)
     if NC > NO:
         if Lz[0].size < int(Op.loff[-1]):
-            Lz = (np.full(int(Op.loff[-1]), -1, dtype=_I64),) + tuple(Lz[1:])
+            Lz = (np.full(int(Op.loff[-1]), -1, dtype=np.int32),) + tuple(Lz[1:])
         live = keys[~St.term_z[keys % nZ]]
         z, c = live % nZ, live // nZ
         g, y, st, offered = _option_table(Op, St, z, _digit_matrix(St, int(Dm.K), c), NO, NC)
