@@ -388,55 +388,94 @@ def _decide(Dm, Op, St, V, keys, o_hi, Lz):
 # ---------------------------------------------------------------- the high level
 
 def _successors(Dm, Op, St, keys):
-    """Every key the high level's options and the primitive steps lead to from ``keys`` (with repeats;
-    like the kernel, options' ends are taken as they are and primitive steps' ends of the flat model left out)."""
+    """Every key the high level's options and the primitive steps lead to from ``keys``, with the index of
+    the key it comes from (pairs with repeats; like the kernel, options' ends are taken as they are and the
+    primitive steps' ends of the flat model left out): exactly the keys :func:`_decide` reads."""
     nZ = int(Dm.nZ)
     z, c = keys % nZ, keys // nZ
     D = _digit_matrix(St, int(Dm.K), c)
-    parts = []
+    src, dst = [], []
     if int(Dm.NO):
         g, y, st, offered = _option_table(Op, St, z, D, 0, int(Dm.NO))
         s, o = np.nonzero(offered)
-        parts.append(_eager_ends(Op, g[s, o], y[s, o], st[o], c[s], nZ)[1])
+        owner, k2, _w = _eager_ends(Op, g[s, o], y[s, o], st[o], c[s], nZ)
+        src.append(s[owner])
+        dst.append(k2)
     p = np.flatnonzero(St.prim[z])
     if p.size:
         ok, _r, ps, z2s, cs = _prim_table(Dm, St, z[p], c[p], D[p])
         for pr, z2, c2 in zip(ps, z2s, cs, strict=True):
-            use = ok & (pr > 0.0) & ~St.term_z[z2]
-            parts.append((c2 * nZ + z2)[use])
-    return np.concatenate(parts) if parts else np.zeros(0, dtype=_I64)
+            r, a = np.nonzero(ok & (pr > 0.0) & ~St.term_z[z2])
+            src.append(p[r])
+            dst.append(c2[r, a] * nZ + z2[r, a])
+    if not src:
+        return np.zeros(0, dtype=_I64), np.zeros(0, dtype=_I64)
+    return np.concatenate(src).astype(_I64), np.concatenate(dst)
 
 
 def hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, queries):
     """Discover and solve every state reachable from ``queries`` that the table does not hold (dense only).
 
     Returns the table ``(tkeys, tslot, skey, V, best, n)`` and the number of new states.  Discovery is
-    breadth-first (see the module's note on ``skey``'s order); solving goes one clock layer at a time,
-    the latest first.
+    breadth-first (see the module's note on ``skey``'s order).  A state's value reads only its successors,
+    so the new states are solved in rounds: each round every new state whose new successors are all solved
+    (at most as many rounds as clock layers, often far fewer when most successors were known already).
     """
-    nZ, zlayer = int(Dm.nZ), int(Dm.zlayer)
+    nZ = int(Dm.nZ)
     n0 = n
     q = np.asarray(queries, dtype=_I64)
     q = q[~St.term_z[q % nZ]]
     frontier = np.unique(q[np.isnan(V[q])])
+    e_src, e_dst = [], []
     while frontier.size:
-        V[frontier] = 0.0  # discovered; its value comes in clock order, before anything reads it
+        V[frontier] = 0.0  # discovered; solved below before anything reads it
         skey = _append(skey, n, frontier)
+        src, dst = _successors(Dm, Op, St, frontier)
+        vd = V[dst]
+        fresh = np.isnan(vd) | (vd == 0.0)  # may be this call's states (the others are sorted out below)
+        e_src.append(frontier[src[fresh]])
+        e_dst.append(dst[fresh])
         n += frontier.size
-        succ = np.unique(_successors(Dm, Op, St, frontier))
+        succ = np.unique(dst)
         frontier = succ[np.isnan(V[succ])]
     new = n - n0
     if new:
-        keys = skey[n0:n]
-        clocks = (keys % nZ) // zlayer
-        order = np.argsort(-clocks, kind="stable")
-        keys = keys[order]
-        cuts = np.flatnonzero(np.diff(clocks[order])) + 1
-        for layer in np.split(keys, cuts):  # the latest clock first
+        _solve_new(Dm, Op, St, V, best, np.sort(skey[n0:n]), np.concatenate(e_src), np.concatenate(e_dst))
+    return tkeys, tslot, skey, V, best, n, new
+
+
+def _solve_new(Dm, Op, St, V, best, keys, e_src, e_dst):
+    """Solve the new states ``keys`` (sorted) given the pairs (state, successor) that may be new."""
+    N = keys.size
+    pos = np.minimum(np.searchsorted(keys, e_dst), N - 1)
+    inner = keys[pos] == e_dst
+    dst = pos[inner]
+    src = np.searchsorted(keys, e_src[inner])
+    order = np.argsort(dst, kind="stable")
+    src, dst = src[order], dst[order]
+    waiting = np.bincount(src, minlength=N)
+    done = np.zeros(N, dtype=bool)
+    ready = np.flatnonzero(waiting == 0)
+    while ready.size:
+        layer = keys[ready]
+        v, b, _q = _decide(Dm, Op, St, V, layer, int(Dm.NO), None)
+        V[layer] = v
+        best[layer] = b
+        done[ready] = True
+        lo, hi = np.searchsorted(dst, ready), np.searchsorted(dst, ready, side="right")
+        owner, idx = _expand(lo, hi - lo)
+        touched = src[idx]
+        waiting -= np.bincount(touched, minlength=N)
+        touched = np.unique(touched)
+        ready = touched[(waiting[touched] == 0) & ~done[touched]]
+    if not done.all():  # a dependency cycle, which the clock rules out: solve what is left in clock order
+        rest = keys[~done]
+        clocks = (rest % int(Dm.nZ)) // int(Dm.zlayer)
+        for ck in np.unique(clocks)[::-1]:
+            layer = rest[clocks == ck]
             v, b, _q = _decide(Dm, Op, St, V, layer, int(Dm.NO), None)
             V[layer] = v
             best[layer] = b
-    return tkeys, tslot, skey, V, best, n, new
 
 
 def hl_lookup(dense, tkeys, tslot, V, keys):
