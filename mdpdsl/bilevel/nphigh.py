@@ -135,7 +135,7 @@ def _option_static(Op, St, o_lo, o_hi):
     rt = Op.oreq_t[o_lo:o_hi]
     out = (own, tt, np.where(own, St.ysize[tt], 1), np.where(own, St.cstride[tt], 0), Op.loff[o_lo:o_hi],
            bool((rt >= 0).any()), rt < 0, np.maximum(rt, 0), Op.oreq_y[o_lo:o_hi])
-    if len(_STATIC) > 64:
+    if len(_STATIC) >= 4:  # it holds its split's arrays: keep only the split in use (2 option blocks)
         _STATIC.clear()
     _STATIC[key] = (Op, St, out)
     return out
