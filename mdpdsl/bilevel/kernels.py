@@ -56,6 +56,7 @@ __all__ = ["FlatStep", "Dims", "Opts", "Steps", "new_table", "new_memo", "new_la
 
 from .layout import EMPTY_KEY as _EMPTY  # noqa: E402
 from .layout import HASH_MULTIPLIER as _MULT  # noqa: E402
+from .layout import TIE_TOLERANCE as _TIE  # noqa: E402
 from .layout import UNKNOWN, Dims, FlatStep, Opts, Steps, new_lazy, new_memo, new_table  # noqa: E402,F401
 
 # ---------------------------------------------------------------- hashing
@@ -645,10 +646,6 @@ def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
     return tkeys, tslot, skey, V, best, n, Lz
 
 
-#: Relative tolerance of a tie between one-step values (see :func:`ctrl_values`).
-_TIE = 1e-12
-
-
 @njit(cache=True, nogil=True)
 def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, starts):
     """Exact expected return and decision of the controller from each of ``starts`` (memoised in the ``m*`` memo).
@@ -662,7 +659,7 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
     value (skipping options whose next action is already a candidate), where primitive steps are
     offered (events) every primitive step, and every other flat action whose one-step value by the high
     level's values (``r + gamma * sum p V(s')``, :func:`_greedy_q`) is at least that of the best option's
-    action (to :data:`_TIE`): a low level breaks ties between moves equally good for its own leg by
+    action (to :data:`~.layout.TIE_TOLERANCE`): a low level breaks ties between moves equally good for its own leg by
     action order, and the legs after it may prefer the other move.  The best option comes first, so ``W`` is never below the
     value of following it (nor below the high level's).  Forward over
     the states this can visit (each solved in the high level first, batch by batch), then backward in

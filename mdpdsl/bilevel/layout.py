@@ -9,7 +9,7 @@ from collections import namedtuple
 
 import numpy as np
 
-__all__ = ["FlatStep", "Dims", "Opts", "Steps", "UNKNOWN", "EMPTY_KEY", "HASH_MULTIPLIER", "new_table", "new_memo",
+__all__ = ["FlatStep", "Dims", "Opts", "Steps", "UNKNOWN", "EMPTY_KEY", "HASH_MULTIPLIER", "TIE_TOLERANCE", "new_table", "new_memo",
            "new_lazy"]
 
 #: The flat model's step, evaluated per telemetry state ``z`` and *representative digit* ``v`` (every
@@ -40,6 +40,8 @@ Opts = namedtuple("Opts", ["otarget", "oreq_t", "oreq_y", "loff", "pol", "stop",
 Steps = namedtuple("Steps", ["term_z", "prim", "pact", "owner", "avail", "pp", "pz", "pg", "r0", "rrow", "rrv",
                              "touch", "cstride", "ysize"])
 
+#: Relative tolerance of a tie between the controller's one-step values (see :func:`.kernels.ctrl_values`).
+TIE_TOLERANCE = 1e-12
 #: An empty slot of a hash table's keys.
 EMPTY_KEY = -1
 #: ``best`` where no decision has been taken (a state not solved yet).

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .layout import TIE_TOLERANCE
+
 __all__ = ["new_lazy", "hl_ensure", "hl_lookup", "state_q", "ctrl_ensure", "ctrl_values", "ctrl_steps", "step",
            "ctrl_path", "hl_restore", "memo_restore", "memo_items", "hl_edges"]
 
@@ -578,25 +580,112 @@ def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
     return tkeys, tslot, skey, V, best, n, Lz
 
 
-def _ctrl_candidates(Dm, Op, St, V, keys, Lz):
-    """The controller's candidates at ``keys`` (prepared): per candidate its state (index into ``keys``),
-    rank among its state's candidates and decision — the best by the high level's values (all options),
-    then at an event state where that is an option every available primitive step, in order.
+def _all_steps(Dm, Op, St, keys):
+    """Every available flat action's step at the non-terminal ``keys``: per action ``a`` the states where it is
+    available (indices into ``keys``) and their :func:`_steps`."""
+    nZ, NC, K = int(Dm.nZ), int(Dm.NC), int(Dm.K)
+    z = keys % nZ
+    dig = _digits(St, K, keys // nZ)
+    out = []
+    for a in range(int(Dm.n_actions)):
+        sel = np.flatnonzero(St.avail[z, a, _action_v(St, dig, a, keys.size)])
+        out.append((sel, *_steps(Dm, Op, St, keys[sel], np.full(sel.size, NC + a, dtype=_I64))))
+    return out
 
-    (The kernel would step "decision -1" where nothing at all is offered, reading past the options' arrays;
-    here such a state simply has no candidate, value 0.0 and decision -1.)
+
+def _step_successors(steps):
+    """The successor keys (with repeats) of :func:`_all_steps`'s steps that do not end the flat model."""
+    got = [okey[ok & (okey >= 0)] for _sel, okey, _p, ok, _r, _a in steps]
+    return np.concatenate(got) if got else np.zeros(0, dtype=_I64)
+
+
+def _greedy_values(Dm, V, m, steps):
+    """``r + gamma * sum p V(s')`` of every flat action at each of ``m`` states by the high level's values
+    (``(m, actions)``, -inf where not available), summed over the outcomes in order as the kernel's
+    ``_greedy_q``."""
+    out = np.full((m, len(steps)), -np.inf)
+    for a, (sel, okey, oprob, ok, rew, _act) in enumerate(steps):
+        acc = np.zeros(sel.size)
+        for i in range(okey.shape[1]):
+            use = ok[:, i] & (okey[:, i] >= 0)
+            acc = acc + np.where(use, oprob[:, i] * V[np.where(use, okey[:, i], 0)], 0.0)
+        out[sel, a] = rew + Dm.gamma * acc
+    return out
+
+
+def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
+    """The controller's candidates at ``keys`` (prepared, with their flat actions' steps ``steps``): per
+    candidate its state (index into ``keys``), rank among its state's candidates and decision, in the
+    kernel's order — the best by the high level's values (all options); the next actions of the
+    ``Dm.n_alt`` next best options by value whose next action is not a candidate yet; at an event state
+    where the best is an option every available primitive step; then every other flat action whose
+    one-step value by the high level's values is at least the best's action's (to ``TIE_TOLERANCE``).
+
+    (The kernel steps nothing where nothing at all is offered: no candidate, value 0.0 and decision -1.)
     """
-    NC, nZ = int(Dm.NC), int(Dm.nZ)
+    NC, nZ, A = int(Dm.NC), int(Dm.nZ), int(Dm.n_actions)
+    m = keys.size
     _v, b, qa = _decide(Dm, Op, St, V, keys, NC, Lz)
     has = b >= 0
-    first = np.flatnonzero(has)
-    event = has & St.prim[keys % nZ] & (b < NC)
+    z = keys % nZ
+    rows = np.arange(m)
+    parts = []  # (states, decisions) in the order their candidates rank
+    rank = np.zeros(m, dtype=_I64)
+
+    def add(s, d):
+        parts.append((s, rank[s].copy(), d))
+        rank[s] += 1
+
+    hs = np.flatnonzero(has)
+    add(hs, b[hs])
+    seen = np.zeros((m, A), dtype=bool)
+    if NC:
+        g, _y, _st, _off = _option_table(Op, St, z, _digit_matrix(St, int(Dm.K), keys // nZ), 0, NC)
+        opt_act = Op.pol[g].astype(_I64)
+    else:
+        opt_act = np.zeros((m, 0), dtype=_I64)
+    is_opt = has & (b < NC)
+    ab = np.where(is_opt, opt_act[rows, np.clip(b, 0, max(NC - 1, 0))] if NC else 0, b - NC)
+    seen[hs, ab[hs]] = True
+    Q = qa[:, :NC]
+    used = np.zeros((m, NC), dtype=bool)
+    used[rows[is_opt], b[is_opt]] = True
+    extra = np.zeros(m, dtype=_I64)
+    active = has & (int(Dm.n_alt) > 0)
+    while NC and active.any():
+        elig = active[:, None] & ~used & ~np.isnan(Q)
+        active &= elig.any(axis=1)
+        s = np.flatnonzero(active)
+        if not s.size:
+            break
+        el = elig[s]
+        qs = np.where(el, Q[s], -np.inf)
+        bo = np.argmax(el & (qs == qs.max(axis=1)[:, None]), axis=1)  # the first best, as the kernel's scan
+        used[s, bo] = True
+        a_o = opt_act[s, bo]
+        new = ~seen[s, a_o]
+        s2, bo2 = s[new], bo[new]
+        seen[s2, a_o[new]] = True
+        add(s2, bo2.astype(_I64))
+        extra[s2] += 1
+        active &= extra < int(Dm.n_alt)
+    event = is_opt & St.prim[z]
     prim = event[:, None] & ~np.isnan(qa[:, NC:])
-    ps, pa = np.nonzero(prim)  # state by state, actions in order
-    rank = np.cumsum(prim, axis=1)[ps, pa]
-    state = np.concatenate([first, ps])
-    ranks = np.concatenate([np.zeros(first.size, dtype=_I64), rank.astype(_I64)])
-    decs = np.concatenate([b[first], NC + pa.astype(_I64)])
+    for a in range(A):
+        s = np.flatnonzero(prim[:, a])
+        if s.size:
+            add(s, np.full(s.size, NC + a, dtype=_I64))
+            seen[s, a] = True
+    gv = _greedy_values(Dm, V, m, steps)
+    gb = gv[rows, np.maximum(ab, 0)]
+    tie = gb - TIE_TOLERANCE * np.maximum(1.0, np.abs(gb))
+    for a in range(A):
+        s = np.flatnonzero(has & ~seen[:, a] & (gv[:, a] >= tie))
+        if s.size:
+            add(s, np.full(s.size, NC + a, dtype=_I64))
+    state = np.concatenate([p[0] for p in parts])
+    ranks = np.concatenate([p[1] for p in parts])
+    decs = np.concatenate([p[2] for p in parts]).astype(_I64)
     srt = np.lexsort((ranks, state))
     return state[srt], ranks[srt], decs[srt]
 
@@ -620,7 +709,11 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
         mn += frontier.size
         tkeys, tslot, skey, V, best, n, Lz = ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n,
                                                          frontier, Lz)
-        cs, cr, cd = _ctrl_candidates(Dm, Op, St, V, frontier, Lz)
+        steps = _all_steps(Dm, Op, St, frontier)
+        succ = _step_successors(steps)
+        if succ.size:  # the one-step values of every flat action read the high level there
+            tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, succ)
+        cs, cr, cd = _ctrl_candidates(Dm, Op, St, V, frontier, Lz, steps)
         okey, oprob, ok, rew, _act = _steps(Dm, Op, St, frontier[cs], cd)
         gens.append((frontier, cs, cr, cd, okey, oprob, ok, rew))
         nxt = okey[ok & (okey >= 0)]

@@ -136,3 +136,18 @@ def test_nphigh_imports_no_numba():
     code = "import sys, mdpdsl.bilevel.nphigh; print('numba' in sys.modules, 'scipy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.split() == ["False", "False"]
+
+
+@pytest.mark.parametrize("alternatives", [0, 2, 3])
+def test_the_engines_agree_with_any_number_of_alternatives(alternatives):
+    ir = mdpdsl.check_file(MISSIONS / "sample_return.mdp", {"T": 24, "E": 14})
+    got = []
+    for engine in ("numba", "numpy"):
+        bl = derive(ir, engine=engine, alternatives=alternatives)
+        bl.solve()
+        got.append(bl)
+    a, b = got
+    codes = off_nominal(ir, 300, 2)
+    assert same(a.values(codes), b.values(codes))
+    assert same(a.value_at_init(), b.value_at_init())
+    assert_same_tables(a, b)
