@@ -64,7 +64,9 @@ def derive(model: Union[CompiledModel, ir.ModelIR], fidelity: str = "exact", **o
         :mod:`mdpdsl.bilevel.engines`; both give the same results), ``alternatives`` (how many options
         besides its best one the exact fidelity's controller weighs at every step, default
         :data:`~mdpdsl.bilevel.exact.CONTROLLER_ALTERNATIVES`; more can only raise its value, and costs
-        more states).
+        more states), ``weigh_ties`` (the controller also weighs every flat action as good as its best
+        option's by one step and the high level's values: it can only raise its value; on grids, where
+        many moves tie, it costs several times the controller's states).
     """
     mir = model.ir if isinstance(model, CompiledModel) else model
     if mir is None:
@@ -92,7 +94,7 @@ class BiLevel:
 
     def __init__(self, model_ir: ir.ModelIR, fidelity: str = "exact", flat_model: Optional[CompiledModel] = None,
                  backend: str = "backward", max_iter: Optional[int] = None, executor: Optional[Executor] = None,
-                 exits="auto", engine: str = "auto", alternatives: int = 1):
+                 exits="auto", engine: str = "auto", alternatives: int = 1, weigh_ties: bool = False):
         if fidelity not in FIDELITIES:
             from ..errors import suggest
 
@@ -134,6 +136,7 @@ class BiLevel:
         if isinstance(alternatives, bool) or not isinstance(alternatives, (int, np.integer)) or alternatives < 0:
             raise MdpdslError(Diagnostic("E703", f"alternatives must be a whole number >= 0, not {alternatives!r}"))
         self.alternatives = int(alternatives)  # see exact.CONTROLLER_ALTERNATIVES
+        self.weigh_ties = bool(weigh_ties)  # see docs/bilevel.md, "The controller"
 
     def _check_fidelity(self):
         m = self.ir

@@ -40,10 +40,12 @@ import numpy as np
 
 from ..ir import outcome_slots
 
-__all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2", "KEY_BYTES_STOCHASTIC", "KEY_BYTES_DETERMINISTIC"]
+__all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "NUMPY_PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2", "KEY_BYTES_STOCHASTIC", "KEY_BYTES_DETERMINISTIC"]
 
 #: Resident memory of a process that has imported the bi-level kernels (interpreter, numpy, numba, LLVM).
 PROCESS_BASE_BYTES = 190 << 20
+#: The same with the numpy engine (:mod:`.engines`): the interpreter, numpy and the compiler, no numba.
+NUMPY_PROCESS_BASE_BYTES = 60 << 20
 #: End-distribution entries per option state per squared clock size where outcomes branch (see above).
 ENDS_PER_CLOCK2 = 0.0016
 #: Hashed high-level tables and lazily modelled controller options, per possible key, where outcomes branch.
@@ -61,7 +63,7 @@ def _size(m, cids) -> float:
     return float(np.prod([m.components[c].size for c in cids], dtype=np.float64))
 
 
-def estimate_bilevel(dec, workers: int = 2) -> dict:
+def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     """Estimated peak bytes of ``derive(...).solve()`` and the controller's evaluation, by part.
 
     Parameters
@@ -70,6 +72,8 @@ def estimate_bilevel(dec, workers: int = 2) -> dict:
         The :class:`~.structure.Decomposition` (from the tags; nothing is built).
     workers:
         This machine's cores: the thread pool solves up to ``min(K + 1, workers)`` low levels at once.
+    engine:
+        The engine the split would run on (``"auto"``: as :func:`~.engines.choose_engine` picks it).
 
     Returns
     -------
@@ -114,8 +118,12 @@ def estimate_bilevel(dec, workers: int = 2) -> dict:
     n_keys = nZ * float(np.prod(ys, dtype=np.float64))
     tables = min(DENSE_BYTES_PER_KEY * n_keys, dense_limit()) if DENSE_BYTES_PER_KEY * n_keys <= dense_limit() \
         else (16 << 20) + (KEY_BYTES_STOCHASTIC if branching else KEY_BYTES_DETERMINISTIC) * n_keys
+    from .engines import choose_engine
+
+    numpy_engine = choose_engine(engine, int(n_keys), DENSE_BYTES_PER_KEY * n_keys <= dense_limit()) == "numpy"
     parts = {
-        "process (numba, numpy)": PROCESS_BASE_BYTES,
+        "process (numpy)" if numpy_engine else "process (numba, numpy)":
+            NUMPY_PROCESS_BASE_BYTES if numpy_engine else PROCESS_BASE_BYTES,
         "flat step": flat_step,
         "low levels": lows + variants,
         "options": options,

@@ -67,7 +67,8 @@ def _exact_arrays(bl) -> tuple[dict, dict]:
     arrays.update(hl_keys=keys, hl_values=values, hl_best=best)
     mk, mv, md = H.memo_items()
     arrays.update(ctrl_keys=mk, ctrl_values=mv, ctrl_decisions=md)
-    return arrays, {"options": lows, "exits": list(bl.exits), "alternatives": bl.alternatives}
+    return arrays, {"options": lows, "exits": list(bl.exits), "alternatives": bl.alternatives,
+                    "weigh_ties": bl.weigh_ties}
 
 
 def _load_exact(bl, z, meta) -> None:
@@ -88,6 +89,7 @@ def _load_exact(bl, z, meta) -> None:
         lows.append(low)
     bl.exits = tuple(meta.get("exits", bl.exits))
     bl.alternatives = int(meta.get("alternatives", 0))  # missions saved before it weighed its best option alone
+    bl.weigh_ties = bool(meta.get("weigh_ties", False))
     bl.lows = lows
     bl.option_labels = [low.label for low in lows] + [f"act:{a.name}" for a in m.actions]
     bl.exact = ExactHighLevel(bl, F, lows, opts=opts)

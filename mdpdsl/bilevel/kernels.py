@@ -657,8 +657,8 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
     ``r + gamma * sum p W(s')`` (``W`` the controller's own value afterwards).  The candidates: that
     option's next action, the next actions of the ``Dm.n_alt`` next best options by the high level's
     value (skipping options whose next action is already a candidate), where primitive steps are
-    offered (events) every primitive step, and every other flat action whose one-step value by the high
-    level's values (``r + gamma * sum p V(s')``, :func:`_greedy_q`) is at least that of the best option's
+    offered (events) every primitive step, and with ``Dm.ties`` every other flat action whose one-step
+    value by the high level's values (``r + gamma * sum p V(s')``, :func:`_greedy_q`) is at least that of the best option's
     action (to :data:`~.layout.TIE_TOLERANCE`): a low level breaks ties between moves equally good for its own leg by
     action order, and the legs after it may prefer the other move.  The best option comes first, so ``W`` is never below the
     value of following it (nor below the high level's).  Forward over
@@ -696,7 +696,7 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
     while done < nvis:
         batch = visited[done:nvis].copy()
         tkeys, tslot, skey, V, best, n, Lz = ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, batch, Lz)
-        succ = _prim_successors(Dm, Op, St, batch)
+        succ = _prim_successors(Dm, Op, St, batch) if Dm.ties else np.zeros(0, dtype=np.int64)
         if succ.size:
             tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, succ)
         for q in batch:
@@ -735,8 +735,8 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
                             seen[d - NC] = True
                             ncand += 1
                 ab = _ctrl_action(Dm, Op, St, q, b, dig)
-                gb = _greedy_q(Dm, Op, St, dense, tkeys, tslot, V, q, ab, out_keys, out_p, dig)
-                for a in range(Dm.n_actions):
+                gb = _greedy_q(Dm, Op, St, dense, tkeys, tslot, V, q, ab, out_keys, out_p, dig) if Dm.ties else 0.0
+                for a in range(Dm.n_actions if Dm.ties else 0):
                     if seen[a]:
                         continue
                     g = _greedy_q(Dm, Op, St, dense, tkeys, tslot, V, q, a, out_keys, out_p, dig)

@@ -618,8 +618,8 @@ def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
     candidate its state (index into ``keys``), rank among its state's candidates and decision, in the
     kernel's order — the best by the high level's values (all options); the next actions of the
     ``Dm.n_alt`` next best options by value whose next action is not a candidate yet; at an event state
-    where the best is an option every available primitive step; then every other flat action whose
-    one-step value by the high level's values is at least the best's action's (to ``TIE_TOLERANCE``).
+    where the best is an option every available primitive step; then, with ``Dm.ties``, every other flat
+    action whose one-step value by the high level's values is at least the best's action's (to ``TIE_TOLERANCE``).
 
     (The kernel steps nothing where nothing at all is offered: no candidate, value 0.0 and decision -1.)
     """
@@ -676,9 +676,12 @@ def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
         if s.size:
             add(s, np.full(s.size, NC + a, dtype=_I64))
             seen[s, a] = True
-    gv = _greedy_values(Dm, V, m, steps)
-    gb = gv[rows, np.maximum(ab, 0)]
-    tie = gb - TIE_TOLERANCE * np.maximum(1.0, np.abs(gb))
+    if not Dm.ties:
+        A = 0
+    else:
+        gv = _greedy_values(Dm, V, m, steps)
+        gb = gv[rows, np.maximum(ab, 0)]
+        tie = gb - TIE_TOLERANCE * np.maximum(1.0, np.abs(gb))
     for a in range(A):
         s = np.flatnonzero(has & ~seen[:, a] & (gv[:, a] >= tie))
         if s.size:
@@ -709,7 +712,7 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
         mn += frontier.size
         tkeys, tslot, skey, V, best, n, Lz = ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n,
                                                          frontier, Lz)
-        steps = _all_steps(Dm, Op, St, frontier)
+        steps = _all_steps(Dm, Op, St, frontier) if Dm.ties else []
         succ = _step_successors(steps)
         if succ.size:  # the one-step values of every flat action read the high level there
             tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, succ)

@@ -64,12 +64,18 @@ def test_the_controller_is_near_optimal_from_random_states(path, params):
 def test_moves_tied_for_the_leg_are_weighed_by_what_follows():
     # patrol with a longer horizon and a larger battery: from the start, option 3's leg is as short going down
     # as going right, its low level takes the first (down, through the rough terrain) and the optimum the other.
-    # Weighing every flat action as good by one step and the high level's values took the ratio at the initial
-    # distribution from 0.9941 to 0.9996.  (Its audit is weaker than the other cases': a few states in a hundred
-    # stay more than 1 % below the optimum.)
-    bl, audit = solved(MISSIONS / "patrol.mdp", {"T": 34, "B": 18})
-    assert audit.init_ratio >= 0.999
-    assert audit.mean_ratio >= 0.995 and audit.worst_ratio >= 0.9
+    # Weighing every flat action as good by one step and the high level's values (weigh_ties) takes the ratio at
+    # the initial distribution from 0.9941 to 0.9996, and can only raise the controller's value.
+    mir = mdpdsl.check_file(MISSIONS / "patrol.mdp", {"T": 34, "B": 18})
+    plain = derive(mir)
+    plain.solve()
+    a0 = plain.audit(60, seed=3)
+    assert a0.init_ratio < 0.995
+    bl = derive(mir, weigh_ties=True)
+    bl.solve()
+    a1 = bl.audit(60, seed=3)
+    assert a1.init_ratio >= 0.999 and a1.mean_ratio >= 0.995 and a1.worst_ratio >= 0.9
+    assert np.all(a1.controller >= a0.controller - 1e-9 * np.maximum(1.0, np.abs(a0.controller)))
 
 
 @pytest.mark.parametrize("path,params", CASES[:5], ids=IDS[:5])

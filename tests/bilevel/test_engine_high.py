@@ -138,12 +138,12 @@ def test_nphigh_imports_no_numba():
     assert out.stdout.split() == ["False", "False"]
 
 
-@pytest.mark.parametrize("alternatives", [0, 2, 3])
-def test_the_engines_agree_with_any_number_of_alternatives(alternatives):
+@pytest.mark.parametrize("alternatives,ties", [(0, False), (2, False), (3, False), (1, True), (2, True)])
+def test_the_engines_agree_with_any_number_of_alternatives(alternatives, ties):
     ir = mdpdsl.check_file(MISSIONS / "sample_return.mdp", {"T": 24, "E": 14})
     got = []
     for engine in ("numba", "numpy"):
-        bl = derive(ir, engine=engine, alternatives=alternatives)
+        bl = derive(ir, engine=engine, alternatives=alternatives, weigh_ties=ties)
         bl.solve()
         got.append(bl)
     a, b = got
