@@ -2,8 +2,9 @@
 
 The ``exact`` fidelity (:mod:`.exact`) keeps, per process:
 
-- the interpreter, numpy and numba with its LLVM (a fixed base,
-  :data:`PROCESS_BASE_BYTES`: the peak resident set of ``mdpdsl solve
+- the interpreter, numpy and, with the numba engine (:mod:`.engines`), numba with its LLVM (a fixed base,
+  :data:`NUMPY_PROCESS_BASE_BYTES` for the numpy engine, whose low levels are solved a block of clock
+  layers at a time, counted too; :data:`PROCESS_BASE_BYTES` for numba: the peak resident set of ``mdpdsl solve
   --bilevel`` on the smallest example is 165-220 MB with a warm numba cache, depending on the
   machine, ~110 MB of it numba and LLVM; the base is set between the two; the exact fidelity
   imports neither scipy nor networkx);
@@ -45,7 +46,11 @@ __all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "NUMPY_PROCESS_BASE_BYTES",
 #: Resident memory of a process that has imported the bi-level kernels (interpreter, numpy, numba, LLVM).
 PROCESS_BASE_BYTES = 190 << 20
 #: The same with the numpy engine (:mod:`.engines`): the interpreter, numpy and the compiler, no numba.
-NUMPY_PROCESS_BASE_BYTES = 60 << 20
+NUMPY_PROCESS_BASE_BYTES = 45 << 20
+#: The numpy engine's low levels are solved a block of clock layers at a time: (state, action, outcome)
+#: elements per block (``nplow._BLOCK_ELEMS``) and the bytes each takes while the block is set up.
+_NUMPY_BLOCK_ELEMS = 1 << 20
+_NUMPY_BLOCK_BYTES = 48
 #: End-distribution entries per option state per squared clock size where outcomes branch (see above).
 ENDS_PER_CLOCK2 = 0.0016
 #: Hashed high-level tables and lazily modelled controller options, per possible key, where outcomes branch.
@@ -121,6 +126,9 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     from .engines import choose_engine
 
     numpy_engine = choose_engine(engine, int(n_keys), DENSE_BYTES_PER_KEY * n_keys <= dense_limit()) == "numpy"
+    # The numpy engine's blocks, one per low level solved at once.
+    blocks = max(1, min(K + 1, workers)) * min(_NUMPY_BLOCK_ELEMS, nZ * V * A * O) * _NUMPY_BLOCK_BYTES \
+        if numpy_engine else 0.0
     parts = {
         "process (numpy)" if numpy_engine else "process (numba, numpy)":
             NUMPY_PROCESS_BASE_BYTES if numpy_engine else PROCESS_BASE_BYTES,
@@ -128,6 +136,6 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
         "low levels": lows + variants,
         "options": options,
         "high level tables": tables,
-        "peak while solving": max(fill, exits_peak, build),
+        "peak while solving": max(fill, exits_peak, build, blocks),
     }
     return {k: int(v) for k, v in parts.items()}

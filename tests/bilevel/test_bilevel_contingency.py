@@ -144,6 +144,7 @@ def test_the_audit_refuses_a_flat_model_over_the_memory_limit():
     ("rover_visit.mdp", {"N": 20}),  # deterministic moves: at most one end per option state
     ("helicopter.mdp", {}),  # wind failures: end distributions spread over arrival times
     ("rover_measure.mdp", {"N": 30, "T": 60}),
+    ("rover_visit.mdp", {"N": 50}),  # past the numpy engine's limit: the numba engine
 ])
 def test_the_bilevel_memory_estimate_is_within_1_5x_of_the_measured_peak(name, params):
     # E601 refuses a split on this estimate: it must not be below what the solve really takes (measured as
