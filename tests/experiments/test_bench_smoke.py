@@ -41,3 +41,8 @@ def test_startup_bench_smoke():
     out = run_bench("startup_bench.py", "--smoke")
     assert "mdpdsl solve examples/rover_visit.mdp: this median" in out
     assert "heavy modules after 'mdpdsl solve examples/rover_visit.mdp' (this): none" in out
+
+
+def test_engine_bench_smoke():
+    out = run_bench("engine_bench.py", "--smoke")
+    assert "numpy / numba wall" in out and "| rover_visit.mdp N=10 | numpy |" in out
