@@ -46,11 +46,11 @@ __all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "NUMPY_PROCESS_BASE_BYTES",
 #: Resident memory of a process that has imported the bi-level kernels (interpreter, numpy, numba, LLVM).
 PROCESS_BASE_BYTES = 190 << 20
 #: The same with the numpy engine (:mod:`.engines`): the interpreter, numpy and the compiler, no numba.
-NUMPY_PROCESS_BASE_BYTES = 45 << 20
+NUMPY_PROCESS_BASE_BYTES = 40 << 20
 #: The numpy engine's low levels are solved a block of clock layers at a time: (state, action, outcome)
 #: elements per block (``nplow._BLOCK_ELEMS``) and the bytes each takes while the block is set up.
 _NUMPY_BLOCK_ELEMS = 1 << 20
-_NUMPY_BLOCK_BYTES = 48
+_NUMPY_BLOCK_BYTES = 56
 #: End-distribution entries per option state per squared clock size where outcomes branch (see above).
 ENDS_PER_CLOCK2 = 0.0016
 #: Hashed high-level tables and lazily modelled controller options, per possible key, where outcomes branch.
