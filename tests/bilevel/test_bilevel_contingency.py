@@ -188,6 +188,17 @@ def test_more_alternatives_never_lower_the_controller_value_and_the_mission_keep
     assert abs(back.plan(code).value - values[2][0]) <= 1e-9 * max(1.0, abs(values[2][0]))
 
 
+def test_a_mission_that_needs_two_alternatives():
+    # With the default (one option besides the best) the worst audited state of sample_return6 is at ~0.80 of the
+    # optimum; with two, the audit's thresholds hold.
+    mir = mdpdsl.check_file(MISSIONS / "sample_return6.mdp")
+    bl = derive(mir, alternatives=2)
+    bl.solve()
+    audit = bl.audit(60, seed=3)
+    assert audit.mean_ratio >= 0.995 and audit.within_1pct >= 0.99 and audit.worst_ratio >= 0.9
+    assert audit.init_ratio >= 0.999
+
+
 def test_alternatives_is_checked():
     mir = mdpdsl.check_file(MISSIONS / "sample_return.mdp", {"T": 30})
     for bad in (-1, 1.5, True):
