@@ -57,7 +57,7 @@ __all__ = ["FlatStep", "Dims", "Opts", "Steps", "new_table", "new_memo", "new_la
 from .layout import EMPTY_KEY as _EMPTY  # noqa: E402
 from .layout import HASH_MULTIPLIER as _MULT  # noqa: E402
 from .layout import TIE_TOLERANCE as _TIE  # noqa: E402
-from .layout import UNKNOWN, Dims, FlatStep, Opts, Steps, new_lazy, new_memo, new_table  # noqa: E402,F401
+from .layout import UNKNOWN, Dims, FlatStep, Opts, Steps, grow, new_lazy, new_memo, new_table  # noqa: E402,F401
 
 # ---------------------------------------------------------------- hashing
 
@@ -106,17 +106,7 @@ def _rehash(tkeys, tslot, need):
     return nk, ns
 
 
-@njit(cache=True, nogil=True)
-def _grow(a, n, need):
-    """``a`` with room for ``need`` entries (its first ``n`` kept): doubled as often as needed, same dtype."""
-    if need <= a.size:
-        return a
-    cap = max(a.size, 16)
-    while cap < need:
-        cap *= 2
-    b = np.empty(cap, dtype=a.dtype)
-    b[:n] = a[:n]
-    return b
+_grow = njit(cache=True, nogil=True)(grow)
 
 
 # ---------------------------------------------------------------- the tables, dense or hashed

@@ -9,7 +9,7 @@ from collections import namedtuple
 
 import numpy as np
 
-__all__ = ["FlatStep", "Dims", "Opts", "Steps", "UNKNOWN", "EMPTY_KEY", "HASH_MULTIPLIER", "TIE_TOLERANCE", "new_table", "new_memo",
+__all__ = ["FlatStep", "Dims", "Opts", "Steps", "UNKNOWN", "EMPTY_KEY", "HASH_MULTIPLIER", "TIE_TOLERANCE", "grow", "new_table", "new_memo",
            "new_lazy"]
 
 #: The flat model's step, evaluated per telemetry state ``z`` and *representative digit* ``v`` (every
@@ -49,6 +49,20 @@ EMPTY_KEY = -1
 #: ``best`` where no decision has been taken (a state not solved yet).
 UNKNOWN = -2
 HASH_MULTIPLIER = np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15, Fibonacci hashing
+
+
+def grow(a, n, need):
+    """``a`` with room for ``need`` entries (its first ``n`` kept): doubled as often as needed, same dtype.
+
+    Plain Python on numpy arrays, so both engines share it (:mod:`.kernels` compiles it with numba)."""
+    if need <= a.size:
+        return a
+    cap = max(a.size, 16)
+    while cap < need:
+        cap *= 2
+    b = np.empty(cap, dtype=a.dtype)
+    b[:n] = a[:n]
+    return b
 
 
 def new_table(dense: bool, n_keys: int, capacity: int = 4096):

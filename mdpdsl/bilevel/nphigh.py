@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .layout import TIE_TOLERANCE
+from .layout import grow as _grow
 
 __all__ = ["new_lazy", "hl_ensure", "hl_lookup", "state_q", "ctrl_ensure", "ctrl_values", "ctrl_steps", "step",
            "ctrl_path", "hl_restore", "memo_restore", "memo_items", "hl_edges"]
@@ -31,18 +32,6 @@ _I64 = np.int64
 
 
 # ---------------------------------------------------------------- small helpers
-
-def _grow(a, n, need):
-    """``a`` with room for ``need`` entries (its first ``n`` kept), doubled as often as needed."""
-    if need <= a.size:
-        return a
-    cap = max(a.size, 16)
-    while cap < need:
-        cap *= 2
-    b = np.empty(cap, dtype=a.dtype)
-    b[:n] = a[:n]
-    return b
-
 
 def _append(a, n, values):
     """``a`` with ``values`` written after its first ``n`` entries (grown if needed)."""
