@@ -94,7 +94,7 @@ class BiLevel:
 
     def __init__(self, model_ir: ir.ModelIR, fidelity: str = "exact", flat_model: Optional[CompiledModel] = None,
                  backend: str = "backward", max_iter: Optional[int] = None, executor: Optional[Executor] = None,
-                 exits="auto", engine: str = "auto", alternatives: int = 1, weigh_ties: bool = False):
+                 exits="auto", engine: str = "auto", alternatives: Optional[int] = None, weigh_ties: bool = False):
         if fidelity not in FIDELITIES:
             from ..errors import suggest
 
@@ -133,9 +133,13 @@ class BiLevel:
         self._roots: Optional[np.ndarray] = None
         self._setup_keys()
         self.engine = self._choose_engine(engine)
+        if alternatives is None:
+            from .exact import CONTROLLER_ALTERNATIVES
+
+            alternatives = CONTROLLER_ALTERNATIVES
         if isinstance(alternatives, bool) or not isinstance(alternatives, (int, np.integer)) or alternatives < 0:
             raise MdpdslError(Diagnostic("E703", f"alternatives must be a whole number >= 0, not {alternatives!r}"))
-        self.alternatives = int(alternatives)  # see exact.CONTROLLER_ALTERNATIVES
+        self.alternatives = int(alternatives)
         self.weigh_ties = bool(weigh_ties)  # see docs/bilevel.md, "The controller"
 
     def _check_fidelity(self):

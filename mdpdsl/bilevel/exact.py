@@ -573,8 +573,7 @@ class ExactHighLevel:
         self.dims = kernels.Dims(nZ=F.nZ, zlayer=F.zlayer, K=np.int64(K), NO=np.int64(n_hl), NC=np.int64(NO),
                                  gamma=np.float64(bl.ir.discount), n_actions=F.n_actions, n_out=F.n_out,
                                  max_succ=np.int64(max_row + int(F.n_actions) * int(F.n_out) + 1),
-                                 n_alt=np.int64(getattr(bl, "alternatives", CONTROLLER_ALTERNATIVES)),
-                                 ties=np.bool_(getattr(bl, "weigh_ties", False)))
+                                 n_alt=np.int64(bl.alternatives), ties=np.bool_(bl.weigh_ties))
         prim, pact = _prim_states(F)
         self.steps = kernels.Steps(term_z=F.term_z, prim=prim, pact=pact, owner=F.owner, avail=F.avail, pp=F.pp,
                                    pz=F.pz, pg=F.pg, r0=F.r0, rrow=F.rrow, rrv=F.rrv, touch=F.touch,
