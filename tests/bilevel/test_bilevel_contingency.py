@@ -32,6 +32,7 @@ CASES = [
     (MISSIONS / "patrol.mdp", {}),
     (MISSIONS / "relay.mdp", {}),
     (MISSIONS / "sample_return.mdp", {}),
+    (MISSIONS / "windows.mdp", {"FAIL": 0.35}),
     (EXAMPLES / "helicopter.mdp", {"TARGETS": 6, "T": 30, "B": 8, "WIND": 0.3}),
 ]
 IDS = [f"{p.stem}-{'-'.join(f'{k}{v}' for k, v in q.items()) or 'defaults'}" for p, q in CASES]
