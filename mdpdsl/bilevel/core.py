@@ -161,14 +161,14 @@ class BiLevel:
 
     def _choose_engine(self, engine: str) -> str:
         from .engines import ENGINES, choose_engine
-        from .exact import DENSE_BYTES_PER_KEY, dense_limit
+        from .exact import dense_table
 
         if engine not in ENGINES:
             raise MdpdslError(Diagnostic("E703", f"unknown engine '{engine}'", hint=f"use one of: {', '.join(ENGINES)}"))
         if self.ir.clock is None:
             return "numba"
         n_keys = self.nZ * self.n_contexts
-        return choose_engine(engine, n_keys, DENSE_BYTES_PER_KEY * n_keys <= dense_limit())
+        return choose_engine(engine, n_keys, dense_table(n_keys))
 
     @property
     def kernels(self):

@@ -83,6 +83,11 @@ def dense_limit() -> int:
     return int(env) if env else 32 << 20
 
 
+def dense_table(n_keys) -> bool:
+    """Whether a high-level table (and the controller's memo) over ``n_keys`` keys is indexed by key."""
+    return DENSE_BYTES_PER_KEY * n_keys <= dense_limit()
+
+
 #: "k, then j" options are built while all of them together have at most this share of the flat model's
 #: states, or at most :data:`PAIRS_MIN_STATES` states: past that they would cost more than they save.
 PAIRS_FLAT_SHARE = 0.5
@@ -566,7 +571,7 @@ class ExactHighLevel:
                       default=0) * n_hl
         nZ = int(F.nZ)
         n_keys = nZ * int(bl.n_contexts)
-        self.dense = DENSE_BYTES_PER_KEY * n_keys <= dense_limit()
+        self.dense = dense_table(n_keys)
         self.n_keys = n_keys
         self.flat = F
         self.kernels = bl.kernels

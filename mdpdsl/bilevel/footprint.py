@@ -85,7 +85,7 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     dict
         Part name -> bytes; the estimate is their sum.
     """
-    from .exact import DENSE_BYTES_PER_KEY, dense_limit, pairs_affordable
+    from .exact import DENSE_BYTES_PER_KEY, dense_table, pairs_affordable
 
     m = dec.ir
     K = len(dec.targets)
@@ -121,11 +121,12 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     # (made while the per-option ones still exist).
     build = sum(sorted(cont, reverse=True)[:max(1, workers)]) * (28 + 12) + every * 3
     n_keys = nZ * float(np.prod(ys, dtype=np.float64))
-    tables = min(DENSE_BYTES_PER_KEY * n_keys, dense_limit()) if DENSE_BYTES_PER_KEY * n_keys <= dense_limit() \
+    dense = dense_table(n_keys)
+    tables = DENSE_BYTES_PER_KEY * n_keys if dense \
         else (16 << 20) + (KEY_BYTES_STOCHASTIC if branching else KEY_BYTES_DETERMINISTIC) * n_keys
     from .engines import choose_engine
 
-    numpy_engine = choose_engine(engine, int(n_keys), DENSE_BYTES_PER_KEY * n_keys <= dense_limit()) == "numpy"
+    numpy_engine = choose_engine(engine, int(n_keys), dense) == "numpy"
     # The numpy engine's blocks, one per low level solved at once.
     blocks = max(1, min(K + 1, workers)) * min(_NUMPY_BLOCK_ELEMS, nZ * V * A * O) * _NUMPY_BLOCK_BYTES \
         if numpy_engine else 0.0

@@ -665,16 +665,14 @@ def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
         if s.size:
             add(s, np.full(s.size, NC + a, dtype=_I64))
             seen[s, a] = True
-    if not Dm.ties:
-        A = 0
-    else:
+    if Dm.ties:
         gv = _greedy_values(Dm, V, m, steps)
         gb = gv[rows, np.maximum(ab, 0)]
         tie = gb - TIE_TOLERANCE * np.maximum(1.0, np.abs(gb))
-    for a in range(A):
-        s = np.flatnonzero(has & ~seen[:, a] & (gv[:, a] >= tie))
-        if s.size:
-            add(s, np.full(s.size, NC + a, dtype=_I64))
+        for a in range(A):
+            s = np.flatnonzero(has & ~seen[:, a] & (gv[:, a] >= tie))
+            if s.size:
+                add(s, np.full(s.size, NC + a, dtype=_I64))
     state = np.concatenate([p[0] for p in parts])
     ranks = np.concatenate([p[1] for p in parts])
     decs = np.concatenate([p[2] for p in parts]).astype(_I64)
