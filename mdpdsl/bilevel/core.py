@@ -66,7 +66,9 @@ def derive(model: Union[CompiledModel, ir.ModelIR], fidelity: str = "exact", **o
         :data:`~mdpdsl.bilevel.exact.CONTROLLER_ALTERNATIVES`; more can only raise its value, and costs
         more states), ``weigh_ties`` (the controller also weighs every flat action as good as its best
         option's by one step and the high level's values: it can only raise its value; on grids, where
-        many moves tie, it costs several times the controller's states).
+        many moves tie, it costs several times the controller's states), ``lookahead`` (the controller also
+        weighs the flat action strictly best by one step on the high level's values, default
+        :data:`~mdpdsl.bilevel.exact.CONTROLLER_LOOKAHEAD`: it can only raise its value).
     """
     mir = model.ir if isinstance(model, CompiledModel) else model
     if mir is None:
@@ -94,7 +96,8 @@ class BiLevel:
 
     def __init__(self, model_ir: ir.ModelIR, fidelity: str = "exact", flat_model: Optional[CompiledModel] = None,
                  backend: str = "backward", max_iter: Optional[int] = None, executor: Optional[Executor] = None,
-                 exits="auto", engine: str = "auto", alternatives: Optional[int] = None, weigh_ties: bool = False):
+                 exits="auto", engine: str = "auto", alternatives: Optional[int] = None, weigh_ties: bool = False,
+                 lookahead: Optional[bool] = None):
         if fidelity not in FIDELITIES:
             from ..errors import suggest
 
@@ -141,6 +144,11 @@ class BiLevel:
             raise MdpdslError(Diagnostic("E703", f"alternatives must be a whole number >= 0, not {alternatives!r}"))
         self.alternatives = int(alternatives)
         self.weigh_ties = bool(weigh_ties)  # see docs/bilevel.md, "The controller"
+        if lookahead is None:
+            from .exact import CONTROLLER_LOOKAHEAD
+
+            lookahead = CONTROLLER_LOOKAHEAD
+        self.lookahead = bool(lookahead)
 
     def _check_fidelity(self):
         m = self.ir

@@ -73,6 +73,12 @@ NEXT = ">*"
 #: two sites until a slip or the battery decides); a mission that keeps three open may need two (the audit
 #: shows it; ``--alternatives``), at up to ~4x the controller's states (the 8-target helicopter).
 CONTROLLER_ALTERNATIVES = 1
+#: Whether the controller also weighs, by default, the flat action whose one-step value on the high level's
+#: values is strictly the best, where it is not its best option's (a step of policy improvement on the high
+#: level, whose value is that of a policy from every state: weighing it can only raise the controller's
+#: value).  It catches what the options' policies cannot see (a move tied for the leg but not for the
+#: mission; a detour the next legs pay for) at about twice the controller's evaluation time.
+CONTROLLER_LOOKAHEAD = True
 #: Bytes per key of a dense high-level table (value, best) plus the controller's memo (value, decision).
 DENSE_BYTES_PER_KEY = 24
 
@@ -578,7 +584,8 @@ class ExactHighLevel:
         self.dims = kernels.Dims(nZ=F.nZ, zlayer=F.zlayer, K=np.int64(K), NO=np.int64(n_hl), NC=np.int64(NO),
                                  gamma=np.float64(bl.ir.discount), n_actions=F.n_actions, n_out=F.n_out,
                                  max_succ=np.int64(max_row + int(F.n_actions) * int(F.n_out) + 1),
-                                 n_alt=np.int64(bl.alternatives), ties=np.bool_(bl.weigh_ties))
+                                 n_alt=np.int64(bl.alternatives), ties=np.bool_(bl.weigh_ties),
+                                 lookahead=np.bool_(bl.lookahead))
         prim, pact = _prim_states(F)
         self.steps = kernels.Steps(term_z=F.term_z, prim=prim, pact=pact, owner=F.owner, avail=F.avail, pp=F.pp,
                                    pz=F.pz, pg=F.pg, r0=F.r0, rrow=F.rrow, rrv=F.rrv, touch=F.touch,

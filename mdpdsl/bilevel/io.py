@@ -68,7 +68,7 @@ def _exact_arrays(bl) -> tuple[dict, dict]:
     mk, mv, md = H.memo_items()
     arrays.update(ctrl_keys=mk, ctrl_values=mv, ctrl_decisions=md)
     return arrays, {"options": lows, "exits": list(bl.exits), "alternatives": bl.alternatives,
-                    "weigh_ties": bl.weigh_ties}
+                    "weigh_ties": bl.weigh_ties, "lookahead": bl.lookahead}
 
 
 def _load_exact(bl, z, meta) -> None:
@@ -90,6 +90,7 @@ def _load_exact(bl, z, meta) -> None:
     bl.exits = tuple(meta.get("exits", bl.exits))
     bl.alternatives = int(meta.get("alternatives", 0))  # missions saved before it weighed its best option alone
     bl.weigh_ties = bool(meta.get("weigh_ties", False))
+    bl.lookahead = bool(meta.get("lookahead", False))  # missions saved before the controller looked ahead
     bl.lows = lows
     bl.option_labels = [low.label for low in lows] + [f"act:{a.name}" for a in m.actions]
     bl.exact = ExactHighLevel(bl, F, lows, opts=opts)

@@ -650,7 +650,10 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
     offered (events) every primitive step, and with ``Dm.ties`` every other flat action whose one-step
     value by the high level's values (``r + gamma * sum p V(s')``, :func:`_greedy_q`) is at least that of the best option's
     action (to :data:`~.layout.TIE_TOLERANCE`): a low level breaks ties between moves equally good for its own leg by
-    action order, and the legs after it may prefer the other move.  The best option comes first, so ``W`` is never below the
+    action order, and the legs after it may prefer the other move; with ``Dm.lookahead`` the first flat action whose
+    one-step value by the high level's values is strictly the largest, above the best option's action's (a step of
+    policy improvement on the high level's values, which the next legs' options may not see).  The best option comes
+    first, so ``W`` is never below the
     value of following it (nor below the high level's).  Forward over
     the states this can visit (each solved in the high level first, batch by batch), then backward in
     clock order.
@@ -673,20 +676,15 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
     cand = np.empty(NC + Dm.n_actions + 1, dtype=np.int64)
     seen = np.zeros(max(1, Dm.n_actions), dtype=np.bool_)
     used = np.zeros(max(1, NC), dtype=np.bool_)
-    # candidates per visited state (CSR): decision, reward, successor entries
+    # candidates per visited state (CSR of decisions); their steps are taken again backward, not stored
     st_ptr = np.zeros(max(16, nvis + 1), dtype=np.int64)
-    c_dec = np.empty(16, dtype=np.int64)
-    c_rew = np.empty(16)
-    c_ptr = np.zeros(17, dtype=np.int64)
-    e_key = np.empty(16, dtype=np.int64)
-    e_p = np.empty(16)
+    c_dec = np.empty(16, dtype=np.int32)
     nc = 0
-    ne = 0
     done = 0
     while done < nvis:
         batch = visited[done:nvis].copy()
         tkeys, tslot, skey, V, best, n, Lz = ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, batch, Lz)
-        succ = _prim_successors(Dm, Op, St, batch) if Dm.ties else np.zeros(0, dtype=np.int64)
+        succ = _prim_successors(Dm, Op, St, batch) if Dm.ties or Dm.lookahead else np.zeros(0, dtype=np.int64)
         if succ.size:
             tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, succ)
         for q in batch:
@@ -725,7 +723,8 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
                             seen[d - NC] = True
                             ncand += 1
                 ab = _ctrl_action(Dm, Op, St, q, b, dig)
-                gb = _greedy_q(Dm, Op, St, dense, tkeys, tslot, V, q, ab, out_keys, out_p, dig) if Dm.ties else 0.0
+                gb = _greedy_q(Dm, Op, St, dense, tkeys, tslot, V, q, ab, out_keys, out_p, dig) if (
+                    Dm.ties or Dm.lookahead) else 0.0
                 for a in range(Dm.n_actions if Dm.ties else 0):
                     if seen[a]:
                         continue
@@ -734,21 +733,24 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
                         seen[a] = True
                         cand[ncand] = NC + a
                         ncand += 1
+                ga = -1
+                gv = gb + _TIE * max(1.0, abs(gb))
+                for a in range(Dm.n_actions if Dm.lookahead else 0):  # the first strictly best by one step
+                    g = _greedy_q(Dm, Op, St, dense, tkeys, tslot, V, q, a, out_keys, out_p, dig)
+                    if g > gv:
+                        gv = g
+                        ga = a
+                if ga >= 0 and not seen[ga]:
+                    seen[ga] = True
+                    cand[ncand] = NC + ga
+                    ncand += 1
             for ci in range(ncand):
                 d = cand[ci]
-                m, r, _a = _step(Dm, Op, St, q, d, out_keys, out_p, dig)
+                m, _r, _a = _step(Dm, Op, St, q, d, out_keys, out_p, dig)
                 c_dec = _grow(c_dec, nc, nc + 1)
-                c_rew = _grow(c_rew, nc, nc + 1)
-                c_ptr = _grow(c_ptr, nc + 1, nc + 2)
-                e_key = _grow(e_key, ne, ne + m)
-                e_p = _grow(e_p, ne, ne + m)
                 c_dec[nc] = d
-                c_rew[nc] = r
                 for i in range(m):
                     k2 = out_keys[i]
-                    e_key[ne] = k2
-                    e_p[ne] = out_p[i]
-                    ne += 1
                     if k2 < 0 or _mfind(dense, mkeys, mslot, mval, k2) >= 0:
                         continue
                     mkeys, mslot, mval, mdec = _mins(dense, mkeys, mslot, mval, mdec, k2, mn)
@@ -757,7 +759,6 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
                     visited[nvis] = k2
                     nvis += 1
                 nc += 1
-                c_ptr[nc] = ne
             done += 1
             st_ptr = _grow(st_ptr, done, done + 1)
             st_ptr[done] = nc
@@ -769,16 +770,18 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
         for i in order:
             bv = -np.inf
             bd = -1
-            for cand in range(st_ptr[i], st_ptr[i + 1]):
+            for ci in range(st_ptr[i], st_ptr[i + 1]):
+                d = c_dec[ci]
+                m, r, _a = _step(Dm, Op, St, visited[i], d, out_keys, out_p, dig)
                 acc = 0.0
-                for e in range(c_ptr[cand], c_ptr[cand + 1]):
-                    k2 = e_key[e]
+                for e in range(m):
+                    k2 = out_keys[e]
                     if k2 >= 0:
-                        acc += e_p[e] * mval[_mfind(dense, mkeys, mslot, mval, k2)]
-                v = c_rew[cand] + Dm.gamma * acc
+                        acc += out_p[e] * mval[_mfind(dense, mkeys, mslot, mval, k2)]
+                v = r + Dm.gamma * acc
                 if bd < 0 or v > bv:
                     bv = v
-                    bd = c_dec[cand]
+                    bd = d
             sl = _mfind(dense, mkeys, mslot, mval, visited[i])
             mval[sl] = bv if bd >= 0 else 0.0
             mdec[sl] = bd

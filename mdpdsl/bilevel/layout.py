@@ -30,9 +30,10 @@ FlatStep = namedtuple("FlatStep", [
 #: Sizes: telemetry states, states per clock layer, targets, options of the high level (the first ``NO``),
 #: options of the controller (all ``NC``), discount, flat actions, outcomes per action, most successors of one
 #: high-level state, how many other options the controller compares with its best one (``n_alt``) and whether
-#: it also weighs the flat actions tied with the best one's by one step (``ties``).
+#: it also weighs the flat actions tied with the best one's by one step (``ties``) and the flat action strictly
+#: best by one step on the high level's values (``lookahead``).
 Dims = namedtuple("Dims", ["nZ", "zlayer", "K", "NO", "NC", "gamma", "n_actions", "n_out", "max_succ", "n_alt",
-                           "ties"])
+                           "ties", "lookahead"])
 #: The options: target (or -1), required other target and digit, offsets of their low-level states, policy
 #: (flat action), stop, option reward, end distribution (CSR: each end's telemetry ``Ez`` and own digit ``Ey``).
 Opts = namedtuple("Opts", ["otarget", "oreq_t", "oreq_y", "loff", "pol", "stop", "Ropt", "Eptr", "Ez", "Ey", "Ew"])

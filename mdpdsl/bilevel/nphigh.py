@@ -608,7 +608,9 @@ def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
     kernel's order — the best by the high level's values (all options); the next actions of the
     ``Dm.n_alt`` next best options by value whose next action is not a candidate yet; at an event state
     where the best is an option every available primitive step; then, with ``Dm.ties``, every other flat
-    action whose one-step value by the high level's values is at least the best's action's (to ``TIE_TOLERANCE``).
+    action whose one-step value by the high level's values is at least the best's action's (to ``TIE_TOLERANCE``);
+    with ``Dm.lookahead`` the first flat action whose one-step value is strictly the largest, above the best's
+    action's (to the same tolerance), unless already a candidate.
 
     (The kernel steps nothing where nothing at all is offered: no candidate, value 0.0 and decision -1.)
     """
@@ -665,14 +667,22 @@ def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
         if s.size:
             add(s, np.full(s.size, NC + a, dtype=_I64))
             seen[s, a] = True
-    if Dm.ties:
+    if Dm.ties or Dm.lookahead:
         gv = _greedy_values(Dm, V, m, steps)
         gb = gv[rows, np.maximum(ab, 0)]
-        tie = gb - TIE_TOLERANCE * np.maximum(1.0, np.abs(gb))
+        tol = TIE_TOLERANCE * np.maximum(1.0, np.abs(gb))
+    if Dm.ties:
         for a in range(A):
-            s = np.flatnonzero(has & ~seen[:, a] & (gv[:, a] >= tie))
+            s = np.flatnonzero(has & ~seen[:, a] & (gv[:, a] >= gb - tol))
             if s.size:
                 add(s, np.full(s.size, NC + a, dtype=_I64))
+                seen[s, a] = True
+    if Dm.lookahead and A:
+        above = np.where(gv > (gb + tol)[:, None], gv, -np.inf)
+        ga = np.argmax(above, axis=1)  # the first largest, as the kernel's scan
+        s = np.flatnonzero(has & (above[rows, ga] > -np.inf) & ~seen[rows, ga])
+        if s.size:
+            add(s, NC + ga[s].astype(_I64))
     state = np.concatenate([p[0] for p in parts])
     ranks = np.concatenate([p[1] for p in parts])
     decs = np.concatenate([p[2] for p in parts]).astype(_I64)
@@ -699,7 +709,7 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
         mn += frontier.size
         tkeys, tslot, skey, V, best, n, Lz = ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n,
                                                          frontier, Lz)
-        steps = _all_steps(Dm, Op, St, frontier) if Dm.ties else []
+        steps = _all_steps(Dm, Op, St, frontier) if Dm.ties or Dm.lookahead else []
         succ = _step_successors(steps)
         if succ.size:  # the one-step values of every flat action read the high level there
             tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, succ)

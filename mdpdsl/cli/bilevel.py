@@ -65,6 +65,7 @@ def derive_and_solve(args, mir, backend: Optional[str] = None) -> SolvedMission:
         bl = derive(mir, fidelity=args.fidelity or "exact", backend=backend or "backward",
                     max_iter=getattr(args, "max_iter", None), executor=executor,
                     weigh_ties=bool(getattr(args, "weigh_ties", False)),
+                    lookahead=not getattr(args, "no_lookahead", False),
                     **({} if alt is None else {"alternatives": alt}))
         return SolvedMission(bl, bl.solve())
     finally:

@@ -110,6 +110,10 @@ def _add_alternatives_arg(p) -> None:
     p.add_argument("--weigh-ties", action="store_true",
                    help="with --bilevel: the exact controller also weighs every move as good as its best option's "
                         "by one step (can only raise its value; on grids it costs several times the states)")
+    p.add_argument("--no-lookahead", action="store_true",
+                   help="with --bilevel: the exact controller does not weigh the move best by one step on the "
+                        "high level's values (by default it does: it can only raise its value, at about twice "
+                        "the controller's evaluation time)")
 
 
 @command("solve")
@@ -119,7 +123,8 @@ def cmd_solve(args) -> int:
     from ..lower import compile_ir
     from ..solvers.registry import choose_backend, get_backend, solve
 
-    refuse_without(args, "--bilevel", "fidelity", "executor", "scheduler", "audit", "alternatives", "weigh_ties")
+    refuse_without(args, "--bilevel", "fidelity", "executor", "scheduler", "audit", "alternatives", "weigh_ties",
+                   "no_lookahead")
     refuse_without(args, "--audit", "audit_min_value")
     if not args.bilevel and args.backend in MPI_BACKENDS:
         return solve_mpi(args, report_solve)
@@ -210,7 +215,7 @@ def cmd_simulate(args) -> int:
     from ..simulate import simulate
     from ..solvers.registry import solve
 
-    refuse_without(args, "--bilevel", "fidelity", "alternatives", "weigh_ties")
+    refuse_without(args, "--bilevel", "fidelity", "alternatives", "weigh_ties", "no_lookahead")
     mir = check_file(args.file, parse_params(args.param))
     if args.bilevel:  # the controller is simulated on the model text: no flat matrices needed
         return simulate_bilevel(args, mir)

@@ -34,6 +34,8 @@ CASES = [
     (MISSIONS / "sample_return.mdp", {}),
     (MISSIONS / "windows.mdp", {"FAIL": 0.35}),
     (EXAMPLES / "helicopter.mdp", {"TARGETS": 6, "T": 30, "B": 8, "WIND": 0.3}),
+    (MISSIONS / "windy_search.mdp", {"WIND": 0.3}),
+    (MISSIONS / "heli_graph.mdp", {"SAMPLE_OK": 0.5, "FAIL": 0.2}),
 ]
 IDS = [f"{p.stem}-{'-'.join(f'{k}{v}' for k, v in q.items()) or 'defaults'}" for p, q in CASES]
 
@@ -66,7 +68,8 @@ def test_moves_tied_for_the_leg_are_weighed_by_what_follows():
     # patrol with a longer horizon and a larger battery: from the start, option 3's leg is as short going down
     # as going right, its low level takes the first (down, through the rough terrain) and the optimum the other.
     # Weighing every flat action as good by one step and the high level's values (weigh_ties) takes the ratio at
-    # the initial distribution from 0.9941 to 0.9996, and can only raise the controller's value.
+    # the initial distribution from 0.9941 to 0.9996, and can only raise the controller's value.  (The default
+    # lookahead does not see it: the two moves tie on the high level's values too.)
     mir = mdpdsl.check_file(MISSIONS / "patrol.mdp", {"T": 34, "B": 18})
     plain = derive(mir)
     plain.solve()
@@ -189,15 +192,40 @@ def test_more_alternatives_never_lower_the_controller_value_and_the_mission_keep
     assert abs(back.plan(code).value - values[2][0]) <= 1e-9 * max(1.0, abs(values[2][0]))
 
 
-def test_a_mission_that_needs_two_alternatives():
-    # With the default (one option besides the best) the worst audited state of sample_return6 is at ~0.80 of the
-    # optimum; with two, the audit's thresholds hold.
+def test_a_mission_that_keeps_three_courses_open():
+    # Without the lookahead, one option besides the best leaves the worst audited state of sample_return6 at ~0.80
+    # of the optimum (300 states, seed 7; two alternatives: 0.98); the default controller holds the thresholds.
     mir = mdpdsl.check_file(MISSIONS / "sample_return6.mdp")
-    bl = derive(mir, alternatives=2)
+    bl = derive(mir)
     bl.solve()
     audit = bl.audit(60, seed=3)
     assert audit.mean_ratio >= 0.995 and audit.within_1pct >= 0.99 and audit.worst_ratio >= 0.9
     assert audit.init_ratio >= 0.999
+
+
+def test_the_lookahead_takes_the_move_no_option_takes(tmp_path):
+    # windy_search in strong wind: from x=1,y=0,t=16 with targets 3 and 4 found, the optimum heads north between
+    # targets 1 and 2 (a gust east makes 1 the better goal) while every option's next move is west or east; only
+    # the one-step lookahead on the high level's values weighs north.  Without it the worst of 300 audited
+    # states is 0.70 of the optimum; with it every one is at the optimum, and no state's value is lower.
+    mir = mdpdsl.check_file(MISSIONS / "windy_search.mdp", {"WIND": 0.3})
+    plain = derive(mir, lookahead=False)
+    plain.solve()
+    a0 = plain.audit(300, seed=7)
+    assert a0.worst_ratio < 0.9
+    bl = derive(mir)
+    assert bl.lookahead
+    bl.solve()
+    a1 = bl.audit(300, seed=7)
+    assert a1.worst_ratio >= 0.999 and a1.mean_ratio >= 0.999
+    assert np.all(a1.controller >= a0.controller - 1e-9 * np.maximum(1.0, np.abs(a0.controller)))
+    state = "x=1,y=0,hp=2,t=16,found[3]=true,found[4]=true"
+    assert bl.value(state) > plain.value(state) + 1.0
+    back = derive(mir, lookahead=False).load(bl.save(tmp_path / "m.npz"))
+    assert back.lookahead  # the mission keeps the controller it was solved with
+    assert abs(back.plan(state).value - bl.value(state)) <= 1e-9 * max(1.0, abs(bl.value(state)))
+    r = _cli("solve", MISSIONS / "windy_search.mdp", "--no-lookahead")
+    assert r.returncode != 0 and "E804" in r.stderr and "--no-lookahead only applies with --bilevel" in r.stderr
 
 
 def test_alternatives_is_checked():

@@ -138,12 +138,14 @@ def test_nphigh_imports_no_numba():
     assert out.stdout.split() == ["False", "False"]
 
 
-@pytest.mark.parametrize("alternatives,ties", [(0, False), (2, False), (3, False), (1, True), (2, True)])
-def test_the_engines_agree_with_any_number_of_alternatives(alternatives, ties):
+@pytest.mark.parametrize("alternatives,ties,lookahead", [
+    (0, False, False), (1, False, False), (2, False, True), (3, False, False), (1, True, False), (2, True, True),
+    (0, False, True), (0, True, True)])
+def test_the_engines_agree_with_any_number_of_alternatives(alternatives, ties, lookahead):
     ir = mdpdsl.check_file(MISSIONS / "sample_return.mdp", {"T": 24, "E": 14})
     got = []
     for engine in ("numba", "numpy"):
-        bl = derive(ir, engine=engine, alternatives=alternatives, weigh_ties=ties)
+        bl = derive(ir, engine=engine, alternatives=alternatives, weigh_ties=ties, lookahead=lookahead)
         bl.solve()
         got.append(bl)
     a, b = got
