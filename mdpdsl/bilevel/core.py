@@ -66,7 +66,8 @@ def derive(model: Union[CompiledModel, ir.ModelIR], fidelity: str = "exact", **o
         :data:`~mdpdsl.bilevel.exact.CONTROLLER_ALTERNATIVES`; more can only raise its value, and costs
         more states), ``weigh_ties`` (the controller also weighs every flat action as good as its best
         option's by one step and the high level's values: it can only raise its value; on grids, where
-        many moves tie, it costs several times the controller's states), ``lookahead`` (the controller also
+        many moves tie, it costs several times the controller's states; default: on for splits of up to
+        :data:`~mdpdsl.bilevel.exact.TIES_MAX_KEYS` keys, see :func:`~mdpdsl.bilevel.exact.weigh_ties_by_default`), ``lookahead`` (the controller also
         weighs the flat action strictly best by one step on the high level's values, default
         :data:`~mdpdsl.bilevel.exact.CONTROLLER_LOOKAHEAD`: it can only raise its value).
     """
@@ -96,8 +97,8 @@ class BiLevel:
 
     def __init__(self, model_ir: ir.ModelIR, fidelity: str = "exact", flat_model: Optional[CompiledModel] = None,
                  backend: str = "backward", max_iter: Optional[int] = None, executor: Optional[Executor] = None,
-                 exits="auto", engine: str = "auto", alternatives: Optional[int] = None, weigh_ties: bool = False,
-                 lookahead: Optional[bool] = None):
+                 exits="auto", engine: str = "auto", alternatives: Optional[int] = None,
+                 weigh_ties: Optional[bool] = None, lookahead: Optional[bool] = None):
         if fidelity not in FIDELITIES:
             from ..errors import suggest
 
@@ -143,6 +144,10 @@ class BiLevel:
         if isinstance(alternatives, bool) or not isinstance(alternatives, (int, np.integer)) or alternatives < 0:
             raise MdpdslError(Diagnostic("E703", f"alternatives must be a whole number >= 0, not {alternatives!r}"))
         self.alternatives = int(alternatives)
+        if weigh_ties is None:
+            from .exact import weigh_ties_by_default
+
+            weigh_ties = self.ir.clock is not None and weigh_ties_by_default(self.nZ * self.n_contexts)
         self.weigh_ties = bool(weigh_ties)  # see docs/bilevel.md, "The controller"
         if lookahead is None:
             from .exact import CONTROLLER_LOOKAHEAD

@@ -54,7 +54,8 @@ import numpy as np
 from ..errors import Diagnostic, MdpdslError
 from .structure import FINISH
 
-__all__ = ["EXITS", "ExactLow", "flat_step", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
+__all__ = ["EXITS", "ExactLow", "CONTROLLER_ALTERNATIVES", "CONTROLLER_LOOKAHEAD", "TIES_MAX_KEYS",
+           "weigh_ties_by_default", "flat_step", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
            "DENSE_BYTES_PER_KEY", "dense_limit", "THEN", "ExactView", "telemetry_strides"]
 
 #: What a target's leg counts once nothing more of the target can be collected: the finish value
@@ -79,6 +80,16 @@ CONTROLLER_ALTERNATIVES = 1
 #: value).  It catches what the options' policies cannot see (a move tied for the leg but not for the
 #: mission; a detour the next legs pay for) at about twice the controller's evaluation time.
 CONTROLLER_LOOKAHEAD = True
+#: The controller weighs tied moves (``weigh_ties``) by default on splits of up to this many high-level keys
+#: (telemetry states x target contexts, about the flat model's states): there it costs ~0-30 % more evaluation
+#: time, while on large grids, where many moves tie, it multiplies the controller's states (``rover_targets``
+#: with 5 targets: 12.5 s instead of 8.7 s to evaluate).
+TIES_MAX_KEYS = 1 << 20
+
+
+def weigh_ties_by_default(n_keys: int) -> bool:
+    """Whether the controller of a split of ``n_keys`` keys weighs tied moves unless told (:data:`TIES_MAX_KEYS`)."""
+    return n_keys <= TIES_MAX_KEYS
 #: Bytes per key of a dense high-level table (value, best) plus the controller's memo (value, decision).
 DENSE_BYTES_PER_KEY = 24
 

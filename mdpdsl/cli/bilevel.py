@@ -46,6 +46,15 @@ class SolvedMission:
     timings: dict
 
 
+def _ties_choice(args) -> Optional[bool]:
+    """``--weigh-ties`` / ``--no-weigh-ties``, or None (the split's default) when neither is given."""
+    if getattr(args, "weigh_ties", False):
+        return True
+    if getattr(args, "no_weigh_ties", False):
+        return False
+    return None
+
+
 def derive_and_solve(args, mir, backend: Optional[str] = None) -> SolvedMission:
     """Derive the decomposition with the executor the command line names, solve both levels, close the executor.
 
@@ -64,7 +73,7 @@ def derive_and_solve(args, mir, backend: Optional[str] = None) -> SolvedMission:
         alt = getattr(args, "alternatives", None)
         bl = derive(mir, fidelity=args.fidelity or "exact", backend=backend or "backward",
                     max_iter=getattr(args, "max_iter", None), executor=executor,
-                    weigh_ties=bool(getattr(args, "weigh_ties", False)),
+                    weigh_ties=_ties_choice(args),
                     lookahead=not getattr(args, "no_lookahead", False),
                     **({} if alt is None else {"alternatives": alt}))
         return SolvedMission(bl, bl.solve())

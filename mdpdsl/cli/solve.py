@@ -107,9 +107,13 @@ def _add_alternatives_arg(p) -> None:
     p.add_argument("--alternatives", type=nonnegative_int, default=None, metavar="N",
                    help="with --bilevel: options besides its best one the exact controller weighs at every step "
                         "(default 1; more can only raise its value, and costs more states)")
-    p.add_argument("--weigh-ties", action="store_true",
-                   help="with --bilevel: the exact controller also weighs every move as good as its best option's "
-                        "by one step (can only raise its value; on grids it costs several times the states)")
+    ties = p.add_mutually_exclusive_group()
+    ties.add_argument("--weigh-ties", action="store_true",
+                      help="with --bilevel: the exact controller also weighs every move as good as its best "
+                           "option's by one step (can only raise its value; on large grids it costs several times "
+                           "the states; default: on for splits of up to 2^20 keys)")
+    ties.add_argument("--no-weigh-ties", action="store_true",
+                      help="with --bilevel: the exact controller does not weigh tied moves, whatever the size")
     p.add_argument("--no-lookahead", action="store_true",
                    help="with --bilevel: the exact controller does not weigh the move best by one step on the "
                         "high level's values (by default it does: it can only raise its value, at about twice "
@@ -124,7 +128,7 @@ def cmd_solve(args) -> int:
     from ..solvers.registry import choose_backend, get_backend, solve
 
     refuse_without(args, "--bilevel", "fidelity", "executor", "scheduler", "audit", "alternatives", "weigh_ties",
-                   "no_lookahead")
+                   "no_weigh_ties", "no_lookahead")
     refuse_without(args, "--audit", "audit_min_value")
     if not args.bilevel and args.backend in MPI_BACKENDS:
         return solve_mpi(args, report_solve)
@@ -215,7 +219,7 @@ def cmd_simulate(args) -> int:
     from ..simulate import simulate
     from ..solvers.registry import solve
 
-    refuse_without(args, "--bilevel", "fidelity", "alternatives", "weigh_ties", "no_lookahead")
+    refuse_without(args, "--bilevel", "fidelity", "alternatives", "weigh_ties", "no_weigh_ties", "no_lookahead")
     mir = check_file(args.file, parse_params(args.param))
     if args.bilevel:  # the controller is simulated on the model text: no flat matrices needed
         return simulate_bilevel(args, mir)

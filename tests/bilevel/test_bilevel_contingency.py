@@ -36,6 +36,8 @@ CASES = [
     (EXAMPLES / "helicopter.mdp", {"TARGETS": 6, "T": 30, "B": 8, "WIND": 0.3}),
     (MISSIONS / "windy_search.mdp", {"WIND": 0.3}),
     (MISSIONS / "heli_graph.mdp", {"SAMPLE_OK": 0.5, "FAIL": 0.2}),
+    (MISSIONS / "orbit_inspect.mdp", {"F": 6, "T": 28}),
+    (MISSIONS / "mars_cache.mdp", {"CORE_OK": 0.5, "SEAL_OK": 0.65, "SEAL_LOSS": 0.15, "BACK": 0.2}),
 ]
 IDS = [f"{p.stem}-{'-'.join(f'{k}{v}' for k, v in q.items()) or 'defaults'}" for p, q in CASES]
 
@@ -71,11 +73,13 @@ def test_moves_tied_for_the_leg_are_weighed_by_what_follows():
     # the initial distribution from 0.9941 to 0.9996, and can only raise the controller's value.  (The default
     # lookahead does not see it: the two moves tie on the high level's values too.)
     mir = mdpdsl.check_file(MISSIONS / "patrol.mdp", {"T": 34, "B": 18})
-    plain = derive(mir)
+    plain = derive(mir, weigh_ties=False)
     plain.solve()
     a0 = plain.audit(60, seed=3)
     assert a0.init_ratio < 0.995
-    bl = derive(mir, weigh_ties=True)
+    bl = derive(mir)  # a small split: weighs ties by default
+    assert bl.weigh_ties
+    assert not derive(mdpdsl.check_file(EXAMPLES / "rover_targets.mdp", {"TARGETS": 5})).weigh_ties  # 8 M keys
     bl.solve()
     a1 = bl.audit(60, seed=3)
     assert a1.init_ratio >= 0.999 and a1.mean_ratio >= 0.995 and a1.worst_ratio >= 0.9
@@ -209,11 +213,11 @@ def test_the_lookahead_takes_the_move_no_option_takes(tmp_path):
     # the one-step lookahead on the high level's values weighs north.  Without it the worst of 300 audited
     # states is 0.70 of the optimum; with it every one is at the optimum, and no state's value is lower.
     mir = mdpdsl.check_file(MISSIONS / "windy_search.mdp", {"WIND": 0.3})
-    plain = derive(mir, lookahead=False)
+    plain = derive(mir, lookahead=False, weigh_ties=False)
     plain.solve()
     a0 = plain.audit(300, seed=7)
     assert a0.worst_ratio < 0.9
-    bl = derive(mir)
+    bl = derive(mir, weigh_ties=False)
     assert bl.lookahead
     bl.solve()
     a1 = bl.audit(300, seed=7)
@@ -221,11 +225,12 @@ def test_the_lookahead_takes_the_move_no_option_takes(tmp_path):
     assert np.all(a1.controller >= a0.controller - 1e-9 * np.maximum(1.0, np.abs(a0.controller)))
     state = "x=1,y=0,hp=2,t=16,found[3]=true,found[4]=true"
     assert bl.value(state) > plain.value(state) + 1.0
-    back = derive(mir, lookahead=False).load(bl.save(tmp_path / "m.npz"))
-    assert back.lookahead  # the mission keeps the controller it was solved with
+    back = derive(mir, lookahead=False, weigh_ties=True).load(bl.save(tmp_path / "m.npz"))
+    assert back.lookahead and not back.weigh_ties  # the mission keeps the controller it was solved with
     assert abs(back.plan(state).value - bl.value(state)) <= 1e-9 * max(1.0, abs(bl.value(state)))
-    r = _cli("solve", MISSIONS / "windy_search.mdp", "--no-lookahead")
-    assert r.returncode != 0 and "E804" in r.stderr and "--no-lookahead only applies with --bilevel" in r.stderr
+    for flag in ("--no-lookahead", "--no-weigh-ties"):
+        r = _cli("solve", MISSIONS / "windy_search.mdp", flag)
+        assert r.returncode != 0 and "E804" in r.stderr and f"{flag} only applies with --bilevel" in r.stderr
 
 
 def test_alternatives_is_checked():
