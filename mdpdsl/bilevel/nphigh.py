@@ -668,9 +668,23 @@ def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
             add(s, np.full(s.size, NC + a, dtype=_I64))
             seen[s, a] = True
     if Dm.ties or Dm.lookahead:
-        gv = _greedy_values(Dm, V, m, steps)
-        gb = gv[rows, np.maximum(ab, 0)]
-        tol = TIE_TOLERANCE * np.maximum(1.0, np.abs(gb))
+        _greedy_candidates(Dm, V, steps, has, ab, seen, add)
+    state = np.concatenate([p[0] for p in parts])
+    ranks = np.concatenate([p[1] for p in parts])
+    decs = np.concatenate([p[2] for p in parts]).astype(_I64)
+    srt = np.lexsort((ranks, state))
+    return state[srt], ranks[srt], decs[srt]
+
+
+def _greedy_candidates(Dm, V, steps, has, ab, seen, add) -> None:
+    """The candidates :func:`_ctrl_candidates` adds by the one-step values on the high level's values (``ab``:
+    the best's flat action, ``seen``: the flat actions already candidates): with ``Dm.ties`` every other action
+    at least as good, then with ``Dm.lookahead`` the first strictly largest above it unless already one."""
+    NC, A, m = int(Dm.NC), int(Dm.n_actions), has.size
+    rows = np.arange(m)
+    gv = _greedy_values(Dm, V, m, steps)
+    gb = gv[rows, np.maximum(ab, 0)]
+    tol = TIE_TOLERANCE * np.maximum(1.0, np.abs(gb))
     if Dm.ties:
         for a in range(A):
             s = np.flatnonzero(has & ~seen[:, a] & (gv[:, a] >= gb - tol))
@@ -683,11 +697,6 @@ def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
         s = np.flatnonzero(has & (above[rows, ga] > -np.inf) & ~seen[rows, ga])
         if s.size:
             add(s, NC + ga[s].astype(_I64))
-    state = np.concatenate([p[0] for p in parts])
-    ranks = np.concatenate([p[1] for p in parts])
-    decs = np.concatenate([p[2] for p in parts]).astype(_I64)
-    srt = np.lexsort((ranks, state))
-    return state[srt], ranks[srt], decs[srt]
 
 
 def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, starts):

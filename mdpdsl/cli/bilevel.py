@@ -123,7 +123,8 @@ def solve_bilevel(args, mir) -> int:
     eval_seconds = time.perf_counter() - t0
     info = {
         "model": mir.name, "backend": f"bilevel-{bl.fidelity}", "fidelity": bl.fidelity,
-        **({"engine": bl.engine} if bl.fidelity == "exact" else {}),
+        **({"engine": bl.engine, "controller": {"alternatives": bl.alternatives, "lookahead": bl.lookahead,
+                                                 "weigh_ties": bl.weigh_ties}} if bl.fidelity == "exact" else {}),
         "value_at_init": value, "hl_value_at_init": bl.hl_value_at_init(),
         **{k: round(v, 6) for k, v in timings.items()}, "evaluation_seconds": round(eval_seconds, 6),
         "low_level_solves": bl.stats["low_level_solves"], "high_level_states": int(bl.high.codes.size),
@@ -148,6 +149,10 @@ def solve_bilevel(args, mir) -> int:
     print(f"{mir.name}: bi-level ({how}) solved in {timings['solve_seconds']:.3f} s "
           f"(low levels {timings['low_level_seconds']:.3f} s, high level {timings['high_level_seconds']:.3f} s)")
     print(f"value at the initial distribution: {value:.10g} (exact, the controller on the flat model)")
+    if bl.fidelity == "exact":
+        weighs = [f"{bl.alternatives} other option{'s' if bl.alternatives != 1 else ''}"]
+        weighs += ["the one-step lookahead"] * bl.lookahead + ["tied moves"] * bl.weigh_ties
+        print(f"controller: re-decides at every step, weighing {', '.join(weighs)}")
     print(f"high-level estimate: {info['hl_value_at_init']:.10g}; {info['high_level_states']:,} decision points; "
           f"flat model {info['flat_states']:,} states (not built)")
     if args.at is not None:
