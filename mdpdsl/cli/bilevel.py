@@ -46,6 +46,15 @@ class SolvedMission:
     timings: dict
 
 
+def _ties_choice(args) -> Optional[bool]:
+    """``--weigh-ties`` / ``--no-weigh-ties``, or None (the split's default) when neither is given."""
+    if getattr(args, "weigh_ties", False):
+        return True
+    if getattr(args, "no_weigh_ties", False):
+        return False
+    return None
+
+
 def derive_and_solve(args, mir, backend: Optional[str] = None) -> SolvedMission:
     """Derive the decomposition with the executor the command line names, solve both levels, close the executor.
 
@@ -64,7 +73,8 @@ def derive_and_solve(args, mir, backend: Optional[str] = None) -> SolvedMission:
         alt = getattr(args, "alternatives", None)
         bl = derive(mir, fidelity=args.fidelity or "exact", backend=backend or "backward",
                     max_iter=getattr(args, "max_iter", None), executor=executor,
-                    weigh_ties=bool(getattr(args, "weigh_ties", False)),
+                    weigh_ties=_ties_choice(args),
+                    lookahead=not getattr(args, "no_lookahead", False),
                     **({} if alt is None else {"alternatives": alt}))
         return SolvedMission(bl, bl.solve())
     finally:
@@ -113,7 +123,8 @@ def solve_bilevel(args, mir) -> int:
     eval_seconds = time.perf_counter() - t0
     info = {
         "model": mir.name, "backend": f"bilevel-{bl.fidelity}", "fidelity": bl.fidelity,
-        **({"engine": bl.engine} if bl.fidelity == "exact" else {}),
+        **({"engine": bl.engine, "controller": {"alternatives": bl.alternatives, "lookahead": bl.lookahead,
+                                                 "weigh_ties": bl.weigh_ties}} if bl.fidelity == "exact" else {}),
         "value_at_init": value, "hl_value_at_init": bl.hl_value_at_init(),
         **{k: round(v, 6) for k, v in timings.items()}, "evaluation_seconds": round(eval_seconds, 6),
         "low_level_solves": bl.stats["low_level_solves"], "high_level_states": int(bl.high.codes.size),
@@ -138,6 +149,10 @@ def solve_bilevel(args, mir) -> int:
     print(f"{mir.name}: bi-level ({how}) solved in {timings['solve_seconds']:.3f} s "
           f"(low levels {timings['low_level_seconds']:.3f} s, high level {timings['high_level_seconds']:.3f} s)")
     print(f"value at the initial distribution: {value:.10g} (exact, the controller on the flat model)")
+    if bl.fidelity == "exact":
+        weighs = [f"{bl.alternatives} other option{'s' if bl.alternatives != 1 else ''}"]
+        weighs += ["the one-step lookahead"] * bl.lookahead + ["tied moves"] * bl.weigh_ties
+        print(f"controller: re-decides at every step, weighing {', '.join(weighs)}")
     print(f"high-level estimate: {info['hl_value_at_init']:.10g}; {info['high_level_states']:,} decision points; "
           f"flat model {info['flat_states']:,} states (not built)")
     if args.at is not None:
