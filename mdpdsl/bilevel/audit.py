@@ -11,7 +11,9 @@ therefore
    set*: the non-terminal states of the full state product (every component
    over its whole domain, so off-nominal combinations are included) with
    ``V*(s) > min_value`` — states worth next to nothing make ratios
-   meaningless (default ``min_value``: 1 % of the largest ``V*``);
+   meaningless (default ``min_value``: 1, the issue's "V* > 1", or 1 % of the
+   largest ``V*`` when that is smaller — a mission worth little in all is
+   audited on its states worth more than next to nothing);
 3. computes the controller's exact expected return from each
    (:meth:`BiLevel.values`, not a simulation) and reports the ratios to
    ``V*``: mean, worst (with its state), the share within 1 %, and the ratio
@@ -134,7 +136,7 @@ def audit(bl, n: int = 200, seed: int = 0, *, min_value: Optional[float] = None,
     seed:
         Seed of the state sample.
     min_value:
-        Audit only states with ``V* > min_value`` (default: 1 % of the largest ``V*``).
+        Audit only states with ``V* > min_value`` (default: 1, or 1 % of the largest ``V*`` if smaller).
     max_memory:
         Bytes the flat solve may use (default: 80 % of RAM); ``E601`` above.
     flat:
@@ -150,7 +152,7 @@ def audit(bl, n: int = 200, seed: int = 0, *, min_value: Optional[float] = None,
         V = np.asarray(flat, dtype=np.float64)
     t1 = time.perf_counter()
     if min_value is None:
-        min_value = 0.01 * float(max(np.max(V), 0.0))
+        min_value = min(1.0, 0.01 * float(max(np.max(V), 0.0)))
     live = V > min_value
     live &= ~_terminal_codes(bl, np.flatnonzero(live), V.size)
     cand = np.flatnonzero(live)

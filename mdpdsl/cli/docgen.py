@@ -64,7 +64,7 @@ def _option_rows(p: argparse.ArgumentParser) -> list[str]:
         else:
             name = f"`{a.metavar or a.dest}`"
         help_text = (a.help or "") if a.help is not argparse.SUPPRESS else ""
-        if "%(" in help_text:
+        if "%" in help_text:  # argparse formats every help string: '%%' is a percent sign
             help_text = help_text % {"default": a.default, "prog": p.prog}
         extra = []
         if a.choices and a.option_strings:

@@ -77,8 +77,8 @@ def _register_solve(sub) -> None:
                    help="with --bilevel: also solve the flat model exactly and compare the controller's exact "
                         "value with the optimum from N random non-terminal states (--seed picks them)")
     p.add_argument("--audit-min-value", type=float, default=None, metavar="V",
-                   help="with --audit: audit only states whose optimum exceeds V (default: 1%% of the "
-                        "largest optimum)")
+                   help="with --audit: audit only states whose optimum exceeds V (default: 1, or 1%% of the "
+                        "largest optimum if that is smaller)")
 
 
 def _register_simulate(sub) -> None:
