@@ -36,6 +36,7 @@ import numpy as np
 from .. import ir
 from ..errors import Diagnostic, MdpdslError
 from ..lower import Lowering
+from ..lower.llvmpages import release_llvm_pages
 from ..model import CompiledModel
 from .highlevel import HighLevel, Transitions, concat_ranges, pack_transitions
 from .lowlevel import LowLevel, solve_low_level
@@ -347,13 +348,17 @@ class BiLevel:
             if exact:
                 from .exact import flat_step, solve_target, solve_variants
 
+                # Each phase loads its kernels from numba's cache, which maps much of LLVM's code back in:
+                # dropped again before the next phase allocates (see :mod:`mdpdsl.lower.llvmpages`).
                 F, goals = flat_step(self)
+                release_llvm_pages()
                 if isinstance(ex, ThreadPoolExecutor):
                     lows = list(ex.map(lambda k: solve_target(self, F, goals, k), ks))
                 else:
                     lows = self._remote_lows(ks, ex, exact)
                 pool = ex if isinstance(ex, ThreadPoolExecutor) else None
                 lows = lows + solve_variants(self, F, lows, pool)
+                release_llvm_pages()
                 from .structure import low_level_ir
 
                 specs = {}
@@ -378,9 +383,11 @@ class BiLevel:
             from .exact import ExactView, build_high_level
 
             self.exact = build_high_level(self, F, lows)
+            release_llvm_pages()
             t_opt = time.perf_counter()
             self.high = ExactView(self)
             self.exact.ensure(self.keys_of_codes(self.roots()))
+            release_llvm_pages()
             self.stats["option_seconds"] = t_opt - t1
         else:
             self._build_fidelity_tables()
@@ -574,7 +581,9 @@ class BiLevel:
         """Exact expected discounted return of the bi-level controller on the flat model (not a sample)."""
         self._require_solved()
         if self.exact is not None:
-            return float(np.mean(self.exact.controller_values(self.keys_of_codes(self.roots()))))
+            values = self.exact.controller_values(self.keys_of_codes(self.roots()))
+            release_llvm_pages()  # the evaluation loaded the controller's kernels (see solve)
+            return float(np.mean(values))
         from .control import evaluate_controller
 
         return evaluate_controller(self)
@@ -594,7 +603,9 @@ class BiLevel:
         self._require_solved()
         codes = np.atleast_1d(np.asarray(codes, dtype=np.int64))
         if self.exact is not None:
-            return np.asarray(self.exact.controller_values(self.keys_of_codes(codes)))
+            values = np.asarray(self.exact.controller_values(self.keys_of_codes(codes)))
+            release_llvm_pages()  # the evaluation loaded the controller's kernels (see solve)
+            return values
         from .control import evaluate_controller
 
         return np.array([evaluate_controller(self, np.array([c]), np.array([1.0])) for c in codes])
@@ -762,6 +773,7 @@ def run_low_level_job(job: LowLevelJob):
 
         bl = BiLevel(mir, backend=job.backend, max_iter=job.max_iter, exits=tuple(job.exits))
         F, goals = flat_step(bl)
+        release_llvm_pages()  # as in BiLevel.solve
         return solve_target(bl, F, goals, job.target)
     low = solve_low_level(dec, job.target, backend=job.backend, max_iter=job.max_iter)
     low.spec = _Target(job.target)

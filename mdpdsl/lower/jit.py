@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Callable, Optional, Sequence
 import numpy as np
 
 from .. import cache
+from .llvmpages import release_llvm_pages
 
 if TYPE_CHECKING:
     from . import codegen
@@ -175,6 +176,10 @@ def prepare_numba() -> None:
     a short command).  The kernels call no BLAS: the probe is answered "no" for
     that moment only.  numba's linear algebra still imports scipy when first
     used; only its ``np.convolve``/``np.correlate`` use a plain loop instead of BLAS.
+
+    Then llvmlite's clean library pages leave the resident set
+    (:func:`~mdpdsl.lower.llvmpages.release_llvm_pages`): LLVM's set-up made
+    most of its ~80 MB of code resident, and little of it is used again.
     """
     global _NUMBA_READY
     with _LOCK:
@@ -192,6 +197,7 @@ def prepare_numba() -> None:
             if probe and sys.modules.get(blas, False) is None:
                 del sys.modules[blas]
         _NUMBA_READY = True
+        release_llvm_pages()
 
 
 def _forget(key: int) -> Callable:

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
 from ..files import atomic_write, make_directory
+from ..lower.llvmpages import release_llvm_pages
 from ..policy import LayerValues, Policy
 
 __all__ = ["solve_streamed"]
@@ -54,6 +55,8 @@ def solve_streamed(low, model_ir, *, keep: str = "auto", keep_layers=(), actions
         for t in range(hi_t - 1, lo_t - 1, -1):
             buf, base = _successor_buffer(live, [int(u) for u in reaches[t] if u != t], n_layers, L)
             V_t, pol_t = _backup_layer(block, t - lo_t, L, gamma, buf, base, small, model_ir)
+            if done == 0 and not small:  # the first layer loaded the kernels from numba's cache
+                release_llvm_pages()
             live[t] = V_t
             if t in wanted:
                 kept[t] = V_t
