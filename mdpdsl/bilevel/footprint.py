@@ -4,10 +4,11 @@ The ``exact`` fidelity (:mod:`.exact`) keeps, per process:
 
 - the interpreter, numpy and, with the numba engine (:mod:`.engines`), numba with its LLVM (a fixed base,
   :data:`NUMPY_PROCESS_BASE_BYTES` for the numpy engine, whose low levels are solved a block of clock
-  layers at a time, counted too; :data:`PROCESS_BASE_BYTES` for numba: the peak resident set of ``mdpdsl solve
-  --bilevel`` on the smallest example is 165-220 MB with a warm numba cache, depending on the
-  machine, ~110 MB of it numba and LLVM; the base is set between the two; the exact fidelity
-  imports neither scipy nor networkx);
+  layers at a time, counted too; :data:`PROCESS_BASE_BYTES` for numba: what numba's set-up leaves
+  resident once llvmlite's clean library pages are released (:mod:`mdpdsl.lower.llvmpages`), plus the
+  LLVM code a phase's cached kernel loads map back in until the next release; and never less than
+  :data:`NUMBA_SETUP_PEAK_BYTES`, the resident set while numba is set up, before the release; the
+  exact fidelity imports neither scipy nor networkx);
 - the factored flat step (:class:`~.kernels.FlatStep`): per telemetry state
   ``z``, action ``a``, outcome ``i`` and digit ``v`` a probability, the next
   telemetry index and every target's next digit, plus rewards, masks and event
@@ -41,10 +42,16 @@ import numpy as np
 
 from ..ir import outcome_slots
 
-__all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "NUMPY_PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2", "KEY_BYTES_STOCHASTIC", "KEY_BYTES_DETERMINISTIC"]
+__all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "NUMBA_SETUP_PEAK_BYTES", "NUMPY_PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2", "KEY_BYTES_STOCHASTIC", "KEY_BYTES_DETERMINISTIC"]
 
-#: Resident memory of a process that has imported the bi-level kernels (interpreter, numpy, numba, LLVM).
-PROCESS_BASE_BYTES = 190 << 20
+#: Resident memory of a numba-engine process at its peak, its data aside (interpreter, numpy, numba, LLVM):
+#: ~85 MB after numba's set-up and the release of llvmlite's clean pages, and up to ~40-50 MB of LLVM's code
+#: mapped back by the cached kernel loads of the phase the peak falls in (``python bench/llvm_pages_bench.py``;
+#: both depend on the page cache).
+PROCESS_BASE_BYTES = 130 << 20
+#: The resident set while numba is set up, before llvmlite's pages are released (LLVM's static constructors
+#: make most of its library resident: 180-190 MB measured), the least a numba-engine solve peaks at.
+NUMBA_SETUP_PEAK_BYTES = 195 << 20
 #: The same with the numpy engine (:mod:`.engines`): the interpreter, numpy and the compiler, no numba.
 NUMPY_PROCESS_BASE_BYTES = 40 << 20
 #: The numpy engine's low levels are solved a block of clock layers at a time: (state, action, outcome)
@@ -139,4 +146,6 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
         "high level tables": tables,
         "peak while solving": max(fill, exits_peak, build, blocks),
     }
+    if not numpy_engine:  # a small split peaks while numba is set up, not later
+        parts["numba's set-up, beyond the rest"] = max(0.0, NUMBA_SETUP_PEAK_BYTES - sum(parts.values()))
     return {k: int(v) for k, v in parts.items()}

@@ -7,7 +7,8 @@ outcomes per action — all known from the IR before lowering.  They are upper
 bounds for the transition arrays (every action counted as available) and
 leave out the Python interpreter and imported libraries (~80 MB), except
 the bi-level estimate (:mod:`mdpdsl.bilevel.footprint`), which counts the
-process as a whole: numba and its LLVM alone are ~150 MB.
+process as a whole (numba and its LLVM: ~50-100 MB at a solve's peak, up to
+~150 MB while numba is set up).
 """
 
 from __future__ import annotations
