@@ -2,8 +2,9 @@
 
 Both implement the same functions on the same data (:mod:`.layout`) with the same arithmetic, in the
 same order, so they give the same values and decisions to the last bit (tested).  numba costs a fixed
-~0.5 s and ~110 MB per process (importing it, setting up its registries, loading each cached kernel),
-which on a small split is most of the solve; the numpy engine, vectorised over clock layers, costs
+~0.5 s per process (importing it, setting up its registries, loading each cached kernel) and ~50-130 MB
+(LLVM's library code, most of it released again: :mod:`mdpdsl.lower.llvmpages`), which on a small split
+is most of the solve; the numpy engine, vectorised over clock layers, costs
 nothing to start but more per state.  ``auto`` takes numpy while the split is small (see
 :func:`choose_engine`).
 """
