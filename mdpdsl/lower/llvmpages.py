@@ -4,8 +4,9 @@ Loading ``libllvmlite.so`` (numba's LLVM) runs LLVM's static constructors,
 which are spread over its ~80 MB of machine code.  When the file is wholly in
 the page cache (a fresh install, or any machine that ran numba lately) the
 kernel's fault-around maps most of it into the process: importing numba then
-makes ~110 MB resident, ~100 MB of it this library's clean pages, though
-loading cached kernels later uses a small part of it.  Those pages count in
+adds ~110 MB to the resident set, ~105 MB of it this library's clean pages,
+though loading cached kernels later touches a part of it (~40-50 MB mapped
+back per phase of a solve).  Those pages count in
 the process's resident set, and so in its peak (``ru_maxrss``) and in the
 memory a solve is allowed (``E601``).
 
