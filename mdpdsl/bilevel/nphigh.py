@@ -571,14 +571,45 @@ def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
 
 def _all_steps(Dm, Op, St, keys):
     """Every available flat action's step at the non-terminal ``keys``: per action ``a`` the states where it is
-    available (indices into ``keys``) and their :func:`_steps`."""
-    nZ, NC, K = int(Dm.nZ), int(Dm.NC), int(Dm.K)
-    z = keys % nZ
-    dig = _digits(St, K, keys // nZ)
+    available (indices into ``keys``) and their steps, as :func:`_steps` gives them (all actions at once, as
+    ``(states, actions)`` matrices: the same integer and floating-point operations element by element)."""
+    nZ, K, A = int(Dm.nZ), int(Dm.K), int(Dm.n_actions)
+    z, c = keys % nZ, keys // nZ
+    D = _digit_matrix(St, K, c)
+    ar = np.arange(A)
+    owned = St.owner >= 0
+    ow = np.maximum(St.owner, 0)
+    zc = z[:, None]
+    v = np.where(owned, D[:, ow], 0)
+    avail = St.avail[zc, ar, v]
+    rew = St.r0[z].astype(np.float64)
+    row = St.rrow[z]
+    paid = row >= 0
+    row = np.maximum(row, 0)
+    for j in range(K):  # the kernel adds the targets' rewards one after another
+        rew = np.where(paid, rew + St.rrv[row, j, D[:, j:j + 1]], rew)
+    touch = St.touch[z]
+    shared = bool((touch & ~owned).any())
+    n_out = int(Dm.n_out)
+    okey = np.empty((keys.size, A, n_out), dtype=_I64)
+    oprob = np.empty((keys.size, A, n_out))
+    for i in range(n_out):
+        p = St.pp[zc, ar, i, v]
+        z2 = St.pz[zc, ar, i, v].astype(_I64)
+        nxt = c[:, None] + St.cstride[ow] * (St.pg[zc, ar, i, ow, v].astype(_I64) - v)
+        if shared:
+            other = np.zeros(nxt.shape, dtype=_I64)
+            for j in range(K):
+                other += St.cstride[j] * St.pg[zc, ar, i, j, D[:, j:j + 1]].astype(_I64)
+            nxt = np.where(owned, nxt, other)
+        nxt = np.where(touch, nxt, c[:, None])
+        okey[:, :, i] = np.where(St.term_z[z2], -1, nxt * nZ + z2)
+        oprob[:, :, i] = p
     out = []
-    for a in range(int(Dm.n_actions)):
-        sel = np.flatnonzero(St.avail[z, a, _action_v(St, dig, a, keys.size)])
-        out.append((sel, *_steps(Dm, Op, St, keys[sel], np.full(sel.size, NC + a, dtype=_I64))))
+    for a in range(A):
+        sel = np.flatnonzero(avail[:, a])
+        pa = oprob[sel, a]
+        out.append((sel, okey[sel, a], pa, pa > 0.0, rew[sel, a], np.full(sel.size, a, dtype=_I64)))
     return out
 
 
