@@ -570,9 +570,9 @@ def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
 
 
 def _all_steps(Dm, Op, St, keys):
-    """Every available flat action's step at the non-terminal ``keys``: per action ``a`` the states where it is
-    available (indices into ``keys``) and their steps, as :func:`_steps` gives them (all actions at once, as
-    ``(states, actions)`` matrices: the same integer and floating-point operations element by element)."""
+    """Every flat action's step at the non-terminal ``keys``, as :func:`_steps` gives them, all actions at once
+    (the same integer and floating-point operations element by element): ``avail`` (states, actions), the
+    successors ``okey`` and probabilities ``oprob`` (states, actions, outcomes) and the rewards (states, actions)."""
     nZ, K, A = int(Dm.nZ), int(Dm.K), int(Dm.n_actions)
     z, c = keys % nZ, keys // nZ
     D = _digit_matrix(St, K, c)
@@ -605,32 +605,31 @@ def _all_steps(Dm, Op, St, keys):
         nxt = np.where(touch, nxt, c[:, None])
         okey[:, :, i] = np.where(St.term_z[z2], -1, nxt * nZ + z2)
         oprob[:, :, i] = p
-    out = []
-    for a in range(A):
-        sel = np.flatnonzero(avail[:, a])
-        pa = oprob[sel, a]
-        out.append((sel, okey[sel, a], pa, pa > 0.0, rew[sel, a], np.full(sel.size, a, dtype=_I64)))
-    return out
+    return avail, okey, oprob, rew
 
 
 def _step_successors(steps):
-    """The successor keys (with repeats) of :func:`_all_steps`'s steps that do not end the flat model."""
-    got = [okey[ok & (okey >= 0)] for _sel, okey, _p, ok, _r, _a in steps]
-    return np.concatenate(got) if got else np.zeros(0, dtype=_I64)
+    """The successor keys (with repeats) of :func:`_all_steps`'s steps that do not end the flat model, action by
+    action (the states in order within each)."""
+    if steps is None:
+        return np.zeros(0, dtype=_I64)
+    avail, okey, oprob, _rew = steps
+    sel = avail.T
+    k = okey.transpose(1, 0, 2)[sel]
+    p = oprob.transpose(1, 0, 2)[sel]
+    return k[(p > 0.0) & (k >= 0)]
 
 
-def _greedy_values(Dm, V, m, steps):
-    """``r + gamma * sum p V(s')`` of every flat action at each of ``m`` states by the high level's values
-    (``(m, actions)``, -inf where not available), summed over the outcomes in order as the kernel's
+def _greedy_values(Dm, V, steps):
+    """``r + gamma * sum p V(s')`` of every flat action at each state by the high level's values
+    (``(states, actions)``, -inf where not available), summed over the outcomes in order as the kernel's
     ``_greedy_q``."""
-    out = np.full((m, len(steps)), -np.inf)
-    for a, (sel, okey, oprob, ok, rew, _act) in enumerate(steps):
-        acc = np.zeros(sel.size)
-        for i in range(okey.shape[1]):
-            use = ok[:, i] & (okey[:, i] >= 0)
-            acc = acc + np.where(use, oprob[:, i] * V[np.where(use, okey[:, i], 0)], 0.0)
-        out[sel, a] = rew + Dm.gamma * acc
-    return out
+    avail, okey, oprob, rew = steps
+    acc = np.zeros(avail.shape)
+    for i in range(okey.shape[2]):
+        use = avail & (oprob[:, :, i] > 0.0) & (okey[:, :, i] >= 0)
+        acc = acc + np.where(use, oprob[:, :, i] * V[np.where(use, okey[:, :, i], 0)], 0.0)
+    return np.where(avail, rew + Dm.gamma * acc, -np.inf)
 
 
 def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
@@ -713,7 +712,7 @@ def _greedy_candidates(Dm, V, steps, has, ab, seen, add) -> None:
     at least as good, then with ``Dm.lookahead`` the first strictly largest above it unless already one."""
     NC, A, m = int(Dm.NC), int(Dm.n_actions), has.size
     rows = np.arange(m)
-    gv = _greedy_values(Dm, V, m, steps)
+    gv = _greedy_values(Dm, V, steps)
     gb = gv[rows, np.maximum(ab, 0)]
     tol = TIE_TOLERANCE * np.maximum(1.0, np.abs(gb))
     if Dm.ties:
@@ -749,7 +748,7 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
         mn += frontier.size
         tkeys, tslot, skey, V, best, n, Lz = ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n,
                                                          frontier, Lz)
-        steps = _all_steps(Dm, Op, St, frontier) if Dm.ties or Dm.lookahead else []
+        steps = _all_steps(Dm, Op, St, frontier) if Dm.ties or Dm.lookahead else None
         succ = _step_successors(steps)
         if succ.size:  # the one-step values of every flat action read the high level there
             tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, succ)
