@@ -42,7 +42,8 @@ import numpy as np
 
 from ..ir import outcome_slots
 
-__all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "NUMBA_SETUP_PEAK_BYTES", "NUMPY_PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2", "KEY_BYTES_STOCHASTIC", "KEY_BYTES_DETERMINISTIC"]
+__all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "NUMBA_SETUP_PEAK_BYTES", "NUMPY_PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2",
+           "KEY_BYTES_STOCHASTIC", "KEY_BYTES_DETERMINISTIC", "DETERMINISTIC_KEYS_PER_TARGET_STATE"]
 
 #: Resident memory of a numba-engine process at its peak, its data aside (interpreter, numpy, numba, LLVM):
 #: ~85 MB after numba's set-up and the release of llvmlite's clean pages, and up to ~40-50 MB of LLVM's code
@@ -66,6 +67,10 @@ KEY_BYTES_STOCHASTIC = 8
 #: The same where every action has one outcome (fewer keys are visited: measured 1.3 bytes per key on
 #: rover_targets with 10 targets, 53.8 M keys, where the tables grew to ~85 MB).
 KEY_BYTES_DETERMINISTIC = 2
+#: A deterministic hashed split counts at most this many keys per telemetry state and target: measured, the
+#: high level and the controller reached 0.73 (``rover_targets`` K=10, T=20: 38 k of 54 M keys), 1.8 (K=5)
+#: and 1.1 (K=3) decision points per telemetry state, not a share of the keys.
+DETERMINISTIC_KEYS_PER_TARGET_STATE = 4
 #: Rows of the flat block evaluator alive at once while the flat step is filled (see ``exact.flat_step``),
 #: and the bytes each keeps per action and outcome.
 _BLOCK_ROWS = 1 << 18
@@ -130,8 +135,11 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     build = sum(sorted(cont, reverse=True)[:max(1, workers)]) * (28 + 12) + every * 3
     n_keys = nZ * float(np.prod(ys, dtype=np.float64))
     dense = dense_table(n_keys)
+    # A deterministic split reaches few of its keys when they are many (targets collected in order along
+    # paths): at most DETERMINISTIC_KEYS_PER_TARGET_STATE per telemetry state and target are counted.
+    reached = n_keys if branching else min(n_keys, DETERMINISTIC_KEYS_PER_TARGET_STATE * K * nZ)
     tables = DENSE_BYTES_PER_KEY * n_keys if dense \
-        else (16 << 20) + (KEY_BYTES_STOCHASTIC if branching else KEY_BYTES_DETERMINISTIC) * n_keys
+        else (16 << 20) + (KEY_BYTES_STOCHASTIC if branching else KEY_BYTES_DETERMINISTIC) * reached
     from .engines import choose_engine
 
     numpy_engine = choose_engine(engine, int(n_keys), dense) == "numpy"
