@@ -38,6 +38,7 @@ CASES = [
     (MISSIONS / "heli_graph.mdp", {"SAMPLE_OK": 0.5, "FAIL": 0.2}),
     (MISSIONS / "orbit_inspect.mdp", {"F": 6, "T": 28}),
     (MISSIONS / "mars_cache.mdp", {"CORE_OK": 0.5, "SEAL_OK": 0.65, "SEAL_LOSS": 0.15, "BACK": 0.2}),
+    (MISSIONS / "glider_vents.mdp", {}),
 ]
 IDS = [f"{p.stem}-{'-'.join(f'{k}{v}' for k, v in q.items()) or 'defaults'}" for p, q in CASES]
 
