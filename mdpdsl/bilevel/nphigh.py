@@ -152,9 +152,9 @@ def _eager_ends(Op, g, y, st, c, nZ):
     return owner, (base + Op.Ey[idx].astype(_I64) * st[owner]) * nZ + Op.Ez[idx], Op.Ew[idx]
 
 
-def _prim_table(Dm, St, z, c, D):
-    """The primitive steps at states ``(z, c)`` (digits ``D``), as ``(states, actions)`` matrices: available,
-    reward, and per outcome ``i`` the probability, next telemetry and next context (lists over ``i``)."""
+def _action_table(Dm, St, z, c, D):
+    """Every flat action's step at states ``(z, c)`` (digits ``D``), as ``(states, actions)`` matrices:
+    available, reward, and per outcome ``i`` the probability, next telemetry and next context (lists over ``i``)."""
     K, A = int(Dm.K), int(Dm.n_actions)
     ar = np.arange(A)
     owner = St.owner
@@ -162,7 +162,7 @@ def _prim_table(Dm, St, z, c, D):
     ow = np.maximum(owner, 0)
     zc = z[:, None]
     v = np.where(owned, D[:, ow], 0)
-    ok = St.pact[z] & St.avail[zc, ar, v]
+    avail = St.avail[zc, ar, v]
     r = St.r0[z].astype(np.float64)
     row = St.rrow[z]
     paid = row >= 0
@@ -182,7 +182,14 @@ def _prim_table(Dm, St, z, c, D):
                 other += St.cstride[j] * St.pg[zc, ar, i, j, D[:, j:j + 1]].astype(_I64)
             nxt = np.where(owned, nxt, other)
         cs.append(np.where(touch, nxt, c[:, None]))
-    return ok, r, ps, z2s, cs
+    return avail, r, ps, z2s, cs
+
+
+def _prim_table(Dm, St, z, c, D):
+    """The primitive steps at states ``(z, c)`` (digits ``D``), as :func:`_action_table` gives them, available
+    only where they are offered (the events)."""
+    avail, r, ps, z2s, cs = _action_table(Dm, St, z, c, D)
+    return St.pact[z] & avail, r, ps, z2s, cs
 
 
 # ---------------------------------------------------------------- the lazily built rows of the controller's options
@@ -573,39 +580,11 @@ def _all_steps(Dm, Op, St, keys):
     """Every flat action's step at the non-terminal ``keys``, as :func:`_steps` gives them, all actions at once
     (the same integer and floating-point operations element by element): ``avail`` (states, actions), the
     successors ``okey`` and probabilities ``oprob`` (states, actions, outcomes) and the rewards (states, actions)."""
-    nZ, K, A = int(Dm.nZ), int(Dm.K), int(Dm.n_actions)
+    nZ = int(Dm.nZ)
     z, c = keys % nZ, keys // nZ
-    D = _digit_matrix(St, K, c)
-    ar = np.arange(A)
-    owned = St.owner >= 0
-    ow = np.maximum(St.owner, 0)
-    zc = z[:, None]
-    v = np.where(owned, D[:, ow], 0)
-    avail = St.avail[zc, ar, v]
-    rew = St.r0[z].astype(np.float64)
-    row = St.rrow[z]
-    paid = row >= 0
-    row = np.maximum(row, 0)
-    for j in range(K):  # the kernel adds the targets' rewards one after another
-        rew = np.where(paid, rew + St.rrv[row, j, D[:, j:j + 1]], rew)
-    touch = St.touch[z]
-    shared = bool((touch & ~owned).any())
-    n_out = int(Dm.n_out)
-    okey = np.empty((keys.size, A, n_out), dtype=_I64)
-    oprob = np.empty((keys.size, A, n_out))
-    for i in range(n_out):
-        p = St.pp[zc, ar, i, v]
-        z2 = St.pz[zc, ar, i, v].astype(_I64)
-        nxt = c[:, None] + St.cstride[ow] * (St.pg[zc, ar, i, ow, v].astype(_I64) - v)
-        if shared:
-            other = np.zeros(nxt.shape, dtype=_I64)
-            for j in range(K):
-                other += St.cstride[j] * St.pg[zc, ar, i, j, D[:, j:j + 1]].astype(_I64)
-            nxt = np.where(owned, nxt, other)
-        nxt = np.where(touch, nxt, c[:, None])
-        okey[:, :, i] = np.where(St.term_z[z2], -1, nxt * nZ + z2)
-        oprob[:, :, i] = p
-    return avail, okey, oprob, rew
+    avail, rew, ps, z2s, cs = _action_table(Dm, St, z, c, _digit_matrix(St, int(Dm.K), c))
+    okey = np.stack([np.where(St.term_z[z2], -1, nxt * nZ + z2) for z2, nxt in zip(z2s, cs, strict=True)], axis=2)
+    return avail, okey, np.stack(ps, axis=2), rew
 
 
 def _step_successors(steps):
