@@ -83,7 +83,7 @@ CONTROLLER_LOOKAHEAD = True
 #: The controller weighs tied moves (``weigh_ties``) by default on splits of up to this many high-level keys
 #: (telemetry states x target contexts, about the flat model's states): there it costs ~0-30 % more evaluation
 #: time, while on large grids, where many moves tie, it multiplies the controller's states (``rover_targets``
-#: with 5 targets: 12.5 s instead of 8.7 s to evaluate).
+#: with 5 targets: 18-19 s instead of 5.8 s to evaluate; docs/bilevel.md, "The controller").
 TIES_MAX_KEYS = 1 << 20
 
 
