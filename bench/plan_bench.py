@@ -34,12 +34,13 @@ def main() -> None:
     ap.add_argument("--weigh-ties", action="store_true", help="the exact controller also weighs tied moves")
     ap.add_argument("--no-weigh-ties", action="store_true", help="the exact controller does not weigh tied moves")
     ap.add_argument("--no-lookahead", action="store_true", help="the exact controller without its one-step lookahead")
+    ap.add_argument("--rollout", type=int, default=None, help="rounds of rollout over the exact controller (default: auto)")
     args = ap.parse_args()
     params = dict(x.split("=", 1) for x in args.p)
     print(f"# plan benchmark ({load_note()})")
     mir = mdpdsl.check_file(EXAMPLES / args.model, params)
     bl = derive(mir, fidelity=args.fidelity, weigh_ties=True if args.weigh_ties else (False if args.no_weigh_ties else None), lookahead=not args.no_lookahead,
-                **({} if args.alternatives is None else {"alternatives": args.alternatives}))
+                rollout=args.rollout, **({} if args.alternatives is None else {"alternatives": args.alternatives}))
     t0 = time.perf_counter()
     bl.solve()
     offline = time.perf_counter() - t0

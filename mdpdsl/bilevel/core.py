@@ -70,7 +70,12 @@ def derive(model: Union[CompiledModel, ir.ModelIR], fidelity: str = "exact", **o
         many moves tie, it costs several times the controller's states; default: on for splits of up to
         :data:`~mdpdsl.bilevel.exact.TIES_MAX_KEYS` keys, see :func:`~mdpdsl.bilevel.exact.weigh_ties_by_default`), ``lookahead`` (the controller also
         weighs the flat action strictly best by one step on the high level's values, default
-        :data:`~mdpdsl.bilevel.exact.CONTROLLER_LOOKAHEAD`: it can only raise its value).
+        :data:`~mdpdsl.bilevel.exact.CONTROLLER_LOOKAHEAD`: it can only raise its value), ``rollout`` (rounds of
+        rollout over that controller, :mod:`mdpdsl.bilevel.rollout`: each weighs every flat action by one step
+        on the exact values of the round below and can only raise the value; default
+        :data:`~mdpdsl.bilevel.exact.CONTROLLER_ROLLOUT` on splits of up to
+        :data:`~mdpdsl.bilevel.exact.ROLLOUT_MAX_KEYS` keys, else 0, see
+        :func:`~mdpdsl.bilevel.exact.rollout_rounds_by_default`).
     """
     mir = model.ir if isinstance(model, CompiledModel) else model
     if mir is None:
@@ -99,7 +104,7 @@ class BiLevel:
     def __init__(self, model_ir: ir.ModelIR, fidelity: str = "exact", flat_model: Optional[CompiledModel] = None,
                  backend: str = "backward", max_iter: Optional[int] = None, executor: Optional[Executor] = None,
                  exits="auto", engine: str = "auto", alternatives: Optional[int] = None,
-                 weigh_ties: Optional[bool] = None, lookahead: Optional[bool] = None):
+                 weigh_ties: Optional[bool] = None, lookahead: Optional[bool] = None, rollout: Optional[int] = None):
         if fidelity not in FIDELITIES:
             from ..errors import suggest
 
@@ -155,6 +160,13 @@ class BiLevel:
 
             lookahead = CONTROLLER_LOOKAHEAD
         self.lookahead = bool(lookahead)
+        if rollout is None:
+            from .exact import rollout_rounds_by_default
+
+            rollout = rollout_rounds_by_default(self.nZ * self.n_contexts)
+        if isinstance(rollout, bool) or not isinstance(rollout, (int, np.integer)) or rollout < 0:
+            raise MdpdslError(Diagnostic("E703", f"rollout must be a whole number of rounds >= 0, not {rollout!r}"))
+        self.rollout = int(rollout)  # rounds of rollout, see .rollout
 
     def _check_fidelity(self):
         m = self.ir

@@ -52,9 +52,12 @@ from typing import Optional
 import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
+from .rollout import rounds_of
 from .structure import FINISH
 
-__all__ = ["EXITS", "ExactLow", "CONTROLLER_ALTERNATIVES", "CONTROLLER_LOOKAHEAD", "TIES_MAX_KEYS",
+__all__ = ["EXITS", "ExactLow", "CONTROLLER_ALTERNATIVES", "CONTROLLER_LOOKAHEAD", "CONTROLLER_ROLLOUT", "ROLLOUT_MAX_KEYS",
+           "rollout_rounds_by_default",
+           "TIES_MAX_KEYS",
            "weigh_ties_by_default", "flat_step", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
            "DENSE_BYTES_PER_KEY", "dense_limit", "THEN", "ExactView", "telemetry_strides"]
 
@@ -80,11 +83,27 @@ CONTROLLER_ALTERNATIVES = 1
 #: value).  It catches what the options' policies cannot see (a move tied for the leg but not for the
 #: mission; a detour the next legs pay for) at about twice the controller's evaluation time.
 CONTROLLER_LOOKAHEAD = True
+#: How many rounds of rollout the controller runs by default on splits of up to :data:`ROLLOUT_MAX_KEYS` keys
+#: (:mod:`.rollout`): the first weighs every flat action by one step on the exact values of the controller
+#: above, the second on the first's, and each can only raise the value.  The first finds the waits and
+#: detours whose value the high level under-rates (a vent worth more at night, a shadow band crossed); the
+#: second the moves that keep a second target open as a fallback after a contingency (a courier's parcel).
+#: Each round costs more evaluation (docs/bilevel.md, "The rollout").
+CONTROLLER_ROLLOUT = 2
+#: Rollout runs by default on splits of up to this many keys (as tied moves): on long-horizon grids every
+#: round evaluates the round below from every neighbour of every state it reaches, so a plan's cost grows
+#: with the square of its length (the 50x50 rover: a median 1.4 ms without, 9.7 ms with one round).
+ROLLOUT_MAX_KEYS = 1 << 20
 #: The controller weighs tied moves (``weigh_ties``) by default on splits of up to this many high-level keys
 #: (telemetry states x target contexts, about the flat model's states): there it costs ~0-30 % more evaluation
 #: time, while on large grids, where many moves tie, it multiplies the controller's states (``rover_targets``
 #: with 5 targets: 18-19 s instead of 5.8 s to evaluate; docs/bilevel.md, "The controller").
 TIES_MAX_KEYS = 1 << 20
+
+
+def rollout_rounds_by_default(n_keys: int) -> int:
+    """How many rounds of rollout the controller of a split of ``n_keys`` keys runs unless told."""
+    return CONTROLLER_ROLLOUT if int(n_keys) <= ROLLOUT_MAX_KEYS else 0
 
 
 def weigh_ties_by_default(n_keys: int) -> bool:
@@ -605,6 +624,7 @@ class ExactHighLevel:
         self.lazy = kernels.new_lazy()
         self.table = kernels.new_table(self.dense, n_keys)
         self._memo = None
+        self.rollout = rounds_of(self, bl.rollout)  # the last round of rollout (see .rollout), None for none
 
     @staticmethod
     def _concatenate(bl, F, lows, n_hl, loff, eptr, ropt):
@@ -698,13 +718,32 @@ class ExactHighLevel:
         """Q of every option and primitive step at one key (NaN: not offered)."""
         kernels = self.kernels
 
-        self.decide(np.array([key], dtype=np.int64))  # solves what the controller's options need
+        self.base_decide(np.array([key], dtype=np.int64))  # solves what the controller's options need
         return kernels.state_q(*self.data, self.dense, self.table[0], self.table[1], self.table[3], self.table[4],
                                np.int64(key), self.lazy)
 
     # ---------------------------------------------------------------- the controller
     def decide(self, keys):
-        """``(decision, flat action)`` of the controller at each key (-1 at terminal states)."""
+        """``(decision, flat action)`` of the controller (the rollout's, with ``rollout``) at each key (-1 at
+        terminal states)."""
+        if self.rollout is not None:
+            return self.rollout.decide(keys)
+        return self.base_decide(keys)
+
+    def controller_values(self, keys) -> np.ndarray:
+        """Exact expected discounted return of the controller (the rollout's, with ``rollout``) from each key."""
+        if self.rollout is not None:
+            return self.rollout.values(keys)
+        return self.base_values(keys)
+
+    def path(self, key: int, threshold: float, max_steps: int):
+        """The controller's most likely path from ``key`` (see :func:`.kernels.ctrl_path`)."""
+        if self.rollout is not None:
+            return self.rollout.path(key, threshold, max_steps)
+        return self.base_path(key, threshold, max_steps)
+
+    def base_decide(self, keys):
+        """``(decision, flat action)`` of the base controller (without the rollout) at each key."""
         kernels = self.kernels
 
         keys = np.ascontiguousarray(keys, dtype=np.int64)
@@ -714,8 +753,8 @@ class ExactHighLevel:
         self.lazy = out[11]
         return out[12], out[13]
 
-    def controller_values(self, keys) -> np.ndarray:
-        """Exact expected discounted return of the (interrupting) controller from each key."""
+    def base_values(self, keys) -> np.ndarray:
+        """Exact expected discounted return of the base controller (interrupting, without the rollout) from each key."""
         kernels = self.kernels
 
         keys = np.ascontiguousarray(keys, dtype=np.int64)
@@ -725,8 +764,8 @@ class ExactHighLevel:
         self.lazy = out[11]
         return out[12]
 
-    def path(self, key: int, threshold: float, max_steps: int):
-        """The controller's most likely path from ``key`` (see :func:`.kernels.ctrl_path`)."""
+    def base_path(self, key: int, threshold: float, max_steps: int):
+        """The base controller's most likely path from ``key`` (see :func:`.kernels.ctrl_path`)."""
         kernels = self.kernels
 
         out = kernels.ctrl_path(*self.data, self.dense, *self.table, *self.memo, self.lazy, np.int64(key),

@@ -67,8 +67,11 @@ def _exact_arrays(bl) -> tuple[dict, dict]:
     arrays.update(hl_keys=keys, hl_values=values, hl_best=best)
     mk, mv, md = H.memo_items()
     arrays.update(ctrl_keys=mk, ctrl_values=mv, ctrl_decisions=md)
+    for i, r in enumerate(H.rollout.chain() if H.rollout is not None else []):
+        rk, rv, rd, ra = r.items()
+        arrays.update({f"roll{i}_keys": rk, f"roll{i}_values": rv, f"roll{i}_decisions": rd, f"roll{i}_actions": ra})
     return arrays, {"options": lows, "exits": list(bl.exits), "alternatives": bl.alternatives,
-                    "weigh_ties": bl.weigh_ties, "lookahead": bl.lookahead}
+                    "weigh_ties": bl.weigh_ties, "lookahead": bl.lookahead, "rollout": bl.rollout}
 
 
 def _load_exact(bl, z, meta) -> None:
@@ -91,11 +94,15 @@ def _load_exact(bl, z, meta) -> None:
     bl.alternatives = int(meta.get("alternatives", 0))  # missions saved before it weighed its best option alone
     bl.weigh_ties = bool(meta.get("weigh_ties", False))
     bl.lookahead = bool(meta.get("lookahead", False))  # missions saved before the controller looked ahead
+    bl.rollout = int(meta.get("rollout", 0))  # missions saved before the rollout ran none
     bl.lows = lows
     bl.option_labels = [low.label for low in lows] + [f"act:{a.name}" for a in m.actions]
     bl.exact = ExactHighLevel(bl, F, lows, opts=opts)
     bl.exact.restore(z["hl_keys"], z["hl_values"], z["hl_best"], z["ctrl_keys"], z["ctrl_values"],
                      z["ctrl_decisions"])
+    for i, r in enumerate(bl.exact.rollout.chain() if bl.exact.rollout is not None else []):
+        if f"roll{i}_keys" in z.files:
+            r.restore(*(z[f"roll{i}_{name}"] for name in ("keys", "values", "decisions", "actions")))
     from .exact import ExactView
 
     bl.high = ExactView(bl)

@@ -576,7 +576,7 @@ def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
     return tkeys, tslot, skey, V, best, n, Lz
 
 
-def _all_steps(Dm, Op, St, keys):
+def all_steps(Dm, Op, St, keys):
     """Every flat action's step at the non-terminal ``keys``, as :func:`_steps` gives them, all actions at once
     (the same integer and floating-point operations element by element): ``avail`` (states, actions), the
     successors ``okey`` and probabilities ``oprob`` (states, actions, outcomes) and the rewards (states, actions)."""
@@ -588,7 +588,7 @@ def _all_steps(Dm, Op, St, keys):
 
 
 def _step_successors(steps):
-    """The successor keys (with repeats) of :func:`_all_steps`'s steps that do not end the flat model, action by
+    """The successor keys (with repeats) of :func:`all_steps`'s steps that do not end the flat model, action by
     action (the states in order within each)."""
     if steps is None:
         return np.zeros(0, dtype=_I64)
@@ -727,7 +727,7 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
         mn += frontier.size
         tkeys, tslot, skey, V, best, n, Lz = ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n,
                                                          frontier, Lz)
-        steps = _all_steps(Dm, Op, St, frontier) if Dm.ties or Dm.lookahead else None
+        steps = all_steps(Dm, Op, St, frontier) if Dm.ties or Dm.lookahead else None
         succ = _step_successors(steps)
         if succ.size:  # the one-step values of every flat action read the high level there
             tkeys, tslot, skey, V, best, n, _new = hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, succ)

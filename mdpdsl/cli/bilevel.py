@@ -75,6 +75,7 @@ def derive_and_solve(args, mir, backend: Optional[str] = None) -> SolvedMission:
                     max_iter=getattr(args, "max_iter", None), executor=executor,
                     weigh_ties=_ties_choice(args),
                     lookahead=not getattr(args, "no_lookahead", False),
+                    rollout=getattr(args, "rollout", None),
                     **({} if alt is None else {"alternatives": alt}))
         return SolvedMission(bl, bl.solve())
     finally:
@@ -124,7 +125,7 @@ def solve_bilevel(args, mir) -> int:
     info = {
         "model": mir.name, "backend": f"bilevel-{bl.fidelity}", "fidelity": bl.fidelity,
         **({"engine": bl.engine, "controller": {"alternatives": bl.alternatives, "lookahead": bl.lookahead,
-                                                 "weigh_ties": bl.weigh_ties}} if bl.fidelity == "exact" else {}),
+                                                 "weigh_ties": bl.weigh_ties, "rollout": bl.rollout}} if bl.fidelity == "exact" else {}),
         "value_at_init": value, "hl_value_at_init": bl.hl_value_at_init(),
         **{k: round(v, 6) for k, v in timings.items()}, "evaluation_seconds": round(eval_seconds, 6),
         "low_level_solves": bl.stats["low_level_solves"], "high_level_states": int(bl.high.codes.size),
@@ -152,7 +153,9 @@ def solve_bilevel(args, mir) -> int:
     if bl.fidelity == "exact":
         weighs = [f"{bl.alternatives} other option{'s' if bl.alternatives != 1 else ''}"]
         weighs += ["the one-step lookahead"] * bl.lookahead + ["tied moves"] * bl.weigh_ties
-        print(f"controller: re-decides at every step, weighing {', '.join(weighs)}")
+        print(f"controller: re-decides at every step, weighing {', '.join(weighs)}"
+              + (f"; {bl.rollout} round{'s' if bl.rollout != 1 else ''} of rollout over it (every move, by one step "
+                 f"on the round below's exact values)" if bl.rollout else ""))
     print(f"high-level estimate: {info['hl_value_at_init']:.10g}; {info['high_level_states']:,} decision points; "
           f"flat model {info['flat_states']:,} states (not built)")
     if args.at is not None:

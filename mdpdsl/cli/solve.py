@@ -118,6 +118,10 @@ def _add_alternatives_arg(p) -> None:
                    help="with --bilevel: the exact controller does not weigh the move best by one step on the "
                         "high level's values (by default it does: it can only raise its value, at about twice "
                         "the controller's evaluation time)")
+    p.add_argument("--rollout", type=nonnegative_int, default=None, metavar="N",
+                   help="with --bilevel: rounds of rollout over the exact controller, each weighing every move by "
+                        "one step on the exact values of the round below (each can only raise its value and costs "
+                        "more evaluation; default: 2 on splits of up to 2^20 keys, else 0; 0: the controller itself)")
 
 
 @command("solve")
@@ -128,7 +132,7 @@ def cmd_solve(args) -> int:
     from ..solvers.registry import choose_backend, get_backend, solve
 
     refuse_without(args, "--bilevel", "fidelity", "executor", "scheduler", "audit", "alternatives", "weigh_ties",
-                   "no_weigh_ties", "no_lookahead")
+                   "no_weigh_ties", "no_lookahead", "rollout")
     refuse_without(args, "--audit", "audit_min_value")
     if not args.bilevel and args.backend in MPI_BACKENDS:
         return solve_mpi(args, report_solve)
@@ -219,7 +223,7 @@ def cmd_simulate(args) -> int:
     from ..simulate import simulate
     from ..solvers.registry import solve
 
-    refuse_without(args, "--bilevel", "fidelity", "alternatives", "weigh_ties", "no_weigh_ties", "no_lookahead")
+    refuse_without(args, "--bilevel", "fidelity", "alternatives", "weigh_ties", "no_weigh_ties", "no_lookahead", "rollout")
     mir = check_file(args.file, parse_params(args.param))
     if args.bilevel:  # the controller is simulated on the model text: no flat matrices needed
         return simulate_bilevel(args, mir)

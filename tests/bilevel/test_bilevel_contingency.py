@@ -63,8 +63,12 @@ def test_the_controller_is_near_optimal_from_random_states(path, params):
     assert audit.within_1pct >= 0.99
     assert audit.worst_ratio >= 0.9
     assert audit.init_ratio >= 0.999
-    # Re-deciding at every step never lowers the exact value against re-deciding only where options stop.
+    # Re-deciding at every step never lowers the exact value against re-deciding only where options stop, and the
+    # rollout never lowers it against the controller it improves on.
     assert np.all(audit.controller >= audit.high_level - 1e-9 * np.maximum(1.0, np.abs(audit.high_level)))
+    assert bl.rollout == 2
+    base = bl.exact.base_values(bl.keys_of_codes(audit.codes))
+    assert np.all(audit.controller >= base - 1e-9 * np.maximum(1.0, np.abs(base)))
 
 
 def test_moves_tied_for_the_leg_are_weighed_by_what_follows():
@@ -74,11 +78,11 @@ def test_moves_tied_for_the_leg_are_weighed_by_what_follows():
     # the initial distribution from 0.9941 to 0.9996, and can only raise the controller's value.  (The default
     # lookahead does not see it: the two moves tie on the high level's values too.)
     mir = mdpdsl.check_file(MISSIONS / "patrol.mdp", {"T": 34, "B": 18})
-    plain = derive(mir, weigh_ties=False)
+    plain = derive(mir, weigh_ties=False, rollout=0)  # the base controller: the rollout would hide it
     plain.solve()
     a0 = plain.audit(60, seed=3)
     assert a0.init_ratio < 0.995
-    bl = derive(mir)  # a small split: weighs ties by default
+    bl = derive(mir, rollout=0)  # a small split: weighs ties by default
     assert bl.weigh_ties
     assert not derive(mdpdsl.check_file(EXAMPLES / "rover_targets.mdp", {"TARGETS": 5})).weigh_ties  # 8 M keys
     bl.solve()
@@ -180,7 +184,7 @@ def test_more_alternatives_never_lower_the_controller_value_and_the_mission_keep
     codes = None
     values = []
     for alt in (0, 1, 2):
-        bl = derive(mir, alternatives=alt)
+        bl = derive(mir, alternatives=alt, rollout=0)  # the base controller's candidates
         bl.solve()
         if codes is None:
             codes = bl.audit(200, seed=1).codes
@@ -214,11 +218,11 @@ def test_the_lookahead_takes_the_move_no_option_takes(tmp_path):
     # the one-step lookahead on the high level's values weighs north.  Without it the worst of 300 audited
     # states is 0.70 of the optimum; with it every one is at the optimum, and no state's value is lower.
     mir = mdpdsl.check_file(MISSIONS / "windy_search.mdp", {"WIND": 0.3})
-    plain = derive(mir, lookahead=False, weigh_ties=False)
+    plain = derive(mir, lookahead=False, weigh_ties=False, rollout=0)
     plain.solve()
     a0 = plain.audit(300, seed=7)
     assert a0.worst_ratio < 0.9
-    bl = derive(mir, weigh_ties=False)
+    bl = derive(mir, weigh_ties=False, rollout=0)
     assert bl.lookahead
     bl.solve()
     a1 = bl.audit(300, seed=7)
@@ -229,9 +233,69 @@ def test_the_lookahead_takes_the_move_no_option_takes(tmp_path):
     back = derive(mir, lookahead=False, weigh_ties=True).load(bl.save(tmp_path / "m.npz"))
     assert back.lookahead and not back.weigh_ties  # the mission keeps the controller it was solved with
     assert abs(back.plan(state).value - bl.value(state)) <= 1e-9 * max(1.0, abs(bl.value(state)))
-    for flag in ("--no-lookahead", "--no-weigh-ties"):
-        r = _cli("solve", MISSIONS / "windy_search.mdp", flag)
-        assert r.returncode != 0 and "E804" in r.stderr and f"{flag} only applies with --bilevel" in r.stderr
+    for flag in (["--no-lookahead"], ["--no-weigh-ties"], ["--rollout", "1"]):
+        r = _cli("solve", MISSIONS / "windy_search.mdp", *flag)
+        assert r.returncode != 0 and "E804" in r.stderr and f"{flag[0]} only applies with --bilevel" in r.stderr
+
+
+def test_the_rollout_takes_the_wait_the_high_level_under_rates(tmp_path):
+    # glider_vents in a strong current (an independent audit's mission): the optimum rides the current or waits
+    # for a vent worth more at night, and the high level's values under-rate where that leads, so none of the
+    # controller's candidates proposes it (worst of 300 audited states 0.85 of the optimum).  The rollout weighs
+    # every move by one step on the controller's own exact values and takes it: worst 0.99, never lower; a second
+    # round (the default) can only raise it again.
+    mir = mdpdsl.check_file(MISSIONS / "glider_vents.mdp", {"CURRENT": 0.4})
+    plain = derive(mir, rollout=0)
+    plain.solve()
+    a0 = plain.audit(300, seed=7)
+    assert a0.worst_ratio < 0.9 and a0.within_1pct < 0.99
+    one = derive(mir, rollout=1)
+    one.solve()
+    a1 = one.audit(300, seed=7)
+    bl = derive(mir)
+    assert bl.rollout == 2
+    bl.solve()
+    a2 = bl.audit(300, seed=7)
+    assert np.all(a2.controller >= a1.controller - 1e-9 * np.maximum(1.0, np.abs(a1.controller)))
+    assert a1.worst_ratio >= 0.98 and a1.within_1pct >= 0.99 and a1.mean_ratio >= 0.999
+    assert np.all(a1.controller >= a0.controller - 1e-9 * np.maximum(1.0, np.abs(a0.controller)))
+    assert np.array_equal(a1.codes, a0.codes)
+    i = int(np.argmin(a0.controller / a0.optimum))
+    worst = int(a0.codes[i])
+    assert plain.value(worst) < 0.9 * a0.optimum[i] and bl.value(worst) >= 0.98 * a0.optimum[i]
+    back = derive(mir, rollout=0).load(bl.save(tmp_path / "m.npz"))
+    assert back.rollout == 2  # the mission keeps the controller it was solved with, and its evaluated states
+    assert [r.store.keys.size for r in back.exact.rollout.chain()] == [r.store.keys.size for r in bl.exact.rollout.chain()]
+    plan = back.plan(worst)
+    assert abs(plan.value - bl.value(worst)) <= 1e-9 * max(1.0, abs(bl.value(worst)))
+    n = 2000
+    res = simulate(bl.ir, back.controller(None), n=n, seed=5, start=np.full(n, worst, dtype=np.int64))
+    assert abs(res.mean - plan.value) <= 4 * res.stderr + 1e-9
+
+
+def test_a_second_round_of_rollout_keeps_a_fallback_open():
+    # courier7 (an independent audit's mission): from x=0,y=2,t=4 with parcels 1 and 2 delivered the optimum drives
+    # along row 2, which keeps parcel 4 open should traffic spoil the plan for parcel 3; the controller and its
+    # first rollout go through row 3 (the two moves tie on the controller's values): 0.8385 of the optimum.  The
+    # second round weighs the moves on the first round's values, which do take parcel 4 after a jam: the optimum.
+    mir = mdpdsl.check_file(MISSIONS / "courier7.mdp")
+    from mdpdsl.bilevel.audit import flat_optimum
+
+    V, _ = flat_optimum(mir)
+    state = "x=0,y=2,fuel=9,t=4,status[1]=2,status[2]=2,status[3]=1,status[4]=1"
+    values = []
+    for rounds in (0, 1, 2):
+        bl = derive(mir, rollout=rounds)
+        bl.solve()
+        values.append(bl.value(state))
+    opt = float(V[bl.state_code(state)])
+    assert values[0] < 0.85 * opt and values[1] < 0.85 * opt
+    assert values[2] >= opt * (1 - 1e-9)
+    assert values[0] <= values[1] * (1 + 1e-12) <= values[2] * (1 + 1e-12)
+    assert not derive(mir).rollout  # 1.65 M keys: no rollout unless asked (docs/bilevel.md, "The rollout")
+    with pytest.raises(MdpdslError) as err:
+        derive(mir, rollout=-1)
+    assert err.value.diagnostics[0].code == "E703"
 
 
 def test_alternatives_is_checked():

@@ -68,6 +68,10 @@ def assert_same_tables(a, b):
     assert np.unique(kb).size == kb.size
     ma, mb = a.exact.memo, b.exact.memo
     assert same(ma[2], mb[2]) and same(ma[3], mb[3]) and ma[4] == mb[4]
+    ra, rb = a.exact.rollout, b.exact.rollout  # sorted by key: the same states, values and decisions, every round
+    assert (ra is None) == (rb is None)
+    for x, y in zip(ra.chain() if ra else [], rb.chain() if rb else [], strict=True):
+        assert all(same(u, v) for u, v in zip(x.items(), y.items(), strict=True))
 
 
 @pytest.mark.parametrize("example,params", MODELS, ids=[f"{getattr(e, 'name', e)}-{p}" for e, p in MODELS])
@@ -138,14 +142,16 @@ def test_nphigh_imports_no_numba():
     assert out.stdout.split() == ["False", "False"]
 
 
-@pytest.mark.parametrize("alternatives,ties,lookahead", [
-    (0, False, False), (1, False, False), (2, False, True), (3, False, False), (1, True, False), (2, True, True),
-    (0, False, True), (0, True, True)])
-def test_the_engines_agree_with_any_number_of_alternatives(alternatives, ties, lookahead):
+@pytest.mark.parametrize("alternatives,ties,lookahead,rollout", [
+    (0, False, False, 0), (1, False, False, 0), (2, False, True, 0), (3, False, False, 1),
+    (1, True, False, 0), (2, True, True, 2), (0, False, True, 0), (0, True, True, 0),
+    (0, False, False, 2)])
+def test_the_engines_agree_with_any_number_of_alternatives(alternatives, ties, lookahead, rollout):
     ir = mdpdsl.check_file(MISSIONS / "sample_return.mdp", {"T": 24, "E": 14})
     got = []
     for engine in ("numba", "numpy"):
-        bl = derive(ir, engine=engine, alternatives=alternatives, weigh_ties=ties, lookahead=lookahead)
+        bl = derive(ir, engine=engine, alternatives=alternatives, weigh_ties=ties, lookahead=lookahead,
+                    rollout=rollout)
         bl.solve()
         got.append(bl)
     a, b = got
