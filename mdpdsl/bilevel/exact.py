@@ -55,9 +55,8 @@ from ..errors import Diagnostic, MdpdslError
 from .rollout import rounds_of
 from .structure import FINISH
 
-__all__ = ["EXITS", "ExactLow", "CONTROLLER_ALTERNATIVES", "CONTROLLER_LOOKAHEAD", "CONTROLLER_ROLLOUT", "ROLLOUT_MAX_KEYS",
-           "rollout_rounds_by_default",
-           "TIES_MAX_KEYS",
+__all__ = ["EXITS", "ExactLow", "CONTROLLER_ALTERNATIVES", "CONTROLLER_LOOKAHEAD", "CONTROLLER_ROLLOUT",
+           "ROLLOUT_MAX_KEYS", "rollout_rounds_by_default", "TIES_MAX_KEYS",
            "weigh_ties_by_default", "flat_step", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
            "DENSE_BYTES_PER_KEY", "dense_limit", "THEN", "ExactView", "telemetry_strides"]
 
