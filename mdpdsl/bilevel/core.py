@@ -74,7 +74,8 @@ def derive(model: Union[CompiledModel, ir.ModelIR], fidelity: str = "exact", **o
         rollout over that controller, :mod:`mdpdsl.bilevel.rollout`: each weighs every flat action by one step
         on the exact values of the round below and can only raise the value; default
         :data:`~mdpdsl.bilevel.exact.CONTROLLER_ROLLOUT` on splits of up to
-        :data:`~mdpdsl.bilevel.exact.ROLLOUT_MAX_KEYS` keys, else 0, see
+        :data:`~mdpdsl.bilevel.exact.ROLLOUT_MAX_KEYS` keys or
+        :data:`~mdpdsl.bilevel.exact.ROLLOUT_MAX_LAYERS` clock layers, else 0, see
         :func:`~mdpdsl.bilevel.exact.rollout_rounds_by_default`).
     """
     mir = model.ir if isinstance(model, CompiledModel) else model
@@ -163,7 +164,7 @@ class BiLevel:
         if rollout is None:
             from .exact import rollout_rounds_by_default
 
-            rollout = rollout_rounds_by_default(self.nZ * self.n_contexts)
+            rollout = rollout_rounds_by_default(self.nZ * self.n_contexts, self.ir.clock.size)
         if isinstance(rollout, bool) or not isinstance(rollout, (int, np.integer)) or rollout < 0:
             raise MdpdslError(Diagnostic("E703", f"rollout must be a whole number of rounds >= 0, not {rollout!r}"))
         self.rollout = int(rollout)  # rounds of rollout, see .rollout

@@ -56,7 +56,7 @@ from .rollout import rounds_of
 from .structure import FINISH
 
 __all__ = ["EXITS", "ExactLow", "CONTROLLER_ALTERNATIVES", "CONTROLLER_LOOKAHEAD", "CONTROLLER_ROLLOUT",
-           "ROLLOUT_MAX_KEYS", "rollout_rounds_by_default", "TIES_MAX_KEYS",
+           "ROLLOUT_MAX_KEYS", "ROLLOUT_MAX_LAYERS", "rollout_rounds_by_default", "TIES_MAX_KEYS",
            "weigh_ties_by_default", "flat_step", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
            "DENSE_BYTES_PER_KEY", "dense_limit", "THEN", "ExactView", "telemetry_strides"]
 
@@ -83,16 +83,21 @@ CONTROLLER_ALTERNATIVES = 1
 #: mission; a detour the next legs pay for) at about twice the controller's evaluation time.
 CONTROLLER_LOOKAHEAD = True
 #: How many rounds of rollout the controller runs by default on splits of up to :data:`ROLLOUT_MAX_KEYS` keys
-#: (:mod:`.rollout`): the first weighs every flat action by one step on the exact values of the controller
-#: above, the second on the first's, and each can only raise the value.  The first finds the waits and
-#: detours whose value the high level under-rates (a vent worth more at night, a shadow band crossed); the
-#: second the moves that keep a second target open as a fallback after a contingency (a courier's parcel).
-#: Each round costs more evaluation (docs/bilevel.md, "The rollout").
+#: or :data:`ROLLOUT_MAX_LAYERS` clock layers (:mod:`.rollout`): the first weighs every flat action by one step
+#: on the exact values of the controller above, the second on the first's, and each can only raise the value.
+#: The first finds the waits and detours whose value the high level under-rates (a vent worth more at night,
+#: a shadow band crossed); the second the moves that keep a second target open as a fallback after a
+#: contingency (a courier's parcel).  Each round costs more evaluation (docs/bilevel.md, "The rollout").
 CONTROLLER_ROLLOUT = 2
-#: Rollout runs by default on splits of up to this many keys (as tied moves): on long-horizon grids every
-#: round evaluates the round below from every neighbour of every state it reaches, so a plan's cost grows
-#: with the square of its length (the 50x50 rover: a median 1.4 ms without, 9.7 ms with one round).
+#: Rollout runs by default on splits of up to this many keys (as tied moves): there all its rounds together
+#: evaluate at most about the flat model's states, once (they are memoised) ...
 ROLLOUT_MAX_KEYS = 1 << 20
+#: ... or of up to this many clock layers: every round evaluates the round below from every neighbour of every
+#: state it reaches, so a plan's cost grows with the square of its length per round.  Measured: a median plan
+#: of 8.3 ms with two rounds on ``rover_targets`` with 10 targets (21 layers, 54 M keys) and 23 ms on
+#: ``courier7`` (32 layers), against 9.7 ms with one round on the 50x50 rover (101 layers; 1.2 ms without),
+#: whose plans the issue wants under 10 ms.
+ROLLOUT_MAX_LAYERS = 48
 #: The controller weighs tied moves (``weigh_ties``) by default on splits of up to this many high-level keys
 #: (telemetry states x target contexts, about the flat model's states): there it costs ~0-30 % more evaluation
 #: time, while on large grids, where many moves tie, it multiplies the controller's states (``rover_targets``
@@ -100,9 +105,10 @@ ROLLOUT_MAX_KEYS = 1 << 20
 TIES_MAX_KEYS = 1 << 20
 
 
-def rollout_rounds_by_default(n_keys: int) -> int:
-    """How many rounds of rollout the controller of a split of ``n_keys`` keys runs unless told."""
-    return CONTROLLER_ROLLOUT if int(n_keys) <= ROLLOUT_MAX_KEYS else 0
+def rollout_rounds_by_default(n_keys: int, n_layers: int) -> int:
+    """How many rounds of rollout the controller of a split of ``n_keys`` keys over ``n_layers`` clock layers
+    runs unless told (:data:`ROLLOUT_MAX_KEYS`, :data:`ROLLOUT_MAX_LAYERS`)."""
+    return CONTROLLER_ROLLOUT if int(n_keys) <= ROLLOUT_MAX_KEYS or int(n_layers) <= ROLLOUT_MAX_LAYERS else 0
 
 
 def weigh_ties_by_default(n_keys: int) -> bool:

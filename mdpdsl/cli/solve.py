@@ -121,7 +121,8 @@ def _add_alternatives_arg(p) -> None:
     p.add_argument("--rollout", type=nonnegative_int, default=None, metavar="N",
                    help="with --bilevel: rounds of rollout over the exact controller, each weighing every move by "
                         "one step on the exact values of the round below (each can only raise its value and costs "
-                        "more evaluation; default: 2 on splits of up to 2^20 keys, else 0; 0: the controller itself)")
+                        "more evaluation; default: 2 on splits of up to 2^20 keys or 48 clock layers, else 0; 0: the "
+                        "controller itself)")
 
 
 @command("solve")

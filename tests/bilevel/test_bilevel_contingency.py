@@ -292,7 +292,9 @@ def test_a_second_round_of_rollout_keeps_a_fallback_open():
     assert values[0] < 0.85 * opt and values[1] < 0.85 * opt
     assert values[2] >= opt * (1 - 1e-9)
     assert values[0] <= values[1] * (1 + 1e-12) <= values[2] * (1 + 1e-12)
-    assert not derive(mir).rollout  # 1.65 M keys: no rollout unless asked (docs/bilevel.md, "The rollout")
+    assert derive(mir).rollout == 2  # 1.65 M keys but 32 clock layers: rollout by default (docs/bilevel.md)
+    long = mdpdsl.check_file(EXAMPLES / "rover_visit.mdp", {"N": 50})  # 2.0 M keys over 101 layers: none
+    assert derive(long).rollout == 0 and derive(long, rollout=1).rollout == 1
     with pytest.raises(MdpdslError) as err:
         derive(mir, rollout=-1)
     assert err.value.diagnostics[0].code == "E703"
