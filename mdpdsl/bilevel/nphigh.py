@@ -824,15 +824,24 @@ def ctrl_path(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, m
     res = ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz,
                       np.array([start], dtype=_I64))
     tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, _out = res
+    path = most_likely_path(lambda key: int(mdec[key]), lambda key, b: step(Dm, Op, St, key, b),
+                            lambda key: bool(St.term_z[key % int(Dm.nZ)]), start, threshold, max_steps)
+    return (tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, *path)
+
+
+def most_likely_path(decision_of, step_of, terminal, start: int, threshold: float, max_steps: int) -> tuple:
+    """A controller's most likely path from ``start`` (``decision_of(key)``: its decision there, every state on
+    the way already decided, < 0 where nothing is offered; ``step_of(key, decision)``: successors, probabilities,
+    reward and flat action; ``terminal(key)``), as :func:`ctrl_path` returns it after the memo.  A loop over the
+    path's steps."""
     keys, dec, act, rew, prob = [], [], [], [], []
     alt_step, alt_key, alt_p = [], [], []
     cur = int(start)
-    nZ = int(Dm.nZ)
-    while len(keys) < max_steps and cur >= 0 and not St.term_z[cur % nZ]:
-        b = int(mdec[cur])  # every state on the way was decided above
+    while len(keys) < max_steps and cur >= 0 and not terminal(cur):
+        b = decision_of(cur)
         if b < 0:
             break
-        ks, ps, r, a = step(Dm, Op, St, cur, b)
+        ks, ps, r, a = step_of(cur, b)
         j = int(np.argmax(ps))  # the first most likely outcome
         m = len(keys)
         keys.append(cur)
@@ -847,10 +856,8 @@ def ctrl_path(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, m
                 alt_p.append(ps[i])
         cur = int(ks[j])
     ints = [np.array(x, dtype=_I64) for x in (keys, dec, act)]
-    return (tkeys, tslot, skey, V, best, n, mkeys, mslot, mval, mdec, mn, Lz, *ints, np.array(rew, dtype=np.float64),
-            np.array(prob, dtype=np.float64), cur, np.array(alt_step, dtype=_I64), np.array(alt_key, dtype=_I64),
-            np.array(alt_p, dtype=np.float64))
-
+    return (*ints, np.array(rew, dtype=np.float64), np.array(prob, dtype=np.float64), cur,
+            np.array(alt_step, dtype=_I64), np.array(alt_key, dtype=_I64), np.array(alt_p, dtype=np.float64))
 
 # ---------------------------------------------------------------- saved tables and the graph
 

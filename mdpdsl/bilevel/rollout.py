@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from .layout import TIE_TOLERANCE
-from .nphigh import all_steps
+from .nphigh import all_steps, most_likely_path
 
 _I64 = np.int64
 
@@ -126,31 +126,12 @@ class Rollout:
         Dm, _Op, St = self.hl.data
         nZ = int(Dm.nZ)
         self._evaluate(np.array([key], dtype=_I64))
-        keys, dec, act, rew, prob = [], [], [], [], []
-        alt_step, alt_key, alt_p = [], [], []
-        cur = int(key)
-        while len(keys) < max_steps and cur >= 0 and not St.term_z[cur % nZ]:
-            _found, i = self.store.find(np.array([cur], dtype=_I64))
-            b = int(self.store.decisions[i[0]])  # every state on the way was evaluated above
-            if b < 0:
-                break
-            ks, ps, r, a = self.hl.step(cur, b)
-            j = int(np.argmax(ps))  # the first most likely outcome, as the base's path
-            m = len(keys)
-            keys.append(cur)
-            dec.append(b)
-            act.append(a)
-            rew.append(r)
-            prob.append(ps[j])
-            for o in range(ks.size):
-                if o != j and ps[o] >= threshold and ks[o] >= 0:
-                    alt_step.append(m)
-                    alt_key.append(ks[o])
-                    alt_p.append(ps[o])
-            cur = int(ks[j])
-        ints = [np.array(x, dtype=_I64) for x in (keys, dec, act)]
-        return (*ints, np.array(rew, dtype=np.float64), np.array(prob, dtype=np.float64), cur,
-                np.array(alt_step, dtype=_I64), np.array(alt_key, dtype=_I64), np.array(alt_p, dtype=np.float64))
+
+        def decision_of(cur):  # every state on the way was evaluated above
+            return int(self.store.decisions[self.store.find(np.array([cur], dtype=_I64))[1][0]])
+
+        return most_likely_path(decision_of, self.hl.step, lambda cur: bool(St.term_z[cur % nZ]), key, threshold,
+                                max_steps)
 
     # ---------------------------------------------------------------- saved missions
     def items(self) -> tuple:
