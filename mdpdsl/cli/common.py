@@ -167,7 +167,8 @@ def refuse_without(args, flag: str, *options: str) -> None:
     if getattr(args, flag.lstrip("-").replace("-", "_"), False):
         return
     for name in options:
-        if getattr(args, name, None) not in (None, False):
+        value = getattr(args, name, None)
+        if value is not None and value is not False:  # 0 is given (``--rollout 0``), though 0 == False
             option = "--" + name.replace("_", "-")
             raise MdpdslError(Diagnostic("E804", f"{option} only applies with {flag}",
                                          hint=f"add {flag}, or drop {option}"))

@@ -233,7 +233,8 @@ def test_the_lookahead_takes_the_move_no_option_takes(tmp_path):
     back = derive(mir, lookahead=False, weigh_ties=True).load(bl.save(tmp_path / "m.npz"))
     assert back.lookahead and not back.weigh_ties  # the mission keeps the controller it was solved with
     assert abs(back.plan(state).value - bl.value(state)) <= 1e-9 * max(1.0, abs(bl.value(state)))
-    for flag in (["--no-lookahead"], ["--no-weigh-ties"], ["--rollout", "1"]):
+    for flag in (["--no-lookahead"], ["--no-weigh-ties"], ["--rollout", "1"], ["--rollout", "0"],
+                 ["--alternatives", "0"]):
         r = _cli("solve", MISSIONS / "windy_search.mdp", *flag)
         assert r.returncode != 0 and "E804" in r.stderr and f"{flag[0]} only applies with --bilevel" in r.stderr
 
