@@ -131,12 +131,13 @@ def _find_target_set(m: ir.ModelIR) -> str:
 
 
 def _check_supported(m: ir.ModelIR) -> None:
-    """E703 for constructs the decomposition does not analyse yet: outcome families and successor rewards."""
-    for a in m.actions:
-        for o in a.outcomes:
-            if o.family is not None:
-                _fail(m, "E703", f"the bi-level decomposition does not handle outcome families yet (action '{a.name}')",
-                      o.span, hint="solve the flat model (without --bilevel)")
+    """E703 for constructs the decomposition does not analyse yet: rewards that read the successor state.
+
+    Outcome families need nothing of their own: a family variable is neither a
+    component nor a foreign read, so the low levels' checks and IR treat a family
+    like the outcomes it stands for, and the exact fidelity reads every member's
+    outcome off the flat step.
+    """
     for r in m.rewards:
         if ir.reads_successor(r.value):
             _fail(m, "E703", f"the bi-level decomposition does not handle rewards that read the successor state yet "
@@ -382,7 +383,7 @@ def substitute(node: Optional[ir.Node], mapping: dict, memo: Optional[dict] = No
     t = type(node)
     if t is ir.Comp:
         out = mapping[node.cid]
-    elif t is ir.Lit or t is ir.ActionIs:
+    elif t is ir.Lit or t is ir.ActionIs or t is ir.FamilyVar:
         out = node
     elif t is ir.Lookup:
         out = ir.Lookup(node.table, tuple(substitute(a, mapping, memo) for a in node.args), node.ty, node.span)
@@ -513,8 +514,8 @@ def low_level_ir(dec: Decomposition, k: Optional[int], until_goal: bool = True) 
     new_actions = []
     for i, aid in enumerate(acts):
         a = m.actions[aid]
-        outcomes = [ir.OutcomeIR(sub(o.prob), {cmap[c]: sub(v) for c, v in o.updates.items() if c in cmap}, o.span)
-                    for o in a.outcomes]
+        outcomes = [ir.OutcomeIR(sub(o.prob), {cmap[c]: sub(v) for c, v in o.updates.items() if c in cmap}, o.span,
+                                 o.family) for o in a.outcomes]
         new_actions.append(replace(a, aid=i, guard=sub(a.guard), outcomes=outcomes))
     names = set(dec.low_level_rewards(k))
     rewards = [replace(r, value=sub(r.value), actions=_remap_actions(r.actions, amap)) for r in m.rewards if r.name in names]
