@@ -372,26 +372,21 @@ class BiLevel:
             ex = ThreadPoolExecutor(max_workers=max(1, min(len(ks), os.cpu_count() or 1)))
         try:
             if exact:
-                from .exact import flat_step, solve_target, solve_variants
+                from .exact import flat_step, solve_targets, solve_variants
 
                 # Each phase loads its kernels from numba's cache, which maps much of LLVM's code back in:
                 # dropped again before the next phase allocates (see :mod:`mdpdsl.lower.llvmpages`).
                 F, goals = flat_step(self)
                 release_llvm_pages()
                 if isinstance(ex, ThreadPoolExecutor):
-                    lows = list(ex.map(lambda k: solve_target(self, F, goals, k), ks))
+                    lows = solve_targets(self, F, goals, ks, ex)
                 else:
                     lows = self._remote_lows(ks, ex, exact)
                 pool = ex if isinstance(ex, ThreadPoolExecutor) else None
                 lows = lows + solve_variants(self, F, lows, pool)
                 release_llvm_pages()
-                from .structure import low_level_ir
-
-                specs = {}
                 for low in lows:
-                    if low.target not in specs:
-                        specs[low.target] = low_level_ir(self.structure, low.target, until_goal=False)
-                    low.flat, low.spec, low._bl = F, specs[low.target], self
+                    low.flat, low._bl = F, self  # its IR (low.spec) is derived when asked for
             elif isinstance(ex, ThreadPoolExecutor):
                 lows = list(ex.map(self._solve_one, ks))
             else:
@@ -460,6 +455,16 @@ class BiLevel:
         low.spec = low_level_ir(self.structure, low.spec.target)
         low.model.ir = low.spec.ir
         return low
+
+    def low_level_spec(self, k: Optional[int]):
+        """The exact fidelity's low level of target ``k`` (None: finish) as an IR
+        (:func:`~mdpdsl.bilevel.structure.low_level_ir`, running to the end of the flat model), derived once."""
+        specs = self.__dict__.setdefault("_specs", {})
+        if k not in specs:
+            from .structure import low_level_ir
+
+            specs[k] = low_level_ir(self.structure, k, until_goal=False)
+        return specs[k]
 
     def _solve_one(self, k):
         return solve_low_level(self.structure, k, backend=self.backend, max_iter=self.max_iter)

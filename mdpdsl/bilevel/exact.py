@@ -315,8 +315,20 @@ class ExactLow:
     solve_seconds: float = 0.0
     option_seconds: float = 0.0
     compile_seconds: float = 0.0
-    spec: object = field(default=None, repr=False)  # the low level's IR (structure.LowLevelIR), attached by BiLevel
     flat: object = field(default=None, repr=False)  # the FlatStep it was solved on, attached by BiLevel
+    _spec: object = field(default=None, repr=False)
+
+    @property
+    def spec(self):
+        """The low level's IR (:class:`~mdpdsl.bilevel.structure.LowLevelIR`), derived on first use from the
+        decomposition it belongs to (solving does not need it), or None."""
+        if self._spec is None and getattr(self, "_bl", None) is not None:
+            self._spec = self._bl.low_level_spec(self.target)
+        return self._spec
+
+    @spec.setter
+    def spec(self, value):
+        self._spec = value
 
     @property
     def n_states(self) -> int:
@@ -369,6 +381,51 @@ def _allowed(bl, k: Optional[int]) -> np.ndarray:
     return out
 
 
+def _batched(bl, F, levels) -> bool:
+    """Whether ``levels`` (``(t, Y, allowed)``) are solved all at once (:func:`.nplow.low_levels`): with the
+    numpy engine on a small sparse split, where each clock layer's step costs mostly a fixed cost per numpy
+    call, paid once for all levels instead of once per level (:func:`.nplow.levels_at_once`; the numba
+    kernels have no such cost: they run level by level on threads)."""
+    return bl.engine == "numpy" and bl.backend == "backward" and bl.max_iter is None \
+        and bl.kernels.levels_at_once(F, levels)
+
+
+def solve_targets(bl, F, goals, ks, executor=None) -> list:
+    """:func:`solve_target` of each of ``ks`` (the targets' indices, ``None`` for finish), on ``executor`` (a
+    thread pool) if given, or all in one sweep (:func:`_batched`)."""
+    Ys = [1 if k is None else int(bl.ysize[k]) for k in ks]
+    levels = [(-1 if k is None else k, Y, _allowed(bl, k)) for k, Y in zip(ks, Ys, strict=True)]
+    if not _batched(bl, F, levels):
+        if executor is None:
+            return [solve_target(bl, F, goals, k) for k in ks]
+        return list(executor.map(lambda k: solve_target(bl, F, goals, k), ks))
+    for k in ks:
+        _check_goal(bl, goals, k)
+    t0 = time.perf_counter()
+    nZ = int(F.nZ)
+    values = [np.zeros(nZ * Y) for Y in Ys]
+    actions = [np.full(nZ * Y, -1, dtype=action_dtype(F)) for Y in Ys]
+    own = [None if k is None else np.zeros(nZ * Y, dtype=bool) for k, Y in zip(ks, Ys, strict=True)]
+    reach = [None if k is None else np.ones(nZ * Y, dtype=bool) for k, Y in zip(ks, Ys, strict=True)]
+    bl.kernels.low_levels(F, levels, float(bl.ir.discount), values, actions, own, reach)
+    dt = (time.perf_counter() - t0) / max(len(ks), 1)
+    return [ExactLow(FINISH if k is None else bl.targets[k], k, "continue", Y, v, a,
+                     np.ones(nZ, dtype=bool) if r is None else r,
+                     goals[k][:, :Y].reshape(-1) if k is not None else np.zeros(nZ, dtype=bool),
+                     iterations=int(bl.ir.clock.size), solve_seconds=dt)
+            for k, Y, v, a, r in zip(ks, Ys, values, actions, reach, strict=True)]
+
+
+def _check_goal(bl, goals, k: Optional[int]) -> None:
+    """``E702`` when target ``k``'s goal can never hold."""
+    if k is not None and not goals[k][:, :int(bl.ysize[k])].any():
+        m = bl.ir
+        raise MdpdslError(Diagnostic("E702", f"goal[{bl.targets[k]}] can never hold: no state satisfies it",
+                                     m.spans.get("goal") or m.spans.get("model"), m.path,
+                                     hint="check the goal declaration (or, without one, that the target's bool "
+                                          "tracking components can all become true)"), {m.path: m.text})
+
+
 def solve_target(bl, F, goals, k: Optional[int]) -> ExactLow:
     """Target ``k``'s ``continue`` option (``None``: finish): what is reachable, the low level's values and policy.
 
@@ -380,12 +437,7 @@ def solve_target(bl, F, goals, k: Optional[int]) -> ExactLow:
     nZ = int(F.nZ)
     t = -1 if k is None else k
     Y = 1 if k is None else int(bl.ysize[k])
-    if k is not None and not goals[k][:, :Y].any():
-        m = bl.ir
-        raise MdpdslError(Diagnostic("E702", f"goal[{bl.targets[k]}] can never hold: no state satisfies it",
-                                     m.spans.get("goal") or m.spans.get("model"), m.path,
-                                     hint="check the goal declaration (or, without one, that the target's bool "
-                                          "tracking components can all become true)"), {m.path: m.text})
+    _check_goal(bl, goals, k)
     allowed = _allowed(bl, k)
     own = np.zeros(nZ * Y, dtype=bool)
     reach = np.ones(nZ * Y, dtype=bool)
@@ -432,6 +484,9 @@ def solve_variants(bl, F, base: list, executor=None) -> list:
             todo += [(bl.pair_label(k, j, y), "pairs", (j, y), h) for (j, y), h in per.items() if j != k]
         jobs.append(todo)
 
+    if _batched(bl, F, [(k, base[k].ysize, _allowed(bl, k)) for k in range(K) if jobs[k]]):
+        return _variants_at_once(bl, F, base, jobs)
+
     def run(k):
         todo = jobs[k]
         if not todo:
@@ -448,6 +503,31 @@ def solve_variants(bl, F, base: list, executor=None) -> list:
 
     got = [run(k) for k in range(K)] if executor is None else list(executor.map(run, range(K)))
     by_exit = {e: [low for lows in got for low in lows if low.exit == e] for e in ("next", "pairs")}
+    return by_exit["next"] + by_exit["pairs"]
+
+
+def _variants_at_once(bl, F, base, jobs) -> list:
+    """:func:`solve_variants`'s options (``jobs``: per target its ``(label, exit, requires, h)``) in one sweep
+    (:func:`.nplow.low_levels_exits`)."""
+    t0 = time.perf_counter()
+    ks = [k for k, todo in enumerate(jobs) if todo]
+    if not ks:
+        return []
+    nZ = int(F.nZ)
+    levels = [(k, base[k].ysize, _allowed(bl, k)) for k in ks]
+    H = [np.ascontiguousarray(np.stack([h for *_x, h in jobs[k]], axis=1)) for k in ks]
+    actions = [np.full((len(jobs[k]), nZ * base[k].ysize), -1, dtype=action_dtype(F)) for k in ks]  # rows: options
+    bl.kernels.low_levels_exits(F, levels, H, [base[k].reach for k in ks], float(bl.ir.discount),
+                                [a.T for a in actions])
+    dt = (time.perf_counter() - t0) / sum(len(jobs[k]) for k in ks)
+    out = []
+    for k, acts in zip(ks, actions, strict=True):
+        lk = base[k]
+        # these options' values are not used again (only their policies): not kept
+        out += [ExactLow(label, k, exit, lk.ysize, None, acts[m], lk.reach, lk.goal, req,
+                         iterations=int(bl.ir.clock.size), solve_seconds=dt)
+                for m, (label, exit, req, _h) in enumerate(jobs[k])]
+    by_exit = {e: [low for low in out if low.exit == e] for e in ("next", "pairs")}
     return by_exit["next"] + by_exit["pairs"]
 
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["fill_step", "add_term", "step_events", "low_solve", "low_solve_exits", "low_reach", "option_stops",
-           "option_model"]
+__all__ = ["fill_step", "add_term", "step_events", "low_solve", "low_solve_exits", "low_reach", "low_levels",
+           "low_levels_exits", "levels_at_once", "option_stops", "option_model"]
 
 #: Elements of the largest temporary of a chunked elementwise pass (bounds the working memory).
 _CHUNK_ELEMS = 1 << 22
@@ -536,3 +536,210 @@ def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
     eidx = np.concatenate([buf_i[lo:hi] for lo, hi in reversed(blocks)]) if blocks else np.zeros(0, dtype=np.int32)
     ew = np.concatenate([buf_w[lo:hi] for lo, hi in reversed(blocks)]) if blocks else np.zeros(0)
     return eidx, ew
+
+
+# ---------------------------------------------------------------- several low levels in one sweep
+
+class _Levels:
+    """The (state, action) pairs of several low levels over one block of clock layers, in one numbering of
+    their states: telemetry ``z`` outermost, then the levels in order, then each level's digit ``y``
+    (``z * SY + off_k + y``; ``SY``: the levels' digits together).  A clock layer's states of every level
+    are then one run, and so are its pairs (states ascending, then actions: the kernels' order), so one
+    vectorised step per layer serves every level: on a small split each step costs mostly its fixed cost
+    per numpy call, whatever the number of levels.
+
+    Per pair, as :class:`_Sparse` has them: the state ``g`` (within the block), action ``a``, reward ``r``
+    and per outcome ``i`` ``p0`` and ``l2`` (the successor, ``S`` where the outcome does not count); each
+    state's own events ``ev`` (``events=True``); the first pair of every state and the layers' runs of
+    pairs and of those firsts (:func:`_first_best_of`'s segments, set up once for all layers).
+    """
+
+    def __init__(self, F, blo, bhi, levels, events=False):
+        A, O, V, K = int(F.n_actions), int(F.n_out), F.pp.shape[3], F.pg.shape[3]
+        nZ, zl = int(F.nZ), int(F.zlayer)
+        Ys = [int(Y) for _t, Y, _al, _sk in levels]
+        SY = sum(Ys)
+        self.S, self.SY, self.zl, self.blo = nZ * SY, SY, zl, blo
+        level_of = np.repeat(np.arange(len(levels)), Ys)  # per slot s = off_k + y of a telemetry state
+        digit_of = np.concatenate([np.arange(Y) for Y in Ys])
+        t_of = np.array([t for t, _Y, _al, _sk in levels], dtype=np.int64)[level_of]
+        ok = np.concatenate([_pairs(F, blo, bhi, Y, allowed, skip) for t, Y, allowed, skip in levels], axis=1)
+        zi, sl, a = np.nonzero(ok)  # (z, slot, action) ascending: the kernels' order within each level
+        z = blo + zi
+        y, t = digit_of[sl], t_of[sl]
+        own = t >= 0
+        tt = np.where(own, t, 0)
+        self.g = zi * SY + sl
+        self.a = a
+        za = z * A + a
+        n = a.size
+        self.p0, self.l2 = np.empty((O, n)), np.empty((O, n), dtype=np.int64)
+        moved = np.zeros(n, dtype=bool)
+        base = sl - y  # the level's offset within a telemetry state
+        for i in range(O):
+            zai = (za * O + i) * V + y
+            p = _flat(F.pp)[zai]
+            z2 = _flat(F.pz)[zai].astype(np.int64)
+            on = (p > 0.0) & ~F.term_z[z2]
+            y2 = np.where(own, _flat(F.pg)[((za * O + i) * K + tt) * V + y], 0)
+            if events:
+                moved |= (p > 0.0) & (y2 != y)
+            self.p0[i] = np.where(on, p, 0.0)
+            self.l2[i] = np.where(on, z2 * SY + base + y2, self.S)
+        rows = _flat(F.rrow)[za]
+        hit = np.flatnonzero((rows >= 0) & own)  # few (z, a) pay a target: read only those
+        tr = np.zeros(n)
+        tr[hit] = F.rrv[rows[hit], t[hit], y[hit]]
+        with np.errstate(all="ignore"):
+            self.r = _flat(F.r0)[za] + tr
+        if events:  # finish has no events of its own (its reach is not asked for)
+            e = own & ((F.owner[a] == t) | moved | (tr != 0.0))
+            self.ev = np.zeros((bhi - blo) * SY, dtype=bool)
+            self.ev[self.g[e]] = True
+        # the segments of _first_best_of: each state's run of pairs, each layer's run of states
+        new = np.ones(n, dtype=bool)
+        new[1:] = self.g[1:] != self.g[:-1]
+        firsts = np.flatnonzero(new)
+        self.lens = np.diff(np.append(firsts, n))
+        width = zl * SY  # states per layer
+        self.pstart = np.searchsorted(self.g, np.arange(0, (bhi - blo) * SY + 1, width))
+        self.sstart = np.searchsorted(firsts, self.pstart)
+        layer_of = self.g[firsts] // width
+        self.firsts = firsts - self.pstart[layer_of]  # within its layer's pairs
+        self.rows = self.g[firsts] - layer_of * width  # within its layer's states
+
+    def _segments(self, j):
+        s0, s1 = self.sstart[j], self.sstart[j + 1]
+        return self.firsts[s0:s1], self.lens[s0:s1], self.rows[s0:s1]
+
+    def best(self, Vx, j, gamma):
+        """The kernels' decision ``(action, value)`` ``(zl * SY, M)`` of each state of the block's layer ``j``."""
+        e0, e1 = self.pstart[j], self.pstart[j + 1]
+        acc = np.zeros((e1 - e0, Vx.shape[1]))
+        with np.errstate(all="ignore"):
+            for i in range(self.p0.shape[0]):
+                acc += self.p0[i, e0:e1, None] * Vx[self.l2[i, e0:e1]]
+            q = self.r[e0:e1, None] + gamma * acc
+        return _first_best_of(q, self.a[e0:e1], *self._segments(j), self.zl * self.SY)
+
+    def reach(self, rx, j):
+        """Whether some pair of each state of the block's layer ``j`` leads to a state in ``rx``."""
+        e0, e1 = self.pstart[j], self.pstart[j + 1]
+        hit = rx[self.l2[:, e0:e1]].any(axis=0)
+        out = np.zeros(self.zl * self.SY, dtype=bool)
+        out[self.g[e0:e1][hit] - j * self.zl * self.SY] = True
+        return out
+
+
+def _first_best_of(q, a, starts, lens, rows, nseg):
+    """:func:`_first_best` with the segments given: ``starts`` (first pair of each state with pairs),
+    ``lens`` (its number of pairs) and ``rows`` (the state)."""
+    n, M = q.shape
+    bi = np.full((nseg, M), -1, dtype=np.int64)
+    val = np.zeros((nseg, M))
+    if n == 0:
+        return bi, val
+    cand = q > -np.inf
+    qm = np.where(cand, q, -np.inf)
+    top = np.maximum.reduceat(qm, starts, axis=0)  # max is exact: only ties need care
+    best = cand & (qm == np.repeat(top, lens, axis=0))
+    first = np.minimum.reduceat(np.where(best, np.arange(n)[:, None], n), starts, axis=0)  # the first best pair
+    has = first < n
+    f = np.minimum(first, n - 1)
+    bi[rows] = np.where(has, a[f], -1)
+    val[rows] = np.where(has, np.take_along_axis(q, f, axis=0), 0.0)
+    return bi, val
+
+
+def _level_ids(F, Ys, k):
+    """Level ``k``'s states ``z * Y + y`` in the numbering of :class:`_Levels` (levels of ``Ys`` digits)."""
+    SY, off, Y = sum(Ys), sum(Ys[:k]), Ys[k]
+    return (np.arange(int(F.nZ), dtype=np.int64)[:, None] * SY + (off + np.arange(Y))).reshape(-1)
+
+
+#: :func:`low_levels` pays while the levels' (state, action, outcome) elements together are at most this many
+#: (its working set: ~170 bytes per pair) and sparse (below :data:`_DENSE_SHARE`): past that the elements'
+#: own cost outweighs the calls', and level by level the dense layout and the thread pool do better.
+_BATCH_ELEMS = 1 << 18
+
+
+def levels_at_once(F, levels) -> bool:
+    """Whether :func:`low_levels` / :func:`low_levels_exits` are the faster way to solve ``levels`` (``(t, Y,
+    allowed)``) than one level at a time (see :data:`_BATCH_ELEMS`)."""
+    live = F.avail & ~F.term_z[:, None, None]
+    pairs = size = 0
+    for _t, Y, allowed in levels:
+        pairs += int(np.count_nonzero(live[:, allowed, :int(Y)]))
+        size += int(F.nZ) * int(np.count_nonzero(allowed)) * int(Y)
+    return pairs * int(F.n_out) <= _BATCH_ELEMS and pairs < _DENSE_SHARE * size
+
+
+def low_levels(F, levels, gamma, V, pol, own_event, reach):
+    """:func:`low_reach` and :func:`low_solve` (no exit value) of several low levels in one sweep over the
+    clock layers: ``levels`` lists ``(t, Y, allowed)``; ``V[k]``, ``pol[k]`` (and, where not None,
+    ``own_event[k]``, ``reach[k]``) are level ``k``'s arrays, written in place.  The same values, bit for
+    bit, as the functions level by level."""
+    Ys = [int(Y) for _t, Y, _al in levels]
+    SY = sum(Ys)
+    S = int(F.nZ) * SY
+    A, O = int(F.n_actions), int(F.n_out)
+    Vx = np.zeros((S + 1, 1))  # Vx[S] = 0.0: the skipped outcomes' slot
+    rx = np.zeros(S + 1, dtype=bool)  # rx[S] = False
+    polx = np.full(S, -1, dtype=np.int64)
+    evx = np.zeros(S, dtype=bool)
+    want_reach = any(r is not None for r in reach)
+    spec = [(t, Y, allowed, None) for t, Y, allowed in levels]
+    for blo, bhi, layers in _blocks(F, A * O * SY):
+        pairs = _Levels(F, blo, bhi, spec, events=want_reach)
+        if want_reach:
+            evx[blo * SY:bhi * SY] = pairs.ev
+        for lo, hi in layers:
+            j = (lo - blo) // int(F.zlayer)
+            sl = slice(lo * SY, hi * SY)
+            bi, val = pairs.best(Vx, j, gamma)
+            Vx[sl] = val
+            polx[sl] = bi[:, 0]
+            if want_reach:
+                rx[sl] = evx[sl] | pairs.reach(rx, j)
+    for k in range(len(levels)):
+        ids = _level_ids(F, Ys, k)
+        V[k][:] = Vx[ids, 0]
+        pol[k][:] = polx[ids]
+        if reach[k] is not None:
+            reach[k][:] = rx[ids]
+            own_event[k][:] = evx[ids]
+
+
+def low_levels_exits(F, levels, H, reach, gamma, pol):
+    """:func:`low_solve_exits` of several low levels in one sweep (``levels``: ``(t, Y, allowed)``; ``H[k]``
+    level ``k``'s exit values ``(nZ, M_k)``, ``reach[k]`` and ``pol[k]`` ``(nZ * Y, M_k)`` its arrays; the
+    values are not kept).  The same decisions, bit for bit, as :func:`low_solve_exits` level by level."""
+    Ys = [int(Y) for _t, Y, _al in levels]
+    SY = sum(Ys)
+    nZ = int(F.nZ)
+    S = nZ * SY
+    A, O = int(F.n_actions), int(F.n_out)
+    M = max(h.shape[1] for h in H)
+    ids = [_level_ids(F, Ys, k) for k in range(len(levels))]
+    # where the leg ends (nothing of the target left, the flat model goes on): the exit value
+    done = np.zeros(S + 1, dtype=bool)
+    Hx = np.zeros((S, M))
+    for k, (_t, Y, _al) in enumerate(levels):
+        out = ~reach[k] & ~np.repeat(F.term_z, Y)
+        done[ids[k][out]] = True
+        Hx[ids[k][out], :H[k].shape[1]] = np.repeat(H[k], Y, axis=0)[out]
+    Vx = np.zeros((S + 1, M))
+    polx = np.full((S, M), -1, dtype=np.int64)
+    for blo, bhi, layers in _blocks(F, A * O * SY * M):
+        spec = [(t, Y, allowed, ~reach[k][blo * Y:bhi * Y]) for k, (t, Y, allowed) in enumerate(levels)]
+        pairs = _Levels(F, blo, bhi, spec)
+        for lo, hi in layers:
+            sl = slice(lo * SY, hi * SY)
+            bi, val = pairs.best(Vx, (lo - blo) // int(F.zlayer), gamma)
+            out = done[sl]
+            val[out] = Hx[sl][out]
+            bi[out] = -1
+            Vx[sl] = val
+            polx[sl] = bi
+    for k, h in enumerate(H):
+        pol[k][:] = polx[ids[k], :h.shape[1]]

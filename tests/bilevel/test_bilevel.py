@@ -136,14 +136,24 @@ def test_exact_bilevel_at_least_95_percent_with_measurements(example):
 def test_each_low_level_is_solved_exactly_once(monkeypatch):
     from mdpdsl.bilevel import exact
 
-    calls = []
-    real = exact.solve_target
+    calls, inside = [], []  # low levels solved: one at a time, or several at once (the numpy engine)
+    real, real_many = exact.solve_target, exact.solve_targets
 
     def counting(bl, F, goals, k):
-        calls.append(k)
+        if not inside:
+            calls.append(k)
         return real(bl, F, goals, k)
 
+    def counting_many(bl, F, goals, ks, executor=None):
+        calls.extend(ks)
+        inside.append(True)
+        try:
+            return real_many(bl, F, goals, ks, executor)
+        finally:
+            inside.pop()
+
     monkeypatch.setattr("mdpdsl.bilevel.exact.solve_target", counting)
+    monkeypatch.setattr("mdpdsl.bilevel.exact.solve_targets", counting_many)
     bl = derive(mdpdsl.check_file(EXAMPLES / "rover_visit.mdp"))
     bl.solve()
     bl.value_at_init()
