@@ -407,7 +407,9 @@ def solve_targets(bl, F, goals, ks, executor=None) -> list:
     actions = [np.full(nZ * Y, -1, dtype=action_dtype(F)) for Y in Ys]
     own = [None if k is None else np.zeros(nZ * Y, dtype=bool) for k, Y in zip(ks, Ys, strict=True)]
     reach = [None if k is None else np.ones(nZ * Y, dtype=bool) for k, Y in zip(ks, Ys, strict=True)]
-    bl.kernels.low_levels(F, levels, float(bl.ir.discount), values, actions, own, reach)
+    pairs = bl.kernels.low_levels(F, levels, float(bl.ir.discount), values, actions, own, reach)
+    if pairs is not None:  # solve_variants reuses them (and drops them)
+        bl.__dict__["_level_pairs"] = (pairs, list(ks))
     dt = (time.perf_counter() - t0) / max(len(ks), 1)
     return [ExactLow(FINISH if k is None else bl.targets[k], k, "continue", Y, v, a,
                      np.ones(nZ, dtype=bool) if r is None else r,
@@ -461,6 +463,7 @@ def solve_variants(bl, F, base: list, executor=None) -> list:
     All exit values of one target are solved in one pass over its transitions.
     """
     K = bl.n_targets
+    shared = bl.__dict__.pop("_level_pairs", None)  # set up by solve_targets
     if K < 2 or not any(e in bl.exits for e in ("next", "pairs")):
         return []
     fin = np.asarray(base[K].values)
@@ -485,7 +488,7 @@ def solve_variants(bl, F, base: list, executor=None) -> list:
         jobs.append(todo)
 
     if _batched(bl, F, [(k, base[k].ysize, _allowed(bl, k)) for k in range(K) if jobs[k]]):
-        return _variants_at_once(bl, F, base, jobs)
+        return _variants_at_once(bl, F, base, jobs, shared)
 
     def run(k):
         todo = jobs[k]
@@ -506,9 +509,9 @@ def solve_variants(bl, F, base: list, executor=None) -> list:
     return by_exit["next"] + by_exit["pairs"]
 
 
-def _variants_at_once(bl, F, base, jobs) -> list:
+def _variants_at_once(bl, F, base, jobs, shared=None) -> list:
     """:func:`solve_variants`'s options (``jobs``: per target its ``(label, exit, requires, h)``) in one sweep
-    (:func:`.nplow.low_levels_exits`)."""
+    (:func:`.nplow.low_levels_exits`; ``shared``: the pairs :func:`solve_targets` set up, and its targets)."""
     t0 = time.perf_counter()
     ks = [k for k, todo in enumerate(jobs) if todo]
     if not ks:
@@ -517,8 +520,10 @@ def _variants_at_once(bl, F, base, jobs) -> list:
     levels = [(k, base[k].ysize, _allowed(bl, k)) for k in ks]
     H = [np.ascontiguousarray(np.stack([h for *_x, h in jobs[k]], axis=1)) for k in ks]
     actions = [np.full((len(jobs[k]), nZ * base[k].ysize), -1, dtype=action_dtype(F)) for k in ks]  # rows: options
+    if shared is not None:
+        shared = (shared[0], [shared[1].index(k) for k in ks]) if all(k in shared[1] for k in ks) else None
     bl.kernels.low_levels_exits(F, levels, H, [base[k].reach for k in ks], float(bl.ir.discount),
-                                [a.T for a in actions])
+                                [a.T for a in actions], shared)
     dt = (time.perf_counter() - t0) / sum(len(jobs[k]) for k in ks)
     out = []
     for k, acts in zip(ks, actions, strict=True):

@@ -541,70 +541,75 @@ def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
 # ---------------------------------------------------------------- several low levels in one sweep
 
 class _Levels:
-    """The (state, action) pairs of several low levels over one block of clock layers, in one numbering of
-    their states: telemetry ``z`` outermost, then the levels in order, then each level's digit ``y``
-    (``z * SY + off_k + y``; ``SY``: the levels' digits together).  A clock layer's states of every level
-    are then one run, and so are its pairs (states ascending, then actions: the kernels' order), so one
-    vectorised step per layer serves every level: on a small split each step costs mostly its fixed cost
-    per numpy call, whatever the number of levels.
+    """The (state, action) pairs of several low levels over one block of clock layers, as columns of one table.
 
-    Per pair, as :class:`_Sparse` has them: the state ``g`` (within the block), action ``a``, reward ``r``
-    and per outcome ``i`` ``p0`` and ``l2`` (the successor, ``S`` where the outcome does not count); each
-    state's own events ``ev`` (``events=True``); the first pair of every state and the layers' runs of
-    pairs and of those firsts (:func:`_first_best_of`'s segments, set up once for all layers).
+    Every low level reads the flat step at the same pairs (telemetry ``z``, representative digit ``v``,
+    action ``a``): what differs between them is which actions they may take, their digits' moves and their
+    rewards.  So the pairs are listed once, for every level at once — the ``(z, v, a)`` with ``v`` below the
+    largest level's digits ``W`` where some level may take ``a``, in the kernels' order (states ascending,
+    then actions) — and each level is a column: ``mask`` (the level takes this pair), ``r`` (its reward)
+    and per outcome ``i`` ``l2`` (its successor ``z2 * W + y2``, ``S`` where the outcome does not count),
+    with the shared ``p0``; its states are numbered ``z * W + y``.  One vectorised step per clock layer then
+    serves every level: on a small split each step costs mostly its fixed cost per numpy call.  With
+    ``events``, ``ev`` holds each state's own events per level (finish has none: its reach is not asked for).
     """
 
     def __init__(self, F, blo, bhi, levels, events=False):
-        A, O, V, K = int(F.n_actions), int(F.n_out), F.pp.shape[3], F.pg.shape[3]
-        nZ, zl = int(F.nZ), int(F.zlayer)
-        Ys = [int(Y) for _t, Y, _al, _sk in levels]
-        SY = sum(Ys)
-        self.S, self.SY, self.zl, self.blo = nZ * SY, SY, zl, blo
-        level_of = np.repeat(np.arange(len(levels)), Ys)  # per slot s = off_k + y of a telemetry state
-        digit_of = np.concatenate([np.arange(Y) for Y in Ys])
-        t_of = np.array([t for t, _Y, _al, _sk in levels], dtype=np.int64)[level_of]
-        ok = np.concatenate([_pairs(F, blo, bhi, Y, allowed, skip) for t, Y, allowed, skip in levels], axis=1)
-        zi, sl, a = np.nonzero(ok)  # (z, slot, action) ascending: the kernels' order within each level
-        z = blo + zi
-        y, t = digit_of[sl], t_of[sl]
-        own = t >= 0
-        tt = np.where(own, t, 0)
-        self.g = zi * SY + sl
-        self.a = a
-        za = z * A + a
+        A, O, Vp, K = int(F.n_actions), int(F.n_out), F.pp.shape[3], F.pg.shape[3]
+        zl = int(F.zlayer)
+        Ys = np.array([int(Y) for _t, Y, _al in levels], dtype=np.int64)
+        ts = np.array([int(t) for t, _Y, _al in levels], dtype=np.int64)
+        allowed = np.stack([np.asarray(al, dtype=bool) for _t, _Y, al in levels], axis=1)  # (A, levels)
+        W = int(Ys.max())
+        self.W, self.zl, self.S = W, zl, int(F.nZ) * W
+        ok = F.avail[blo:bhi, :, :W] & allowed.any(axis=1)[None, :, None] & ~F.term_z[blo:bhi, None, None]
+        zi, v, a = np.nonzero(ok.transpose(0, 2, 1))  # (z, v, a) ascending: the kernels' order
         n = a.size
-        self.p0, self.l2 = np.empty((O, n)), np.empty((O, n), dtype=np.int64)
-        moved = np.zeros(n, dtype=bool)
-        base = sl - y  # the level's offset within a telemetry state
+        self.g = zi * W + v  # the pair's state, within the block
+        self.a = a
+        self.mask = allowed[a] & (v[:, None] < Ys[None, :])
+        own = ts >= 0
+        tt = np.where(own, ts, 0)
+        za = (blo + zi) * A + a
+        self.p0 = np.empty((O, n))
+        self.l2 = np.empty((O, n, len(levels)), dtype=np.int64)
+        moved = np.zeros((n, len(levels)), dtype=bool)
         for i in range(O):
-            zai = (za * O + i) * V + y
+            zai = (za * O + i) * Vp + v
             p = _flat(F.pp)[zai]
             z2 = _flat(F.pz)[zai].astype(np.int64)
             on = (p > 0.0) & ~F.term_z[z2]
-            y2 = np.where(own, _flat(F.pg)[((za * O + i) * K + tt) * V + y], 0)
+            if own.any():
+                y2 = _flat(F.pg)[((za * O + i) * K)[:, None] * Vp + tt[None, :] * Vp + v[:, None]]
+                y2 = np.where(own[None, :], y2, 0).astype(np.int64)
+            else:
+                y2 = np.zeros((n, len(levels)), dtype=np.int64)
             if events:
-                moved |= (p > 0.0) & (y2 != y)
+                moved |= (p > 0.0)[:, None] & (y2 != v[:, None])
             self.p0[i] = np.where(on, p, 0.0)
-            self.l2[i] = np.where(on, z2 * SY + base + y2, self.S)
+            self.l2[i] = np.where(on[:, None], z2[:, None] * W + y2, self.S)
         rows = _flat(F.rrow)[za]
-        hit = np.flatnonzero((rows >= 0) & own)  # few (z, a) pay a target: read only those
-        tr = np.zeros(n)
-        tr[hit] = F.rrv[rows[hit], t[hit], y[hit]]
+        hit = np.flatnonzero(rows >= 0)  # few (z, a) pay a target: read only those
+        tr = np.zeros((n, len(levels)))
+        if own.any() and hit.size:
+            tr[hit] = np.where(own[None, :], F.rrv[rows[hit][:, None], tt[None, :], v[hit][:, None]], 0.0)
         with np.errstate(all="ignore"):
-            self.r = _flat(F.r0)[za] + tr
-        if events:  # finish has no events of its own (its reach is not asked for)
-            e = own & ((F.owner[a] == t) | moved | (tr != 0.0))
-            self.ev = np.zeros((bhi - blo) * SY, dtype=bool)
-            self.ev[self.g[e]] = True
+            self.r = _flat(F.r0)[za][:, None] + tr
         # the segments of _first_best_of: each state's run of pairs, each layer's run of states
         new = np.ones(n, dtype=bool)
         new[1:] = self.g[1:] != self.g[:-1]
         firsts = np.flatnonzero(new)
         self.lens = np.diff(np.append(firsts, n))
-        width = zl * SY  # states per layer
-        self.pstart = np.searchsorted(self.g, np.arange(0, (bhi - blo) * SY + 1, width))
+        width = zl * W  # states per layer
+        self.pstart = np.searchsorted(self.g, np.arange(0, (bhi - blo) * W + 1, width))
         self.sstart = np.searchsorted(firsts, self.pstart)
         layer_of = self.g[firsts] // width
+        self.ev = None
+        if events:
+            e = own[None, :] & self.mask & ((F.owner[a][:, None] == ts[None, :]) | moved | (tr != 0.0))
+            self.ev = np.zeros(((bhi - blo) * W, len(levels)), dtype=bool)
+            if n:
+                self.ev[self.g[firsts]] = np.logical_or.reduceat(e, firsts, axis=0)
         self.firsts = firsts - self.pstart[layer_of]  # within its layer's pairs
         self.rows = self.g[firsts] - layer_of * width  # within its layer's states
 
@@ -612,22 +617,31 @@ class _Levels:
         s0, s1 = self.sstart[j], self.sstart[j + 1]
         return self.firsts[s0:s1], self.lens[s0:s1], self.rows[s0:s1]
 
-    def best(self, Vx, j, gamma):
-        """The kernels' decision ``(action, value)`` ``(zl * SY, M)`` of each state of the block's layer ``j``."""
+    def best(self, Vx, j, gamma, cols=None):
+        """The kernels' decision ``(action, value)`` ``(zl * W, C)`` of each state of the block's layer ``j``, for
+        each column of ``Vx`` (``(S + 1, C)``): column ``c`` is level ``cols[c]``'s (default: level ``c``'s)."""
         e0, e1 = self.pstart[j], self.pstart[j + 1]
+        pick = (lambda x: x) if cols is None else (lambda x: x[:, cols])  # noqa: E731
         acc = np.zeros((e1 - e0, Vx.shape[1]))
         with np.errstate(all="ignore"):
             for i in range(self.p0.shape[0]):
-                acc += self.p0[i, e0:e1, None] * Vx[self.l2[i, e0:e1]]
-            q = self.r[e0:e1, None] + gamma * acc
-        return _first_best_of(q, self.a[e0:e1], *self._segments(j), self.zl * self.SY)
+                acc += self.p0[i, e0:e1, None] * np.take_along_axis(Vx, pick(self.l2[i, e0:e1]), axis=0)
+            q = pick(self.r[e0:e1]) + gamma * acc
+        q = np.where(pick(self.mask[e0:e1]), q, -np.inf)  # not the level's pair: never chosen
+        return _first_best_of(q, self.a[e0:e1], *self._segments(j), self.zl * self.W)
 
     def reach(self, rx, j):
-        """Whether some pair of each state of the block's layer ``j`` leads to a state in ``rx``."""
+        """Whether some pair of each level's state of the block's layer ``j`` leads to a state in ``rx``
+        (``(S + 1, levels)``)."""
         e0, e1 = self.pstart[j], self.pstart[j + 1]
-        hit = rx[self.l2[:, e0:e1]].any(axis=0)
-        out = np.zeros(self.zl * self.SY, dtype=bool)
-        out[self.g[e0:e1][hit] - j * self.zl * self.SY] = True
+        out = np.zeros((self.zl * self.W, rx.shape[1]), dtype=bool)
+        if e1 > e0:
+            hit = np.zeros((e1 - e0, rx.shape[1]), dtype=bool)
+            for i in range(self.l2.shape[0]):
+                hit |= np.take_along_axis(rx, self.l2[i, e0:e1], axis=0)
+            hit &= self.mask[e0:e1]
+            firsts, _lens, rows = self._segments(j)
+            out[rows] = np.logical_or.reduceat(hit, firsts, axis=0)
         return out
 
 
@@ -651,95 +665,126 @@ def _first_best_of(q, a, starts, lens, rows, nseg):
     return bi, val
 
 
-def _level_ids(F, Ys, k):
-    """Level ``k``'s states ``z * Y + y`` in the numbering of :class:`_Levels` (levels of ``Ys`` digits)."""
-    SY, off, Y = sum(Ys), sum(Ys[:k]), Ys[k]
-    return (np.arange(int(F.nZ), dtype=np.int64)[:, None] * SY + (off + np.arange(Y))).reshape(-1)
-
-
 #: :func:`low_levels` pays while the levels' (state, action, outcome) elements together are at most this many
-#: (its working set: ~170 bytes per pair) and sparse (below :data:`_DENSE_SHARE`): past that the elements'
-#: own cost outweighs the calls', and level by level the dense layout and the thread pool do better.
+#: and sparse (below :data:`_DENSE_SHARE`): past that the elements' own cost outweighs the calls', and level
+#: by level the dense layout and the thread pool do better.
 _BATCH_ELEMS = 1 << 18
 
 
 def levels_at_once(F, levels) -> bool:
     """Whether :func:`low_levels` / :func:`low_levels_exits` are the faster way to solve ``levels`` (``(t, Y,
     allowed)``) than one level at a time (see :data:`_BATCH_ELEMS`)."""
-    live = F.avail & ~F.term_z[:, None, None]
+    live = np.count_nonzero(F.avail[~F.term_z], axis=0)  # (action, digit): telemetry states where available
     pairs = size = 0
     for _t, Y, allowed in levels:
-        pairs += int(np.count_nonzero(live[:, allowed, :int(Y)]))
+        pairs += int(live[allowed, :int(Y)].sum())
         size += int(F.nZ) * int(np.count_nonzero(allowed)) * int(Y)
     return pairs * int(F.n_out) <= _BATCH_ELEMS and pairs < _DENSE_SHARE * size
 
 
+def _level_blocks(F, levels, columns):
+    """Runs of whole clock layers, last first, of at most ~:data:`_BLOCK_ELEMS` (pair, outcome, column)
+    elements of :class:`_Levels` over ``levels`` (counted, not bounded by every action: few are available
+    on a sparse split): ``(lo, hi, layers)`` as :func:`_blocks`."""
+    allowed = np.stack([np.asarray(al, dtype=bool) for _t, _Y, al in levels], axis=1).any(axis=1)
+    W = max(int(Y) for _t, Y, _al in levels)
+    per_z = np.count_nonzero(F.avail[:, allowed, :W], axis=(1, 2)) * ~F.term_z
+    per_layer = per_z.reshape(-1, int(F.zlayer)).sum(axis=1) * (int(F.n_out) * columns)
+    out, cur, size = [], [], 0
+    for lo, hi in _layers(F):
+        n = int(per_layer[lo // int(F.zlayer)])
+        if cur and size + n > _BLOCK_ELEMS:
+            out.append((cur[-1][0], cur[0][1], cur))
+            cur, size = [], 0
+        cur.append((lo, hi))
+        size += n
+    if cur:
+        out.append((cur[-1][0], cur[0][1], cur))
+    return out
+
+
+def _columns(x, W, Y, c):
+    """Level states ``z * Y + y`` of column ``c`` of ``x`` (rows ``z * W + y``, ``W >= Y``)."""
+    return x.reshape(-1, W, x.shape[1])[:, :Y, c].reshape(-1)
+
+
 def low_levels(F, levels, gamma, V, pol, own_event, reach):
     """:func:`low_reach` and :func:`low_solve` (no exit value) of several low levels in one sweep over the
-    clock layers: ``levels`` lists ``(t, Y, allowed)``; ``V[k]``, ``pol[k]`` (and, where not None,
-    ``own_event[k]``, ``reach[k]``) are level ``k``'s arrays, written in place.  The same values, bit for
-    bit, as the functions level by level."""
-    Ys = [int(Y) for _t, Y, _al in levels]
-    SY = sum(Ys)
-    S = int(F.nZ) * SY
-    A, O = int(F.n_actions), int(F.n_out)
-    Vx = np.zeros((S + 1, 1))  # Vx[S] = 0.0: the skipped outcomes' slot
-    rx = np.zeros(S + 1, dtype=bool)  # rx[S] = False
-    polx = np.full(S, -1, dtype=np.int64)
-    evx = np.zeros(S, dtype=bool)
+    clock layers (see :class:`_Levels`): ``levels`` lists ``(t, Y, allowed)``; ``V[k]``, ``pol[k]`` (and,
+    where not None, ``own_event[k]``, ``reach[k]``) are level ``k``'s arrays, written in place.  The same
+    values, bit for bit, as the functions level by level.
+
+    Returns the pairs (for :func:`low_levels_exits`) where they were set up in one block, else None.
+    """
+    L = len(levels)
+    W = max(int(Y) for _t, Y, _al in levels)
+    S = int(F.nZ) * W
+    Vx = np.zeros((S + 1, L))  # Vx[S] = 0.0: the skipped outcomes' slot
+    rx = np.zeros((S + 1, L), dtype=bool)  # rx[S] = False
+    polx = np.full((S, L), -1, dtype=np.int64)
+    evx = np.zeros((S, L), dtype=bool)
     want_reach = any(r is not None for r in reach)
-    spec = [(t, Y, allowed, None) for t, Y, allowed in levels]
-    for blo, bhi, layers in _blocks(F, A * O * SY):
-        pairs = _Levels(F, blo, bhi, spec, events=want_reach)
+    blocks = _level_blocks(F, levels, L)
+    for blo, bhi, layers in blocks:
+        pairs = _Levels(F, blo, bhi, levels, events=want_reach)
         if want_reach:
-            evx[blo * SY:bhi * SY] = pairs.ev
+            evx[blo * W:bhi * W] = pairs.ev
         for lo, hi in layers:
             j = (lo - blo) // int(F.zlayer)
-            sl = slice(lo * SY, hi * SY)
-            bi, val = pairs.best(Vx, j, gamma)
-            Vx[sl] = val
-            polx[sl] = bi[:, 0]
+            sl = slice(lo * W, hi * W)
+            polx[sl], Vx[sl] = pairs.best(Vx, j, gamma)
             if want_reach:
                 rx[sl] = evx[sl] | pairs.reach(rx, j)
-    for k in range(len(levels)):
-        ids = _level_ids(F, Ys, k)
-        V[k][:] = Vx[ids, 0]
-        pol[k][:] = polx[ids]
+    for k, (_t, Y, _al) in enumerate(levels):
+        V[k][:] = _columns(Vx[:S], W, int(Y), k)
+        pol[k][:] = _columns(polx, W, int(Y), k)
         if reach[k] is not None:
-            reach[k][:] = rx[ids]
-            own_event[k][:] = evx[ids]
+            reach[k][:] = _columns(rx[:S], W, int(Y), k)
+            own_event[k][:] = _columns(evx, W, int(Y), k)
+    return pairs if len(blocks) == 1 else None
 
 
-def low_levels_exits(F, levels, H, reach, gamma, pol):
+def low_levels_exits(F, levels, H, reach, gamma, pol, shared=None):
     """:func:`low_solve_exits` of several low levels in one sweep (``levels``: ``(t, Y, allowed)``; ``H[k]``
     level ``k``'s exit values ``(nZ, M_k)``, ``reach[k]`` and ``pol[k]`` ``(nZ * Y, M_k)`` its arrays; the
-    values are not kept).  The same decisions, bit for bit, as :func:`low_solve_exits` level by level."""
-    Ys = [int(Y) for _t, Y, _al in levels]
-    SY = sum(Ys)
+    values are not kept).  The same decisions, bit for bit, as :func:`low_solve_exits` level by level.
+
+    Each exit value is a column (:meth:`_Levels.best`); the pairs of states where the leg ends are weighed
+    too and then overwritten by the exit value, as if they had been left out.  ``shared``: ``(pairs,
+    index)``, the pairs :func:`low_levels` returned for levels among which ``levels[k]`` is ``index[k]``
+    (they are used instead of setting them up again)."""
     nZ = int(F.nZ)
-    S = nZ * SY
-    A, O = int(F.n_actions), int(F.n_out)
-    M = max(h.shape[1] for h in H)
-    ids = [_level_ids(F, Ys, k) for k in range(len(levels))]
+    W = shared[0].W if shared is not None else max(int(Y) for _t, Y, _al in levels)
+    S = nZ * W
+    index = np.arange(len(levels)) if shared is None else np.asarray(shared[1], dtype=np.int64)
+    cols = np.repeat(index, [h.shape[1] for h in H])
+    C = cols.size
     # where the leg ends (nothing of the target left, the flat model goes on): the exit value
-    done = np.zeros(S + 1, dtype=bool)
-    Hx = np.zeros((S, M))
+    done = np.zeros((S, C), dtype=bool)
+    Hx = np.zeros((S, C))
+    c0 = 0
     for k, (_t, Y, _al) in enumerate(levels):
-        out = ~reach[k] & ~np.repeat(F.term_z, Y)
-        done[ids[k][out]] = True
-        Hx[ids[k][out], :H[k].shape[1]] = np.repeat(H[k], Y, axis=0)[out]
-    Vx = np.zeros((S + 1, M))
-    polx = np.full((S, M), -1, dtype=np.int64)
-    for blo, bhi, layers in _blocks(F, A * O * SY * M):
-        spec = [(t, Y, allowed, ~reach[k][blo * Y:bhi * Y]) for k, (t, Y, allowed) in enumerate(levels)]
-        pairs = _Levels(F, blo, bhi, spec)
+        Y, M = int(Y), H[k].shape[1]
+        out = (~reach[k] & ~np.repeat(F.term_z, Y)).reshape(nZ, Y)
+        d = done.reshape(nZ, W, C)[:, :Y, c0:c0 + M]
+        d[:] = out[:, :, None]
+        Hx.reshape(nZ, W, C)[:, :Y, c0:c0 + M] = np.where(d, H[k][:, None, :], 0.0)
+        c0 += M
+    Vx = np.zeros((S + 1, C))
+    polx = np.full((S, C), -1, dtype=np.int64)
+    blocks = [(0, nZ, _layers(F))] if shared is not None else _level_blocks(F, levels, C)
+    for blo, bhi, layers in blocks:
+        pairs = shared[0] if shared is not None else _Levels(F, blo, bhi, levels)
         for lo, hi in layers:
-            sl = slice(lo * SY, hi * SY)
-            bi, val = pairs.best(Vx, (lo - blo) // int(F.zlayer), gamma)
+            sl = slice(lo * W, hi * W)
+            bi, val = pairs.best(Vx, (lo - blo) // int(F.zlayer), gamma, cols)
             out = done[sl]
             val[out] = Hx[sl][out]
             bi[out] = -1
             Vx[sl] = val
             polx[sl] = bi
-    for k, h in enumerate(H):
-        pol[k][:] = polx[ids[k], :h.shape[1]]
+    c0 = 0
+    for k, (_t, Y, _al) in enumerate(levels):
+        for m in range(H[k].shape[1]):
+            pol[k][:, m] = _columns(polx, W, int(Y), c0 + m)
+        c0 += H[k].shape[1]

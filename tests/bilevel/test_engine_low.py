@@ -177,6 +177,50 @@ def test_low_solve_and_low_reach_match_their_kernels(path, params, layout, monke
                     assert_same(x, y, "low_solve_exits")
 
 
+@pytest.mark.parametrize("blocks", ["one", "several"])
+@pytest.mark.parametrize("path,params", UNIT, ids=[p.stem for p, _ in UNIT])
+def test_low_levels_solve_every_level_at_once_as_the_kernels_do_one_by_one(path, params, blocks, monkeypatch):
+    # every level (random actions) in one sweep, then their exit values (a different number per level, shared
+    # pairs or set up again, in one block or several), against the kernels level by level
+    if blocks == "several":
+        monkeypatch.setattr(nplow, "_BLOCK_ELEMS", 3000)
+    bl, F = flat_of(path, params)
+    rng = np.random.default_rng(7)
+    nZ = int(F.nZ)
+    levels = targets_of(bl)
+    for trial in range(2):
+        allowed = [np.ones(int(F.n_actions), dtype=bool) if trial == 0 else random_allowed(rng, F) for _ in levels]
+        spec = [(t, Y, al) for (t, Y), al in zip(levels, allowed, strict=True)]
+        V = [np.zeros(nZ * Y) for _t, Y in levels]
+        pol = [np.full(nZ * Y, -1, dtype=np.int16) for _t, Y in levels]
+        own = [np.zeros(nZ * Y, dtype=bool) if t >= 0 else None for t, Y in levels]
+        reach = [np.ones(nZ * Y, dtype=bool) if t >= 0 else None for t, Y in levels]
+        pairs = nplow.low_levels(F, spec, 0.95, V, pol, own, reach)
+        assert pairs is None or blocks == "one"  # shared only when set up in one block
+        for k, (t, Y) in enumerate(levels):
+            want_v, want_p = np.zeros(nZ * Y), np.full(nZ * Y, -1, dtype=np.int16)
+            if t >= 0:
+                want_own, want_reach = np.zeros(nZ * Y, dtype=bool), np.ones(nZ * Y, dtype=bool)
+                kernels.low_reach(F, t, Y, allowed[k], want_own, want_reach)
+                assert_same(own[k], want_own, "low_levels own events")
+                assert_same(reach[k], want_reach, "low_levels reach")
+            kernels.low_solve(F, t, Y, allowed[k], np.zeros(nZ), False, np.ones(nZ * Y, dtype=bool), 0.95,
+                              want_v, want_p)
+            assert_same(V[k], want_v, "low_levels values")
+            assert_same(pol[k], want_p, "low_levels policy")
+        at = [k for k, (t, _Y) in enumerate(levels) if t >= 0][::-1]  # the targets, in another order
+        H = [np.ascontiguousarray(rng.normal(size=(nZ, 1 + k % 3)) * 10) for k in range(len(at))]
+        ends = [reach[i] if trial == 0 else rng.random(nZ * levels[i][1]) < 0.5 for i in at]
+        for shared in (None, (pairs, at)) if pairs is not None else (None,):
+            got = [np.full((nZ * levels[i][1], h.shape[1]), -1, dtype=np.int16) for i, h in zip(at, H, strict=True)]
+            nplow.low_levels_exits(F, [spec[i] for i in at], H, ends, 0.95, got, shared)
+            for i, h, e, g in zip(at, H, ends, got, strict=True):
+                t, Y = levels[i]
+                want = (np.zeros((nZ * Y, h.shape[1])), np.full((nZ * Y, h.shape[1]), -1, dtype=np.int16))
+                kernels.low_solve_exits(F, t, Y, allowed[i], h, e, 0.95, *want)
+                assert_same(g, want[1], "low_levels_exits")
+
+
 def random_policy(rng, F, Y):
     """A flat action available at each low-level state (-1 where none is)."""
     av = F.avail[:, :, :Y].transpose(0, 2, 1).reshape(-1, int(F.n_actions))
