@@ -174,109 +174,233 @@ def _evaluate(lowering, block):
 def flat_step(bl):
     """The flat model's step per telemetry state and representative digit (:class:`~.kernels.FlatStep`).
 
-    (Long: one chunked pass over the flat block evaluator that fills a dozen arrays in step.)
-
     Also returns each target's goal mask over ``(z, v)``.  Raises ``E701``
     when a target's own action changes another target's tracking or pays
     its reward (the options rely on it).
-    """
-    kernels = bl.kernels
 
-    dec = bl.structure
-    m = dec.ir
-    K = bl.n_targets
-    A = len(m.actions)
-    O = max(bl.flat.max_outcomes, 1)  # outcome slots: an outcome family has one per member
-    nZ = bl.nZ
-    ysize = bl.ysize
-    V = int(ysize.max()) if K else 1
-    zs = bl._zs
-    tel_code = bl.telemetry_codes()
-    track = bl.tracking_codes()
-    rest = bl.rest_code
-    flat = bl.flat
-    codec = bl.codec
-    owner = np.full(A, -1, dtype=np.int64)
-    for j, t in enumerate(dec.targets):
-        owner[list(t.actions)] = j
-    tgt_of_term = {name: j for j, t in enumerate(dec.targets) for name in t.rewards}
-    obst = set(dec.obst_rewards)
-    ydt = np.int8 if V <= 127 else (np.int16 if V <= 32767 else np.int32)
-    zdt = np.int32 if nZ < 2 ** 31 else np.int64
-    term_z = np.zeros(nZ, dtype=bool)
-    avail = np.zeros((nZ, A, V), dtype=bool)
-    pp = np.zeros((nZ, A, O, V))
-    pz = np.zeros((nZ, A, O, V), dtype=zdt)
-    pg = np.zeros((nZ, A, O, K, V), dtype=ydt)
-    r0 = np.zeros((nZ, A))
-    paid_rows = []  # (z0, rr block (n, A, K, V)) of chunks
-    goals = [np.zeros((nZ, V), dtype=bool) for _ in range(K)]
-    # How to read the next telemetry index and each target's next digit off a flat code.
-    tel = sorted(zs)
-    tel_fs = np.array([codec.strides[c] for c in tel], dtype=np.int64)
-    tel_sz = np.array([m.components[c].size for c in tel], dtype=np.int64)
-    tel_zs = np.array([zs[c] for c in tel], dtype=np.int64)
-    trk = [sorted(bl._ymul[j].items()) for j in range(K)]
-    trk_ptr = np.cumsum([0] + [len(x) for x in trk]).astype(np.int64)
-    trk_fs = np.array([codec.strides[c] for x in trk for c, _ in x], dtype=np.int64)
-    trk_sz = np.array([m.components[c].size for x in trk for c, _ in x], dtype=np.int64)
-    trk_mul = np.array([mul for x in trk for _, mul in x], dtype=np.int64)
-    chunk = max(1, (1 << 18) // max(1, A * O * V))  # the block evaluator keeps ~400 bytes per row alive
-    for lo in range(0, nZ, chunk):
-        block = term = av = cols = probs = entries = parts = rr = None  # free the last chunk's first
-        z = np.arange(lo, min(nZ, lo + chunk), dtype=np.int64)
-        n = z.size
+    The representative states are evaluated a chunk of telemetry states at a
+    time, by the model's generated flat-step kernel
+    (:func:`~mdpdsl.lower.codegen.generate_step`) on the numba engine where
+    the flat model would be built with kernels (:func:`mdpdsl.lower.jit.wanted`),
+    its chunks on a pool of threads, else by the numpy block evaluator (the
+    reference, and where the kernel flags a chunk: it reports the model error,
+    or gives the chunk's arrays).  Both give the same arrays to the last bit.
+    """
+    b = _FlatStepBuild(bl)
+    gen = b.generated_kernel()
+    los = range(0, b.nZ, b.chunk)
+    if gen is None:
+        for lo in los:
+            b.numpy_chunk(lo)
+    else:
+        from ..lower import jit
+
+        got = jit.run_chunks(lambda lo, _hi: b.kernel_chunk(gen, lo), [(lo, lo + 1) for lo in los])
+        for lo, verdict in zip(los, got, strict=True):  # errors in chunk order, as one pass finds them
+            if isinstance(verdict, MdpdslError):
+                raise verdict
+            if verdict is not None:  # flagged: the numpy evaluator reports the error (or gives the rows)
+                b.numpy_chunk(lo)
+    return b.finish()
+
+
+class _FlatStepBuild:
+    """The arrays of :func:`flat_step` being filled, and how to fill one chunk of telemetry states."""
+
+    def __init__(self, bl):
+        self.bl = bl
+        self.kernels = bl.kernels
+        dec = bl.structure
+        m = dec.ir
+        self.K = K = bl.n_targets
+        self.A = A = len(m.actions)
+        self.O = O = max(bl.flat.max_outcomes, 1)  # outcome slots: an outcome family has one per member
+        self.nZ = nZ = bl.nZ
+        self.ysize = bl.ysize
+        self.V = V = int(self.ysize.max()) if K else 1
+        self.tel_code = bl.telemetry_codes()
+        self.track = bl.tracking_codes()
+        self.rest = bl.rest_code
+        self.owner = owner = np.full(A, -1, dtype=np.int64)
+        for j, t in enumerate(dec.targets):
+            owner[list(t.actions)] = j
+        self.tgt_of_term = {name: j for j, t in enumerate(dec.targets) for name in t.rewards}
+        self.obst = set(dec.obst_rewards)
+        ydt = np.int8 if V <= 127 else (np.int16 if V <= 32767 else np.int32)
+        zdt = np.int32 if nZ < 2 ** 31 else np.int64
+        self.term_z = np.zeros(nZ, dtype=bool)
+        self.avail = np.zeros((nZ, A, V), dtype=bool)
+        self.pp = np.zeros((nZ, A, O, V))
+        self.pz = np.zeros((nZ, A, O, V), dtype=zdt)
+        self.pg = np.zeros((nZ, A, O, K, V), dtype=ydt)
+        self.r0 = np.zeros((nZ, A))
+        self.paid = {}  # chunk start -> (rows, rr block (n, K, V)) of the paid (z, a) rows
+        self.goals = [np.zeros((nZ, V), dtype=bool) for _ in range(K)]
+        self.ev = np.zeros((max(K, 1), nZ, A), dtype=bool)
+        self.touch = np.zeros((nZ, A), dtype=bool)
+        self.events = set()  # chunks whose ev/touch are in (the kernel's chunks do them as they go)
+        # How to read the next telemetry index and each target's next digit off a flat code.
+        zs, codec = bl._zs, bl.codec
+        tel = sorted(zs)
+        trk = [sorted(bl._ymul[j].items()) for j in range(K)]
+        self.decode = (np.array([codec.strides[c] for c in tel], dtype=np.int64),
+                       np.array([m.components[c].size for c in tel], dtype=np.int64),
+                       np.array([zs[c] for c in tel], dtype=np.int64),
+                       np.cumsum([0] + [len(x) for x in trk]).astype(np.int64),
+                       np.array([codec.strides[c] for x in trk for c, _ in x], dtype=np.int64),
+                       np.array([m.components[c].size for x in trk for c, _ in x], dtype=np.int64),
+                       np.array([mul for x in trk for _, mul in x], dtype=np.int64))
+        self.chunk = max(1, (1 << 18) // max(1, A * O * V))  # the block evaluator keeps ~400 bytes per row alive
+
+    def codes(self, lo: int, n: int) -> np.ndarray:
+        """Flat codes of the representative states of telemetry states ``lo..lo+n-1`` (row ``zi * V + v``)."""
+        V = self.V
         vv = np.tile(np.arange(V), n)
-        codes = np.repeat(tel_code[z], V) + rest
-        for j in range(K):
-            codes += track[j][np.where(vv < ysize[j], vv, 0)]
-        block = flat.batch_block(codes)
-        term, av, cols, probs, entries, _R, parts = _evaluate(flat, block)
-        term_z[lo:lo + n] = term.reshape(n, V)[:, 0]
-        prob = entries.astype(np.float64) if probs is None else np.where(entries, probs, 0.0)
-        bad = kernels.fill_step(np.ascontiguousarray(cols, dtype=np.int64), np.ascontiguousarray(prob), V, lo,
-                                tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz, trk_mul, owner, ysize, pz, pg, pp)
+        codes = np.repeat(self.tel_code[lo:lo + n], V) + self.rest
+        for j in range(self.K):
+            codes += self.track[j][np.where(vv < self.ysize[j], vv, 0)]
+        return codes
+
+    def _fill(self, lo, n, codes, cols, prob):
+        bad = self.kernels.fill_step(cols, prob, self.V, lo, *self.decode, self.owner, self.ysize,
+                                     self.pz, self.pg, self.pp)
         if bad[0] >= 0:
             r, a, _i, j = bad
-            _unsound(bl, a, j, "changes the tracking of", int(codes[r]))
+            _unsound(self.bl, a, j, "changes the tracking of", int(codes[r]))
+
+    def _keep_paid(self, lo, n, rr):
+        A = self.A
+        nz_rows = np.flatnonzero(rr.reshape(n * A, -1).any(axis=1))
+        if nz_rows.size:
+            self.paid[lo] = (lo * A + nz_rows, rr.reshape(n * A, self.K, self.V)[nz_rows])
+
+    def numpy_chunk(self, lo: int) -> None:
+        """Telemetry states ``lo..`` by the numpy block evaluator."""
+        kernels, bl, V, A, K = self.kernels, self.bl, self.V, self.A, self.K
+        n = min(self.nZ, lo + self.chunk) - lo
+        codes = self.codes(lo, n)
+        block = bl.flat.batch_block(codes)
+        term, av, cols, probs, entries, _R, parts = _evaluate(bl.flat, block)
+        self.term_z[lo:lo + n] = term.reshape(n, V)[:, 0]
+        prob = entries.astype(np.float64) if probs is None else np.where(entries, probs, 0.0)
+        self._fill(lo, n, codes, np.ascontiguousarray(cols, dtype=np.int64), np.ascontiguousarray(prob))
         sl = slice(lo, lo + n)
-        avv = av.reshape(n, V, A)
-        avail[sl] = avv.transpose(0, 2, 1)
+        self.avail[sl] = av.reshape(n, V, A).transpose(0, 2, 1)
         rr = np.zeros((n, A, K, V))
         av2 = np.ascontiguousarray(av)
         for name, per_action in parts.items():
-            j = tgt_of_term.get(name)
-            if name not in obst and j is None:
+            j = self.tgt_of_term.get(name)
+            if name not in self.obst and j is None:
                 continue
             for a, arr in enumerate(per_action):
                 if arr is None:
                     continue
                 val = np.ascontiguousarray(np.broadcast_to(np.asarray(arr, dtype=np.float64), (n * V,)))
                 val.flags.writeable = False  # copied or not, one array type: one numba signature to load
-                bad = kernels.add_term(val, av2, V, a, -1 if j is None else j, name in obst, owner, ysize, r0, lo, rr)
+                bad = kernels.add_term(val, av2, V, a, -1 if j is None else j, name in self.obst, self.owner,
+                                       self.ysize, self.r0, lo, rr)
                 if bad >= 0:
                     _unsound(bl, a, j, "pays a reward of", int(codes[bad]))
-        for j, t in enumerate(dec.targets):
+        for j, t in enumerate(bl.structure.targets):
             with np.errstate(all="ignore"):
                 g = np.broadcast_to(np.asarray(block.ev.value(t.goal)), (n * V,)).reshape(n, V)
-            goals[j][sl] = g
-        nz_rows = np.flatnonzero(rr.reshape(n * A, -1).any(axis=1))
+            self.goals[j][sl] = g
+        self._keep_paid(lo, n, rr)
+
+    def generated_kernel(self):
+        """The model's flat-step kernel if this split uses one (numba engine, a flat model big enough for
+        kernels, a model the generator translates), else None."""
+        bl = self.bl
+        if bl.engine != "numba":
+            return None
+        from ..lower import jit
+
+        if not jit.wanted(bl.flat):
+            return None
+        from ..lower.codegen import reward_applies
+
+        m = bl.ir
+        ncomp = len(m.components)
+        numberings = [[bl._zs.get(c, 0) for c in range(ncomp)]]  # the successor's telemetry index ...
+        numberings += [[bl._ymul[j].get(c, 0) for c in range(ncomp)] for j in range(self.K)]  # ... its digits
+        gen = jit.load_step(bl.flat, [t.goal for t in bl.structure.targets], numberings)
+        if gen is None:
+            return None
+        T = len(m.rewards)
+        self.term_target = np.array([self.tgt_of_term.get(t.name, -1) for t in m.rewards], dtype=np.int64)
+        self.term_obst = np.array([t.name in self.obst for t in m.rewards], dtype=bool)
+        self.applies = np.array([[reward_applies(t, a) for a in range(self.A)] for t in m.rewards],
+                                dtype=bool).reshape(T, self.A)
+        try:  # compile or load it here, not on the pool's threads
+            self._run_kernel(gen, np.zeros(0, dtype=np.int64))
+        except jit.KernelFailure:
+            if jit.setting() == "always":
+                raise
+            return None
+        return gen
+
+    def _run_kernel(self, gen, codes):
+        from ..lower import jit
+
+        N, A, O = codes.size, self.A, self.O
+        # What the kernel writes at every state, or is read only where written, is not cleared first.
+        out = (np.empty(N, dtype=bool), np.zeros((N, A), dtype=bool), np.empty((N, A, O, 1 + self.K), dtype=np.int64),
+               np.zeros((N, A, O)), np.empty((len(self.bl.ir.rewards), A, N)), np.empty((N, self.K), dtype=bool))
+        bad = jit.new_bad()[0]
+        flagged = gen.step(0, N, codes, *out, bad) < 0
+        return out, flagged
+
+    def kernel_chunk(self, gen, lo: int):
+        """Telemetry states ``lo..`` by the generated kernel (on a pool thread: writes only its own rows).
+        Returns None, an ``E701`` error to raise, or ``"numpy"`` where the kernel flagged a state."""
+        bl, V, A, K = self.bl, self.V, self.A, self.K
+        n = min(self.nZ, lo + self.chunk) - lo
+        codes = self.codes(lo, n)
+        (term, mask, nums, probs, parts, goals), flagged = self._run_kernel(gen, codes)
+        if flagged:
+            return "numpy"
+        self.term_z[lo:lo + n] = term.reshape(n, V)[:, 0]
+        rr = np.zeros((n, A, K, V))
+        paid = np.zeros(n * A, dtype=bool)
+        fr, fa, _fi, fj, bt, ba, brow = self.kernels.fill_chunk(
+            nums, probs, mask, parts, self.term_target, self.term_obst, self.applies, V, lo, self.owner, self.ysize,
+            self.pz, self.pg, self.pp, self.avail, self.r0, rr, self.ev, self.touch, paid)
+        try:
+            if fr >= 0:
+                _unsound(bl, fa, fj, "changes the tracking of", int(codes[fr]))
+            if bt >= 0:
+                _unsound(bl, ba, int(self.term_target[bt]), "pays a reward of", int(codes[brow]))
+        except MdpdslError as exc:
+            return exc
+        for j in range(K):
+            self.goals[j][lo:lo + n] = goals[:, j].reshape(n, V)
+        nz_rows = np.flatnonzero(paid)
         if nz_rows.size:
-            paid_rows.append((lo * A + nz_rows, rr.reshape(n * A, K, V)[nz_rows]))
-    rrow = np.full(nZ * A, -1, dtype=np.int32)
-    if paid_rows:
-        rows = np.concatenate([r for r, _ in paid_rows])
-        rrv = np.concatenate([v for _, v in paid_rows])
-        rrow[rows] = np.arange(rows.size, dtype=np.int32)
-    else:
-        rrv = np.zeros((1, max(K, 1), V))
-    rrow = rrow.reshape(nZ, A)
-    ev = np.zeros((max(K, 1), nZ, A), dtype=bool)
-    touch = np.zeros((nZ, A), dtype=bool)
-    kernels.step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch)
-    F = kernels.FlatStep(np.int64(nZ), np.int64(nZ // m.clock.size), np.int64(K), np.int64(A), np.int64(O),
-                         ysize, term_z, avail, pp, pz, pg, r0, rrow, rrv, owner, touch, ev)
-    return F, goals
+            self.paid[lo] = (lo * A + nz_rows, rr.reshape(n * A, K, V)[nz_rows])
+        self.events.add(lo)
+        return None
+
+    def finish(self):
+        """The :class:`~.kernels.FlatStep` and the goals, once every chunk is in."""
+        nZ, A, K, V = self.nZ, self.A, self.K, self.V
+        paid = [self.paid[lo] for lo in sorted(self.paid)]
+        rrow = np.full(nZ * A, -1, dtype=np.int32)
+        if paid:
+            rows = np.concatenate([r for r, _ in paid])
+            rrv = np.concatenate([v for _, v in paid])
+            rrow[rows] = np.arange(rows.size, dtype=np.int32)
+        else:
+            rrv = np.zeros((1, max(K, 1), V))
+        rrow = rrow.reshape(nZ, A)
+        ev, touch = self.ev, self.touch
+        if len(self.events) < len(range(0, nZ, self.chunk)):  # some chunks by numpy: their events here, all again
+            ev[...] = False
+            touch[...] = False
+            self.kernels.step_events(self.pp, self.avail, self.pg, self.ysize, self.owner, rrow, rrv, ev, touch)
+        F = self.kernels.FlatStep(np.int64(nZ), np.int64(nZ // self.bl.ir.clock.size), np.int64(K), np.int64(A),
+                                  np.int64(self.O), self.ysize, self.term_z, self.avail, self.pp, self.pz, self.pg,
+                                  self.r0, rrow, rrv, self.owner, touch, ev)
+        return F, self.goals
 
 
 def _unsound(bl, a: int, i: int, what: str, code: int):

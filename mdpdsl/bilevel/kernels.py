@@ -1395,3 +1395,104 @@ def add_term(val, avail, V, a, j, is_obst, owner, ysize, r0, z0, rr):
                 continue
             rr[zi, a, j, v] += x
     return bad
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _before(t, a, r, bt, ba, br):
+    """``(t, a, r)`` comes before ``(bt, ba, br)`` (or there is none yet: ``bt < 0``)."""
+    if bt < 0 or t < bt:
+        return True
+    if t > bt:
+        return False
+    return a < ba or (a == ba and r < br)
+
+
+@njit(cache=True, nogil=True)
+def fill_chunk(nums, prob, mask, parts, target, obst, applies, V, z0, owner, ysize, pz, pg, pp, avail, r0, rr, ev,
+               touch, paid):
+    """One chunk of the flat step from the generated kernel's arrays (:func:`mdpdsl.lower.codegen.generate_step`),
+    in one pass: :func:`fill_step` (from successors numbered already: ``nums[r, a, i, 0]`` the telemetry
+    index, ``nums[r, a, i, 1 + j]`` target ``j``'s digit), ``avail``, :func:`add_term` for every reward term
+    (``parts[term, a]``; ``target[term]`` its target or -1, ``obst[term]``; read where ``applies[term, a]``)
+    and :func:`step_events` of these rows from their target rewards ``rr`` (``paid[zi * A + a]``: the row pays
+    some target: it gets an ``rrv`` row).  The same values, the same first errors.
+
+    Returns ``(r, a, i, j)`` of the first own action changing another target's tracking, then ``(term,
+    action, row)`` of the first paying another target's reward, in the order one call per term and action
+    finds it (``-1`` each: none).
+    """
+    R, A, O, NB = nums.shape
+    K = NB - 1
+    T = parts.shape[0]
+    n = R // V
+    fr, fa, fi, fj = -1, -1, -1, -1
+    bt, ba, brow = -1, -1, -1
+    for zi in range(n):
+        z = z0 + zi
+        for v in range(V):
+            r = zi * V + v
+            for a in range(A):
+                avail[z, a, v] = mask[r, a]
+                j0 = owner[a]
+                for i in range(O):
+                    p = prob[r, a, i]
+                    if p <= 0.0:
+                        pp[z, a, i, v] = 0.0
+                        pz[z, a, i, v] = 0
+                        for j in range(K):
+                            pg[z, a, i, j, v] = v
+                        continue
+                    pp[z, a, i, v] = p
+                    pz[z, a, i, v] = nums[r, a, i, 0]
+                    for j in range(K):
+                        yj = nums[r, a, i, 1 + j]
+                        if j0 >= 0 and j != j0:
+                            if v < ysize[j] and yj != v and fr < 0:
+                                fr, fa, fi, fj = r, a, i, j
+                            yj = v
+                        pg[z, a, i, j, v] = yj
+        for a in range(A):
+            for ti in range(T):
+                j = target[ti]
+                if (j < 0 and not obst[ti]) or not applies[ti, a]:
+                    continue
+                if obst[ti]:
+                    for v in range(V):
+                        if mask[zi * V + v, a]:
+                            r0[z, a] += parts[ti, a, zi * V + v]
+                            break
+                    continue
+                for v in range(V):
+                    r = zi * V + v
+                    if not mask[r, a]:
+                        continue
+                    x = parts[ti, a, r]
+                    if x == 0.0:
+                        continue
+                    if owner[a] >= 0 and owner[a] != j:
+                        if v < ysize[j] and _before(ti, a, r, bt, ba, brow):
+                            bt, ba, brow = ti, a, r
+                        continue
+                    rr[zi, a, j, v] += x
+            p = False
+            t = False
+            for j in range(K):
+                e = False
+                for v in range(V):
+                    if rr[zi, a, j, v] != 0.0:
+                        p = True
+                        if v < ysize[j] and avail[z, a, v]:
+                            e = True
+                for v in range(ysize[j]):
+                    if not avail[z, a, v]:
+                        continue
+                    for i in range(O):
+                        if pp[z, a, i, v] > 0.0 and pg[z, a, i, j, v] != v:
+                            e = True
+                if e:
+                    t = True
+                    if owner[a] < 0:
+                        ev[j, z, a] = True
+            paid[zi * A + a] = p
+            touch[z, a] = t
+    return fr, fa, fi, fj, bt, ba, brow

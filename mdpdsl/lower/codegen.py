@@ -48,13 +48,16 @@ from .. import ir
 from ..evaluate import Evaluator
 from .checks import PROB_TOLERANCE
 
-__all__ = ["GENERATOR_VERSION", "MODES", "Unsupported", "KernelSource", "generate"]
+__all__ = ["GENERATOR_VERSION", "MODES", "STEP_MODES", "Unsupported", "KernelSource", "generate", "generate_step",
+           "reward_applies"]
 
 #: Bumped whenever the generated code changes meaning (it is part of every kernel's cache key).
 GENERATOR_VERSION = 2
 
 #: The generated functions, by mode (see the module docstring).
 MODES = ("count", "fill", "check", "backup", "sweep")
+#: The function of a flat-step module (:func:`generate_step`).
+STEP_MODES = ("step",)
 
 #: ``in {...}`` with more integer members than this is a binary search in a sorted key array.
 _INLINE_MEMBERS = 16
@@ -94,6 +97,8 @@ class KernelSource:
         ``A`` and the most outcomes of an action (the scratch size).
     deterministic:
         Every action has one outcome of probability 1 (each row has at most one entry).
+    modes:
+        The module's functions (:data:`MODES`, or :data:`STEP_MODES` for :func:`generate_step`).
     """
 
     source: str
@@ -102,6 +107,7 @@ class KernelSource:
     n_actions: int
     max_outcomes: int
     deterministic: bool
+    modes: tuple = MODES
 
 
 # --------------------------------------------------------------------- checks of the IR
@@ -188,7 +194,7 @@ def _no_state(cid):  # pragma: no cover - the fault analysis never evaluates
 class _Plan:
     """Model-wide facts the emitters share: layout, constant arrays, which nodes can fault."""
 
-    def __init__(self, low):
+    def __init__(self, low, extra_roots=()):
         mir = low.ir
         self.low = low
         self.mir = mir
@@ -205,7 +211,7 @@ class _Plan:
         if any(low.reward_total_can_overflow(aid) for aid in range(self.A)):
             # numpy reports a reward total beyond the 64-bit reals (E407); the kernels do not check sums.
             raise Unsupported("reward totals the static bounds cannot keep finite")
-        self.roots = self._roots()
+        self.roots = self._roots() + list(extra_roots)
         for root in self.roots:
             self.faults.verify(root)
             self._register(root)
@@ -531,6 +537,10 @@ def _arith(e: _Emitter, op: str, a: str, b: str, left: ir.Ty, right: ir.Ty, ty: 
     if op == "^":
         if integer:
             return f"_ipow({a}, {b})"
+        if e.mode == "step":
+            # numpy's power of arrays is its own SIMD routine, not libm's pow: 0.8 ^ 2 is 0.64 over an array,
+            # 0.6400000000000001 from pow (and from numpy on a scalar).  The flat step must be numpy's.
+            raise Unsupported("a real power (numpy's array power rounds otherwise than pow)")
         fa, fb = e.tmp(), e.tmp()
         e.w(f"{fa} = float({a})")
         e.w(f"{fb} = float({b})")
@@ -704,16 +714,20 @@ def _postorder(roots) -> list[ir.Node]:
     return out
 
 
-def _applies(term: ir.RewardTerm, aid: int) -> bool:
+def reward_applies(term: ir.RewardTerm, aid: int) -> bool:
+    """Whether reward term ``term`` can pay anything for action ``aid`` (the numpy evaluator skips it otherwise)."""
     if term.actions is not None and aid not in term.actions:
         return False
     return not (isinstance(term.value, ir.Lit) and term.value.value == 0)
 
 
+_applies = reward_applies
+
+
 def _mode_roots(plan: _Plan, mode: str) -> list[ir.Node]:
     """The expressions a mode evaluates, a reward term once per action it applies to."""
     roots: list[ir.Node] = []
-    rewards = mode in ("count", "check", "backup", "sweep")
+    rewards = mode in ("count", "check", "backup", "sweep", "step")
     for a in plan.mir.actions:
         if a.guard is not None:
             roots.append(a.guard)
@@ -776,13 +790,18 @@ def _common_updates(plan: _Plan) -> list[tuple[int, ir.Node]]:
 
 def _update_term(e: _Emitter, cid: int, node: ir.Node) -> tuple[str, str, str]:
     """``(term, value, digit)`` of one update: its share of the successor code (domain checked)."""
+    delta, value, digit = _digit_delta(e, cid, node)
+    return f"{delta} * {e.plan.strides[cid]}", value, digit
+
+
+def _digit_delta(e: _Emitter, cid: int, node: ir.Node) -> tuple[str, str, str]:
+    """``(delta, value, digit)`` of one update: how much it moves the component's digit (domain checked)."""
     plan = e.plan
     comp = plan.comps[cid]
     gained = _gained(node, cid)
     if comp.kind == "bool" and gained is not None and not comp.is_clock:
-        # b' = b or X moves the code by (X and not b) * stride: the term rewards such as
-        # "X and not b" compute anyway.
-        return f"(1 if {e.val(gained)} else 0) * {plan.strides[cid]}", "", ""
+        # b' = b or X moves the digit by (X and not b): the term rewards such as "X and not b" compute anyway.
+        return f"(1 if {e.val(gained)} else 0)", "", ""
     value = e.val(node)
     digit = e.tmp()
     if comp.kind == "bool":
@@ -791,7 +810,7 @@ def _update_term(e: _Emitter, cid: int, node: ir.Node) -> tuple[str, str, str]:
         e.w(f"{digit} = {value} - {int(comp.lo)}" if comp.kind == "range" else f"{digit} = {value}")
         if not _within(node, comp, plan.comps):
             e.fail_if(f"({digit} < 0) | ({digit} >= {int(comp.size)})")  # E400: the update leaves the domain
-    return f"({digit} - d{cid}) * {plan.strides[cid]}", value, digit
+    return f"({digit} - d{cid})", value, digit
 
 
 def _gained(node: ir.Node, cid: int) -> Optional[ir.Node]:
@@ -1186,3 +1205,140 @@ def generate(low) -> KernelSource:
     source = header + _PRELUDE + "".join("\n\n" + _function(plan, mode) for mode in MODES)
     key = hashlib.sha256(source.encode("utf-8")).hexdigest()
     return KernelSource(source, key, tuple(plan.data), plan.A, plan.O, is_deterministic(mir))
+
+
+# --------------------------------------------------------------------- the flat step of the bi-level split
+
+
+def _step_deltas(e: _Emitter, updates) -> tuple[dict, Optional[str], bool]:
+    """Digit deltas (names, by cid) of ``updates`` (domain checked); the new clock value if updated."""
+    clock = e.plan.mir.clock
+    out, new_clock, has_clock = {}, None, False
+    for cid, node in updates:
+        delta, value, _digit = _digit_delta(e, cid, node)
+        name = e.tmp()
+        e.w(f"{name} = {delta}")
+        out[cid] = name
+        if clock is not None and cid == clock.cid:
+            new_clock, has_clock = value, True
+    return out, new_clock, has_clock
+
+
+def _step_outcomes(e: _Emitter, action: ir.ActionIR, numberings, shared: dict) -> None:
+    """An available action's outcomes, one slot each in declaration order and not merged, as the numpy
+    evaluator's ``(n, A, O)`` arrays hold them (``probs`` stays 0 where an outcome cannot happen); each
+    successor as its number in every numbering (``nums[i, a, slot, k]``)."""
+    aid, outs = action.aid, action.outcomes
+    clock = e.plan.mir.clock
+    check_sum = not (len(outs) <= 1 and all(isinstance(o.prob, ir.Lit) for o in outs))
+    if check_sum:
+        e.w("tot = 0.0")
+    for j, o in enumerate(outs):
+        prob = e.tmp()
+        e.w(f"{prob} = {e.as_ty(e.val(o.prob), ir.REAL)}")
+        if not isinstance(o.prob, ir.Lit):
+            e.fail_if(f"({prob} < 0.0) | ({prob} > 1.0) | ({prob} != {prob})")  # E402
+        if check_sum:
+            e.w(f"tot = tot + {prob}")
+        if isinstance(o.prob, ir.Lit) and not float(o.prob.value) > 0:
+            continue  # never a transition
+        with e.block("if True:" if isinstance(o.prob, ir.Lit) else f"if {prob} > 0.0:"):
+            own, new_clock, has_clock = _step_deltas(e, [(c, n) for c, n in o.updates.items() if c not in shared])
+            if clock is not None and clock.cid not in shared:
+                _clock_check(e, new_clock if has_clock else None)
+            deltas = {**shared, **own}
+            for k, strides in enumerate(numberings):
+                terms = [f"{name} * {int(strides[cid])}" for cid, name in deltas.items() if int(strides[cid])]
+                e.w(f"nums[i, {aid}, {j}, {k}] = " + " + ".join([f"b{k}"] + terms))
+            e.w(f"probs[i, {aid}, {j}] = {prob}")
+    if check_sum:
+        e.fail_if(f"abs(tot - 1.0) > {PROB_TOLERANCE!r}")  # E401
+
+
+def _step_body(plan: _Plan, goals, numberings) -> list[str]:
+    """One state of the flat step: goals, terminal, then per available action its outcomes and each reward
+    term's value (``parts[term, action, i]``, as the numpy evaluator's parts before they are summed)."""
+    e = _Emitter(plan, "step")
+    e.depth = 2
+    e.w("f = False")
+    for j, goal in enumerate(goals):
+        e.w(f"goals[i, {j}] = {e.val(goal)}")
+    mir = plan.mir
+    term = e.val(mir.terminal) if mir.terminal is not None else "False"
+    e.w(f"terminal[i] = {term}")
+    if term != "False":
+        with e.block(f"if {term}:"):
+            e.settle(force=True)
+            e.w("continue")
+    _hoist(e, "step")
+    for k, strides in enumerate(numberings):
+        e.w(f"b{k} = " + " + ".join(["0"] + [f"d{cid} * {int(st)}" for cid, st in enumerate(strides) if int(st)]))
+    common = _common_updates(plan)
+    shared, new_clock, has_clock = _step_deltas(e, common)
+    if has_clock:
+        _clock_check(e, new_clock)
+    e.w("anyav = False")
+    for action in mir.actions:
+        aid = action.aid
+        guard = e.val(action.guard) if action.guard is not None else "True"
+        with e.block(f"if {guard}:"):
+            e.w("anyav = True")
+            e.w(f"mask[i, {aid}] = True")
+            _step_outcomes(e, action, numberings, shared)
+            e.action = aid
+            for ti, t in enumerate(mir.rewards):
+                if reward_applies(t, aid):
+                    e.w(f"parts[{ti}, {aid}, i] = {e.as_ty(e.val(t.value), ir.REAL)}")
+            e.action = None
+    e.fail_if("not anyav")  # E403: a non-terminal state without an available action
+    e.settle(force=True)
+    return e.lines
+
+
+def _step_function(plan: _Plan, goals, numberings) -> str:
+    """``step(lo, hi, data..., codes, terminal, mask, nums, probs, parts, goals, bad)``: the states
+    ``codes[lo:hi]`` (any codes, in any order) into rows ``0..hi-lo-1`` of the outputs."""
+    data = "".join(f"{d}, " for d in plan.data_names)
+    lines = ["@njit(**_JIT)", f"def step(lo, hi, {data}codes, terminal, mask, nums, probs, parts, goals, bad):",
+             "    for at in range(lo, hi):", "        code = codes[at]", "        i = at - lo"]
+    for cid in plan.order:
+        comp = plan.comps[cid]
+        lines.append(f"        d{cid} = (code // {plan.strides[cid]}) % {int(comp.size)}")
+        lines.append("        " + _value_line(comp))
+    lines += _step_body(plan, goals, numberings)
+    lines.append("    return 0")
+    return "\n".join(lines) + "\n"
+
+
+def generate_step(low, goals, numberings) -> KernelSource:
+    """The flat-step module of a :class:`~mdpdsl.lower.Lowering`'s model (:data:`STEP_MODES`).
+
+    Its function evaluates explicit state codes as :meth:`~mdpdsl.lower.Lowering.evaluate` does (terminal,
+    availability, the ``(n, A, O)`` outcomes in declaration order, each reward term's value per action) and
+    the boolean expressions ``goals`` (the bi-level split's targets' goals, evaluated at every state), with
+    the same model checks as flags.  Successors are written as their numbers in each of ``numberings``
+    (per component, in cid order, the stride of its digit: ``sum digit * stride``; 0 leaves it out), not
+    as flat codes.
+
+    Raises
+    ------
+    Unsupported
+        If the model uses something the generator does not translate, or a goal can fault.
+    """
+    from .evaluation import is_deterministic
+
+    mir = low.ir
+    _check_model(mir)
+    goals = tuple(goals)
+    plan = _Plan(low, extra_roots=goals)
+    for goal in goals:
+        if goal.ty.kind != "bool" or plan.faults.faulty(goal) or plan.faults.numpy.can_fault(goal):
+            raise Unsupported("a goal that is not a fault-free condition")
+    header = (f"# Generated by mdpdsl (kernel generator {GENERATOR_VERSION}, flat step) for model {mir.name!r}.\n"
+              f"# Do not edit: the file name is the hash of this text.\n")
+    numberings = [[int(x) for x in strides] for strides in numberings]
+    if any(len(strides) != len(mir.components) for strides in numberings):
+        raise ValueError("a numbering gives one stride per component")
+    source = header + _PRELUDE + "\n\n" + _step_function(plan, goals, numberings)
+    key = hashlib.sha256(source.encode("utf-8")).hexdigest()
+    return KernelSource(source, key, tuple(plan.data), plan.A, plan.O, is_deterministic(mir), STEP_MODES)

@@ -38,7 +38,7 @@ from .llvmpages import release_llvm_pages
 if TYPE_CHECKING:
     from . import codegen
 
-__all__ = ["KERNEL_MIN_ENTRIES", "Kernels", "KernelFailure", "setting", "wanted", "load", "threads", "split",
+__all__ = ["KERNEL_MIN_ENTRIES", "Kernels", "KernelFailure", "setting", "wanted", "load", "load_step", "threads", "split",
            "run_chunks", "run_flagged", "declined", "new_bad", "prepare_numba"]
 
 #: In ``auto`` mode, models with fewer (state, action, outcome) entries than this use the numpy evaluator.
@@ -50,6 +50,7 @@ _LOADED: dict[str, tuple] = {}  # key -> (module, path)
 _DECLINED: dict[str, str] = {}
 _FAILED: dict[str, str] = {}  # kernel key -> why numba could not compile or load it
 _SOURCES: dict[int, tuple] = {}  # id(ModelIR) -> (weak reference, KernelSource or Unsupported)
+_STEP_SOURCES: dict[int, tuple] = {}  # id(ModelIR) -> (weak reference, goals, numberings, KernelSource or Unsupported)
 _POOL = None
 _POOL_SIZE = 0
 _NUMBA_READY = False
@@ -100,8 +101,6 @@ class Kernels:
     """
 
     def __init__(self, module, source: "codegen.KernelSource", path: Path):
-        from . import codegen
-
         self.module = module
         self.source = source
         self.path = path
@@ -109,7 +108,7 @@ class Kernels:
         self.max_outcomes = source.max_outcomes
         self.deterministic = source.deterministic
         data = source.data
-        for mode in codegen.MODES:
+        for mode in source.modes:
             fn = getattr(module, mode)
             setattr(self, mode, _bind(fn, data, source.key))
 
@@ -207,6 +206,13 @@ def _forget(key: int) -> Callable:
     return forget
 
 
+def _forget_step(key: int) -> Callable:
+    def forget(_ref) -> None:
+        _STEP_SOURCES.pop(key, None)
+
+    return forget
+
+
 def load(low) -> Optional[Kernels]:
     """The kernels of a :class:`~mdpdsl.lower.Lowering`'s model; ``None`` if the generator declines it."""
     from . import codegen
@@ -216,6 +222,36 @@ def load(low) -> Optional[Kernels]:
     except codegen.Unsupported as exc:
         _DECLINED[low.ir.name] = str(exc)
         return None
+    return _load_source(src)
+
+
+def load_step(low, goals, numberings) -> Optional[Kernels]:
+    """The flat-step kernel (:func:`~mdpdsl.lower.codegen.generate_step`) of a Lowering's model, the bi-level
+    split's goals and the successors' numberings; ``None`` if the generator declines them (or numba cannot
+    load it)."""
+    from . import codegen
+
+    mir = low.ir
+    goals = tuple(goals)
+    numberings = tuple(tuple(int(x) for x in strides) for strides in numberings)
+    got = _STEP_SOURCES.get(id(mir))
+    if got is None or got[0]() is not mir or not _same_nodes(got[1], goals) or got[2] != numberings:
+        try:
+            src = codegen.generate_step(low, goals, numberings)
+        except codegen.Unsupported as exc:
+            src = exc
+        key = id(mir)
+        _STEP_SOURCES[key] = got = (weakref.ref(mir, _forget_step(key)), goals, numberings, src)
+    if isinstance(got[3], codegen.Unsupported):
+        return None
+    return _load_source(got[3])
+
+
+def _same_nodes(a: tuple, b: tuple) -> bool:
+    return len(a) == len(b) and all(x is y for x, y in zip(a, b, strict=True))
+
+
+def _load_source(src: "codegen.KernelSource") -> Optional[Kernels]:
     if src.key in _FAILED:
         return None
     try:
