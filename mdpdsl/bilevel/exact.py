@@ -204,6 +204,23 @@ def flat_step(bl):
     return b.finish()
 
 
+def step_kernel(bl):
+    """The model's flat-step kernel (:func:`mdpdsl.lower.jit.load_step`) if the split uses one: the numba engine,
+    a flat model big enough for kernels (:func:`mdpdsl.lower.jit.wanted`), a model the generator translates;
+    else None.  Its machine code loads (from numba's cache) on its first call."""
+    if bl.engine != "numba":
+        return None
+    from ..lower import jit
+
+    if not jit.wanted(bl.flat):
+        return None
+    m = bl.ir
+    ncomp = len(m.components)
+    numberings = [[bl._zs.get(c, 0) for c in range(ncomp)]]  # the successor's telemetry index ...
+    numberings += [[bl._ymul[j].get(c, 0) for c in range(ncomp)] for j in range(bl.n_targets)]  # ... its digits
+    return jit.load_step(bl.flat, [t.goal for t in bl.structure.targets], numberings)
+
+
 class _FlatStepBuild:
     """The arrays of :func:`flat_step` being filled, and how to fill one chunk of telemetry states."""
 
@@ -308,24 +325,15 @@ class _FlatStepBuild:
         self._keep_paid(lo, n, rr)
 
     def generated_kernel(self):
-        """The model's flat-step kernel if this split uses one (numba engine, a flat model big enough for
-        kernels, a model the generator translates), else None."""
+        """The model's flat-step kernel if this split uses one (:func:`step_kernel`), with what it reads set up."""
         bl = self.bl
-        if bl.engine != "numba":
+        gen = step_kernel(bl)
+        if gen is None:
             return None
         from ..lower import jit
-
-        if not jit.wanted(bl.flat):
-            return None
         from ..lower.codegen import reward_applies
 
         m = bl.ir
-        ncomp = len(m.components)
-        numberings = [[bl._zs.get(c, 0) for c in range(ncomp)]]  # the successor's telemetry index ...
-        numberings += [[bl._ymul[j].get(c, 0) for c in range(ncomp)] for j in range(self.K)]  # ... its digits
-        gen = jit.load_step(bl.flat, [t.goal for t in bl.structure.targets], numberings)
-        if gen is None:
-            return None
         T = len(m.rewards)
         self.term_target = np.array([self.tgt_of_term.get(t.name, -1) for t in m.rewards], dtype=np.int64)
         self.term_obst = np.array([t.name in self.obst for t in m.rewards], dtype=bool)
@@ -360,11 +368,11 @@ class _FlatStepBuild:
         if flagged:
             return "numpy"
         self.term_z[lo:lo + n] = term.reshape(n, V)[:, 0]
-        rr = np.zeros((n, A, K, V))
-        paid = np.zeros(n * A, dtype=bool)
-        fr, fa, _fi, fj, bt, ba, brow = self.kernels.fill_chunk(
+        paid_rows = np.empty(n * A, dtype=np.int64)  # touched only as far as rows are paid
+        paid_vals = np.empty((n * A, K, V))
+        fr, fa, _fi, fj, bt, ba, brow, n_paid = self.kernels.fill_chunk(
             nums, probs, mask, parts, self.term_target, self.term_obst, self.applies, V, lo, self.owner, self.ysize,
-            self.pz, self.pg, self.pp, self.avail, self.r0, rr, self.ev, self.touch, paid)
+            self.pz, self.pg, self.pp, self.avail, self.r0, self.ev, self.touch, paid_rows, paid_vals)
         try:
             if fr >= 0:
                 _unsound(bl, fa, fj, "changes the tracking of", int(codes[fr]))
@@ -374,9 +382,8 @@ class _FlatStepBuild:
             return exc
         for j in range(K):
             self.goals[j][lo:lo + n] = goals[:, j].reshape(n, V)
-        nz_rows = np.flatnonzero(paid)
-        if nz_rows.size:
-            self.paid[lo] = (lo * A + nz_rows, rr.reshape(n * A, K, V)[nz_rows])
+        if n_paid:
+            self.paid[lo] = (lo * A + paid_rows[:n_paid], paid_vals[:n_paid].copy())
         self.events.add(lo)
         return None
 
@@ -699,8 +706,17 @@ def build_options(bl, F, lows) -> tuple:
 def _prim_states(F):
     """Where primitive steps are offered, and which: at every telemetry state, the actions that are events
     (a target's own action, or a step that may change a target's tracking or pay it)."""
-    pact = (F.touch | (F.owner >= 0)[None, :]) & F.avail.any(axis=2) & ~F.term_z[:, None]
-    return pact.any(axis=1), pact
+    pact = (F.touch | (F.owner >= 0)[None, :]) & _any_last(F.avail) & ~F.term_z[:, None]
+    return _any_last(pact), pact
+
+
+def _any_last(x):
+    """``x.any(axis=-1)`` of a bool array; a short last axis of a C-contiguous one is read as one integer of its
+    bytes (numpy's reductions over a short last axis are slow)."""
+    width = x.shape[-1]
+    if width in (1, 2, 4, 8) and x.flags.c_contiguous:
+        return x.view(np.dtype(f"u{width}"))[..., 0] != 0
+    return x.any(axis=-1)
 
 
 def build_high_level(bl, F, lows) -> "ExactHighLevel":

@@ -1408,18 +1408,19 @@ def _before(t, a, r, bt, ba, br):
 
 
 @njit(cache=True, nogil=True)
-def fill_chunk(nums, prob, mask, parts, target, obst, applies, V, z0, owner, ysize, pz, pg, pp, avail, r0, rr, ev,
-               touch, paid):
+def fill_chunk(nums, prob, mask, parts, target, obst, applies, V, z0, owner, ysize, pz, pg, pp, avail, r0, ev, touch,
+               paid_rows, paid_vals):
     """One chunk of the flat step from the generated kernel's arrays (:func:`mdpdsl.lower.codegen.generate_step`),
     in one pass: :func:`fill_step` (from successors numbered already: ``nums[r, a, i, 0]`` the telemetry
     index, ``nums[r, a, i, 1 + j]`` target ``j``'s digit), ``avail``, :func:`add_term` for every reward term
     (``parts[term, a]``; ``target[term]`` its target or -1, ``obst[term]``; read where ``applies[term, a]``)
-    and :func:`step_events` of these rows from their target rewards ``rr`` (``paid[zi * A + a]``: the row pays
-    some target: it gets an ``rrv`` row).  The same values, the same first errors.
+    and :func:`step_events`.  The target rewards of the rows that pay something are written to
+    ``paid_rows[m]`` (``zi * A + a``) and ``paid_vals[m]`` (``(K, V)``, as ``rrv``).  The same values, the
+    same first errors.
 
     Returns ``(r, a, i, j)`` of the first own action changing another target's tracking, then ``(term,
     action, row)`` of the first paying another target's reward, in the order one call per term and action
-    finds it (``-1`` each: none).
+    finds it (``-1`` each: none), then the number of paid rows.
     """
     R, A, O, NB = nums.shape
     K = NB - 1
@@ -1427,12 +1428,17 @@ def fill_chunk(nums, prob, mask, parts, target, obst, applies, V, z0, owner, ysi
     n = R // V
     fr, fa, fi, fj = -1, -1, -1, -1
     bt, ba, brow = -1, -1, -1
+    moved = np.zeros((A, max(K, 1)), dtype=np.bool_)
+    rr = np.zeros((max(K, 1), V))
+    m = 0
     for zi in range(n):
         z = z0 + zi
+        moved[:, :] = False
         for v in range(V):
             r = zi * V + v
             for a in range(A):
-                avail[z, a, v] = mask[r, a]
+                ok = mask[r, a]
+                avail[z, a, v] = ok
                 j0 = owner[a]
                 for i in range(O):
                     p = prob[r, a, i]
@@ -1451,7 +1457,10 @@ def fill_chunk(nums, prob, mask, parts, target, obst, applies, V, z0, owner, ysi
                                 fr, fa, fi, fj = r, a, i, j
                             yj = v
                         pg[z, a, i, j, v] = yj
+                        if ok and yj != v and v < ysize[j]:
+                            moved[a, j] = True
         for a in range(A):
+            rr[:, :] = 0.0
             for ti in range(T):
                 j = target[ti]
                 if (j < 0 and not obst[ti]) or not applies[ti, a]:
@@ -1473,26 +1482,23 @@ def fill_chunk(nums, prob, mask, parts, target, obst, applies, V, z0, owner, ysi
                         if v < ysize[j] and _before(ti, a, r, bt, ba, brow):
                             bt, ba, brow = ti, a, r
                         continue
-                    rr[zi, a, j, v] += x
+                    rr[j, v] += x
             p = False
             t = False
             for j in range(K):
-                e = False
+                e = moved[a, j]
                 for v in range(V):
-                    if rr[zi, a, j, v] != 0.0:
+                    if rr[j, v] != 0.0:
                         p = True
                         if v < ysize[j] and avail[z, a, v]:
-                            e = True
-                for v in range(ysize[j]):
-                    if not avail[z, a, v]:
-                        continue
-                    for i in range(O):
-                        if pp[z, a, i, v] > 0.0 and pg[z, a, i, j, v] != v:
                             e = True
                 if e:
                     t = True
                     if owner[a] < 0:
                         ev[j, z, a] = True
-            paid[zi * A + a] = p
             touch[z, a] = t
-    return fr, fa, fi, fj, bt, ba, brow
+            if p:
+                paid_rows[m] = zi * A + a
+                paid_vals[m] = rr[:K]
+                m += 1
+    return fr, fa, fi, fj, bt, ba, brow, m
