@@ -1410,8 +1410,12 @@ def _before(t, a, r, bt, ba, br):
 @njit(cache=True, nogil=True)
 def fill_chunk(nums, prob, mask, parts, target, obst, applies, V, z0, owner, ysize, pz, pg, pp, avail, r0, ev, touch,
                paid_rows, paid_vals):
-    """One chunk of the flat step from the generated kernel's arrays (:func:`mdpdsl.lower.codegen.generate_step`),
-    in one pass: :func:`fill_step` (from successors numbered already: ``nums[r, a, i, 0]`` the telemetry
+    """One chunk of the flat step from the generated kernel's arrays (:func:`mdpdsl.lower.codegen.generate_step`).
+
+    (Long: one fused pass over the chunk, reading each row once, that keeps the first errors in the order the
+    separate kernels found them.)
+
+    In one pass: :func:`fill_step` (from successors numbered already: ``nums[r, a, i, 0]`` the telemetry
     index, ``nums[r, a, i, 1 + j]`` target ``j``'s digit), ``avail``, :func:`add_term` for every reward term
     (``parts[term, a]``; ``target[term]`` its target or -1, ``obst[term]``; read where ``applies[term, a]``)
     and :func:`step_events`.  The target rewards of the rows that pay something are written to

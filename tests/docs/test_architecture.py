@@ -47,7 +47,8 @@ MAX_CLASS_LINES = 600
 ALLOWED_LONG = {
     "mdpdsl/bilevel/kernels.py::ctrl_values": "numba kernel: one loop over an explicit stack and its memo",
     "mdpdsl/bilevel/kernels.py::option_model": "numba kernel: a count pass and a fill pass share their loop state",
-    "mdpdsl/bilevel/exact.py::flat_step": "one chunked pass over the block evaluator filling a dozen arrays in step",
+    "mdpdsl/bilevel/kernels.py::fill_chunk": "numba kernel: one fused pass over a chunk of the flat step (fill, rewards, "
+                                             "events) keeping its first errors in the one-call-at-a-time order",
     "mdpdsl/bilevel/core.py::BiLevel": "the public face of every fidelity; its methods are short and delegate",
 }
 
