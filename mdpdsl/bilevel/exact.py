@@ -529,11 +529,15 @@ def _generic_solve(bl, F, t, Y, allowed, exit_h, reach):
 def build_options(bl, F, lows) -> tuple:
     """Stops and option models of every option (in place).
 
-    The high level's own options (the first ``n_hl``) write their rewards and
-    row pointers straight into one array each over all of them, returned as
-    ``(loff, eptr, rewards)``; their ends stay per option (``low.om``) until
-    :meth:`ExactHighLevel._concatenate`.
+    Every option's policy and stops go into one array each over all options
+    (the options' own become views of them); the high level's own options
+    (the first ``n_hl``) write their rows' rewards and row pointers straight
+    into one array each (one row per state that does not stop: see
+    :data:`~.layout.Opts`).  Returns ``(loff, pol, stop, orank, eptr, rewards)``;
+    the ends stay per option (``low.om``) until :meth:`ExactHighLevel._concatenate`.
     """
+    from .layout import ROW_SHIFT, row_ranks
+
     kernels = bl.kernels
 
     gamma = float(bl.ir.discount)
@@ -542,34 +546,90 @@ def build_options(bl, F, lows) -> tuple:
     loff = np.zeros(len(lows) + 1, dtype=np.int64)
     np.cumsum([low.n_states for low in lows], out=loff[1:])
     n_hl = sum(1 for low in lows if low.exit in HIGH_LEVEL_EXITS)
-    eptr = np.zeros(int(loff[n_hl]) + 1, dtype=np.int64)
-    ropt = np.empty(int(loff[n_hl]))
+    pol = np.empty(int(loff[-1]), dtype=action_dtype(F))
+    stop = np.empty(int(loff[-1]), dtype=bool)
+    for o, low in enumerate(lows):  # the low levels' policies (an exit-value solve's rows share one array) joined
+        pol[loff[o]:loff[o + 1]] = low.actions
+        low.actions = pol[loff[o]:loff[o + 1]]
+    _load_option_kernels(bl, F, ev_count, pol, stop, gamma)
+    seconds = np.zeros(len(lows))
 
-    def build(o):
-        low = lows[o]
+    def stops(o):
         t0 = time.perf_counter()
-        t = -1 if low.target is None else low.target
-        stop = np.zeros(low.n_states, dtype=bool)
-        kernels.option_stops(F, t, low.ysize, low.actions, low.reach, ev_count, stop)
-        low.stop = stop
-        if o < n_hl:  # the controller's own options get their models where it goes
-            lo, hi = int(loff[o]), int(loff[o + 1])
-            low.om = kernels.option_model(F, t, low.ysize, low.actions, stop, gamma, ropt[lo:hi], eptr[lo + 1:hi + 1])
-        low.option_seconds = time.perf_counter() - t0
+        low = lows[o]
+        sl = slice(int(loff[o]), int(loff[o + 1]))
+        kernels.option_stops(F, -1 if low.target is None else low.target, low.ysize, pol[sl], low.reach, ev_count,
+                             stop[sl])
+        low.stop = stop[sl]
+        seconds[o] += time.perf_counter() - t0
 
-    workers = max(1, min(len(lows), os.cpu_count() or 1))
-    if workers > 1:  # the kernels release the GIL; each option writes its own slices
-        from concurrent.futures import ThreadPoolExecutor
+    run = _run_all(len(lows))
+    run(stops, range(len(lows)))
+    orank = row_ranks(stop[:int(loff[n_hl])], ROW_SHIFT)
+    roff = np.zeros(n_hl + 1, dtype=np.int64)
+    np.cumsum([low.n_states - int(np.count_nonzero(low.stop)) for low in lows[:n_hl]], out=roff[1:])
+    eptr = np.zeros(int(roff[-1]) + 1, dtype=np.int64)
+    ropt = np.empty(int(roff[-1]))
 
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            list(pool.map(build, range(len(lows))))
-    else:
-        for o in range(len(lows)):
-            build(o)
+    def model(o):  # the controller's own options get their models where it goes
+        t0 = time.perf_counter()
+        low = lows[o]
+        lo, hi, rlo, rhi = int(loff[o]), int(loff[o + 1]), int(roff[o]), int(roff[o + 1])
+        low.om = kernels.option_model(F, -1 if low.target is None else low.target, low.ysize, pol[lo:hi],
+                                      stop[lo:hi], gamma, ropt[rlo:rhi], eptr[rlo + 1:rhi + 1])
+        seconds[o] += time.perf_counter() - t0
+
+    run(model, range(n_hl))
+    for o, low in enumerate(lows):
+        low.option_seconds = float(seconds[o])
     for o in range(1, n_hl):  # each option's row ends count from 0: shift them past the options before it
-        lo, hi = int(loff[o]), int(loff[o + 1])
-        eptr[lo + 1:hi + 1] += eptr[lo]
-    return loff, eptr, ropt
+        eptr[roff[o] + 1:roff[o + 1] + 1] += eptr[roff[o]]
+    return loff, pol, stop, orank, eptr, ropt
+
+
+def _run_all(n: int):
+    """``run(f, items)``: ``f`` over ``items`` in a pool of this machine's cores (the kernels release the GIL;
+    each option writes its own slices), or in turn."""
+    workers = max(1, min(n, os.cpu_count() or 1))
+
+    def run(f, items):
+        if workers > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                list(pool.map(f, items))
+        else:
+            for i in items:
+                f(i)
+
+    return run
+
+
+def _load_option_kernels(bl, F, ev_count, pol, stop, gamma) -> None:
+    """Load the option kernels (numba: from its cache) on an empty option, then drop the LLVM code that maps
+    back in (:mod:`mdpdsl.lower.llvmpages`) before the options allocate: the phase's peak then holds no LLVM."""
+    if bl.engine != "numba":
+        return
+    from ..lower.heap import map_large_blocks, trim_heap
+    from ..lower.llvmpages import release_llvm_pages
+
+    kernels = bl.kernels
+    t = 0 if bl.n_targets else -1
+    kernels.option_stops(F, t, 0, pol[:0], np.zeros(0, dtype=bool), ev_count, stop[:0])
+    kernels.option_model(F, t, 0, pol[:0], stop[:0], gamma, np.zeros(0), np.zeros(0, dtype=np.int64))
+    release_llvm_pages()
+    # A large split's options and tables are made of arrays of a few MB: from here on they are mapped on their
+    # own, so that what is freed leaves the resident set (and what the earlier phases left free is given back).
+    map_large_blocks()
+    trim_heap()
+
+
+def _first_row(op, g: int) -> int:
+    """How many of the high level's option states before ``g`` run (do not stop): the row of ``g`` if it runs."""
+    b = g >> int(op.rshift)
+    if b >= op.Orank.size:
+        return int(op.Eptr.size - 1)
+    return int(op.Orank[b]) + int(np.count_nonzero(~op.stop[b << int(op.rshift):g]))
 
 
 def _prim_states(F):
@@ -629,17 +689,21 @@ class ExactHighLevel:
         self.lazy = kernels.new_lazy()
         self.table = kernels.new_table(self.dense, n_keys)
         self._memo = None
+        self._loaded = set() if bl.engine == "numba" else None  # the kernels loaded so far (numba)
         self.rollout = rounds_of(self, bl.rollout)  # the last round of rollout (see .rollout), None for none
 
     @staticmethod
-    def _concatenate(bl, F, lows, n_hl, loff, eptr, ropt):
-        """One array per field over all options (the high level's own first, with their end distributions);
-        ``loff``, ``eptr`` and ``ropt`` are already joined (:func:`build_options`)."""
+    def _concatenate(bl, F, lows, n_hl, loff, pol, stop, orank, eptr, ropt):
+        """The options' :data:`~.layout.Opts`: the high level's own options' ends joined (per option until now,
+        freed as they are copied); the rest is already joined (:func:`build_options`)."""
+        from .layout import ROW_SHIFT, row_pointers
+
         kernels = bl.kernels
 
         eager = lows[:n_hl]
         ydt = np.int8 if int(bl.ysize.max(initial=1)) <= 127 else np.int32
         n_e = int(eptr[-1])
+        eptr = row_pointers(eptr)
         ez = np.empty(n_e, dtype=np.int32)
         ey = np.empty(n_e, dtype=ydt)
         ew = np.empty(n_e)
@@ -652,30 +716,35 @@ class ExactHighLevel:
             ew[e_off:e_off + m] = c
             e_off += m
             low.om = None  # free as we go
-        pol = np.empty(int(loff[-1]), dtype=action_dtype(F))
-        stop = np.empty(int(loff[-1]), dtype=bool)
-        for o, low in enumerate(lows):
-            pol[loff[o]:loff[o + 1]] = low.actions
-            stop[loff[o]:loff[o + 1]] = low.stop
         return kernels.Opts(
             otarget=np.array([-1 if low.target is None else low.target for low in lows], dtype=np.int64),
             oreq_t=np.array([low.requires[0] for low in lows], dtype=np.int64),
             oreq_y=np.array([low.requires[1] for low in lows], dtype=np.int64),
-            loff=loff, pol=pol, stop=stop, Ropt=ropt, Eptr=eptr, Ez=ez, Ey=ey, Ew=ew)
+            loff=loff, pol=pol, stop=stop, rshift=np.int64(ROW_SHIFT), Orank=orank, Ropt=ropt, Eptr=eptr, Ez=ez,
+            Ey=ey, Ew=ew)
 
     def option_arrays(self, o: int):
-        """``(eptr, ends, weights, rewards)`` of option ``o``'s model (ends as local low-level states), or
-        None for the controller's own options (built lazily)."""
+        """``(eptr, ends, weights, rewards)`` of option ``o``'s model per low-level state (ends as local low-level
+        states; the states that stop have empty rows and reward 0), or None for the controller's own options
+        (built lazily)."""
         if o >= int(self.dims.NO):
             return None
         op = self.opts
         lo, hi = int(op.loff[o]), int(op.loff[o + 1])
-        eptr = op.Eptr[lo:hi + 1] - op.Eptr[lo]
-        sl = slice(int(op.Eptr[lo]), int(op.Eptr[hi]))
+        run = ~op.stop[lo:hi]
+        r_lo = _first_row(op, lo)
+        r_hi = r_lo + int(np.count_nonzero(run))
+        lens = np.zeros(hi - lo, dtype=np.int64)
+        lens[run] = np.diff(op.Eptr[r_lo:r_hi + 1])
+        eptr = np.zeros(hi - lo + 1, dtype=np.int64)
+        np.cumsum(lens, out=eptr[1:])
+        sl = slice(int(op.Eptr[r_lo]), int(op.Eptr[r_hi]))
         t = int(op.otarget[o])
         Y = int(self.steps.ysize[t]) if t >= 0 else 1
         ends = op.Ez[sl].astype(np.int64) * Y + op.Ey[sl]
-        return eptr, ends, op.Ew[sl], op.Ropt[lo:hi]
+        rewards = np.zeros(hi - lo)
+        rewards[run] = op.Ropt[r_lo:r_hi]
+        return eptr, ends, op.Ew[sl], rewards
 
     @property
     def memo(self):
@@ -689,12 +758,38 @@ class ExactHighLevel:
     def memo(self, value):
         self._memo = value
 
+    def _load(self, name: str) -> None:
+        """Load kernel ``name`` (numba: from its cache) on no keys the first time, then drop the LLVM code that
+        maps back in (:mod:`mdpdsl.lower.llvmpages`) and the heap's free space (:mod:`mdpdsl.lower.heap`) before
+        it allocates: the peak of its first call then holds neither."""
+        if self._loaded is None or name in self._loaded:
+            return
+        from ..lower.heap import trim_heap
+        from ..lower.llvmpages import release_llvm_pages
+
+        self._loaded.add(name)
+        trim_heap()
+        none = np.zeros(0, dtype=np.int64)
+        if name == "hl_ensure":
+            self.ensure(none)
+            # and the lookup every reader of values calls afterwards (a small kernel; loaded later, its LLVM
+            # pages would map back on top of the controller's tables)
+            self.kernels.hl_lookup(self.dense, self.table[0], self.table[1], self.table[3], none)
+        elif name == "ctrl_values":
+            self.base_values(none)
+        elif name == "ctrl_steps":
+            self.base_decide(none)
+        release_llvm_pages()
+        trim_heap()
+
     # ---------------------------------------------------------------- the high level
     def ensure(self, keys) -> int:
         """Discover and solve the high level at ``keys`` (and everything they lead to); returns how many are new."""
         kernels = self.kernels
 
         keys = np.ascontiguousarray(keys, dtype=np.int64)
+        if keys.size:
+            self._load("hl_ensure")
         *tab, new = kernels.hl_ensure(*self.data, self.dense, *self.table, keys)
         self.table = tuple(tab)
         return int(new)
@@ -752,6 +847,8 @@ class ExactHighLevel:
         kernels = self.kernels
 
         keys = np.ascontiguousarray(keys, dtype=np.int64)
+        if keys.size:
+            self._load("ctrl_steps")
         out = kernels.ctrl_steps(*self.data, self.dense, *self.table, *self.memo, self.lazy, keys)
         self.table = tuple(out[:6])
         self.memo = tuple(out[6:11])
@@ -763,6 +860,8 @@ class ExactHighLevel:
         kernels = self.kernels
 
         keys = np.ascontiguousarray(keys, dtype=np.int64)
+        if keys.size:
+            self._load("ctrl_values")
         out = kernels.ctrl_values(*self.data, self.dense, *self.table, *self.memo, self.lazy, keys)
         self.table = tuple(out[:6])
         self.memo = tuple(out[6:11])

@@ -30,6 +30,9 @@ __all__ = ["fingerprint", "save_mission", "load_mission", "export_levels"]
 
 #: 2: the fingerprint is of the semantics; 1 (read too): of the text and parameters.
 FORMAT = 2
+#: The exact fidelity's arrays: ``exact-4`` rows of option models only where options run
+#: (:data:`~.layout.Opts`); ``exact-3`` (read too) a reward and a row pointer per option state.
+LAYOUT = "exact-4"
 
 
 def fingerprint(model_ir) -> str:
@@ -82,7 +85,7 @@ def _load_exact(bl, z, meta) -> None:
     F = kernels.FlatStep(np.int64(bl.nZ), np.int64(bl.nZ // m.clock.size), np.int64(bl.n_targets),
                          np.int64(len(m.actions)), np.int64(z["fs_pp"].shape[2]), bl.ysize,
                          *[z[f"fs_{name}"] for name in _FLAT_STEP])
-    opts = kernels.Opts(*[z[f"opts_{name}"] for name in kernels.Opts._fields])
+    opts = _saved_opts(z, meta)
     lows = []
     for i, info in enumerate(meta["options"]):
         values, reach, goal = [z[f"op{i}_{name}"] if f"op{i}_{name}" in z.files else None for name in _OPTION]
@@ -108,6 +111,25 @@ def _load_exact(bl, z, meta) -> None:
     bl.high = ExactView(bl)
 
 
+def _saved_opts(z, meta):
+    """The options' :data:`~.layout.Opts` of a mission; a mission of layout ``exact-3`` (a reward and a row
+    pointer per low-level state) gets the rows of the states that do not stop, with the same values."""
+    from . import layout
+
+    if meta.get("layout") == LAYOUT:
+        got = {name: z[f"opts_{name}"] for name in layout.Opts._fields}
+        got["rshift"] = np.int64(got["rshift"])
+        return layout.Opts(**got)
+    got = {name: z[f"opts_{name}"] for name in layout.Opts._fields if f"opts_{name}" in z.files}
+    n_hl = int(got["Eptr"].size - 1)  # the high level's own options' states had rows
+    run = ~got["stop"][:n_hl]
+    eptr = np.zeros(int(np.count_nonzero(run)) + 1, dtype=np.int64)
+    eptr[1:] = got["Eptr"][1:][run]  # the states that stop had empty rows
+    got.update(rshift=np.int64(layout.ROW_SHIFT), Orank=layout.row_ranks(got["stop"][:n_hl], layout.ROW_SHIFT),
+               Ropt=got["Ropt"][run], Eptr=layout.row_pointers(eptr))
+    return layout.Opts(**got)
+
+
 def save_mission(bl, path) -> Path:
     """Write everything :meth:`BiLevel.plan` needs (atomically)."""
     bl._require_solved()
@@ -115,7 +137,7 @@ def save_mission(bl, path) -> Path:
         arrays, extra = _exact_arrays(bl)
         meta = {"kind": "mdpdsl.Mission", "format": FORMAT, "fidelity": bl.fidelity, "fingerprint": fingerprint(bl.ir),
                 "model": bl.ir.name, "stats": {k: v for k, v in bl.stats.items() if isinstance(v, (int, float))},
-                "layout": "exact-3",
+                "layout": LAYOUT,
                 **extra}
         arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
         return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
@@ -167,7 +189,7 @@ def _load_into(bl, path, z, meta) -> None:
         raise MdpdslError(Diagnostic("E803", f"{path} holds a '{meta['fidelity']}' solution, not '{bl.fidelity}'",
                                      hint=f"pass --fidelity {meta['fidelity']}"))
     if bl.fidelity == "exact":
-        if meta.get("layout") != "exact-3":
+        if meta.get("layout") not in (LAYOUT, "exact-3"):
             raise MdpdslError(Diagnostic("E803", f"{path} was written by an older mdpdsl (its exact fidelity had no "
                                                  "exit values)", hint="re-solve: mdpdsl solve FILE --bilevel -o mission.npz"))
         _load_exact(bl, z, meta)

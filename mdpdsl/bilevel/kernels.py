@@ -16,19 +16,22 @@ The high level's values live in a *table* ``(tkeys, tslot, skey, V, best, n)``:
 - dense (when every key fits in memory): ``V`` and ``best`` are indexed by
   the key itself; ``V`` is NaN at a state not discovered yet (so a lookup
   reads one array); ``tkeys``/``tslot`` are unused;
-- hashed: ``tkeys``/``tslot`` are an open-addressing hash table from key to
-  slot, ``V``/``best`` are per slot and grow by doubling.
+- hashed: ``(tkeys, tslot)`` is a hash from key to slot (see ``_hfind``:
+  ``tkeys`` is ``skey``, the keys by slot, and ``tslot`` an open-addressing
+  index of slots), ``V``/``best`` are per slot and grow by doubling.
 
 ``skey[:n]`` lists the discovered keys in discovery order in both cases.
 Every function that may insert returns the (possibly reallocated) arrays.
 The controller's exact values are memoised in a second table of the same
-kind, ``(mkeys, mslot, mval, mn)`` (dense: ``mval`` by key, NaN = unknown).
+kind, ``(mkeys, mslot, mval, mdec, mn)`` (dense: ``mval`` by key, NaN = unknown;
+hashed: ``mkeys`` the keys by slot, ``mslot`` their index).
 
 Option ``o`` (of target ``otarget[o]``, or -1 for finish) at ``(z, c)`` runs
 from its low-level state ``z * Y + y(c)`` (global id ``g`` after the offset
 ``loff[o]``; ``y`` the target's digit, ``Y`` their number); it is offered
 unless ``stop[g]``, and only in contexts where target ``oreq_t[o]`` (if any)
-has digit ``oreq_y[o]``.  Its value is ``Ropt[g] + sum_e Ew[e] * V(end_e)``:
+has digit ``oreq_y[o]``.  Its value is ``Ropt[r] + sum_e Ew[e] * V(end_e)`` (``r`` the row of ``g``,
+:func:`~.layout.option_row`):
 the option model's end distribution (local low-level states), weighted by
 ``P * gamma^tau``, ends lifted with ``c`` changed only in the target's digit.
 A primitive step (offered where ``prim[z]``) is one flat action with the
@@ -54,10 +57,9 @@ from numba.typed import Dict  # noqa: E402
 __all__ = ["FlatStep", "Dims", "Opts", "Steps", "new_table", "new_memo", "new_lazy", "hl_ensure", "hl_lookup", "ctrl_values", "ctrl_steps",
            "state_q", "step", "low_solve", "low_reach", "option_stops", "option_model", "UNKNOWN"]
 
-from .layout import EMPTY_KEY as _EMPTY  # noqa: E402
 from .layout import HASH_MULTIPLIER as _MULT  # noqa: E402
 from .layout import TIE_TOLERANCE as _TIE  # noqa: E402
-from .layout import UNKNOWN, Dims, FlatStep, Opts, Steps, grow, new_lazy, new_memo, new_table  # noqa: E402,F401
+from .layout import UNKNOWN, Dims, FlatStep, Opts, Steps, grow, new_lazy, new_memo, new_table, option_row  # noqa: E402,F401
 
 # ---------------------------------------------------------------- hashing
 
@@ -67,46 +69,56 @@ def _slot_of(h, mask):
     return (x ^ (x >> 29)) & mask
 
 
+# A hash from key to slot is ``(keys, index)``: ``keys[slot]`` the key of each slot (the slots are numbered in
+# insertion order, so for the high level's table ``keys`` is ``skey`` itself) and ``index`` an open-addressing
+# array of ``slot + 1`` (int32, 0: empty, at most half full): 4 bytes per position where a (key, slot) pair
+# took 16, and a hit reads two arrays either way.
+
 @njit(cache=True, nogil=True, inline="always")
-def _hfind(tkeys, tslot, key):
-    mask = tkeys.size - 1
+def _hfind(keys, index, key):
+    mask = index.size - 1
     i = _slot_of(key, mask)
     while True:
-        k = tkeys[i]
-        if k == key:
-            return tslot[i]
-        if k == _EMPTY:
+        s = index[i]
+        if s == 0:
             return -1
+        if keys[s - 1] == key:
+            return s - 1
         i = (i + 1) & mask
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _hput(tkeys, tslot, key, slot):
-    mask = tkeys.size - 1
+def _hput(keys, index, key, slot):
+    """Record ``key`` at ``slot`` (``keys`` has room for it)."""
+    keys[slot] = key
+    mask = index.size - 1
     i = _slot_of(key, mask)
-    while tkeys[i] != _EMPTY:
+    while index[i] != 0:
         i = (i + 1) & mask
-    tkeys[i] = key
-    tslot[i] = slot
+    index[i] = slot + 1
 
 
 @njit(cache=True, nogil=True)
-def _rehash(tkeys, tslot, need):
-    """A hash table with room for ``need`` keys (the old one if it has)."""
-    if 2 * need <= tkeys.size:
-        return tkeys, tslot
-    cap = tkeys.size
+def _rehash(keys, index, n, need):
+    """An index with room for ``need`` keys, of which the first ``n`` slots of ``keys`` are in use (the old
+    index if it has room)."""
+    if 2 * need <= index.size:
+        return index
+    cap = index.size
     while cap < 2 * need:
         cap *= 2
-    nk = np.full(cap, _EMPTY, dtype=np.int64)
-    ns = np.zeros(cap, dtype=np.int64)
-    for i in range(tkeys.size):
-        if tkeys[i] != _EMPTY:
-            _hput(nk, ns, tkeys[i], tslot[i])
-    return nk, ns
+    out = np.zeros(cap, dtype=np.int32)
+    mask = cap - 1
+    for s in range(n):
+        i = _slot_of(keys[s], mask)
+        while out[i] != 0:
+            i = (i + 1) & mask
+        out[i] = s + 1
+    return out
 
 
 _grow = njit(cache=True, nogil=True)(grow)
+_row = njit(cache=True, nogil=True)(option_row)
 
 
 # ---------------------------------------------------------------- the tables, dense or hashed
@@ -141,8 +153,8 @@ def _tres(dense, tkeys, tslot, skey, V, best, n, extra):
     if dense:
         return tkeys, tslot, _grow(skey, n, need), V, best
     else:
-        tkeys, tslot = _rehash(tkeys, tslot, need)
-        return tkeys, tslot, _grow(skey, n, need), _grow(V, n, need), _grow(best, n, need)
+        skey = _grow(skey, n, need)  # the hash's keys by slot (``tkeys`` is ``skey``)
+        return skey, _rehash(skey, tslot, n, need), skey, _grow(V, n, need), _grow(best, n, need)
 
 
 @njit(cache=True, nogil=True)
@@ -161,7 +173,8 @@ def _mins(dense, mkeys, mslot, mval, mdec, key, mn):
         mval[key] = np.inf
         return mkeys, mslot, mval, mdec
     else:
-        mkeys, mslot = _rehash(mkeys, mslot, mn + 1)
+        mkeys = _grow(mkeys, mn, mn + 1)
+        mslot = _rehash(mkeys, mslot, mn, mn + 1)
         mval = _grow(mval, mn, mn + 1)
         mdec = _grow(mdec, mn, mn + 1)
         _hput(mkeys, mslot, key, mn)
@@ -226,7 +239,7 @@ def _action_v(owner, a, dig):
 # ---------------------------------------------------------------- lazily built option models
 # The controller's own options (``NO..NC-1``) are consulted only at the states the controller visits, so
 # their end distributions are built there, by running the option forward, and memoised per low-level
-# state: ``Lz = (tkeys, tslot, ptr, z, y, w, R, n)`` — a hash from the option's global low-level id to a
+# state: ``Lz = (gkeys, gindex, ptr, z, y, w, R, n)`` — a hash from the option's global low-level id to a
 # row, the rows' ends (telemetry, own digit, weight ``P * gamma^tau``) and option rewards.
 
 @njit(cache=True, nogil=True)
@@ -300,7 +313,8 @@ def _lz_build(Dm, Op, St, Lz, o, g, z0, y0):
             ne += 1
         er[nrow] = R
         ptr[nrow + 1] = ne
-        tk, ts = _rehash(tk, ts, nrow + 1)
+        tk = _grow(tk, nrow, nrow + 1)
+        ts = _rehash(tk, ts, nrow, nrow + 1)
         _hput(tk, ts, gg, nrow)
         nrow += 1
     return (tk, ts, ptr, ez, ey, ew, er, nrow), _hfind(tk, ts, g)
@@ -337,8 +351,8 @@ def _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, 
     """Discover the unknown non-terminal ends of options ``o_lo..o_hi-1`` from state ``key`` (and, with
     ``prims``, the successors of its primitive steps); returns (top, n)."""
     nZ, K = Dm.nZ, Dm.K
-    otarget, oreq_t, oreq_y, loff, stop, Eptr, Ez, Ey = (Op.otarget, Op.oreq_t, Op.oreq_y, Op.loff, Op.stop, Op.Eptr,
-                                                         Op.Ez, Op.Ey)
+    otarget, oreq_t, oreq_y, loff, stop, Orank, Eptr, Ez, Ey = (Op.otarget, Op.oreq_t, Op.oreq_y, Op.loff, Op.stop,
+                                                                Op.Orank, Op.Eptr, Op.Ez, Op.Ey)
     cstride, ysize = St.cstride, St.ysize
     z = key % nZ
     c = key // nZ
@@ -348,7 +362,8 @@ def _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, 
         if not _offered(stop, oreq_t, oreq_y, dig, o, g):
             continue
         base = c - y * st
-        for e in range(Eptr[g], Eptr[g + 1]):
+        r = _row(Orank, stop, Op.rshift, g)
+        for e in range(Eptr[r], Eptr[r + 1]):
             k2 = (base + Ey[e] * st) * nZ + Ez[e]
             if _tfind(dense, tkeys, tslot, V, k2) < 0:
                 _tins(dense, tkeys, tslot, skey, V, k2, n)
@@ -385,8 +400,9 @@ def _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, o_hi, out, L
     ``dig``: scratch for the context's digits.
     """
     nZ, NO = Dm.nZ, Dm.NO
-    otarget, oreq_t, oreq_y, loff, stop, Eptr, Ez, Ey, Ew, Ropt = (Op.otarget, Op.oreq_t, Op.oreq_y, Op.loff, Op.stop,
-                                                                    Op.Eptr, Op.Ez, Op.Ey, Op.Ew, Op.Ropt)
+    otarget, oreq_t, oreq_y, loff, stop, Orank, Eptr, Ez, Ey, Ew, Ropt = (Op.otarget, Op.oreq_t, Op.oreq_y, Op.loff,
+                                                                           Op.stop, Op.Orank, Op.Eptr, Op.Ez, Op.Ey,
+                                                                           Op.Ew, Op.Ropt)
     cstride, ysize = St.cstride, St.ysize
     lz_tk, lz_ts, lz_ptr, lz_z, lz_y, lz_w, lz_R, _lz_n = Lz
     _digits(cstride, ysize, Dm.K, c, dig)
@@ -398,9 +414,10 @@ def _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, o_hi, out, L
         base = c - y * st
         acc = 0.0
         if o < NO:
-            for e in range(Eptr[g], Eptr[g + 1]):
+            r = _row(Orank, stop, Op.rshift, g)
+            for e in range(Eptr[r], Eptr[r + 1]):
                 acc += Ew[e] * V[_tfind(dense, tkeys, tslot, V, (base + Ey[e] * st) * nZ + Ez[e])]
-            out[o] = Ropt[g] + acc
+            out[o] = Ropt[r] + acc
         else:
             row = _hfind(lz_tk, lz_ts, g)
             for e in range(lz_ptr[row], lz_ptr[row + 1]):
@@ -480,7 +497,7 @@ def hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, queries):
     n0 = n
     dig = np.empty(max(1, Dm.K), dtype=np.int64)
     qa = np.empty(Dm.NC + Dm.n_actions)
-    lz0 = (np.full(2, _EMPTY, dtype=np.int64), np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.int64),
+    lz0 = (np.zeros(1, dtype=np.int64), np.zeros(2, dtype=np.int32), np.zeros(1, dtype=np.int64),
            np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), 0)  # unread
     stack = np.empty(max(16, queries.size + Dm.max_succ), dtype=np.int64)
     top = 0
@@ -979,24 +996,30 @@ def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
 
     (Long: a numba kernel whose two passes, count then fill, share their loop state.)
 
-    Writes the expected discounted reward of each state into ``reward`` (``S``)
-    and where each state's row ends into ``row_end`` (``S``, counted from 0):
-    slices of the high level's joined arrays, so no copy of these per-state
-    arrays is made; returns the ends (local states) and weights.  States with ``stop`` do not run and get empty rows; ends
-    where the flat model is over are left out (they are worth 0).
+    One row per state that does not stop, in state order (the states that stop do not run): writes each row's
+    expected discounted reward into ``reward`` and where it ends into ``row_end`` (one entry per row, counted
+    from 0): slices of the high level's joined arrays (:data:`~.layout.Opts`), so no copy of them is made;
+    returns the ends (local states) and weights.  Ends where the flat model is over are left out (they are
+    worth 0).
     """
     term_z, pp, pz, pg, r0, rrow, rrv = F.term_z, F.pp, F.pz, F.pg, F.r0, F.rrow, F.rrv
     nO = F.n_out
     S = stop.size
-    reward[:] = 0.0
-    # Local states fit int32 (the ends are stored as int32); the buffer starts at one end per state, all a
-    # deterministic option needs, and doubles where outcomes branch.
-    scratch = np.zeros(S)
+    # Per state only what merging a row's ends needs (the successors' rows, a weight per end); the rest per
+    # row.  Local states and rows fit int32 (the ends are stored as int32); the buffer starts at one end per
+    # row, all a deterministic option needs, and doubles where outcomes branch.
+    row_of = np.empty(S, dtype=np.int32)
+    n_rows = 0
+    for s in range(S):
+        if not stop[s]:
+            row_of[s] = n_rows
+            n_rows += 1
+    scratch = np.empty(S)
     mark = np.full(S, -1, dtype=np.int32)
-    touched = np.empty(S, dtype=np.int32)
-    row_start = np.zeros(S, dtype=np.int64)
-    row_len = np.zeros(S, dtype=np.int32)
-    cap = max(16, S)
+    touched = np.empty(16, dtype=np.int32)
+    row_start = np.empty(n_rows, dtype=np.int64)
+    row_len = row_end  # the rows' lengths until their ends are summed up below
+    cap = max(16, n_rows)
     buf_i = np.empty(cap, dtype=np.int32)
     buf_w = np.empty(cap)
     used = 0
@@ -1020,20 +1043,24 @@ def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
                 if mark[s2] != s:
                     mark[s2] = s
                     scratch[s2] = 0.0
+                    touched = _grow(touched, nt, nt + 1)
                     touched[nt] = s2
                     nt += 1
                 scratch[s2] += p
             else:
-                r_next += p * reward[s2]
-                for f in range(row_start[s2], row_start[s2] + row_len[s2]):
+                r2 = row_of[s2]
+                r_next += p * reward[r2]
+                for f in range(row_start[r2], row_start[r2] + row_len[r2]):
                     h = buf_i[f]
                     if mark[h] != s:
                         mark[h] = s
                         scratch[h] = 0.0
+                        touched = _grow(touched, nt, nt + 1)
                         touched[nt] = h
                         nt += 1
                     scratch[h] += p * buf_w[f]
-        reward[s] = r0[z, a] + (_treward(rrow, rrv, z, a, t, y) if t >= 0 else 0.0) + gamma * r_next
+        r = row_of[s]
+        reward[r] = r0[z, a] + (_treward(rrow, rrv, z, a, t, y) if t >= 0 else 0.0) + gamma * r_next
         if used + nt > cap:
             while used + nt > cap:
                 cap *= 2
@@ -1042,8 +1069,8 @@ def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
             bw = np.empty(cap)
             bw[:used] = buf_w[:used]
             buf_i, buf_w = bi, bw
-        row_start[s] = used
-        row_len[s] = nt
+        row_start[r] = used
+        row_len[r] = nt
         if nt > 1:
             touched[:nt] = np.sort(touched[:nt])
         for i in range(nt):
@@ -1051,18 +1078,17 @@ def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
             buf_i[used] = h
             buf_w[used] = gamma * scratch[h]
             used += 1
+    eidx = np.empty(used, dtype=np.int32)
+    ew = np.empty(used)
     acc = 0
-    for s in range(S):
-        acc += row_len[s]
-        row_end[s] = acc
-    eidx = np.empty(acc, dtype=np.int32)
-    ew = np.empty(acc)
-    for s in range(S):
-        a0 = row_start[s]
-        b0 = row_end[s] - row_len[s]
-        for i in range(row_len[s]):
-            eidx[b0 + i] = buf_i[a0 + i]
-            ew[b0 + i] = buf_w[a0 + i]
+    for r in range(n_rows):
+        a0 = row_start[r]
+        m = row_len[r]
+        for i in range(m):
+            eidx[acc + i] = buf_i[a0 + i]
+            ew[acc + i] = buf_w[a0 + i]
+        acc += m
+        row_end[r] = acc
     return eidx, ew
 
 
@@ -1280,9 +1306,10 @@ def hl_edges(Dm, Op, St, dense, tkeys, tslot, V, best, keys):
             rr = _grow(rr, nr, nr + 1)
             rs[nr] = si
             ra[nr] = o
-            rr[nr] = Op.Ropt[g]
+            r = _row(Op.Orank, Op.stop, Op.rshift, g)
+            rr[nr] = Op.Ropt[r]
             base = c - y * st
-            for e in range(Op.Eptr[g], Op.Eptr[g + 1]):
+            for e in range(Op.Eptr[r], Op.Eptr[r + 1]):
                 es = _grow(es, ne, ne + 1)
                 ek = _grow(ek, ne, ne + 1)
                 ew = _grow(ew, ne, ne + 1)

@@ -132,6 +132,22 @@ def _option_static(Op, St, o_lo, o_hi):
     return out
 
 
+_ROWS: dict = {}
+
+
+def _rows(Op, g):
+    """The rows (:data:`~.layout.Opts`) of the high level's option states ``g`` that run: this engine keeps the
+    row of every state (computed once per split; its splits are small) instead of counting within blocks."""
+    hit = _ROWS.get(id(Op))
+    if hit is None or hit[0] is not Op:
+        n = min(Op.stop.size, Op.Orank.size << int(Op.rshift))
+        rows = np.cumsum(~Op.stop[:n], dtype=_I64) - 1
+        if len(_ROWS) >= 2:  # it holds its split's arrays: keep only the split in use
+            _ROWS.clear()
+        hit = _ROWS[id(Op)] = (Op, rows)
+    return hit[1][g]
+
+
 def _option_table(Op, St, z, D, o_lo, o_hi):
     """Options ``o_lo..o_hi-1`` at states ``z`` (digits ``D``): ``(states, options)`` matrices of the global
     low-level id, the target's digit and whether the option is offered, and each option's digit stride."""
@@ -147,7 +163,8 @@ def _option_table(Op, St, z, D, o_lo, o_hi):
 def _eager_ends(Op, g, y, st, c, nZ):
     """Ends of the high level's options at the (state, option) pairs with global ids ``g`` (digit ``y``,
     stride ``st``, context ``c``): each end's pair, key and weight, pairs in order, each pair's ends in order."""
-    owner, idx = _expand(Op.Eptr[g], Op.Eptr[g + 1] - Op.Eptr[g])
+    r = _rows(Op, g)
+    owner, idx = _expand(Op.Eptr[r], Op.Eptr[r + 1] - Op.Eptr[r])
     base = (c - y * st)[owner]
     return owner, (base + Op.Ey[idx].astype(_I64) * st[owner]) * nZ + Op.Ez[idx], Op.Ew[idx]
 
@@ -321,7 +338,7 @@ def _options_q(Dm, Op, St, V, z, c, D, o_hi, out, Lz):
         g, y, st = g[s, o], y[s, o], st[o]
         if lo < NO:
             owner, k2, w = _eager_ends(Op, g, y, st, c[s], nZ)
-            R = Op.Ropt[g]
+            R = Op.Ropt[_rows(Op, g)]
         else:
             lrow, lptr = Lz[0], Lz[1]
             r = lrow[g]
@@ -913,7 +930,8 @@ def hl_edges(Dm, Op, St, dense, tkeys, tslot, V, best, keys):
     for o in range(NO):
         g, y, st = _gid(Op, St, dig, o, z)
         offered[:, o] = _offered(Op, dig, o, g)
-        reward[:, o] = np.where(offered[:, o], Op.Ropt[np.where(offered[:, o], g, 0)], 0.0)
+        sel = np.flatnonzero(offered[:, o])
+        reward[sel, o] = Op.Ropt[_rows(Op, g[sel])]
         gids.append((g, y, st))
     prim = St.prim[z]
     for a in range(nA):
@@ -927,7 +945,7 @@ def hl_edges(Dm, Op, St, dense, tkeys, tslot, V, best, keys):
     for o in range(NO):
         g, y, st = gids[o]
         sel = np.flatnonzero(offered[:, o])
-        gs = g[sel]
+        gs = _rows(Op, g[sel])
         owner, idx = _expand(Op.Eptr[gs], Op.Eptr[gs + 1] - Op.Eptr[gs])
         base = (c[sel] - y[sel] * st)[owner]
         e_row.append(row_id[sel, o][owner])

@@ -489,7 +489,8 @@ def _merge(who, end, wt, repeats, S):
 
 def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
     """End distributions (CSR over local states, weights ``P * gamma^tau``) and rewards of following ``pol``
-    (see :func:`.kernels.option_model`): writes ``reward`` and ``row_end`` in place, returns ``(ends, weights)``.
+    (see :func:`.kernels.option_model`): writes ``reward`` and ``row_end`` (one entry per state that does not
+    stop) in place, returns ``(ends, weights)``.
 
     One clock layer at a time: every contribution of a state's successors (a stop successor's ``p``, a
     running successor's row entries times ``p``) is keyed by (state, end) in the kernel's order — outcomes
@@ -497,7 +498,7 @@ def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
     """
     Y = int(Y)
     S = stop.size
-    reward[:] = 0.0
+    reward_of = np.zeros(S)  # per state while the layers read their successors' (a small split's scratch)
     row_start = np.zeros(S, dtype=np.int64)
     row_len = np.zeros(S, dtype=np.int64)
     buf_i, buf_w = np.empty(max(16, S), dtype=np.int32), np.empty(max(16, S))
@@ -510,10 +511,10 @@ def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
         s = (zlo + zi) * Y + y
         a = pol[s].astype(np.int64)
         za = (zlo + zi) * int(F.n_actions) + a
-        r_next, got = _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w)
+        r_next, got = _layer_rows(F, t, Y, za, y, stop, reward_of, row_start, row_len, buf_i, buf_w)
         row = _flat(F.rrow)[za]
         tr = np.where(row >= 0, F.rrv[np.maximum(row, 0), t, y], 0.0) if t >= 0 else 0.0
-        reward[s] = _flat(F.r0)[za] + tr + gamma * r_next
+        reward_of[s] = _flat(F.r0)[za] + tr + gamma * r_next
         if got is None:
             continue
         rows_of, ends, acc = _merge(*got, S)
@@ -531,7 +532,9 @@ def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
         row_start[s] = used + np.cumsum(cnt) - cnt
         blocks.append((used, used + m))
         used += m
-    np.cumsum(row_len, out=row_end)
+    run = ~stop
+    reward[:] = reward_of[run]
+    np.cumsum(row_len[run], out=row_end)
     # rows in state order: the layers' blocks, first layer first (each block is in state order)
     eidx = np.concatenate([buf_i[lo:hi] for lo, hi in reversed(blocks)]) if blocks else np.zeros(0, dtype=np.int32)
     ew = np.concatenate([buf_w[lo:hi] for lo, hi in reversed(blocks)]) if blocks else np.zeros(0)

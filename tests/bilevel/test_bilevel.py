@@ -281,6 +281,43 @@ def test_mission_save_load_plans_without_resolving(tmp_path, monkeypatch):
     assert e.value.diagnostics[0].code == "E803"
 
 
+def _as_layout_3(path, out):
+    """The mission at ``path`` rewritten as an ``exact-3`` mission (what commits before the option rows wrote):
+    a reward and a row pointer per option state of the high level's options, no row ranks."""
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(arrays["meta"].tobytes())
+    stop, ropt, eptr = arrays.pop("opts_stop"), arrays.pop("opts_Ropt"), arrays.pop("opts_Eptr").astype(np.int64)
+    arrays.pop("opts_rshift")
+    arrays.pop("opts_Orank")
+    n_hl = int(arrays["opts_loff"][sum(o["exit"] in ("continue", "next") for o in meta["options"])])
+    run = np.flatnonzero(~stop[:n_hl])  # the high level's options' states with a row
+    assert run.size == ropt.size
+    per_state = np.zeros(n_hl)
+    per_state[run] = ropt
+    ends = np.zeros(n_hl + 1, dtype=np.int64)
+    ends[run + 1] = np.diff(eptr)
+    arrays.update(opts_stop=stop, opts_Ropt=per_state, opts_Eptr=np.cumsum(ends))
+    meta["layout"] = "exact-3"
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    np.savez_compressed(out, **arrays)
+    return out
+
+
+@pytest.mark.parametrize("example,params", [("rover_visit.mdp", {}), ("rover_measure_drill.mdp", {}),
+                                            ("helicopter.mdp", {"T": 20})])
+def test_missions_of_the_per_state_option_layout_load_and_plan_the_same(tmp_path, example, params):
+    bl = solved(example, params)
+    codes = bl.roots()[:3]
+    old = _as_layout_3(bl.save(tmp_path / "new.npz"), tmp_path / "old.npz")
+    again = derive(mdpdsl.check_file(EXAMPLES / example, params)).load(old)
+    for f in bl.exact.opts._fields:
+        a, b = np.asarray(getattr(bl.exact.opts, f)), np.asarray(getattr(again.exact.opts, f))
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), f
+    assert [again.plan(int(c)).to_json() for c in codes] == [bl.plan(int(c)).to_json() for c in codes]
+    assert again.values(codes).tobytes() == bl.values(codes).tobytes()
+
+
 def test_subset_of_and_update_hl_state_round_trip():
     bl = solved("rover_visit.mdp")
     state = {"x": 3, "y": 4, "t": 7, "visited[1]": True, "visited[2]": False, "visited[3]": False}

@@ -205,7 +205,8 @@ def test_option_stops_and_option_model_match_their_kernels(path, params, monkeyp
             stop = stops[0] if trial == 0 else (rng.random(S) < 0.3 / trial) | (pol < 0) | F.term_z[np.arange(S) // Y]
             got = []
             for mod in (kernels, nplow):
-                reward, row_end = np.full(S, np.nan), np.zeros(S, dtype=np.int64)
+                rows = int(np.count_nonzero(~stop))  # one row per state that runs
+                reward, row_end = np.full(rows, np.nan), np.zeros(rows, dtype=np.int64)
                 eidx, ew = mod.option_model(F, t, Y, pol, stop, 0.95, reward, row_end)
                 got.append((reward, row_end, eidx, ew))
             for x, y in zip(*got, strict=True):
