@@ -128,7 +128,7 @@ def solve_bilevel(args, mir) -> int:
                                                  "weigh_ties": bl.weigh_ties, "rollout": bl.rollout}} if bl.fidelity == "exact" else {}),
         "value_at_init": value, "hl_value_at_init": bl.hl_value_at_init(),
         **{k: round(v, 6) for k, v in timings.items()}, "evaluation_seconds": round(eval_seconds, 6),
-        "low_level_solves": bl.stats["low_level_solves"], "high_level_states": int(bl.high.codes.size),
+        "low_level_solves": bl.stats["low_level_solves"], "high_level_states": bl.exact.n_states if bl.exact is not None else int(bl.high.codes.size),
         "flat_states": int(bl.flat.n_codes), "peak_memory_mb": round(peak_memory_mb(), 1),
     }
     if args.at is not None:
