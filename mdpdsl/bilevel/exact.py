@@ -303,7 +303,8 @@ class ExactLow:
     target: Optional[int]  # index into the targets; None = finish
     exit: str  # "continue" or "pairs"
     ysize: int
-    values: Optional[np.ndarray]  # (nZ * Y,) low-level value at (z, y) -> z * Y + y (continue options only)
+    values: Optional[np.ndarray] = field(repr=False)  # (nZ * Y,) low-level value at (z, y) -> z * Y + y (continue
+    # options only; see ExactLow.release_values)
     actions: np.ndarray  # (nZ * Y,) flat action of the low-level policy (-1: none)
     reach: np.ndarray  # (nZ * Y,) something of the target can still be collected (all True for finish)
     goal: np.ndarray  # (nZ * Y,) goal[k] holds (reported; the low level runs on past it)
@@ -321,6 +322,20 @@ class ExactLow:
     @property
     def n_states(self) -> int:
         return int(self.actions.size)
+
+    def release_values(self, bl, F) -> None:
+        """Drop the values (nothing of the solve reads them once the options are built: only reports and
+        saved missions do) and solve the low level again, the same way, if they are asked for."""
+        if self.__dict__.get("_values") is not None:
+            self.__dict__["_values"] = None
+            self.__dict__["_solve_again"] = (bl, F)
+
+    def _values_again(self):
+        bl, F = self.__dict__.pop("_solve_again")
+        k = self.target
+        values, _actions, _sweeps = _solve(bl, F, -1 if k is None else k, self.ysize, _allowed(bl, k), None,
+                                           self.reach)
+        return values
 
     # The views below match the other fidelities' LowLevel (reports, executors, experiments read them).
     @property
@@ -354,6 +369,22 @@ class ExactLow:
             got = to_compiled(self._bl, self)[0]
             self.__dict__["_model"] = got
         return got
+
+
+def _get_values(low):
+    got = low.__dict__.get("_values")
+    if got is None and "_solve_again" in low.__dict__:
+        got = low.__dict__["_values"] = low._values_again()
+    return got
+
+
+def _set_values(low, values):
+    low.__dict__["_values"] = values
+    low.__dict__.pop("_solve_again", None)
+
+
+ExactLow.values = property(_get_values, _set_values, doc="The low level's values (``None`` for the exit-value "
+                           "options; solved again on first use after :meth:`ExactLow.release_values`).")
 
 
 def action_dtype(F) -> type:
@@ -641,6 +672,9 @@ def _prim_states(F):
 
 def build_high_level(bl, F, lows) -> "ExactHighLevel":
     built = build_options(bl, F, lows)
+    if bl.engine == "numba":  # a large split: the continue options' values are not kept (reports solve again)
+        for low in lows:
+            low.release_values(bl, F)
     return ExactHighLevel(bl, F, lows, built=built)
 
 

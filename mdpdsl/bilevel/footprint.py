@@ -17,7 +17,8 @@ The ``exact`` fidelity (:mod:`.exact`) keeps, per process:
 - per option (each target's ``continue``, ``finish``, the ``next`` options
   and, where affordable, the ``k, then j`` pairs) a policy and a stop flag per
   low-level state; the high level's own options also a reward, a row pointer
-  and their end distributions; the ``continue`` options their values;
+  and their end distributions where they run (a target's options stop where
+  nothing of the target is left); the ``continue`` options their values;
 - the high level's tables (dense up to :func:`~.exact.dense_limit`).
 
 The end distributions' size depends on the dynamics.  Where every action
@@ -121,6 +122,10 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
         pairs = [nZ * ys[k] * max(1.0, ys[j] - 1) for k in range(K) for j in range(K) if j != k]
     eager = sum(cont) + sum(nxt)
     every = eager + sum(pairs)
+    # The high level's options have a row (reward, row pointer, ends) where they run: a target's option stops
+    # at least at the digit where nothing of the target is left, finish only where the flat model ends.
+    running = [nZ * max(1.0, y - 1) for y in ys]
+    rows = sum(running) * (2 if nxt else 1) + nZ
     lows = sum(cont) * (8 + 2 + 3) + K * nZ * V  # values, int16 actions, reach/own/goal; the goal masks
     # A target's exit-value solve holds its (states x options) values and its actions twice (solved, transposed).
     per_target = [nZ * ys[k] * ((1 if nxt else 0) + sum(max(1.0, ys[j] - 1) for j in range(K) if j != k and pairs))
@@ -128,11 +133,15 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     variants = (sum(nxt) + sum(pairs)) * 2
     exits_peak = sum(sorted(per_target, reverse=True)[:max(1, min(K + 1, workers))]) * (8 + 2 + 2)
     branching = O > 1
-    ends = eager * (max(1.0, ENDS_PER_CLOCK2 * float(m.clock.size) ** 2) if branching else 1.0)
-    options = every * 1 + eager * (8 + 8) + ends * (12 + 13)
-    # The option models' scratch (one option per worker at a time) and the joined policy and stop arrays
-    # (made while the per-option ones still exist).
-    build = sum(sorted(cont, reverse=True)[:max(1, workers)]) * (28 + 12) + every * 3
+    ends = eager * max(1.0, ENDS_PER_CLOCK2 * float(m.clock.size) ** 2) if branching else rows
+    # stop per state, a row rank per 16 states, reward and row pointer per row, the joined ends (telemetry,
+    # digit, weight).
+    options = every * 1 + eager / 2 + rows * (8 + 4) + ends * 13
+    # The option models' scratch (one option per worker at a time: per state a row number, a weight and a
+    # mark, per row a start and its ends in a buffer), each option's ends (local state, weight) until they
+    # are joined, and the joined policy (made while the low levels' own arrays still exist).
+    largest = sorted(range(K + 1), key=lambda i: -cont[i])[:max(1, workers)]
+    build = sum(cont[i] * 16 + (running + [nZ])[i] * 20 for i in largest) + ends * 12 + every * 2
     n_keys = nZ * float(np.prod(ys, dtype=np.float64))
     dense = dense_table(n_keys)
     # A deterministic split reaches few of its keys when they are many (targets collected in order along
