@@ -134,24 +134,26 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     exits_peak = sum(sorted(per_target, reverse=True)[:max(1, min(K + 1, workers))]) * (8 + 2 + 2)
     branching = O > 1
     ends = eager * max(1.0, ENDS_PER_CLOCK2 * float(m.clock.size) ** 2) if branching else rows
-    # stop per state, a row rank per 16 states, reward and row pointer per row, the joined ends (telemetry,
-    # digit, weight).
-    options = every * 1 + eager / 2 + rows * (8 + 4) + ends * 13
+    n_keys = nZ * float(np.prod(ys, dtype=np.float64))
+    dense = dense_table(n_keys)
+    from .engines import choose_engine
+
+    numpy_engine = choose_engine(engine, int(n_keys), dense) == "numpy"
+    # stop per state, a row rank per 16 states (the numpy engine: a row per state), reward and row pointer per
+    # row, the joined ends (telemetry, digit, weight).
+    options = every * 1 + eager * (8 if numpy_engine else 0.5) + rows * (8 + 4) + ends * 13
     # The option models' scratch (one option per worker at a time: per state a row number, a weight and a
     # mark, per row a start and its ends in a buffer), each option's ends (local state, weight) until they
     # are joined, and the joined policy (made while the low levels' own arrays still exist).
+    # (the numpy engine's option model keeps its rows per state while it runs, a layer's temporaries besides)
+    per_state = 40 if numpy_engine else 16
     largest = sorted(range(K + 1), key=lambda i: -cont[i])[:max(1, workers)]
-    build = sum(cont[i] * 16 + (running + [nZ])[i] * 20 for i in largest) + ends * 12 + every * 2
-    n_keys = nZ * float(np.prod(ys, dtype=np.float64))
-    dense = dense_table(n_keys)
+    build = sum(cont[i] * per_state + (running + [nZ])[i] * 20 for i in largest) + ends * 12 + every * 2
     # A deterministic split reaches few of its keys when they are many (targets collected in order along
     # paths): at most DETERMINISTIC_KEYS_PER_TARGET_STATE per telemetry state and target are counted.
     reached = n_keys if branching else min(n_keys, DETERMINISTIC_KEYS_PER_TARGET_STATE * K * nZ)
     tables = DENSE_BYTES_PER_KEY * n_keys if dense \
         else (16 << 20) + (KEY_BYTES_STOCHASTIC if branching else KEY_BYTES_DETERMINISTIC) * reached
-    from .engines import choose_engine
-
-    numpy_engine = choose_engine(engine, int(n_keys), dense) == "numpy"
     # The numpy engine's blocks, one per low level solved at once.
     blocks = max(1, min(K + 1, workers)) * min(_NUMPY_BLOCK_ELEMS, nZ * V * A * O) * _NUMPY_BLOCK_BYTES \
         if numpy_engine else 0.0
