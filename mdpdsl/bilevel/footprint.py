@@ -55,8 +55,9 @@ PROCESS_BASE_BYTES = 130 << 20
 #: make most of its library resident: 180-190 MB measured), the least a numba-engine solve peaks at.
 NUMBA_SETUP_PEAK_BYTES = 195 << 20
 #: The process base with the numpy engine (:mod:`.engines`): the interpreter, numpy and the compiler, no numba
-#: (the smallest example, rover_visit N=10, peaked at 50 MB with ~6 MB of data counted in the other parts).
-NUMPY_PROCESS_BASE_BYTES = 46 << 20
+#: (the smallest example, rover_visit N=10, peaked at 50.2-51.1 MB with ~5.3 MB of data counted in the other
+#: parts).
+NUMPY_PROCESS_BASE_BYTES = 47 << 20
 #: The numpy engine's low levels are solved a block of clock layers at a time: (state, action, outcome)
 #: elements per block (``nplow._BLOCK_ELEMS``) and the bytes each takes while the block is set up.
 _NUMPY_BLOCK_ELEMS = 1 << 20
