@@ -83,6 +83,27 @@ def _size(m, cids) -> float:
     return float(np.prod([m.components[c].size for c in cids], dtype=np.float64))
 
 
+def _options(nZ, ys, cont, with_next, eager, every, ends_per_state, numpy_engine, workers) -> tuple:
+    """Bytes of the options' arrays and of building them (see :func:`estimate_bilevel`): ``ends_per_state``
+    where outcomes branch, else None (at most one end per row)."""
+    # The high level's options have a row (reward, row pointer, ends) where they run: a target's option stops
+    # at least at the digit where nothing of the target is left, finish only where the flat model ends.
+    running = [nZ * max(1.0, y - 1) for y in ys] + [nZ]
+    rows = sum(running[:-1]) * (2 if with_next else 1) + nZ
+    ends = eager * ends_per_state if ends_per_state is not None else rows
+    # stop per state, a row rank per 16 states (the numpy engine: a row per state), reward and row pointer per
+    # row, the joined ends (telemetry, digit, weight).
+    options = every * 1 + eager * (8 if numpy_engine else 0.5) + rows * (8 + 4) + ends * 13
+    # The option models' scratch (one option per worker at a time: per state a row number, a weight and a
+    # mark, per row a start and its ends in a buffer; the numpy engine's keeps its rows per state while it
+    # runs, a layer's temporaries besides), each option's ends (local state, weight) until they are joined,
+    # and the joined policy (made while the low levels' own arrays still exist).
+    per_state = 40 if numpy_engine else 16
+    largest = sorted(range(len(cont)), key=lambda i: -cont[i])[:max(1, workers)]
+    build = sum(cont[i] * per_state + running[i] * 20 for i in largest) + ends * 12 + every * 2
+    return options, build
+
+
 def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     """Estimated peak bytes of ``derive(...).solve()`` and the controller's evaluation, by part.
 
@@ -123,10 +144,6 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
         pairs = [nZ * ys[k] * max(1.0, ys[j] - 1) for k in range(K) for j in range(K) if j != k]
     eager = sum(cont) + sum(nxt)
     every = eager + sum(pairs)
-    # The high level's options have a row (reward, row pointer, ends) where they run: a target's option stops
-    # at least at the digit where nothing of the target is left, finish only where the flat model ends.
-    running = [nZ * max(1.0, y - 1) for y in ys]
-    rows = sum(running) * (2 if nxt else 1) + nZ
     lows = sum(cont) * (8 + 2 + 3) + K * nZ * V  # values, int16 actions, reach/own/goal; the goal masks
     # A target's exit-value solve holds its (states x options) values and its actions twice (solved, transposed).
     per_target = [nZ * ys[k] * ((1 if nxt else 0) + sum(max(1.0, ys[j] - 1) for j in range(K) if j != k and pairs))
@@ -134,22 +151,13 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     variants = (sum(nxt) + sum(pairs)) * 2
     exits_peak = sum(sorted(per_target, reverse=True)[:max(1, min(K + 1, workers))]) * (8 + 2 + 2)
     branching = O > 1
-    ends = eager * max(1.0, ENDS_PER_CLOCK2 * float(m.clock.size) ** 2) if branching else rows
     n_keys = nZ * float(np.prod(ys, dtype=np.float64))
     dense = dense_table(n_keys)
     from .engines import choose_engine
 
     numpy_engine = choose_engine(engine, int(n_keys), dense) == "numpy"
-    # stop per state, a row rank per 16 states (the numpy engine: a row per state), reward and row pointer per
-    # row, the joined ends (telemetry, digit, weight).
-    options = every * 1 + eager * (8 if numpy_engine else 0.5) + rows * (8 + 4) + ends * 13
-    # The option models' scratch (one option per worker at a time: per state a row number, a weight and a
-    # mark, per row a start and its ends in a buffer), each option's ends (local state, weight) until they
-    # are joined, and the joined policy (made while the low levels' own arrays still exist).
-    # (the numpy engine's option model keeps its rows per state while it runs, a layer's temporaries besides)
-    per_state = 40 if numpy_engine else 16
-    largest = sorted(range(K + 1), key=lambda i: -cont[i])[:max(1, workers)]
-    build = sum(cont[i] * per_state + (running + [nZ])[i] * 20 for i in largest) + ends * 12 + every * 2
+    ends_per_state = max(1.0, ENDS_PER_CLOCK2 * float(m.clock.size) ** 2) if branching else None
+    options, build = _options(nZ, ys, cont, bool(nxt), eager, every, ends_per_state, numpy_engine, workers)
     # A deterministic split reaches few of its keys when they are many (targets collected in order along
     # paths): at most DETERMINISTIC_KEYS_PER_TARGET_STATE per telemetry state and target are counted.
     reached = n_keys if branching else min(n_keys, DETERMINISTIC_KEYS_PER_TARGET_STATE * K * nZ)
