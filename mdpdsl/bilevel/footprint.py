@@ -17,7 +17,8 @@ The ``exact`` fidelity (:mod:`.exact`) keeps, per process:
 - per option (each target's ``continue``, ``finish``, the ``next`` options
   and, where affordable, the ``k, then j`` pairs) a policy and a stop flag per
   low-level state; the high level's own options also a reward, a row pointer
-  and their end distributions; the ``continue`` options their values;
+  and their end distributions where they run (a target's options stop where
+  nothing of the target is left); the ``continue`` options their values;
 - the high level's tables (dense up to :func:`~.exact.dense_limit`).
 
 The end distributions' size depends on the dynamics.  Where every action
@@ -54,8 +55,9 @@ PROCESS_BASE_BYTES = 130 << 20
 #: make most of its library resident: 180-190 MB measured), the least a numba-engine solve peaks at.
 NUMBA_SETUP_PEAK_BYTES = 195 << 20
 #: The process base with the numpy engine (:mod:`.engines`): the interpreter, numpy and the compiler, no numba
-#: (the smallest example, rover_visit N=10, peaked at 50 MB with ~6 MB of data counted in the other parts).
-NUMPY_PROCESS_BASE_BYTES = 46 << 20
+#: (the smallest example, rover_visit N=10, peaked at 50.2-51.1 MB with ~5.3 MB of data counted in the other
+#: parts).
+NUMPY_PROCESS_BASE_BYTES = 47 << 20
 #: The numpy engine's low levels are solved a block of clock layers at a time: (state, action, outcome)
 #: elements per block (``nplow._BLOCK_ELEMS``) and the bytes each takes while the block is set up.
 _NUMPY_BLOCK_ELEMS = 1 << 20
@@ -79,6 +81,27 @@ _BLOCK_BYTES = 200
 
 def _size(m, cids) -> float:
     return float(np.prod([m.components[c].size for c in cids], dtype=np.float64))
+
+
+def _options(nZ, ys, cont, with_next, eager, every, ends_per_state, numpy_engine, workers) -> tuple:
+    """Bytes of the options' arrays and of building them (see :func:`estimate_bilevel`): ``ends_per_state``
+    where outcomes branch, else None (at most one end per row)."""
+    # The high level's options have a row (reward, row pointer, ends) where they run: a target's option stops
+    # at least at the digit where nothing of the target is left, finish only where the flat model ends.
+    running = [nZ * max(1.0, y - 1) for y in ys] + [nZ]
+    rows = sum(running[:-1]) * (2 if with_next else 1) + nZ
+    ends = eager * ends_per_state if ends_per_state is not None else rows
+    # stop per state, a row rank per 16 states (the numpy engine: a row per state), reward and row pointer per
+    # row, the joined ends (telemetry, digit, weight).
+    options = every * 1 + eager * (8 if numpy_engine else 0.5) + rows * (8 + 4) + ends * 13
+    # The option models' scratch (one option per worker at a time: per state a row number, a weight and a
+    # mark, per row a start and its ends in a buffer; the numpy engine's keeps its rows per state while it
+    # runs, a layer's temporaries besides), each option's ends (local state, weight) until they are joined,
+    # and the joined policy (made while the low levels' own arrays still exist).
+    per_state = 40 if numpy_engine else 16
+    largest = sorted(range(len(cont)), key=lambda i: -cont[i])[:max(1, workers)]
+    build = sum(cont[i] * per_state + running[i] * 20 for i in largest) + ends * 12 + every * 2
+    return options, build
 
 
 def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
@@ -128,21 +151,18 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     variants = (sum(nxt) + sum(pairs)) * 2
     exits_peak = sum(sorted(per_target, reverse=True)[:max(1, min(K + 1, workers))]) * (8 + 2 + 2)
     branching = O > 1
-    ends = eager * (max(1.0, ENDS_PER_CLOCK2 * float(m.clock.size) ** 2) if branching else 1.0)
-    options = every * 1 + eager * (8 + 8) + ends * (12 + 13)
-    # The option models' scratch (one option per worker at a time) and the joined policy and stop arrays
-    # (made while the per-option ones still exist).
-    build = sum(sorted(cont, reverse=True)[:max(1, workers)]) * (28 + 12) + every * 3
     n_keys = nZ * float(np.prod(ys, dtype=np.float64))
     dense = dense_table(n_keys)
+    from .engines import choose_engine
+
+    numpy_engine = choose_engine(engine, int(n_keys), dense) == "numpy"
+    ends_per_state = max(1.0, ENDS_PER_CLOCK2 * float(m.clock.size) ** 2) if branching else None
+    options, build = _options(nZ, ys, cont, bool(nxt), eager, every, ends_per_state, numpy_engine, workers)
     # A deterministic split reaches few of its keys when they are many (targets collected in order along
     # paths): at most DETERMINISTIC_KEYS_PER_TARGET_STATE per telemetry state and target are counted.
     reached = n_keys if branching else min(n_keys, DETERMINISTIC_KEYS_PER_TARGET_STATE * K * nZ)
     tables = DENSE_BYTES_PER_KEY * n_keys if dense \
         else (16 << 20) + (KEY_BYTES_STOCHASTIC if branching else KEY_BYTES_DETERMINISTIC) * reached
-    from .engines import choose_engine
-
-    numpy_engine = choose_engine(engine, int(n_keys), dense) == "numpy"
     # The numpy engine's blocks, one per low level solved at once.
     blocks = max(1, min(K + 1, workers)) * min(_NUMPY_BLOCK_ELEMS, nZ * V * A * O) * _NUMPY_BLOCK_BYTES \
         if numpy_engine else 0.0
