@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mdpdsl import ast, ir
@@ -58,6 +58,7 @@ def _text(obj) -> str:
     return repr(obj).split("(", 1)[1]
 
 
+@settings(deadline=None)  # no time limit: the suite runs on a loaded machine, two workers at once
 @given(values, values, values, values, st.text(max_size=2), st.text(max_size=2))
 def test_plain_record_compares_and_prints_like_a_dataclass(a1, b1, a2, b2, c, span):
     x_dc, y_dc = PlainDC(a1, b1, c, span), PlainDC(a2, b2, c, None)
@@ -70,6 +71,7 @@ def test_plain_record_compares_and_prints_like_a_dataclass(a1, b1, a2, b2, c, sp
         hash(x_rec)
 
 
+@settings(deadline=None)
 @given(values, values, values, values)
 def test_frozen_record_compares_hashes_and_freezes_like_a_dataclass(a1, b1, a2, b2):
     x_dc, y_dc = FrozenDC(a1, b1, "here"), FrozenDC(a2, b2)
