@@ -29,12 +29,21 @@ pytestmark = pytest.mark.timeout(300)
 TIMEOUT = 120
 
 
+#: What Open MPI's launcher prints when it could not start the job at all, before any rank ran (seen once in
+#: a full run of the suite, not reproduced in 64 launches in a row): such a launch is tried again.
+LAUNCH_FAILURES = ("The PMIx server's listener thread failed to start",)
+
+
 def mpirun(n, *args, script=None):
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
     env.pop("MDPDSL_DEBUG", None)
     extra = ["--oversubscribe"] if n > (os.cpu_count() or 1) else []
     cmd = [MPIEXEC, "-n", str(n), *extra, sys.executable] + ([str(script)] if script else ["-m", "mdpdsl"]) + list(map(str, args))
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT, env=env, cwd=ROOT)
+    for _attempt in range(3):
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT, env=env, cwd=ROOT)
+        if r.returncode == 0 or not any(m in r.stderr for m in LAUNCH_FAILURES):
+            break
+    return r
 
 
 def test_json_on_stdout_is_pure_json_under_mpiexec():
