@@ -35,9 +35,13 @@ demo: $(STAMP) bytecode
 	$(BIN)/mdpdsl solve examples/rover_visit.mdp --bilevel -o out/mission.npz --force
 	$(BIN)/mdpdsl plan examples/rover_visit.mdp --policy out/mission.npz --from x=2,y=9,t=5,visited[2]=true
 
+# The suite runs on TEST_WORKERS pytest-xdist workers (CI's machine has 2 cores; `make test TEST_WORKERS=0` runs it
+# in one process).  loadgroup keeps the tests that share a module's fixture on one worker (tests/conftest.py).
+TEST_WORKERS ?= 2
+
 test: $(STAMP) $(TM_STAMP) bytecode
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
