@@ -16,6 +16,7 @@ from support.paths import MISSIONS, ROOT
 
 import mdpdsl
 from mdpdsl.bilevel import derive
+from mdpdsl.bilevel.audit import flat_optimum
 from mdpdsl.errors import MdpdslError
 from mdpdsl.simulate import simulate
 
@@ -41,23 +42,37 @@ CASES = [
     (MISSIONS / "glider_vents.mdp", {}),
 ]
 IDS = [f"{p.stem}-{'-'.join(f'{k}{v}' for k, v in q.items()) or 'defaults'}" for p, q in CASES]
+#: The first cases are small: their solved controllers are kept for the tests that ask them more (the plan, a
+#: simulation, the audit against a made-up optimum), which run on one pytest-xdist worker to share them.
+SMALL = 5
+SMALL_GROUP = pytest.mark.xdist_group("bilevel-contingency-small-cases")
+CASE_PARAMS = [pytest.param(p, q, id=i, marks=SMALL_GROUP if n < SMALL else ())
+               for n, ((p, q), i) in enumerate(zip(CASES, IDS, strict=True))]
 
 _SOLVED: dict = {}
 
 
+def _key(path, params):
+    return str(path), tuple(sorted(params.items()))
+
+
 def solved(path, params):
-    key = (str(path), tuple(sorted(params.items())))
+    """``(bl, audit, V)`` of a case: the solved controller, its audit at 60 states (seed 3), the flat optimum."""
+    key = _key(path, params)
     if key not in _SOLVED:
         bl = derive(mdpdsl.check_file(path, params))
         bl.solve()
-        _SOLVED.clear()  # keep one solved model at a time
-        _SOLVED[key] = (bl, bl.audit(60, seed=3))
+        V, _pol = flat_optimum(bl.ir)
+        small = {_key(*case) for case in CASES[:SMALL]}
+        for old in [k for k in _SOLVED if k not in small]:  # keep one larger solved model at a time
+            del _SOLVED[old]
+        _SOLVED[key] = (bl, bl.audit(60, seed=3, flat=V), V)
     return _SOLVED[key]
 
 
-@pytest.mark.parametrize("path,params", CASES, ids=IDS)
+@pytest.mark.parametrize("path,params", CASE_PARAMS)
 def test_the_controller_is_near_optimal_from_random_states(path, params):
-    bl, audit = solved(path, params)
+    bl, audit, _V = solved(path, params)
     assert audit.n == 60
     assert audit.mean_ratio >= 0.995
     assert audit.within_1pct >= 0.99
@@ -78,22 +93,24 @@ def test_moves_tied_for_the_leg_are_weighed_by_what_follows():
     # the initial distribution from 0.9941 to 0.9996, and can only raise the controller's value.  (The default
     # lookahead does not see it: the two moves tie on the high level's values too.)
     mir = mdpdsl.check_file(MISSIONS / "patrol.mdp", {"T": 34, "B": 18})
+    V, _pol = flat_optimum(mir)  # solved once for both audits
     plain = derive(mir, weigh_ties=False, rollout=0)  # the base controller: the rollout would hide it
     plain.solve()
-    a0 = plain.audit(60, seed=3)
+    a0 = plain.audit(60, seed=3, flat=V)
     assert a0.init_ratio < 0.995
     bl = derive(mir, rollout=0)  # a small split: weighs ties by default
     assert bl.weigh_ties
     assert not derive(mdpdsl.check_file(EXAMPLES / "rover_targets.mdp", {"TARGETS": 5})).weigh_ties  # 8 M keys
     bl.solve()
-    a1 = bl.audit(60, seed=3)
+    a1 = bl.audit(60, seed=3, flat=V)
     assert a1.init_ratio >= 0.999 and a1.mean_ratio >= 0.995 and a1.worst_ratio >= 0.9
     assert np.all(a1.controller >= a0.controller - 1e-9 * np.maximum(1.0, np.abs(a0.controller)))
 
 
-@pytest.mark.parametrize("path,params", CASES[:5], ids=IDS[:5])
+@SMALL_GROUP
+@pytest.mark.parametrize("path,params", CASES[:SMALL], ids=IDS[:SMALL])
 def test_the_plan_value_is_the_controller_value_and_a_simulation_agrees(path, params):
-    bl, audit = solved(path, params)
+    bl, audit, _V = solved(path, params)
     rng = np.random.default_rng(11)
     for code in rng.choice(audit.codes, size=3, replace=False):
         code = int(code)
@@ -106,12 +123,10 @@ def test_the_plan_value_is_the_controller_value_and_a_simulation_agrees(path, pa
         assert abs(res.mean - exact) <= 4 * res.stderr + 1e-9, (bl.codec.state(code), res.mean, res.stderr, exact)
 
 
+@SMALL_GROUP
 def test_the_audit_can_fail():
     # The same audit against a made-up optimum twice the real one: every ratio is about 1/2.
-    bl, audit = solved(*CASES[0])
-    from mdpdsl.bilevel.audit import flat_optimum
-
-    V, _ = flat_optimum(bl.ir)
+    bl, _audit, V = solved(*CASES[0])
     worse = bl.audit(40, seed=3, flat=2 * V)
     assert worse.mean_ratio == pytest.approx(0.5, abs=1e-9)
     assert worse.within_1pct == 0.0
@@ -146,8 +161,9 @@ def test_solve_audit_refusals(args, message):
     assert "Traceback" not in out.stderr
 
 
+@SMALL_GROUP
 def test_the_audit_refuses_a_flat_model_over_the_memory_limit():
-    bl, _ = solved(*CASES[0])
+    bl, _audit, _V = solved(*CASES[0])
     with pytest.raises(MdpdslError) as err:
         bl.audit(5, max_memory=1 << 20)
     assert err.value.diagnostics[0].code == "E601"
@@ -218,14 +234,15 @@ def test_the_lookahead_takes_the_move_no_option_takes(tmp_path):
     # the one-step lookahead on the high level's values weighs north.  Without it the worst of 300 audited
     # states is 0.70 of the optimum; with it every one is at the optimum, and no state's value is lower.
     mir = mdpdsl.check_file(MISSIONS / "windy_search.mdp", {"WIND": 0.3})
+    V, _pol = flat_optimum(mir)  # solved once for both audits
     plain = derive(mir, lookahead=False, weigh_ties=False, rollout=0)
     plain.solve()
-    a0 = plain.audit(300, seed=7)
+    a0 = plain.audit(300, seed=7, flat=V)
     assert a0.worst_ratio < 0.9
     bl = derive(mir, weigh_ties=False, rollout=0)
     assert bl.lookahead
     bl.solve()
-    a1 = bl.audit(300, seed=7)
+    a1 = bl.audit(300, seed=7, flat=V)
     assert a1.worst_ratio >= 0.999 and a1.mean_ratio >= 0.999
     assert np.all(a1.controller >= a0.controller - 1e-9 * np.maximum(1.0, np.abs(a0.controller)))
     state = "x=1,y=0,hp=2,t=16,found[3]=true,found[4]=true"
@@ -245,17 +262,18 @@ def test_the_rollout_takes_the_wait_the_high_level_under_rates(tmp_path):
     # every move by one step on the controller's own exact values and takes it: worst 0.99, never lower; a second
     # round (the default) can only raise it again.
     mir = mdpdsl.check_file(MISSIONS / "glider_vents.mdp", {"CURRENT": 0.4})
+    V, _pol = flat_optimum(mir)  # solved once for the three audits
     plain = derive(mir, rollout=0)
     plain.solve()
-    a0 = plain.audit(300, seed=7)
+    a0 = plain.audit(300, seed=7, flat=V)
     assert a0.worst_ratio < 0.9 and a0.within_1pct < 0.99
     one = derive(mir, rollout=1)
     one.solve()
-    a1 = one.audit(300, seed=7)
+    a1 = one.audit(300, seed=7, flat=V)
     bl = derive(mir)
     assert bl.rollout == 2
     bl.solve()
-    a2 = bl.audit(300, seed=7)
+    a2 = bl.audit(300, seed=7, flat=V)
     assert np.all(a2.controller >= a1.controller - 1e-9 * np.maximum(1.0, np.abs(a1.controller)))
     assert a1.worst_ratio >= 0.98 and a1.within_1pct >= 0.99 and a1.mean_ratio >= 0.999
     assert np.all(a1.controller >= a0.controller - 1e-9 * np.maximum(1.0, np.abs(a0.controller)))
@@ -279,8 +297,6 @@ def test_a_second_round_of_rollout_keeps_a_fallback_open():
     # first rollout go through row 3 (the two moves tie on the controller's values): 0.8385 of the optimum.  The
     # second round weighs the moves on the first round's values, which do take parcel 4 after a jam: the optimum.
     mir = mdpdsl.check_file(MISSIONS / "courier7.mdp")
-    from mdpdsl.bilevel.audit import flat_optimum
-
     V, _ = flat_optimum(mir)
     state = "x=0,y=2,fuel=9,t=4,status[1]=2,status[2]=2,status[3]=1,status[4]=1"
     values = []
