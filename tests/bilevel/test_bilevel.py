@@ -380,10 +380,11 @@ def test_simulation_from_the_model_text_matches_the_matrices(example):
 
 
 def test_simulate_bilevel_cli_needs_no_flat_matrices(cli):
-    r = cli("simulate", EXAMPLES / "rover_targets.mdp", "-p", "TARGETS=8", "--bilevel", "-n", "50", "--seed", "2",
+    # 65 M flat states, far past 3 GB as matrices: the simulation runs from the model text (a few episodes show it)
+    r = cli("simulate", EXAMPLES / "rover_targets.mdp", "-p", "TARGETS=8", "--bilevel", "-n", "10", "--seed", "2",
             "--json", "--max-memory", "3G")
     assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["n"] == 50
+    assert json.loads(r.stdout)["n"] == 10
 
 
 def _whole_matrix_reach_and_pre_goal(model, policy, goal):
