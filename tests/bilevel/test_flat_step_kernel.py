@@ -29,7 +29,9 @@ CASES = [
     (EXAMPLES / "rover_visit.mdp", {}),
 ] + [(p, {}) for p in sorted(MISSIONS.glob("*.mdp"))]
 #: Missions whose flat step the generator declines (then the numpy evaluator builds it with either setting).
-DECLINED = {"heli_scout": "a real power"}  # numpy's array power rounds otherwise than libm's pow
+#: Missions the generator declines, and why: numpy's array power rounds otherwise than libm's pow; the
+#: generated kernels do not write outcome families yet (the numpy evaluator builds their flat step).
+DECLINED = {"heli_scout": "a real power", "dust_rover": "family"}
 IDS = [f"{p.stem}-{'-'.join(f'{k}{v}' for k, v in q.items()) or 'defaults'}" for p, q in CASES]
 
 
