@@ -255,23 +255,9 @@ def _first_best(q, a, seg, nseg):
     """The kernels' choice per state among its pairs (``q`` ``(n, M)``, action ``a``, state ``seg`` ascending
     in ``0..nseg-1``): the first action with the largest ``q`` (strict ``>`` from ``-inf``: NaN never
     chosen), and its value; ``(-1, 0.0)`` where there is none."""
-    n, M = q.shape
-    bi = np.full((nseg, M), -1, dtype=np.int64)
-    val = np.zeros((nseg, M))
-    if n == 0:
-        return bi, val
-    cand = q > -np.inf
-    qm = np.where(cand, q, -np.inf)
-    starts = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
-    top = np.maximum.reduceat(qm, starts, axis=0)  # max is exact: only ties need care
-    best = cand & (qm == np.repeat(top, np.diff(np.r_[starts, n]), axis=0))
-    first = np.minimum.reduceat(np.where(best, np.arange(n)[:, None], n), starts, axis=0)  # the first best pair
-    has = first < n
-    f = np.minimum(first, n - 1)
-    rows = seg[starts]
-    bi[rows] = np.where(has, a[f], -1)
-    val[rows] = np.where(has, np.take_along_axis(q, f, axis=0), 0.0)
-    return bi, val
+    n = q.shape[0]
+    starts = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]]) if n else np.zeros(0, dtype=np.int64)
+    return _first_best_of(q, a, starts, np.diff(np.r_[starts, n]), seg[starts], nseg)
 
 
 def _action_major(x):
