@@ -186,6 +186,12 @@ def _mins(dense, mkeys, mslot, mval, mdec, key, mn):
 # ---------------------------------------------------------------- the flat step, per target
 # Helpers take the few arrays they need, never the data tuples: numba copies a large aggregate argument on
 # every call, which costs far more than the helper's work.  The per-state functions unpack the tuples once.
+#
+# _LEAF: helpers called once per state or per step that allocate nothing are compiled without reference
+# counting (``_nrt=False``).  Numba increments the count of every array a function receives -- of every member
+# of a tuple -- on entry and decrements it on exit, two atomic operations per array and call: with the data
+# tuples' ~30 arrays that was 73% of the controller's time (``perf`` on tests/missions/courier7.mdp).  Such a
+# helper must not create, keep or return an array (a view it passes on is fine: the caller holds the base).
 
 @njit(cache=True, nogil=True, inline="always")
 def _digit(cstride, ysize, c, j):
@@ -560,7 +566,7 @@ def state_q(Dm, Op, St, dense, tkeys, tslot, V, best, key, Lz):
 
 # ---------------------------------------------------------------- the controller on the flat model
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
 def _step(Dm, Op, St, key, b, out_keys, out_p, dig):
     """Flat step of decision ``b`` at ``key``: writes successors (-1 = the flat model ended); returns (count, reward, action)."""
     nZ = Dm.nZ
@@ -835,7 +841,7 @@ def _prim_successors(Dm, Op, St, batch):
     return out[:m].copy()
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
 def _greedy_q(Dm, Op, St, dense, tkeys, tslot, V, q, a, ks, ps, dig):
     """``r + gamma * sum p V(s')`` of flat action ``a`` at ``q`` by the high level's values (-inf: not available)."""
     z = q % Dm.nZ
@@ -850,7 +856,7 @@ def _greedy_q(Dm, Op, St, dense, tkeys, tslot, V, q, a, ks, ps, dig):
     return r + Dm.gamma * acc
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
 def _ctrl_action(Dm, Op, St, key, b, dig):
     """The flat action of decision ``b`` at ``key``."""
     if b >= Dm.NC:
