@@ -125,7 +125,7 @@ _row = njit(cache=True, nogil=True)(option_row)
 # ``dense`` is a run-time flag: one compiled variant serves both layouts (a literal flag would make numba
 # type-infer every entry point anew in each process, ~0.3 s apiece), and the branch predicts perfectly.
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
 def _tfind(dense, tkeys, tslot, V, key):
     """Index of ``key`` into ``V``/``best`` (-1 if unknown)."""
     if dense:
@@ -157,7 +157,7 @@ def _tres(dense, tkeys, tslot, skey, V, best, n, extra):
         return skey, _rehash(skey, tslot, n, need), skey, _grow(V, n, need), _grow(best, n, need)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
 def _mfind(dense, mkeys, mslot, mval, key):
     """Index of ``key`` into the memo's ``mval`` (-1 if unknown; a dense memo holds NaN there)."""
     if dense:
@@ -211,7 +211,7 @@ def _treward(rrow, rrv, z, a, j, v):
     return rrv[r, j, v] if r >= 0 else 0.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
 def _step_next(touch, owner, pg, cstride, K, z, a, i, c, dig):
     """Context after outcome ``i`` of flat action ``a`` at telemetry ``z`` (``dig``: the digits of ``c``)."""
     if not touch[z, a]:
@@ -225,7 +225,7 @@ def _step_next(touch, owner, pg, cstride, K, z, a, i, c, dig):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
 def _step_reward(r0, rrow, rrv, K, z, a, dig):
     r = r0[z, a]
     row = rrow[z, a]
@@ -352,7 +352,7 @@ def _offered(stop, oreq_t, oreq_y, dig, o, g):
     return j < 0 or dig[j] == oreq_y[o]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
 def _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, n, dig, o_lo, o_hi, prims):
     """Discover the unknown non-terminal ends of options ``o_lo..o_hi-1`` from state ``key`` (and, with
     ``prims``, the successors of its primitive steps); returns (top, n)."""
@@ -398,7 +398,7 @@ def _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, 
     return top, n
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
 def _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, o_hi, out, Lz):
     """Q of options ``0..o_hi-1`` at ``(z, c)`` into ``out`` (NaN: not offered); every end must be known,
     and for the controller's options (``>= NO``) the lazily built row (:func:`ctrl_ensure`).
@@ -431,7 +431,7 @@ def _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, o_hi, out, L
             out[o] = lz_R[row] + acc
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
 def _prims_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, out):
     """Q of every primitive step at ``(z, c)`` into ``out`` (NaN: not available)."""
     nZ, K = Dm.nZ, Dm.K
@@ -458,7 +458,7 @@ def _prims_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, out):
         out[a] = _step_reward(r0, rrow, rrv, K, z, a, dig) + gamma * acc
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
 def _decide(Dm, Op, St, dense, key, tkeys, tslot, V, best, dig, qa, o_hi, Lz):
     """(value, best) of state ``key``: the best of options ``0..o_hi-1`` and the primitive steps (first maximum).
 
