@@ -13,11 +13,12 @@ ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
 
 
-def cli_json(*args, timeout=3600) -> dict:
-    """Run ``mdpdsl ARGS --json`` in a fresh process; return its JSON plus ``wall_seconds``."""
+def cli_json(*args, timeout=3600, cwd=None) -> dict:
+    """Run ``mdpdsl ARGS --json`` in a fresh process (in ``cwd``, default the repository: ``python -m`` imports
+    the mdpdsl found there); return its JSON plus ``wall_seconds``."""
     t0 = time.perf_counter()
     out = subprocess.run([sys.executable, "-m", "mdpdsl", *map(str, args), "--json"], capture_output=True, text=True,
-                         timeout=timeout, cwd=ROOT)
+                         timeout=timeout, cwd=cwd or ROOT)
     wall = time.perf_counter() - t0
     if out.returncode not in (0, 3):
         raise RuntimeError(f"mdpdsl {' '.join(map(str, args))} failed:\n{out.stderr}")

@@ -512,7 +512,9 @@ def _steps(Dm, Op, St, keys, decs):
     """Flat steps of decisions ``decs`` at ``keys``: per step and outcome the successor (-1: the flat model
     ended), probability and whether the outcome occurs (probability > 0); per step the reward and flat action.
 
-    The kernel's ``_step`` lists the occurring outcomes in order: the rows of ``ok`` in order.
+    The kernel's ``_step`` lists the occurring outcomes in order: the rows of ``ok`` in order.  All the steps
+    at once (the options' and the primitive ones apart), each element by the kernel's integer and
+    floating-point operations.
     """
     nZ, K, NC, n_out = int(Dm.nZ), int(Dm.K), int(Dm.NC), int(Dm.n_out)
     m = keys.size
@@ -522,39 +524,74 @@ def _steps(Dm, Op, St, keys, decs):
     rew = np.zeros(m)
     act = np.zeros(m, dtype=_I64)
     z_all, c_all = keys % nZ, keys // nZ
-    dig_all = _digits(St, K, c_all)
-    for d in np.unique(decs):
-        d = int(d)
-        sel = np.flatnonzero(decs == d)
-        z, c, dig = z_all[sel], c_all[sel], [x[sel] for x in dig_all]
-        if d < NC:  # an option's step is event-free: only its target's digit can change, only its target is paid
-            g, y, st = _gid(Op, St, dig, d, z)
-            a = Op.pol[g].astype(_I64)
-            t = int(Op.otarget[d])
-            for i in range(n_out):
-                p = St.pp[z, a, i, y]
-                z2 = St.pz[z, a, i, y].astype(_I64)
-                if t >= 0:
-                    k2 = (c + (St.pg[z, a, i, t, y].astype(_I64) - y) * st) * nZ + z2
-                else:
-                    k2 = c * nZ + z2
-                okey[sel, i] = np.where(St.term_z[z2], -1, k2)
-                oprob[sel, i] = p
-                ok[sel, i] = p > 0.0
-            rew[sel] = St.r0[z, a] + (_treward(St, z, a, t, y) if t >= 0 else 0.0)
-            act[sel] = a
-        else:
-            a = d - NC
-            v = _action_v(St, dig, a, sel.size)
-            for i in range(n_out):
-                p = St.pp[z, a, i, v]
-                z2 = St.pz[z, a, i, v].astype(_I64)
-                okey[sel, i] = np.where(St.term_z[z2], -1, _step_next(St, K, z, a, i, c, dig) * nZ + z2)
-                oprob[sel, i] = p
-                ok[sel, i] = p > 0.0
-            rew[sel] = _step_reward(St, K, z, a, dig)
-            act[sel] = a
+    D = _digit_matrix(St, K, c_all)
+    is_opt = decs < NC
+    sel = np.flatnonzero(is_opt)
+    if sel.size:
+        _option_steps(Dm, Op, St, z_all[sel], c_all[sel], D[sel], decs[sel], sel, okey, oprob, ok, rew, act)
+    sel = np.flatnonzero(~is_opt)
+    if sel.size:
+        _action_steps(Dm, St, z_all[sel], c_all[sel], D[sel], decs[sel] - NC, sel, okey, oprob, ok, rew, act)
     return okey, oprob, ok, rew, act
+
+
+def _option_steps(Dm, Op, St, z, c, D, o, sel, okey, oprob, ok, rew, act) -> None:
+    """:func:`_steps` of options ``o`` at ``(z, c)`` (digits ``D``) into rows ``sel``: an option's step is
+    event-free, only its target's digit can change and only its target is paid."""
+    nZ, K = int(Dm.nZ), int(Dm.K)
+    t = Op.otarget[o]
+    own = t >= 0 if K else np.zeros(o.size, dtype=bool)
+    tt = np.maximum(t, 0) if K else np.zeros(o.size, dtype=_I64)
+    rows = np.arange(o.size)
+    y = np.where(own, D[rows, tt], 0)
+    st = np.where(own, St.cstride[tt], 0) if K else np.zeros(o.size, dtype=_I64)
+    g = Op.loff[o] + np.where(own, z * (St.ysize[tt] if K else 1) + y, z)
+    a = Op.pol[g].astype(_I64)
+    mine = own.any()
+    for i in range(int(Dm.n_out)):
+        p = St.pp[z, a, i, y]
+        z2 = St.pz[z, a, i, y].astype(_I64)
+        k2 = c * nZ + z2
+        if mine:
+            k2 = np.where(own, (c + (St.pg[z, a, i, tt, y].astype(_I64) - y) * st) * nZ + z2, k2)
+        okey[sel, i] = np.where(St.term_z[z2], -1, k2)
+        oprob[sel, i] = p
+        ok[sel, i] = p > 0.0
+    tr = np.zeros(o.size)
+    if mine:
+        r = St.rrow[z, a]
+        tr = np.where(own & (r >= 0), St.rrv[np.maximum(r, 0), tt, y], 0.0)
+    rew[sel] = St.r0[z, a] + tr
+    act[sel] = a
+
+
+def _action_steps(Dm, St, z, c, D, a, sel, okey, oprob, ok, rew, act) -> None:
+    """:func:`_steps` of flat actions ``a`` at ``(z, c)`` (digits ``D``) into rows ``sel``."""
+    nZ, K = int(Dm.nZ), int(Dm.K)
+    rows = np.arange(a.size)
+    j = St.owner[a]
+    owned = j >= 0
+    jj = np.maximum(j, 0)
+    v = np.where(owned, D[rows, jj], 0)  # the owner's digit (the kernel's _action_v)
+    touch = St.touch[z, a]
+    shared = bool((touch & ~owned).any())
+    for i in range(int(Dm.n_out)):
+        p = St.pp[z, a, i, v]
+        z2 = St.pz[z, a, i, v].astype(_I64)
+        nxt = c
+        if K:  # the kernel's _step_next: an owner's action changes only its digit, another any
+            nxt = c + St.cstride[jj] * (St.pg[z, a, i, jj, v].astype(_I64) - v)
+            if shared:
+                other = np.zeros(a.size, dtype=_I64)
+                for k in range(K):
+                    other += St.cstride[k] * St.pg[z, a, i, k, D[:, k]].astype(_I64)
+                nxt = np.where(owned, nxt, other)
+            nxt = np.where(touch, nxt, c)
+        okey[sel, i] = np.where(St.term_z[z2], -1, nxt * nZ + z2)
+        oprob[sel, i] = p
+        ok[sel, i] = p > 0.0
+    rew[sel] = _step_reward(St, K, z, a, [D[:, k] for k in range(K)])
+    act[sel] = a
 
 
 def step(Dm, Op, St, key, b):
@@ -668,14 +705,14 @@ def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
     used = np.zeros((m, NC), dtype=bool)
     used[rows[is_opt], b[is_opt]] = True
     extra = np.zeros(m, dtype=_I64)
-    active = has & (int(Dm.n_alt) > 0)
-    while NC and active.any():
-        elig = active[:, None] & ~used & ~np.isnan(Q)
-        active &= elig.any(axis=1)
-        s = np.flatnonzero(active)
+    s = hs if NC and int(Dm.n_alt) > 0 else hs[:0]  # the states still looking for alternatives
+    offered = ~np.isnan(Q)
+    while s.size:  # one alternative per state and round, on the states still looking only
+        el = ~used[s] & offered[s]
+        more = el.any(axis=1)
+        s, el = s[more], el[more]
         if not s.size:
             break
-        el = elig[s]
         qs = np.where(el, Q[s], -np.inf)
         bo = np.argmax(el & (qs == qs.max(axis=1)[:, None]), axis=1)  # the first best, as the kernel's scan
         used[s, bo] = True
@@ -685,16 +722,13 @@ def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
         seen[s2, a_o[new]] = True
         add(s2, bo2.astype(_I64))
         extra[s2] += 1
-        active &= extra < int(Dm.n_alt)
+        s = s[extra[s] < int(Dm.n_alt)]
     event = is_opt & St.prim[z]
     prim = event[:, None] & ~np.isnan(qa[:, NC:])
-    for a in range(A):
-        s = np.flatnonzero(prim[:, a])
-        if s.size:
-            add(s, np.full(s.size, NC + a, dtype=_I64))
-            seen[s, a] = True
+    _add_actions(prim, NC, parts, rank)  # every offered primitive step, in action order
+    seen |= prim
     if Dm.ties or Dm.lookahead:
-        _greedy_candidates(Dm, V, steps, has, ab, seen, add)
+        _greedy_candidates(Dm, V, steps, has, ab, seen, add, parts, rank)
     state = np.concatenate([p[0] for p in parts])
     ranks = np.concatenate([p[1] for p in parts])
     decs = np.concatenate([p[2] for p in parts]).astype(_I64)
@@ -702,7 +736,19 @@ def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
     return state[srt], ranks[srt], decs[srt]
 
 
-def _greedy_candidates(Dm, V, steps, has, ab, seen, add) -> None:
+def _add_actions(take, NC, parts, rank) -> None:
+    """Add flat action ``a`` as a candidate at every state ``s`` where ``take[s, a]``, each state's actions in
+    action order after its candidates so far (as one ``add`` per action in turn would rank them)."""
+    s, a = np.nonzero(take)  # state-major, each state's actions in order
+    if not s.size:
+        return
+    first = np.searchsorted(s, s)  # each state's first entry
+    r = rank[s] + (np.arange(s.size) - first)
+    parts.append((s, r, (NC + a).astype(_I64)))
+    rank += np.bincount(s, minlength=rank.size)
+
+
+def _greedy_candidates(Dm, V, steps, has, ab, seen, add, parts, rank) -> None:
     """The candidates :func:`_ctrl_candidates` adds by the one-step values on the high level's values (``ab``:
     the best's flat action, ``seen``: the flat actions already candidates): with ``Dm.ties`` every other action
     at least as good, then with ``Dm.lookahead`` the first strictly largest above it unless already one."""
@@ -712,11 +758,9 @@ def _greedy_candidates(Dm, V, steps, has, ab, seen, add) -> None:
     gb = gv[rows, np.maximum(ab, 0)]
     tol = TIE_TOLERANCE * np.maximum(1.0, np.abs(gb))
     if Dm.ties:
-        for a in range(A):
-            s = np.flatnonzero(has & ~seen[:, a] & (gv[:, a] >= gb - tol))
-            if s.size:
-                add(s, np.full(s.size, NC + a, dtype=_I64))
-                seen[s, a] = True
+        tied = has[:, None] & ~seen & (gv >= (gb - tol)[:, None])
+        _add_actions(tied, NC, parts, rank)
+        seen |= tied
     if Dm.lookahead and A:
         above = np.where(gv > (gb + tol)[:, None], gv, -np.inf)
         ga = np.argmax(above, axis=1)  # the first largest, as the kernel's scan
