@@ -665,6 +665,32 @@ def _greedy_values(Dm, V, steps):
     return np.where(avail, rew + Dm.gamma * acc, -np.inf)
 
 
+def _ctrl_decide(Dm, Op, St, V, keys, z, D, Lz, steps):
+    """:func:`_decide` over all options at the controller's non-terminal ``keys`` (telemetry ``z``, digits
+    ``D``): ``(best, Q)``.  With the flat actions' steps ``steps`` at hand the primitive steps' Q come from them
+    (:func:`_prims_q`'s operations on the same numbers) instead of another table of the flat step."""
+    if steps is None:
+        _v, b, qa = _decide(Dm, Op, St, V, keys, int(Dm.NC), Lz)
+        return b, qa
+    NC, nZ, m = int(Dm.NC), int(Dm.nZ), keys.size
+    qa = np.full((m, NC + int(Dm.n_actions)), np.nan)
+    _options_q(Dm, Op, St, V, z, keys // nZ, D, NC, qa, Lz)
+    p = np.flatnonzero(St.prim[z])
+    if p.size:
+        avail, okey, oprob, rew = (x[p] for x in steps)
+        ok = St.pact[z[p]] & avail
+        acc = np.zeros(ok.shape)
+        for i in range(okey.shape[2]):  # outcomes in order
+            use = ok & (oprob[:, :, i] > 0.0) & (okey[:, :, i] >= 0)
+            acc = np.where(use, acc + oprob[:, :, i] * V[np.where(use, okey[:, :, i], 0)], acc)
+        qa[p, NC:] = np.where(ok, rew + Dm.gamma * acc, np.nan)
+    # The kernel's scan (``q > best`` from -inf) keeps the first column that attains the maximum.
+    q = np.where(np.isnan(qa), -np.inf, qa)
+    top = q.max(axis=1, initial=-np.inf)
+    bi = np.argmax(q == top[:, None], axis=1) if q.shape[1] else np.zeros(m, dtype=_I64)
+    return np.where(top > -np.inf, bi, -1).astype(_I64), qa
+
+
 def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
     """The controller's candidates at ``keys`` (prepared, with their flat actions' steps ``steps``): per
     candidate its state (index into ``keys``), rank among its state's candidates and decision, in the
@@ -679,9 +705,10 @@ def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
     """
     NC, nZ, A = int(Dm.NC), int(Dm.nZ), int(Dm.n_actions)
     m = keys.size
-    _v, b, qa = _decide(Dm, Op, St, V, keys, NC, Lz)
-    has = b >= 0
     z = keys % nZ
+    D = _digit_matrix(St, int(Dm.K), keys // nZ)
+    b, qa = _ctrl_decide(Dm, Op, St, V, keys, z, D, Lz, steps)
+    has = b >= 0
     rows = np.arange(m)
     parts = []  # (states, decisions) in the order their candidates rank
     rank = np.zeros(m, dtype=_I64)
@@ -694,7 +721,7 @@ def _ctrl_candidates(Dm, Op, St, V, keys, Lz, steps):
     add(hs, b[hs])
     seen = np.zeros((m, A), dtype=bool)
     if NC:
-        g, _y, _st, _off = _option_table(Op, St, z, _digit_matrix(St, int(Dm.K), keys // nZ), 0, NC)
+        g, _y, _st, _off = _option_table(Op, St, z, D, 0, NC)
         opt_act = Op.pol[g].astype(_I64)
     else:
         opt_act = np.zeros((m, 0), dtype=_I64)
