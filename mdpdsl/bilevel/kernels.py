@@ -650,7 +650,8 @@ def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
             for e in range(ptr[row], ptr[row + 1]):
                 k2 = (base + ey[e] * st) * nZ + ez[e]
                 if _tfind(dense, tkeys, tslot, V, k2) < 0:
-                    fresh = _grow(fresh, nf, nf + 1)
+                    if nf >= fresh.size:
+                        fresh = _grow(fresh, nf, nf + 1)
                     fresh[nf] = k2
                     nf += 1
     if nf:
@@ -770,20 +771,26 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
             for ci in range(ncand):
                 d = cand[ci]
                 m, _r, _a = _step(Dm, Op, St, q, d, out_keys, out_p, dig)
-                c_dec = _grow(c_dec, nc, nc + 1)
+                if nc >= c_dec.size:  # (a call passing arrays costs their reference counts: only to grow)
+                    c_dec = _grow(c_dec, nc, nc + 1)
                 c_dec[nc] = d
                 for i in range(m):
                     k2 = out_keys[i]
                     if k2 < 0 or _mfind(dense, mkeys, mslot, mval, k2) >= 0:
                         continue
-                    mkeys, mslot, mval, mdec = _mins(dense, mkeys, mslot, mval, mdec, k2, mn)
+                    if dense:
+                        mval[k2] = np.inf  # visited, not evaluated yet (_mins)
+                    else:
+                        mkeys, mslot, mval, mdec = _mins(dense, mkeys, mslot, mval, mdec, k2, mn)
                     mn += 1
-                    visited = _grow(visited, nvis, nvis + 1)
+                    if nvis >= visited.size:
+                        visited = _grow(visited, nvis, nvis + 1)
                     visited[nvis] = k2
                     nvis += 1
                 nc += 1
             done += 1
-            st_ptr = _grow(st_ptr, done, done + 1)
+            if done >= st_ptr.size:
+                st_ptr = _grow(st_ptr, done, done + 1)
             st_ptr[done] = nc
     if nvis:
         clocks = np.empty(nvis, dtype=np.int64)
@@ -833,7 +840,8 @@ def _prim_successors(Dm, Op, St, batch):
             if not St.avail[z, a, _action_v(St.owner, a, dig)]:
                 continue
             c, _r, _a = _step(Dm, Op, St, q, Dm.NC + a, ks, ps, dig)
-            out = _grow(out, m, m + c)
+            if m + c > out.size:
+                out = _grow(out, m, m + c)
             for i in range(c):
                 if ks[i] >= 0:
                     out[m] = ks[i]
