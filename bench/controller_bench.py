@@ -24,7 +24,7 @@ CASES = [("examples/helicopter.mdp", []), ("examples/rover_targets.mdp", ["-p", 
          ("examples/rover_targets.mdp", ["-p", "TARGETS=5"]), ("tests/missions/courier7.mdp", []),
          ("tests/missions/glider_vents.mdp", [])]
 COLUMNS = [("case", "case"), ("run", "run"), ("wall s", "process wall s"), ("eval s", "evaluation s"),
-           ("solve s", "solve s"), ("value", "value at init")]
+           ("solve s", "solve s"), ("peak MB", "peak MB"), ("value", "value at init")]
 
 
 def run(path: str, params: list, tree, engine) -> dict:
@@ -65,7 +65,8 @@ def main() -> None:
                 got[label].append(run(path, params, tree, args.engine))
         med = {label: {k: statistics.median(float(r[key]) for r in runs)
                        for k, key in (("wall s", "wall_seconds"), ("eval s", "evaluation_seconds"),
-                                      ("solve s", "solve_seconds"))} for label, runs in got.items()}
+                                      ("solve s", "solve_seconds"), ("peak MB", "peak_memory_mb"))}
+               for label, runs in got.items()}
         for label, runs in got.items():
             values = {repr(r["value_at_init"]) for r in runs}
             rows.append({"case": name, "run": f"{label} ({runs[0].get('engine')})", **med[label],
