@@ -52,6 +52,7 @@ from ..lower.jit import prepare_numba  # noqa: E402
 prepare_numba()  # numba's registries without its BLAS probe's import of scipy.linalg (start-up time)
 
 from numba import njit, types  # noqa: E402
+from numba.core.options import TargetOptions  # noqa: E402
 from numba.typed import Dict  # noqa: E402
 
 __all__ = ["FlatStep", "Dims", "Opts", "Steps", "new_table", "new_memo", "new_lazy", "hl_ensure", "hl_lookup", "ctrl_values", "ctrl_steps",
@@ -60,6 +61,10 @@ __all__ = ["FlatStep", "Dims", "Opts", "Steps", "new_table", "new_memo", "new_la
 from .layout import HASH_MULTIPLIER as _MULT  # noqa: E402
 from .layout import TIE_TOLERANCE as _TIE  # noqa: E402
 from .layout import UNKNOWN, Dims, FlatStep, Opts, Steps, grow, new_lazy, new_memo, new_table, option_row  # noqa: E402,F401
+
+#: How a leaf helper is compiled (see _LEAF): without reference counting where this numba has its (private)
+#: ``_nrt`` switch; a numba without it compiles the same code with reference counting (slower, same values).
+_LEAF_OPTIONS = {"_nrt": False} if hasattr(TargetOptions, "_nrt") else {}
 
 # ---------------------------------------------------------------- hashing
 
@@ -125,7 +130,7 @@ _row = njit(cache=True, nogil=True)(option_row)
 # ``dense`` is a run-time flag: one compiled variant serves both layouts (a literal flag would make numba
 # type-infer every entry point anew in each process, ~0.3 s apiece), and the branch predicts perfectly.
 
-@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
+@njit(cache=True, nogil=True, **_LEAF_OPTIONS)  # a leaf: see _LEAF
 def _tfind(dense, tkeys, tslot, V, key):
     """Index of ``key`` into ``V``/``best`` (-1 if unknown)."""
     if dense:
@@ -157,7 +162,7 @@ def _tres(dense, tkeys, tslot, skey, V, best, n, extra):
         return skey, _rehash(skey, tslot, n, need), skey, _grow(V, n, need), _grow(best, n, need)
 
 
-@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
+@njit(cache=True, nogil=True, **_LEAF_OPTIONS)  # a leaf: see _LEAF
 def _mfind(dense, mkeys, mslot, mval, key):
     """Index of ``key`` into the memo's ``mval`` (-1 if unknown; a dense memo holds NaN there)."""
     if dense:
@@ -211,7 +216,7 @@ def _treward(rrow, rrv, z, a, j, v):
     return rrv[r, j, v] if r >= 0 else 0.0
 
 
-@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
+@njit(cache=True, nogil=True, **_LEAF_OPTIONS)  # a leaf: see _LEAF
 def _step_next(touch, owner, pg, cstride, K, z, a, i, c, dig):
     """Context after outcome ``i`` of flat action ``a`` at telemetry ``z`` (``dig``: the digits of ``c``)."""
     if not touch[z, a]:
@@ -225,7 +230,7 @@ def _step_next(touch, owner, pg, cstride, K, z, a, i, c, dig):
     return out
 
 
-@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
+@njit(cache=True, nogil=True, **_LEAF_OPTIONS)  # a leaf: see _LEAF
 def _step_reward(r0, rrow, rrv, K, z, a, dig):
     r = r0[z, a]
     row = rrow[z, a]
@@ -352,7 +357,7 @@ def _offered(stop, oreq_t, oreq_y, dig, o, g):
     return j < 0 or dig[j] == oreq_y[o]
 
 
-@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
+@njit(cache=True, nogil=True, **_LEAF_OPTIONS)  # a leaf: see _LEAF
 def _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, n, dig, o_lo, o_hi, prims):
     """Discover the unknown non-terminal ends of options ``o_lo..o_hi-1`` from state ``key`` (and, with
     ``prims``, the successors of its primitive steps); returns (top, n)."""
@@ -398,7 +403,7 @@ def _push_successors(Dm, Op, St, dense, key, tkeys, tslot, skey, V, stack, top, 
     return top, n
 
 
-@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
+@njit(cache=True, nogil=True, **_LEAF_OPTIONS)  # a leaf: see _LEAF
 def _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, o_hi, out, Lz):
     """Q of options ``0..o_hi-1`` at ``(z, c)`` into ``out`` (NaN: not offered); every end must be known,
     and for the controller's options (``>= NO``) the lazily built row (:func:`ctrl_ensure`).
@@ -431,7 +436,7 @@ def _options_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, o_hi, out, L
             out[o] = lz_R[row] + acc
 
 
-@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
+@njit(cache=True, nogil=True, **_LEAF_OPTIONS)  # a leaf: see _LEAF
 def _prims_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, out):
     """Q of every primitive step at ``(z, c)`` into ``out`` (NaN: not available)."""
     nZ, K = Dm.nZ, Dm.K
@@ -458,7 +463,7 @@ def _prims_q(Dm, Op, St, dense, z, c, tkeys, tslot, V, best, dig, out):
         out[a] = _step_reward(r0, rrow, rrv, K, z, a, dig) + gamma * acc
 
 
-@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
+@njit(cache=True, nogil=True, **_LEAF_OPTIONS)  # a leaf: see _LEAF
 def _decide(Dm, Op, St, dense, key, tkeys, tslot, V, best, dig, qa, o_hi, Lz):
     """(value, best) of state ``key``: the best of options ``0..o_hi-1`` and the primitive steps (first maximum).
 
@@ -566,7 +571,7 @@ def state_q(Dm, Op, St, dense, tkeys, tslot, V, best, key, Lz):
 
 # ---------------------------------------------------------------- the controller on the flat model
 
-@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
+@njit(cache=True, nogil=True, **_LEAF_OPTIONS)  # a leaf: see _LEAF
 def _step(Dm, Op, St, key, b, out_keys, out_p, dig):
     """Flat step of decision ``b`` at ``key``: writes successors (-1 = the flat model ended); returns (count, reward, action)."""
     nZ = Dm.nZ
@@ -849,7 +854,7 @@ def _prim_successors(Dm, Op, St, batch):
     return out[:m].copy()
 
 
-@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
+@njit(cache=True, nogil=True, **_LEAF_OPTIONS)  # a leaf: see _LEAF
 def _greedy_q(Dm, Op, St, dense, tkeys, tslot, V, q, a, ks, ps, dig):
     """``r + gamma * sum p V(s')`` of flat action ``a`` at ``q`` by the high level's values (-inf: not available)."""
     z = q % Dm.nZ
@@ -864,7 +869,7 @@ def _greedy_q(Dm, Op, St, dense, tkeys, tslot, V, q, a, ks, ps, dig):
     return r + Dm.gamma * acc
 
 
-@njit(cache=True, nogil=True, _nrt=False)  # a leaf: see _LEAF
+@njit(cache=True, nogil=True, **_LEAF_OPTIONS)  # a leaf: see _LEAF
 def _ctrl_action(Dm, Op, St, key, b, dig):
     """The flat action of decision ``b`` at ``key``."""
     if b >= Dm.NC:
