@@ -379,12 +379,22 @@ class BiLevel:
             ex = ThreadPoolExecutor(max_workers=max(1, min(len(ks), os.cpu_count() or 1)))
         try:
             if exact:
-                from .exact import flat_step, solve_targets, solve_variants
+                from ..lower.heap import map_large_blocks, trim_heap
+                from .exact import flat_step, load_kernels, solve_targets, solve_variants
 
-                # Each phase loads its kernels from numba's cache, which maps much of LLVM's code back in:
-                # dropped again before the next phase allocates (see :mod:`mdpdsl.lower.llvmpages`).
+                # Loading kernels from numba's cache maps much of LLVM's code back in: every later phase's are
+                # loaded with the flat step's, and that code dropped before the next phase allocates (see
+                # :mod:`mdpdsl.lower.llvmpages`).  A large split's phases make and free arrays of a few MB:
+                # mapped on their own, so that what a phase frees leaves the resident set before the next one
+                # allocates (see :mod:`mdpdsl.lower.heap`).
+                large = self.engine == "numba"
+                if large:
+                    map_large_blocks()
                 F, goals = flat_step(self)
+                load_kernels(self, F)
                 release_llvm_pages()
+                if large:
+                    trim_heap()
                 if isinstance(ex, ThreadPoolExecutor):
                     lows = solve_targets(self, F, goals, ks, ex)
                 else:

@@ -57,7 +57,7 @@ from .structure import FINISH
 
 __all__ = ["EXITS", "ExactLow", "CONTROLLER_ALTERNATIVES", "CONTROLLER_LOOKAHEAD", "CONTROLLER_ROLLOUT",
            "ROLLOUT_MAX_KEYS", "ROLLOUT_MAX_LAYERS", "rollout_rounds_by_default", "TIES_MAX_KEYS",
-           "weigh_ties_by_default", "flat_step", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
+           "weigh_ties_by_default", "flat_step", "load_kernels", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
            "DENSE_BYTES_PER_KEY", "dense_limit", "THEN", "ExactView", "telemetry_strides"]
 
 #: What a target's leg counts once nothing more of the target can be collected: the finish value
@@ -788,8 +788,8 @@ def build_options(bl, F, lows) -> tuple:
     kernels = bl.kernels
 
     gamma = float(bl.ir.discount)
-    ev_count = F.ev.sum(axis=0).astype(np.int32) if bl.n_targets else np.zeros((int(F.nZ), int(F.n_actions)),
-                                                                               dtype=np.int32)
+    ev_count = F.ev.sum(axis=0, dtype=np.int32) if bl.n_targets else np.zeros((int(F.nZ), int(F.n_actions)),
+                                                                              dtype=np.int32)
     loff = np.zeros(len(lows) + 1, dtype=np.int64)
     np.cumsum([low.n_states for low in lows], out=loff[1:])
     n_hl = sum(1 for low in lows if low.exit in HIGH_LEVEL_EXITS)
@@ -812,6 +812,7 @@ def build_options(bl, F, lows) -> tuple:
 
     run = _run_all(len(lows))
     run(stops, range(len(lows)))
+    ev_count = None  # only the stops read it: freed before the option models allocate
     orank = row_ranks(stop[:int(loff[n_hl])], ROW_SHIFT)
     roff = np.zeros(n_hl + 1, dtype=np.int64)
     np.cumsum([low.n_states - int(np.count_nonzero(low.stop)) for low in lows[:n_hl]], out=roff[1:])
@@ -852,19 +853,54 @@ def _run_all(n: int):
     return run
 
 
+def _call_option_kernels(bl, F, ev_count, pol, stop, gamma) -> None:
+    """The option kernels on an empty option (numba: loads them from its cache)."""
+    kernels = bl.kernels
+    t = 0 if bl.n_targets else -1
+    kernels.option_stops(F, t, 0, pol[:0], np.zeros(0, dtype=bool), ev_count, stop[:0])
+    kernels.option_model(F, t, 0, pol[:0], stop[:0], gamma, np.zeros(0), np.zeros(0, dtype=np.int64))
+
+
+def load_kernels(bl, F) -> None:
+    """Load every kernel the rest of the solve and the controller's evaluation call (numba: from its cache), on
+    empty inputs of the types they get, right after the flat step (numba engine only).
+
+    Loading a cached kernel maps ~40-55 MB of LLVM's library code back in (:mod:`mdpdsl.lower.llvmpages`), and
+    each phase's first call used to load its kernels on top of everything the solve had built by then (the
+    controller's, at the evaluation, on top of the flat step, the options and the high level: the peak).  Here
+    LLVM's code is still mapped from the flat step's loads and only the flat step is built; the caller
+    releases it once.  A kernel later called on other types (a split past 2**31 ends) just loads then."""
+    if bl.engine != "numba":
+        return
+    kernels = bl.kernels
+    nothing = np.zeros(0, dtype=bool)
+    pol = np.zeros(0, dtype=action_dtype(F))
+    gamma = float(bl.ir.discount)
+    t = 0 if bl.n_targets else -1
+    if bl.backend == "backward" and bl.max_iter is None:  # else the low levels are solved by the backend
+        allowed = _allowed(bl, None)
+        if bl.n_targets:
+            kernels.low_reach(F, t, 0, allowed, nothing, nothing)
+        kernels.low_solve(F, t, 0, allowed, np.zeros(0), False, nothing, gamma, np.zeros(0), pol)
+        if bl.n_targets >= 2 and any(e in bl.exits for e in ("next", "pairs")):
+            kernels.low_solve_exits(F, t, 0, allowed, np.zeros((0, 1)), nothing, gamma, np.zeros((0, 1)),
+                                    np.zeros((0, 1), dtype=pol.dtype))
+    _call_option_kernels(bl, F, np.zeros((0, 0), dtype=np.int32), pol, nothing, gamma)
+    bl.__dict__["_loaded_kernels"] = ExactHighLevel.load_kernels(bl, F)
+
+
 def _load_option_kernels(bl, F, ev_count, pol, stop, gamma) -> None:
     """Load the option kernels (numba: from its cache) on an empty option, then drop the LLVM code that maps
-    back in (:mod:`mdpdsl.lower.llvmpages`) before the options allocate: the phase's peak then holds no LLVM."""
+    back in (:mod:`mdpdsl.lower.llvmpages`) before the options allocate: the phase's peak then holds no LLVM
+    (nothing to drop where :func:`load_kernels` loaded them)."""
     if bl.engine != "numba":
         return
     from ..lower.heap import map_large_blocks, trim_heap
     from ..lower.llvmpages import release_llvm_pages
 
-    kernels = bl.kernels
-    t = 0 if bl.n_targets else -1
-    kernels.option_stops(F, t, 0, pol[:0], np.zeros(0, dtype=bool), ev_count, stop[:0])
-    kernels.option_model(F, t, 0, pol[:0], stop[:0], gamma, np.zeros(0), np.zeros(0, dtype=np.int64))
-    release_llvm_pages()
+    if "_loaded_kernels" not in bl.__dict__:
+        _call_option_kernels(bl, F, ev_count, pol, stop, gamma)
+        release_llvm_pages()
     # A large split's options and tables are made of arrays of a few MB: from here on they are mapped on their
     # own, so that what is freed leaves the resident set (and what the earlier phases left free is given back).
     map_large_blocks()
@@ -896,10 +932,10 @@ def _any_last(x):
 
 
 def build_high_level(bl, F, lows) -> "ExactHighLevel":
-    built = build_options(bl, F, lows)
-    if bl.engine == "numba":  # a large split: the continue options' values are not kept (reports solve again)
-        for low in lows:
+    if bl.engine == "numba":  # a large split: the continue options' values are not kept (reports solve again);
+        for low in lows:  # the options do not read them, so they go before the options allocate
             low.release_values(bl, F)
+    built = build_options(bl, F, lows)
     return ExactHighLevel(bl, F, lows, built=built)
 
 
@@ -910,7 +946,7 @@ class ExactHighLevel:
     :class:`~mdpdsl.bilevel.BiLevel` converts flat codes.
     """
 
-    def __init__(self, bl, F, lows, opts=None, built=None):
+    def __init__(self, bl, F, lows, opts=None, built=None, n_keys=None):
         kernels = bl.kernels
 
         K = bl.n_targets
@@ -930,8 +966,8 @@ class ExactHighLevel:
         max_row = max((int(np.diff(eptr[i:i + step + 1]).max(initial=0)) for i in range(0, max(eptr.size - 1, 1), step)),
                       default=0) * n_hl
         nZ = int(F.nZ)
-        n_keys = nZ * int(bl.n_contexts)
-        self.dense = dense_table(n_keys)
+        self.dense = dense_table(nZ * int(bl.n_contexts))
+        n_keys = nZ * int(bl.n_contexts) if n_keys is None else n_keys  # (a table of fewer keys: load_kernels)
         self.n_keys = n_keys
         self.flat = F
         self.kernels = bl.kernels
@@ -948,8 +984,25 @@ class ExactHighLevel:
         self.lazy = kernels.new_lazy()
         self.table = kernels.new_table(self.dense, n_keys)
         self._memo = None
-        self._loaded = set() if bl.engine == "numba" else None  # the kernels loaded so far (numba)
+        self._loaded = set() if bl.engine == "numba" else None  # the kernels called so far (numba)
+        self._preloaded = bl.__dict__.get("_loaded_kernels", frozenset())  # ... and those load_kernels loaded
         self.rollout = rounds_of(self, bl.rollout)  # the last round of rollout (see .rollout), None for none
+
+    @classmethod
+    def load_kernels(cls, bl, F) -> frozenset:
+        """Load the high level's and the controller's kernels (numba: from its cache) on a high level of no
+        options and no keys over ``F``, the LLVM code they map back in kept (see :func:`load_kernels`);
+        returns their names (:meth:`_load`)."""
+        from .layout import ROW_SHIFT, row_ranks
+
+        none = np.zeros(0, dtype=bool)
+        built = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=action_dtype(F)), none, row_ranks(none, ROW_SHIFT),
+                 np.zeros(1, dtype=np.int64), np.zeros(0))
+        hl = cls(bl, F, [], opts=cls._concatenate(bl, F, [], 0, *built), n_keys=1)
+        names = ("hl_ensure", "ctrl_values") + (("ctrl_steps",) if bl.rollout else ())  # the rollout decides too
+        for name in names:
+            hl._load(name, release=False)
+        return frozenset(names)
 
     @staticmethod
     def _concatenate(bl, F, lows, n_hl, loff, pol, stop, orank, eptr, ropt):
@@ -1017,10 +1070,11 @@ class ExactHighLevel:
     def memo(self, value):
         self._memo = value
 
-    def _load(self, name: str) -> None:
+    def _load(self, name: str, release: bool = True) -> None:
         """Load kernel ``name`` (numba: from its cache) on no keys the first time, then drop the LLVM code that
-        maps back in (:mod:`mdpdsl.lower.llvmpages`) and the heap's free space (:mod:`mdpdsl.lower.heap`) before
-        it allocates: the peak of its first call then holds neither."""
+        maps back in (:mod:`mdpdsl.lower.llvmpages`; not with ``release=False``) and the heap's free space
+        (:mod:`mdpdsl.lower.heap`) before it allocates: the peak of its first call then holds neither.  A kernel
+        :func:`load_kernels` loaded is not called again: only the heap is trimmed."""
         if self._loaded is None or name in self._loaded:
             return
         from ..lower.heap import trim_heap
@@ -1028,6 +1082,8 @@ class ExactHighLevel:
 
         self._loaded.add(name)
         trim_heap()
+        if name in self._preloaded:
+            return
         none = np.zeros(0, dtype=np.int64)
         if name == "hl_ensure":
             self.ensure(none)
@@ -1038,8 +1094,9 @@ class ExactHighLevel:
             self.base_values(none)
         elif name == "ctrl_steps":
             self.base_decide(none)
-        release_llvm_pages()
-        trim_heap()
+        if release:
+            release_llvm_pages()
+            trim_heap()
 
     # ---------------------------------------------------------------- the high level
     def ensure(self, keys) -> int:
