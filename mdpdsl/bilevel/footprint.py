@@ -4,11 +4,11 @@ The ``exact`` fidelity (:mod:`.exact`) keeps, per process:
 
 - the interpreter, numpy and, with the numba engine (:mod:`.engines`), numba with its LLVM (a fixed base,
   :data:`NUMPY_PROCESS_BASE_BYTES` for the numpy engine, whose low levels are solved a block of clock
-  layers at a time, counted too; :data:`PROCESS_BASE_BYTES` for numba: what numba's set-up leaves
-  resident once llvmlite's clean library pages are released (:mod:`mdpdsl.lower.llvmpages`), plus the
-  LLVM code a phase's cached kernel loads map back in until the next release; and never less than
-  :data:`NUMBA_SETUP_PEAK_BYTES`, the resident set while numba is set up, before the release; the
-  exact fidelity imports neither scipy nor networkx);
+  layers at a time, counted too; :data:`NUMBA_BASE_BYTES` for numba: what numba's set-up leaves
+  resident once llvmlite's clean library pages are released (:mod:`mdpdsl.lower.llvmpages`), plus, while
+  the flat step loads every cached kernel of the solve, :data:`KERNEL_LOAD_BYTES` of LLVM code mapped back
+  in; and never less than :data:`NUMBA_SETUP_PEAK_BYTES`, the resident set while numba is set up, before
+  the release; the exact fidelity imports neither scipy nor networkx);
 - the factored flat step (:class:`~.kernels.FlatStep`): per telemetry state
   ``z``, action ``a``, outcome ``i`` and digit ``v`` a probability, the next
   telemetry index and every target's next digit, plus rewards, masks and event
@@ -35,6 +35,11 @@ decision points and controller states: a hashed high level gets
 split that would not fit.  Not counted: the first solve with a cold numba
 cache compiles the kernels it uses for the model's array types (once per
 machine and set of types; LLVM then takes up to ~250 MB more).
+
+With the numpy engine the parts add up.  With the numba engine they do not: its phases free what they
+made before the next one allocates (large blocks mapped on their own, the heap trimmed between phases:
+:mod:`mdpdsl.lower.heap`), so the estimate is the process, the flat step and the largest phase's own
+arrays (see :func:`_numba_parts`).
 """
 
 from __future__ import annotations
@@ -43,14 +48,19 @@ import numpy as np
 
 from ..ir import outcome_slots
 
-__all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "NUMBA_SETUP_PEAK_BYTES", "NUMPY_PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2",
+__all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "NUMBA_BASE_BYTES", "KERNEL_LOAD_BYTES", "NUMBA_SETUP_PEAK_BYTES", "NUMPY_PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2",
            "KEY_BYTES_STOCHASTIC", "KEY_BYTES_DETERMINISTIC", "DETERMINISTIC_KEYS_PER_TARGET_STATE"]
 
-#: Resident memory of a numba-engine process at its peak, its data aside (interpreter, numpy, numba, LLVM):
-#: ~85 MB after numba's set-up and the release of llvmlite's clean pages, and up to ~40-50 MB of LLVM's code
-#: mapped back by the cached kernel loads of the phase the peak falls in (``python bench/llvm_pages_bench.py``;
+#: Resident memory of a numba-engine process while its kernels load, its data aside (interpreter, numpy,
+#: numba, LLVM): :data:`NUMBA_BASE_BYTES` plus :data:`KERNEL_LOAD_BYTES` (``python bench/llvm_pages_bench.py``;
 #: both depend on the page cache).
-PROCESS_BASE_BYTES = 130 << 20
+PROCESS_BASE_BYTES = 145 << 20
+#: ... of which what numba's set-up leaves resident once llvmlite's clean library pages are released
+#: (:mod:`mdpdsl.lower.llvmpages`): ~85 MB, the process's base in every phase after the flat step.
+NUMBA_BASE_BYTES = 85 << 20
+#: ... and LLVM's code the cached kernels' loads map back in: 35-55 MB measured over the flat step (whose
+#: phase loads them all, :func:`.exact.load_kernels`), with some margin for the page cache.
+KERNEL_LOAD_BYTES = PROCESS_BASE_BYTES - NUMBA_BASE_BYTES
 #: The resident set while numba is set up, before llvmlite's pages are released (LLVM's static constructors
 #: make most of its library resident: 180-190 MB measured), the least a numba-engine solve peaks at.
 NUMBA_SETUP_PEAK_BYTES = 195 << 20
@@ -119,7 +129,8 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     Returns
     -------
     dict
-        Part name -> bytes; the estimate is their sum.
+        Part name -> bytes; the estimate is their sum (with the numba engine, one part is the largest
+        phase's).
     """
     from .exact import DENSE_BYTES_PER_KEY, dense_table, pairs_affordable
 
@@ -136,6 +147,10 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     # One evaluator chunk, the ``rr`` reward block of that chunk, and the event counts built from it.
     chunk = max(1.0, _BLOCK_ROWS / max(1.0, A * O * V))
     fill = min(nZ, chunk) * V * (A * O * _BLOCK_BYTES + A * K * 8) + nZ * A * 8
+    # The numba engine's generated flat-step kernel fills a chunk per worker at once: per row the successors'
+    # telemetry and digits, the probabilities, every reward term's value, the mask (see ``exact.flat_step``).
+    in_flight = min(float(max(1, workers)), max(1.0, nZ / chunk))
+    fill_kernel = in_flight * min(nZ, chunk) * V * (A * O * (K + 2) * 8 + len(m.rewards) * A * 8 + A + K + 1)
     # Options: continue (K targets + finish), next (K), pairs (per k, each other target's open digits).
     cont = [nZ * y for y in ys] + [nZ]
     nxt = [nZ * y for y in ys] if K >= 2 else []
@@ -144,7 +159,9 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
         pairs = [nZ * ys[k] * max(1.0, ys[j] - 1) for k in range(K) for j in range(K) if j != k]
     eager = sum(cont) + sum(nxt)
     every = eager + sum(pairs)
-    lows = sum(cont) * (8 + 2 + 3) + K * nZ * V  # values, int16 actions, reach/own/goal; the goal masks
+    values = sum(cont) * 8
+    kept = sum(cont) * 3 + K * nZ * V  # reach/own/goal; the goal masks
+    lows = values + sum(cont) * 2 + kept  # and int16 actions
     # A target's exit-value solve holds its (states x options) values and its actions twice (solved, transposed).
     per_target = [nZ * ys[k] * ((1 if nxt else 0) + sum(max(1.0, ys[j] - 1) for j in range(K) if j != k and pairs))
                   for k in range(K)]
@@ -166,15 +183,36 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     # The numpy engine's blocks, one per low level solved at once.
     blocks = max(1, min(K + 1, workers)) * min(_NUMPY_BLOCK_ELEMS, nZ * V * A * O) * _NUMPY_BLOCK_BYTES \
         if numpy_engine else 0.0
+    if not numpy_engine:
+        return _numba_parts(flat_step, max(fill, fill_kernel), values, every * 2, kept, exits_peak, options, build,
+                            tables)
     parts = {
-        "process (numpy)" if numpy_engine else "process (numba, numpy)":
-            NUMPY_PROCESS_BASE_BYTES if numpy_engine else PROCESS_BASE_BYTES,
+        "process (numpy)": NUMPY_PROCESS_BASE_BYTES,
         "flat step": flat_step,
         "low levels": lows + variants,
         "options": options,
         "high level tables": tables,
         "peak while solving": max(fill, exits_peak, build, blocks),
     }
-    if not numpy_engine:  # a small split peaks while numba is set up, not later
-        parts["numba's set-up, beyond the rest"] = max(0.0, NUMBA_SETUP_PEAK_BYTES - sum(parts.values()))
+    return {k: int(v) for k, v in parts.items()}
+
+
+def _numba_parts(flat_step, fill, values, actions, kept, exits_peak, options, build, tables) -> dict:
+    """The numba engine's estimate (see :func:`estimate_bilevel`): its phases do not add up.  Every kernel is
+    loaded with the flat step's (LLVM's code mapped back: :data:`KERNEL_LOAD_BYTES`), and from then on a
+    large split's blocks are mapped on their own and the heap trimmed between phases (:mod:`mdpdsl.lower.heap`),
+    so what a phase frees leaves the resident set: the peak is the process, the flat step (alive throughout)
+    and the largest phase's own arrays -- the low levels' values and policies while the exit-value solves run,
+    then the options' policies, stops and models while they are built, then those and the high level's tables
+    while the high level and the controller run."""
+    phases = {
+        "the flat step's": KERNEL_LOAD_BYTES + fill,
+        "the low levels'": values + actions + kept + exits_peak,
+        "the options'": actions + kept + options + build,
+        "the high level's and the controller's": actions + kept + options + tables,
+    }
+    name = max(phases, key=lambda k: phases[k])
+    parts = {"process (numba, numpy)": NUMBA_BASE_BYTES, "flat step": flat_step, f"{name} phase": phases[name]}
+    # a small split peaks while numba is set up, not later
+    parts["numba's set-up, beyond the rest"] = max(0.0, NUMBA_SETUP_PEAK_BYTES - sum(parts.values()))
     return {k: int(v) for k, v in parts.items()}
