@@ -379,22 +379,11 @@ class BiLevel:
             ex = ThreadPoolExecutor(max_workers=max(1, min(len(ks), os.cpu_count() or 1)))
         try:
             if exact:
-                from ..lower.heap import map_large_blocks, trim_heap
-                from .exact import flat_step, load_kernels, solve_targets, solve_variants
+                from .exact import first_phase, solve_targets, solve_variants
 
-                # Loading kernels from numba's cache maps much of LLVM's code back in: every later phase's are
-                # loaded with the flat step's, and that code dropped before the next phase allocates (see
-                # :mod:`mdpdsl.lower.llvmpages`).  A large split's phases make and free arrays of a few MB:
-                # mapped on their own, so that what a phase frees leaves the resident set before the next one
-                # allocates (see :mod:`mdpdsl.lower.heap`).
-                large = self.engine == "numba"
-                if large:
-                    map_large_blocks()
-                F, goals = flat_step(self)
-                load_kernels(self, F)
-                release_llvm_pages()
-                if large:
-                    trim_heap()
+                # The flat step, with every later phase's kernels loaded and LLVM's code that maps back in
+                # dropped before the next phase allocates (see :func:`.exact.first_phase`).
+                F, goals = first_phase(self)
                 if isinstance(ex, ThreadPoolExecutor):
                     lows = solve_targets(self, F, goals, ks, ex)
                 else:

@@ -57,7 +57,7 @@ from .structure import FINISH
 
 __all__ = ["EXITS", "ExactLow", "CONTROLLER_ALTERNATIVES", "CONTROLLER_LOOKAHEAD", "CONTROLLER_ROLLOUT",
            "ROLLOUT_MAX_KEYS", "ROLLOUT_MAX_LAYERS", "rollout_rounds_by_default", "TIES_MAX_KEYS",
-           "weigh_ties_by_default", "flat_step", "load_kernels", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
+           "weigh_ties_by_default", "flat_step", "first_phase", "load_kernels", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
            "DENSE_BYTES_PER_KEY", "dense_limit", "THEN", "ExactView", "telemetry_strides"]
 
 #: What a target's leg counts once nothing more of the target can be collected: the finish value
@@ -202,6 +202,26 @@ def flat_step(bl):
             if verdict is not None:  # flagged: the numpy evaluator reports the error (or gives the rows)
                 b.numpy_chunk(lo)
     return b.finish()
+
+
+def first_phase(bl):
+    """:func:`flat_step` as the solve's first phase: then every later kernel is loaded (:func:`load_kernels`)
+    and LLVM's code that maps back in dropped (:mod:`mdpdsl.lower.llvmpages`) before the next phase allocates.
+    A large split's (numba engine) phases make and free arrays of a few MB: from here on they are mapped on
+    their own, so that what a phase frees leaves the resident set before the next one allocates, and the heap
+    is trimmed after the flat step (:mod:`mdpdsl.lower.heap`)."""
+    from ..lower.heap import map_large_blocks, trim_heap
+    from ..lower.llvmpages import release_llvm_pages
+
+    large = bl.engine == "numba"
+    if large:
+        map_large_blocks()
+    F, goals = flat_step(bl)
+    load_kernels(bl, F)
+    release_llvm_pages()
+    if large:
+        trim_heap()
+    return F, goals
 
 
 def step_kernel(bl):

@@ -180,12 +180,11 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     reached = n_keys if branching else min(n_keys, DETERMINISTIC_KEYS_PER_TARGET_STATE * K * nZ)
     tables = DENSE_BYTES_PER_KEY * n_keys if dense \
         else (16 << 20) + (KEY_BYTES_STOCHASTIC if branching else KEY_BYTES_DETERMINISTIC) * reached
-    # The numpy engine's blocks, one per low level solved at once.
-    blocks = max(1, min(K + 1, workers)) * min(_NUMPY_BLOCK_ELEMS, nZ * V * A * O) * _NUMPY_BLOCK_BYTES \
-        if numpy_engine else 0.0
     if not numpy_engine:
         return _numba_parts(flat_step, max(fill, fill_kernel), values, every * 2, kept, exits_peak, options, build,
                             tables)
+    # The numpy engine's blocks, one per low level solved at once.
+    blocks = max(1, min(K + 1, workers)) * min(_NUMPY_BLOCK_ELEMS, nZ * V * A * O) * _NUMPY_BLOCK_BYTES
     parts = {
         "process (numpy)": NUMPY_PROCESS_BASE_BYTES,
         "flat step": flat_step,
