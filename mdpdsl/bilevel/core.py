@@ -379,7 +379,7 @@ class BiLevel:
             ex = ThreadPoolExecutor(max_workers=max(1, min(len(ks), os.cpu_count() or 1)))
         try:
             if exact:
-                from .exact import first_phase, solve_targets, solve_variants
+                from .exact import first_phase, release_after, solve_targets, solve_variants
 
                 # The flat step, with every later phase's kernels loaded and LLVM's code that maps back in
                 # dropped before the next phase allocates (see :func:`.exact.first_phase`).
@@ -390,7 +390,7 @@ class BiLevel:
                     lows = self._remote_lows(ks, ex, exact)
                 pool = ex if isinstance(ex, ThreadPoolExecutor) else None
                 lows = lows + solve_variants(self, F, lows, pool)
-                release_llvm_pages()
+                release_after(self)
                 for low in lows:
                     low.flat, low._bl = F, self  # its IR (low.spec) is derived when asked for
             elif isinstance(ex, ThreadPoolExecutor):
@@ -407,14 +407,14 @@ class BiLevel:
         self.stats["low_level_solves"] += len(ks)
         t1 = time.perf_counter()
         if exact:
-            from .exact import ExactView, build_high_level
+            from .exact import ExactView, build_high_level, release_after
 
             self.exact = build_high_level(self, F, lows)
-            release_llvm_pages()
+            release_after(self)
             t_opt = time.perf_counter()
             self.high = ExactView(self)
             self.exact.ensure(self.keys_of_codes(self.roots()))
-            release_llvm_pages()
+            release_after(self)
             self.stats["option_seconds"] = t_opt - t1
         else:
             self._build_fidelity_tables()

@@ -57,7 +57,7 @@ from .structure import FINISH
 
 __all__ = ["EXITS", "ExactLow", "CONTROLLER_ALTERNATIVES", "CONTROLLER_LOOKAHEAD", "CONTROLLER_ROLLOUT",
            "ROLLOUT_MAX_KEYS", "ROLLOUT_MAX_LAYERS", "rollout_rounds_by_default", "TIES_MAX_KEYS",
-           "weigh_ties_by_default", "flat_step", "first_phase", "load_kernels", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
+           "weigh_ties_by_default", "flat_step", "first_phase", "load_kernels", "release_after", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
            "DENSE_BYTES_PER_KEY", "dense_limit", "THEN", "ExactView", "telemetry_strides"]
 
 #: What a target's leg counts once nothing more of the target can be collected: the finish value
@@ -907,6 +907,27 @@ def load_kernels(bl, F) -> None:
                                     np.zeros((0, 1), dtype=pol.dtype))
     _call_option_kernels(bl, F, np.zeros((0, 0), dtype=np.int32), pol, nothing, gamma)
     bl.__dict__["_loaded_kernels"] = ExactHighLevel.load_kernels(bl, F)
+    bl.__dict__["_kernel_signatures"] = _kernel_signatures(kernels)
+
+
+def _kernel_signatures(kernels) -> int:
+    """How many compiled variants the engine's kernels have loaded (numba dispatchers' ``signatures``)."""
+    return sum(len(v.signatures) for v in vars(kernels).values() if isinstance(getattr(v, "signatures", None), list))
+
+
+def release_after(bl) -> None:
+    """After a phase of the solve: drop LLVM's code that its kernels' loads mapped back in
+    (:func:`~mdpdsl.lower.llvmpages.release_llvm_pages`, which reads ``/proc/self/smaps``: 5-40 ms), unless it
+    loaded none since :func:`load_kernels` (then nothing was mapped back)."""
+    from ..lower.llvmpages import release_llvm_pages
+
+    seen = bl.__dict__.get("_kernel_signatures")
+    if seen is not None:
+        now = _kernel_signatures(bl.kernels)
+        if now == seen:
+            return
+        bl.__dict__["_kernel_signatures"] = now
+    release_llvm_pages()
 
 
 def _load_option_kernels(bl, F, ev_count, pol, stop, gamma) -> None:

@@ -10,7 +10,8 @@ from support.paths import ROOT
 
 import mdpdsl
 from mdpdsl.bilevel import derive
-from mdpdsl.bilevel.exact import flat_step, load_kernels
+from mdpdsl.bilevel.exact import flat_step, load_kernels, release_after
+from mdpdsl.lower import llvmpages
 
 EXAMPLES = ROOT / "examples"
 #: In a fresh process (this one's kernels may have been called on other types by other tests): the kernels
@@ -54,3 +55,17 @@ def test_the_numpy_engine_loads_nothing_ahead():
     F, _goals = flat_step(bl)
     load_kernels(bl, F)
     assert "_loaded_kernels" not in bl.__dict__
+
+
+def test_after_a_phase_llvm_pages_are_released_only_if_a_kernel_was_loaded_since(monkeypatch):
+    bl = derive(mdpdsl.check_file(EXAMPLES / "rover_visit.mdp", {}), engine="numba")
+    F, _goals = flat_step(bl)
+    load_kernels(bl, F)
+    calls = []
+    monkeypatch.setattr(llvmpages, "release_llvm_pages", lambda: calls.append(1) or 0)
+    release_after(bl)
+    assert calls == []  # nothing loaded since: no read of /proc/self/smaps
+    bl.__dict__["_kernel_signatures"] -= 1  # as if a kernel had been loaded on new types since
+    release_after(bl)
+    release_after(bl)
+    assert calls == [1]
