@@ -907,7 +907,8 @@ def load_kernels(bl, F) -> None:
                                     np.zeros((0, 1), dtype=pol.dtype))
     _call_option_kernels(bl, F, np.zeros((0, 0), dtype=np.int32), pol, nothing, gamma)
     bl.__dict__["_loaded_kernels"] = ExactHighLevel.load_kernels(bl, F)
-    bl.__dict__["_kernel_signatures"] = _kernel_signatures(kernels)
+    if bl.backend == "backward" and bl.max_iter is None:  # (another backend's solver loads kernels of its own)
+        bl.__dict__["_kernel_signatures"] = _kernel_signatures(kernels)
 
 
 def _kernel_signatures(kernels) -> int:
