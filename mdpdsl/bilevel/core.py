@@ -379,19 +379,18 @@ class BiLevel:
             ex = ThreadPoolExecutor(max_workers=max(1, min(len(ks), os.cpu_count() or 1)))
         try:
             if exact:
-                from .exact import flat_step, solve_targets, solve_variants
+                from .exact import first_phase, release_after, solve_targets, solve_variants
 
-                # Each phase loads its kernels from numba's cache, which maps much of LLVM's code back in:
-                # dropped again before the next phase allocates (see :mod:`mdpdsl.lower.llvmpages`).
-                F, goals = flat_step(self)
-                release_llvm_pages()
+                # The flat step, with every later phase's kernels loaded and LLVM's code that maps back in
+                # dropped before the next phase allocates (see :func:`.exact.first_phase`).
+                F, goals = first_phase(self)
                 if isinstance(ex, ThreadPoolExecutor):
                     lows = solve_targets(self, F, goals, ks, ex)
                 else:
                     lows = self._remote_lows(ks, ex, exact)
                 pool = ex if isinstance(ex, ThreadPoolExecutor) else None
                 lows = lows + solve_variants(self, F, lows, pool)
-                release_llvm_pages()
+                release_after(self)
                 for low in lows:
                     low.flat, low._bl = F, self  # its IR (low.spec) is derived when asked for
             elif isinstance(ex, ThreadPoolExecutor):
@@ -408,14 +407,14 @@ class BiLevel:
         self.stats["low_level_solves"] += len(ks)
         t1 = time.perf_counter()
         if exact:
-            from .exact import ExactView, build_high_level
+            from .exact import ExactView, build_high_level, release_after
 
             self.exact = build_high_level(self, F, lows)
-            release_llvm_pages()
+            release_after(self)
             t_opt = time.perf_counter()
             self.high = ExactView(self)
             self.exact.ensure(self.keys_of_codes(self.roots()))
-            release_llvm_pages()
+            release_after(self)
             self.stats["option_seconds"] = t_opt - t1
         else:
             self._build_fidelity_tables()
