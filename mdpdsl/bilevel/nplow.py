@@ -52,39 +52,53 @@ def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz
 
     Returns the first ``(row, action, outcome, target)`` in the kernel's loop order where a target's own
     action changes another target's tracking, or ``(-1, -1, -1, -1)``.
+
+    Only the live slots (``prob > 0``, or NaN) are decoded: on a sparse model most are not, and they get
+    the kernel's constants (``0``, ``0``, the digit ``v``) by whole-slice writes.
     """
     R, A, O = cols.shape
     K = trk_ptr.size - 1
     V = int(V)
     n = R // V
     sl = slice(z0, z0 + n)
-    live = ~(prob <= 0.0)  # NaN counts as live, as in the kernel
-    # (n, V, A, O) -> (n, A, O, V): the flat step's layout
-    to_step = lambda x: x.reshape(n, V, A, O).transpose(0, 2, 3, 1)  # noqa: E731
-    pp[sl] = to_step(np.where(live, prob, 0.0))
-    digit = _digits(cols, [(int(f), int(z)) for f, z in zip(tel_fs, tel_sz, strict=True)]
+    pp[sl] = 0.0
+    pz[sl] = 0
+    # every digit v (a row of a z's digits broadcast: numpy's broadcast over a short last axis is slow)
+    pg[sl].reshape(n, -1)[:] = np.tile(np.arange(V, dtype=pg.dtype), A * O * K)
+    # the live slots in the kernel's loop order (row zi * V + v, action, outcome)
+    src = np.flatnonzero(~(prob <= 0.0))  # flat index into (R, A, O); NaN counts as live, as in the kernel
+    r = src // (A * O)
+    ai = src - r * (A * O)  # a * O + i
+    zi = r // V
+    v = r - zi * V
+    at = (zi * (A * O) + ai) * V + v  # flat index into the step's (n, A, O, V)
+    c = cols.reshape(-1)[src]
+    _flat(pp[sl])[at] = prob.reshape(-1)[src]
+    digit = _digits(c, [(int(f), int(z)) for f, z in zip(tel_fs, tel_sz, strict=True)]
                     + [(int(f), int(z)) for f, z in zip(trk_fs, trk_sz, strict=True)])
-    zn = np.zeros(cols.shape, dtype=np.int64)
+    zn = np.zeros(c.shape, dtype=np.int64)
     for q in range(tel_fs.size):
         zn += digit[int(tel_fs[q]), int(tel_sz[q])] * tel_zs[q]
-    pz[sl] = to_step(np.where(live, zn, 0))
-    del zn
-    v = np.arange(R, dtype=np.int64) % V
-    vv = np.broadcast_to(v[:, None, None], cols.shape)
-    own = owner[None, :, None] >= 0
+    _flat(pz[sl])[at] = zn
+    a = ai // O
+    own_a = owner[a]
+    pgv = _flat(pg[sl])
+    at_k = (at - v) * K + v  # flat index of target 0's digit in the step's (n, A, O, K, V)
     bad = None
     for j in range(K):
-        yj = np.zeros(cols.shape, dtype=np.int64)
+        yj = np.zeros(c.shape, dtype=np.int64)
         for q in range(trk_ptr[j], trk_ptr[j + 1]):
             yj += digit[int(trk_fs[q]), int(trk_sz[q])] * trk_mul[q]
-        other = own & (owner[None, :, None] != j)  # an own action of another target: leaves j's digit alone
-        wrong = live & other & (v < ysize[j])[:, None, None] & (yj != vv)
-        if wrong.any():
-            first = int(np.flatnonzero(wrong.reshape(-1))[0])
-            cand = (first // (A * O), (first // O) % A, first % O, j)
+        other = (own_a >= 0) & (own_a != j)  # an own action of another target: leaves j's digit alone
+        wrong = other & (v < ysize[j]) & (yj != v)
+        hit = np.flatnonzero(wrong)
+        if hit.size:
+            h = int(hit[0])
+            cand = (int(r[h]), int(a[h]), int(ai[h] % O), j)
             if bad is None or cand[:3] < bad[:3]:  # loop order (row, action, outcome, target)
                 bad = cand
-        pg[sl, :, :, j, :] = to_step(np.where(live & ~other, yj, vv))
+        keep = ~other
+        pgv[at_k[keep] + j * V] = yj[keep]
     return bad if bad is not None else (-1, -1, -1, -1)
 
 
@@ -121,31 +135,35 @@ def _any_last(x):
 
 
 def step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch):
-    """``ev[j, z, a]`` and ``touch[z, a]`` (see :func:`.kernels.step_events`)."""
+    """``ev[j, z, a]`` and ``touch[z, a]`` (see :func:`.kernels.step_events`), read off the live slots
+    (``pp > 0``) only: on a sparse model most are not."""
     nZ, A, O, V = pp.shape
     K = ysize.size
     if K == 0:
         touch[:] = False
         return
-    chunk = max(1, _CHUNK_ELEMS // max(1, A * O * K * V))
-    digit = np.arange(V)
-    counted = digit[None, :] < ysize[:, None]  # (K, V): the kernel reads target j's digits below ysize[j]
-    shared = owner < 0
-    for lo in range(0, nZ, chunk):
-        sl = slice(lo, min(nZ, lo + chunk))
-        live = pp[sl] > 0.0
-        moved = np.zeros((sl.stop - sl.start, A, K, V), dtype=bool)
-        for i in range(O):
-            moved |= live[:, :, i, None, :] & (pg[sl, :, i] != digit)
-        rows = rrow[sl]
-        hit = rows >= 0  # few (z, a) pay a target: read only those
-        if hit.any():
-            moved[hit] |= rrv[rows[hit]] != 0.0
-        moved &= avail[sl, :, None, :]
-        moved &= counted
-        e = _any_last(moved)  # (nz, A, K)
-        touch[sl] = _any_last(e)
-        ev[:, sl] |= (e & shared[None, :, None]).transpose(2, 0, 1)
+    counted = np.arange(V)[None, :] < ysize[:, None]  # (K, V): the kernel reads target j's digits below ysize[j]
+    e = np.zeros((nZ * A, K), dtype=bool)  # (z * A + a, j)
+    live = np.flatnonzero(_flat(pp) > 0.0)  # ((z * A + a) * O + i) * V + v
+    zao = live // V
+    v = live - zao * V
+    za = zao // O
+    on = _flat(avail)[za * V + v]
+    zao, v, za = zao[on], v[on], za[on]
+    at = zao * (K * V) + v  # target 0's digit in pg
+    pgf = _flat(pg)
+    for j in range(K):
+        moved = pgf[at + j * V] != v
+        moved &= v < ysize[j]
+        e[za[moved], j] = True
+    rows = _flat(rrow)
+    hit = np.flatnonzero(rows >= 0)  # few (z, a) pay a target: read only those
+    if hit.size:
+        paid = (rrv[rows[hit]] != 0.0) & avail.reshape(nZ * A, V)[hit][:, None, :] & counted
+        e[hit] |= _any_last(np.ascontiguousarray(paid))
+    touch[...] = _any_last(e).reshape(nZ, A)
+    e &= np.tile(owner < 0, nZ)[:, None]  # only shared actions are events of a target
+    ev |= e.T.reshape(K, nZ, A)
 
 
 # ---------------------------------------------------------------- low levels on the flat step
