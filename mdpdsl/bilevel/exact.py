@@ -810,7 +810,7 @@ def build_options(bl, F, lows) -> tuple:
         low.stop = stop[sl]
         seconds[o] += time.perf_counter() - t0
 
-    run = _run_all(len(lows))
+    run = _run_all(len(lows), bl.engine)
     run(stops, range(len(lows)))
     orank = row_ranks(stop[:int(loff[n_hl])], ROW_SHIFT)
     roff = np.zeros(n_hl + 1, dtype=np.int64)
@@ -826,18 +826,28 @@ def build_options(bl, F, lows) -> tuple:
                                       stop[lo:hi], gamma, ropt[rlo:rhi], eptr[rlo + 1:rhi + 1])
         seconds[o] += time.perf_counter() - t0
 
-    run(model, range(n_hl))
+    if bl.engine == "numpy":  # all in one sweep over the layers (a small split: numpy's cost per call)
+        t0 = time.perf_counter()
+        got = kernels.option_models(F, [-1 if low.target is None else low.target for low in lows[:n_hl]],
+                                    [low.ysize for low in lows[:n_hl]], loff[:n_hl + 1], pol, stop, gamma, ropt,
+                                    eptr[1:])
+        for low, om in zip(lows[:n_hl], got, strict=True):
+            low.om = om
+        seconds[:n_hl] += (time.perf_counter() - t0) / max(n_hl, 1)
+    else:
+        run(model, range(n_hl))
+        for o in range(1, n_hl):  # each option's row ends count from 0: shift them past the options before it
+            eptr[roff[o] + 1:roff[o + 1] + 1] += eptr[roff[o]]
     for o, low in enumerate(lows):
         low.option_seconds = float(seconds[o])
-    for o in range(1, n_hl):  # each option's row ends count from 0: shift them past the options before it
-        eptr[roff[o] + 1:roff[o + 1] + 1] += eptr[roff[o]]
     return loff, pol, stop, orank, eptr, ropt
 
 
-def _run_all(n: int):
-    """``run(f, items)``: ``f`` over ``items`` in a pool of this machine's cores (the kernels release the GIL;
-    each option writes its own slices), or in turn."""
-    workers = max(1, min(n, os.cpu_count() or 1))
+def _run_all(n: int, engine: str = "numba"):
+    """``run(f, items)``: ``f`` over ``items`` in a pool of this machine's cores (the numba kernels release the
+    GIL; each option writes its own slices), or in turn (the numpy engine: its many small calls hold the GIL,
+    and threads only fight over it)."""
+    workers = max(1, min(n, os.cpu_count() or 1)) if engine == "numba" else 1
 
     def run(f, items):
         if workers > 1:

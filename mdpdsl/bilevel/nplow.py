@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["fill_step", "add_term", "step_events", "low_solve", "low_solve_exits", "low_reach", "low_levels",
-           "low_levels_exits", "levels_at_once", "option_stops", "option_model"]
+           "low_levels_exits", "levels_at_once", "option_stops", "option_model", "option_models"]
 
 #: Elements of the largest temporary of a chunked elementwise pass (bounds the working memory).
 _CHUNK_ELEMS = 1 << 22
@@ -397,17 +397,6 @@ def low_reach(F, t, Y, allowed, own_event, reach):
 
 # ---------------------------------------------------------------- options
 
-def _at_policy(F, t, Y, za, y, i):
-    """Outcome ``i`` of the policy's action at ``za = z * A + a`` (flat index into ``(z, a)``), digit ``y``:
-    probability, next telemetry, next local state and digit (flat indices: numpy's 4-d fancy indexing is slow)."""
-    O, V = int(F.n_out), F.pp.shape[3]
-    zai = za * O + i
-    p = _flat(F.pp)[zai * V + y]
-    z2 = _flat(F.pz)[zai * V + y].astype(np.int64)
-    y2 = _flat(F.pg)[(zai * F.pg.shape[3] + t) * V + y] if t >= 0 else 0
-    return p, z2, z2 * Y + y2, y2
-
-
 def option_stops(F, t, Y, pol, reach, ev_count, stop):
     """Where an option following ``pol`` hands back control (see :func:`.kernels.option_stops`)."""
     Y = int(Y)
@@ -436,27 +425,36 @@ def option_stops(F, t, Y, pol, reach, ev_count, stop):
         stop[ls] = out | (others > 0)
 
 
-def _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
-    """One layer of :func:`option_model`: ``r_next`` of running states (policy actions at ``za = z * A + a``,
-    digits ``y``) and their successors' contributions ``(state position, end, weight)`` in generation order
-    (per state: outcomes in order, a running successor's row entries in order), and whether some state has
-    more than one contributing outcome (else no end repeats within a state)."""
+def _layer_rows(F, t, Y, base, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
+    """One layer of :func:`option_models`: ``r_next`` of running states (policy actions at ``za = z * A + a``,
+    digits ``y``, of options of targets ``t`` with ``Y`` digits whose states start at ``base``: per state)
+    and their successors' contributions ``(state position, end, weight)`` in generation order (per state:
+    outcomes in order, a running successor's row entries in order), and whether some state has more than
+    one contributing outcome (else no end repeats within a state).  Ends are local states."""
     n = za.size
+    O, Vp, K = int(F.n_out), F.pp.shape[3], F.pg.shape[3]
     r_next = np.zeros(n)
     who, end, wt = [], [], []
     fed = np.zeros(n, dtype=bool)  # some earlier outcome contributed
     repeats = False
-    for i in range(int(F.n_out)):
-        p, z2, s2, _y2 = _at_policy(F, t, Y, za, y, i)
+    own = t >= 0
+    tk = np.maximum(t, 0)
+    for i in range(O):
+        zai = za * O + i
+        p = _flat(F.pp)[zai * Vp + y]
+        z2 = _flat(F.pz)[zai * Vp + y].astype(np.int64)
+        y2 = np.where(own, _flat(F.pg)[(zai * K + tk) * Vp + y], 0) if K else 0
+        s2 = z2 * Y + y2  # local
+        g2 = base + s2
         live = p > 0.0
-        halt = stop[s2]
+        halt = stop[g2]
         into = np.flatnonzero(live & halt & ~F.term_z[z2])
         run = np.flatnonzero(live & ~halt)
-        r_next[run] += p[run] * reward[s2[run]]
+        r_next[run] += p[run] * reward[g2[run]]
         # a stop successor gives one entry (itself, weight p), a running one its row (weights p * w)
         lens = np.zeros(n, dtype=np.int64)
         lens[into] = 1
-        lens[run] = row_len[s2[run]]
+        lens[run] = row_len[g2[run]]
         tot = int(lens.sum())
         if tot == 0:
             continue
@@ -466,7 +464,7 @@ def _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
         rows = np.repeat(np.arange(n), lens)
         k = np.arange(tot) - (np.cumsum(lens) - lens)[rows]  # position within the successor's row
         is_run = ~halt[rows]
-        f = np.where(is_run, row_start[s2[rows]] + k, 0)
+        f = np.where(is_run, row_start[g2[rows]] + k, 0)
         end.append(np.where(is_run, buf_i[f], s2[rows]).astype(np.int64))
         wt.append(np.where(is_run, p[rows] * buf_w[f], p[rows]))
         who.append(rows)
@@ -477,7 +475,7 @@ def _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
 
 def _merge(who, end, wt, repeats, S):
     """Rows of unique ends, ascending per state: ``(state position, end, summed weight)``, the duplicates of a
-    (state, end) summed in their generation order from 0.0 (the kernel's ``scratch``)."""
+    (state, end) summed in their generation order from 0.0 (the kernel's ``scratch``; ends below ``S``)."""
     if not repeats:  # one source per state (its successor's row: ascending, no repeats) or one stop successor
         order = np.argsort(who, kind="stable")
         return who[order], end[order], 0.0 + wt[order]
@@ -494,34 +492,55 @@ def _merge(who, end, wt, repeats, S):
 def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
     """End distributions (CSR over local states, weights ``P * gamma^tau``) and rewards of following ``pol``
     (see :func:`.kernels.option_model`): writes ``reward`` and ``row_end`` (one entry per state that does not
-    stop) in place, returns ``(ends, weights)``.
+    stop) in place, returns ``(ends, weights)``.  :func:`option_models` of one option."""
+    loff = np.array([0, stop.size], dtype=np.int64)
+    return option_models(F, [int(t)], [int(Y)], loff, pol, stop, gamma, reward, row_end)[0]
+
+
+def option_models(F, ts, Ys, loff, pol, stop, gamma, reward, row_end):
+    """:func:`option_model` of several options in one sweep over the clock layers (a small split's layers cost
+    mostly numpy's fixed cost per call, paid once for all options): option ``o`` follows target ``ts[o]``'s
+    low level (``Ys[o]`` digits) on states ``loff[o]..loff[o + 1] - 1`` of ``pol`` and ``stop``; ``reward``
+    and ``row_end`` hold every option's rows in turn (``row_end`` counted from 0 over all of them).  Returns
+    each option's ``(ends, weights)``, the same to the last bit as :func:`option_model` option by option.
 
     One clock layer at a time: every contribution of a state's successors (a stop successor's ``p``, a
     running successor's row entries times ``p``) is keyed by (state, end) in the kernel's order — outcomes
     in order, a successor row's entries in order — then summed per key in that order from 0.0.
     """
-    Y = int(Y)
-    S = stop.size
-    reward_of = np.zeros(S)  # per state while the layers read their successors' (a small split's scratch)
-    row_start = np.zeros(S, dtype=np.int64)
-    row_len = np.zeros(S, dtype=np.int64)
-    buf_i, buf_w = np.empty(max(16, S), dtype=np.int32), np.empty(max(16, S))
+    loff = np.asarray(loff, dtype=np.int64)
+    n_opt = loff.size - 1
+    G = int(loff[-1])
+    ts, Ys = np.asarray(ts, dtype=np.int64), np.asarray(Ys, dtype=np.int64)
+    A, zl = int(F.n_actions), int(F.zlayer)
+    stop = stop[:G]
+    # the running states of every option, by clock layer (last first), each layer's in (option, state) order
+    g = np.flatnonzero(~stop)
+    o = np.searchsorted(loff, g, side="right") - 1
+    s = g - loff[o]
+    Yg = Ys[o]
+    z = s // Yg
+    y = s - z * Yg
+    layer = z // zl
+    order = np.argsort(-layer, kind="stable")
+    bounds = np.flatnonzero(np.diff(layer[order])) + 1
+    reward_of = np.zeros(G)  # per state while the layers read their successors' (a small split's scratch)
+    row_start = np.zeros(G, dtype=np.int64)
+    row_len = np.zeros(G, dtype=np.int64)
+    buf_i, buf_w = np.empty(max(16, G), dtype=np.int32), np.empty(max(16, G))
     used = 0
-    blocks = []  # (lo, hi) of each layer's rows in the buffer, last layer first
-    for zlo, zhi in _layers(F):
-        zi, y = np.nonzero(~stop[zlo * Y:zhi * Y].reshape(-1, Y))  # no divisions: numpy's // and % are slow
-        if y.size == 0:
-            continue
-        s = (zlo + zi) * Y + y
-        a = pol[s].astype(np.int64)
-        za = (zlo + zi) * int(F.n_actions) + a
-        r_next, got = _layer_rows(F, t, Y, za, y, stop, reward_of, row_start, row_len, buf_i, buf_w)
+    r0 = _flat(F.r0)
+    for sel in np.split(order, bounds) if g.size else []:
+        gs, ts_, ys = g[sel], ts[o[sel]], y[sel]
+        za = z[sel] * A + pol[gs].astype(np.int64)
+        r_next, got = _layer_rows(F, ts_, Yg[sel], loff[o[sel]], za, ys, stop, reward_of, row_start, row_len,
+                                  buf_i, buf_w)
         row = _flat(F.rrow)[za]
-        tr = np.where(row >= 0, F.rrv[np.maximum(row, 0), t, y], 0.0) if t >= 0 else 0.0
-        reward_of[s] = _flat(F.r0)[za] + tr + gamma * r_next
+        tr = np.where((row >= 0) & (ts_ >= 0), F.rrv[np.maximum(row, 0), np.maximum(ts_, 0), ys], 0.0)
+        reward_of[gs] = r0[za] + tr + gamma * r_next
         if got is None:
             continue
-        rows_of, ends, acc = _merge(*got, S)
+        rows_of, ends, acc = _merge(*got, G)
         m = acc.size
         if used + m > buf_i.size:
             cap = buf_i.size
@@ -531,18 +550,21 @@ def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
             buf_w = np.concatenate([buf_w[:used], np.empty(cap - used)])
         buf_i[used:used + m] = ends
         buf_w[used:used + m] = gamma * acc
-        cnt = np.bincount(rows_of, minlength=s.size)
-        row_len[s] = cnt
-        row_start[s] = used + np.cumsum(cnt) - cnt
-        blocks.append((used, used + m))
+        cnt = np.bincount(rows_of, minlength=gs.size)
+        row_len[gs] = cnt
+        row_start[gs] = used + np.cumsum(cnt) - cnt
         used += m
-    run = ~stop
-    reward[:] = reward_of[run]
-    np.cumsum(row_len[run], out=row_end)
-    # rows in state order: the layers' blocks, first layer first (each block is in state order)
-    eidx = np.concatenate([buf_i[lo:hi] for lo, hi in reversed(blocks)]) if blocks else np.zeros(0, dtype=np.int32)
-    ew = np.concatenate([buf_w[lo:hi] for lo, hi in reversed(blocks)]) if blocks else np.zeros(0)
-    return eidx, ew
+    reward[:] = reward_of[g]
+    lens = row_len[g]
+    np.cumsum(lens, out=row_end)
+    # every option's rows in state order, read off the buffer
+    n_e = int(row_end[-1]) if g.size else 0
+    at = np.repeat(row_start[g] - (row_end - lens), lens) + np.arange(n_e)
+    eidx, ew = buf_i[at], buf_w[at]
+    cum = np.zeros(g.size + 1, dtype=np.int64)
+    cum[1:] = row_end
+    eb = cum[np.searchsorted(g, loff)]  # each option's first entry
+    return [(eidx[eb[q]:eb[q + 1]], ew[eb[q]:eb[q + 1]]) for q in range(n_opt)]
 
 
 # ---------------------------------------------------------------- several low levels in one sweep

@@ -257,6 +257,36 @@ def test_option_stops_and_option_model_match_their_kernels(path, params, monkeyp
                 assert_same(x, y, "option_model")
 
 
+@pytest.mark.parametrize("path,params", UNIT, ids=[p.stem for p, _ in UNIT])
+def test_option_models_in_one_sweep_match_the_kernel_option_by_option(path, params):
+    """nplow.option_models (every option in one sweep over the layers) against kernels.option_model per option:
+    the options' rewards, row ends (counted over all options) and ends."""
+    bl, F = flat_of(path, params)
+    rng = np.random.default_rng(5)
+    nZ = int(F.nZ)
+    ts, Ys, pols, stops = [], [], [], []
+    for t, Y in targets_of(bl) * 2:  # each target twice: options of the same level side by side
+        S = nZ * Y
+        pol = random_policy(rng, F, Y)
+        ts.append(t), Ys.append(Y), pols.append(pol)
+        stops.append((rng.random(S) < 0.2) | (pol < 0) | F.term_z[np.arange(S) // Y])
+    loff = np.cumsum([0] + [p.size for p in pols])
+    pol, stop = np.concatenate(pols), np.concatenate(stops)
+    rows = [int(np.count_nonzero(~st)) for st in stops]
+    reward, row_end = np.full(sum(rows), np.nan), np.zeros(sum(rows), dtype=np.int64)
+    got = nplow.option_models(F, ts, Ys, loff, pol, stop, 0.95, reward, row_end)
+    at = 0
+    for q, (t, Y) in enumerate(zip(ts, Ys, strict=True)):
+        r, e = np.full(rows[q], np.nan), np.zeros(rows[q], dtype=np.int64)
+        eidx, ew = kernels.option_model(F, t, Y, pols[q], stops[q], 0.95, r, e)
+        assert_same(reward[at:at + rows[q]], r, "rewards")
+        base = row_end[at - 1] if at else 0
+        assert_same(row_end[at:at + rows[q]] - base, e, "row ends")
+        assert_same(got[q][0], eidx, "ends")
+        assert_same(got[q][1], ew, "weights")
+        at += rows[q]
+
+
 @pytest.mark.parametrize("path,params", UNIT[:2], ids=[p.stem for p, _ in UNIT[:2]])
 def test_step_events_matches_its_kernel(path, params):
     _bl, F = flat_of(path, params)
