@@ -287,7 +287,9 @@ class _FlatStepBuild:
 
     def _keep_paid(self, lo, n, rr):
         A = self.A
-        nz_rows = np.flatnonzero(rr.reshape(n * A, -1).any(axis=1))
+        per_row = self.K * self.V
+        # the rows holding a nonzero (numpy's any over a short last axis is slow; few rows are paid)
+        nz_rows = np.unique(np.flatnonzero(rr) // per_row) if per_row else np.zeros(0, dtype=np.int64)
         if nz_rows.size:
             self.paid[lo] = (lo * A + nz_rows, rr.reshape(n * A, self.K, self.V)[nz_rows])
 
@@ -300,7 +302,9 @@ class _FlatStepBuild:
         term, av, cols, probs, entries, _R, parts = _evaluate(bl.flat, block)
         self.term_z[lo:lo + n] = term.reshape(n, V)[:, 0]
         prob = entries.astype(np.float64) if probs is None else np.where(entries, probs, 0.0)
-        self._fill(lo, n, codes, np.ascontiguousarray(cols, dtype=np.int64), np.ascontiguousarray(prob))
+        if bl.engine != "numpy":  # the numba kernel's signature (the numpy engine reads the live slots only)
+            cols = np.ascontiguousarray(cols, dtype=np.int64)
+        self._fill(lo, n, codes, cols, np.ascontiguousarray(prob))
         sl = slice(lo, lo + n)
         self.avail[sl] = av.reshape(n, V, A).transpose(0, 2, 1)
         rr = np.zeros((n, A, K, V))

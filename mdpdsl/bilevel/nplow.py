@@ -72,7 +72,7 @@ def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz
     zi = r // V
     v = r - zi * V
     at = (zi * (A * O) + ai) * V + v  # flat index into the step's (n, A, O, V)
-    c = cols.reshape(-1)[src]
+    c = cols.reshape(-1)[src].astype(np.int64)  # any integer dtype
     _flat(pp[sl])[at] = prob.reshape(-1)[src]
     digit = _digits(c, [(int(f), int(z)) for f, z in zip(tel_fs, tel_sz, strict=True)]
                     + [(int(f), int(z)) for f, z in zip(trk_fs, trk_sz, strict=True)])
