@@ -52,6 +52,7 @@ from typing import Optional
 import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
+from .layout import unique_ints
 from .rollout import rounds_of
 from .structure import FINISH
 
@@ -289,7 +290,7 @@ class _FlatStepBuild:
         A = self.A
         per_row = self.K * self.V
         # the rows holding a nonzero (numpy's any over a short last axis is slow; few rows are paid)
-        nz_rows = np.unique(np.flatnonzero(rr) // per_row) if per_row else np.zeros(0, dtype=np.int64)
+        nz_rows = unique_ints(np.flatnonzero(rr) // per_row) if per_row else np.zeros(0, dtype=np.int64)
         if nz_rows.size:
             self.paid[lo] = (lo * A + nz_rows, rr.reshape(n * A, self.K, self.V)[nz_rows])
 

@@ -9,7 +9,7 @@ from collections import namedtuple
 
 import numpy as np
 
-__all__ = ["FlatStep", "Dims", "Opts", "Steps", "UNKNOWN", "HASH_MULTIPLIER", "TIE_TOLERANCE", "ROW_SHIFT",
+__all__ = ["FlatStep", "Dims", "Opts", "Steps", "UNKNOWN", "HASH_MULTIPLIER", "TIE_TOLERANCE", "ROW_SHIFT", "unique_ints",
            "grow", "option_row", "row_ranks", "row_pointers", "new_table", "new_memo", "new_lazy"]
 
 #: The flat model's step, evaluated per telemetry state ``z`` and *representative digit* ``v`` (every
@@ -56,6 +56,19 @@ TIE_TOLERANCE = 1e-12
 #: ``best`` where no decision has been taken (a state not solved yet).
 UNKNOWN = -2
 HASH_MULTIPLIER = np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15, Fibonacci hashing
+
+
+def unique_ints(x) -> np.ndarray:
+    """The sorted distinct values of an integer array (what ``np.unique`` gives), by a sort: numpy 2's
+    ``np.unique`` imports ``numpy.ma`` on its first plain call, a cost of tens of milliseconds in a fresh
+    process that a small split's whole solve is of the order of."""
+    x = np.sort(np.asarray(x).reshape(-1))
+    if x.size > 1:
+        keep = np.empty(x.size, dtype=bool)
+        keep[0] = True
+        np.not_equal(x[1:], x[:-1], out=keep[1:])
+        x = x[keep]
+    return x
 
 
 def grow(a, n, need):

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .layout import TIE_TOLERANCE
+from .layout import TIE_TOLERANCE, unique_ints
 from .layout import grow as _grow
 
 __all__ = ["new_lazy", "hl_ensure", "hl_lookup", "state_q", "ctrl_ensure", "ctrl_values", "ctrl_steps", "step",
@@ -440,7 +440,7 @@ def hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, queries):
     n0 = n
     q = np.asarray(queries, dtype=_I64)
     q = q[~St.term_z[q % nZ]]
-    frontier = np.unique(q[np.isnan(V[q])])
+    frontier = unique_ints(q[np.isnan(V[q])])
     e_src, e_dst = [], []
     while frontier.size:
         V[frontier] = 0.0  # discovered; solved below before anything reads it
@@ -451,7 +451,7 @@ def hl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, queries):
         e_src.append(frontier[src[fresh]])
         e_dst.append(dst[fresh])
         n += frontier.size
-        succ = np.unique(dst)
+        succ = unique_ints(dst)
         frontier = succ[np.isnan(V[succ])]
     new = n - n0
     if new:
@@ -481,12 +481,12 @@ def _solve_new(Dm, Op, St, V, best, keys, e_src, e_dst):
         owner, idx = _expand(lo, hi - lo)
         touched = src[idx]
         waiting -= np.bincount(touched, minlength=N)
-        touched = np.unique(touched)
+        touched = unique_ints(touched)
         ready = touched[(waiting[touched] == 0) & ~done[touched]]
     if not done.all():  # a dependency cycle, which the clock rules out: solve what is left in clock order
         rest = keys[~done]
         clocks = (rest % int(Dm.nZ)) // int(Dm.zlayer)
-        for ck in np.unique(clocks)[::-1]:
+        for ck in unique_ints(clocks)[::-1]:
             layer = rest[clocks == ck]
             v, b, _q = _decide(Dm, Op, St, V, layer, int(Dm.NO), None)
             V[layer] = v

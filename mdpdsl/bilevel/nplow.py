@@ -603,20 +603,26 @@ class _Levels:
         self.p0 = np.empty((O, n))
         self.l2 = np.empty((O, n, len(levels)), dtype=np.int64)
         moved = np.zeros((n, len(levels)), dtype=bool)
+        pg, at_t = _flat(F.pg), (tt * Vp)[None, :]  # a level's target's digit in the flat step
         for i in range(O):
-            zai = (za * O + i) * Vp + v
-            p = _flat(F.pp)[zai]
-            z2 = _flat(F.pz)[zai].astype(np.int64)
-            on = (p > 0.0) & ~F.term_z[z2]
+            zai = za * O + i
+            at = zai * Vp + v
+            p = _flat(F.pp)[at]
+            z2 = _flat(F.pz)[at]
+            live = p > 0.0
+            on = live & ~F.term_z[z2]
+            l2 = self.l2[i]
+            np.multiply(z2[:, None], W, out=l2)
             if own.any():
-                y2 = _flat(F.pg)[((za * O + i) * K)[:, None] * Vp + tt[None, :] * Vp + v[:, None]]
-                y2 = np.where(own[None, :], y2, 0).astype(np.int64)
+                y2 = pg[(zai * (K * Vp) + v)[:, None] + at_t]
+                y2[:, ~own] = 0  # finish has no digit
+                l2 += y2
             else:
-                y2 = np.zeros((n, len(levels)), dtype=np.int64)
+                y2 = np.zeros((n, len(levels)), dtype=np.int8)
             if events:
-                moved |= (p > 0.0)[:, None] & (y2 != v[:, None])
+                moved |= live[:, None] & (y2 != v[:, None])
+            l2[~on] = self.S
             self.p0[i] = np.where(on, p, 0.0)
-            self.l2[i] = np.where(on[:, None], z2[:, None] * W + y2, self.S)
         rows = _flat(F.rrow)[za]
         hit = np.flatnonzero(rows >= 0)  # few (z, a) pay a target: read only those
         tr = np.zeros((n, len(levels)))
@@ -634,6 +640,7 @@ class _Levels:
         self.sstart = np.searchsorted(firsts, self.pstart)
         layer_of = self.g[firsts] // width
         self.ev = None
+        self._l2f = None
         if events:
             e = own[None, :] & self.mask & ((F.owner[a][:, None] == ts[None, :]) | moved | (tr != 0.0))
             self.ev = np.zeros(((bhi - blo) * W, len(levels)), dtype=bool)
@@ -641,6 +648,13 @@ class _Levels:
                 self.ev[self.g[firsts]] = np.logical_or.reduceat(e, firsts, axis=0)
         self.firsts = firsts - self.pstart[layer_of]  # within its layer's pairs
         self.rows = self.g[firsts] - layer_of * width  # within its layer's states
+
+    def _flat_l2(self):
+        """``l2`` as flat indices into a ``(S + 1, levels)`` array (row ``l2``, the level's column), made once."""
+        if self._l2f is None:
+            L = self.l2.shape[2]
+            self._l2f = self.l2 * L + np.arange(L)
+        return self._l2f
 
     def _segments(self, j):
         s0, s1 = self.sstart[j], self.sstart[j + 1]
@@ -651,13 +665,20 @@ class _Levels:
         each column of ``Vx`` (``(S + 1, C)``): column ``c`` is level ``cols[c]``'s (default: level ``c``'s)."""
         e0, e1 = self.pstart[j], self.pstart[j + 1]
         pick = (lambda x: x) if cols is None else (lambda x: x[:, cols])  # noqa: E731
-        acc = np.zeros((e1 - e0, Vx.shape[1]))
+        C = Vx.shape[1]
+        vx = Vx.reshape(-1)  # read as Vx[l2, c] (a flat gather: take_along_axis costs more)
+        acc = np.zeros((e1 - e0, C))
         with np.errstate(all="ignore"):
             for i in range(self.p0.shape[0]):
-                acc += self.p0[i, e0:e1, None] * np.take_along_axis(Vx, pick(self.l2[i, e0:e1]), axis=0)
+                if cols is None:
+                    at = self._flat_l2()[i, e0:e1]
+                else:
+                    at = self.l2[i, e0:e1][:, cols] * C
+                    at += np.arange(C)
+                acc += self.p0[i, e0:e1, None] * vx[at]
             q = pick(self.r[e0:e1]) + gamma * acc
-        q = np.where(pick(self.mask[e0:e1]), q, -np.inf)  # not the level's pair: never chosen
-        return _first_best_of(q, self.a[e0:e1], *self._segments(j), self.zl * self.W)
+        # not the level's pair: never chosen
+        return _first_best_of(q, self.a[e0:e1], *self._segments(j), self.zl * self.W, ok=pick(self.mask[e0:e1]))
 
     def reach(self, rx, j):
         """Whether some pair of each level's state of the block's layer ``j`` leads to a state in ``rx``
@@ -666,31 +687,36 @@ class _Levels:
         out = np.zeros((self.zl * self.W, rx.shape[1]), dtype=bool)
         if e1 > e0:
             hit = np.zeros((e1 - e0, rx.shape[1]), dtype=bool)
+            flat = rx.reshape(-1)
             for i in range(self.l2.shape[0]):
-                hit |= np.take_along_axis(rx, self.l2[i, e0:e1], axis=0)
+                hit |= flat[self._flat_l2()[i, e0:e1]]
             hit &= self.mask[e0:e1]
             firsts, _lens, rows = self._segments(j)
             out[rows] = np.logical_or.reduceat(hit, firsts, axis=0)
         return out
 
 
-def _first_best_of(q, a, starts, lens, rows, nseg):
-    """:func:`_first_best` with the segments given: ``starts`` (first pair of each state with pairs),
-    ``lens`` (its number of pairs) and ``rows`` (the state)."""
+def _first_best_of(q, a, starts, lens, rows, nseg, ok=None):
+    """:func:`_first_best` with the segments given: ``starts`` (first pair of each state with pairs, each
+    segment non-empty), ``lens`` (its number of pairs) and ``rows`` (the state); ``ok``: the pairs that
+    count (default: all)."""
     n, M = q.shape
     bi = np.full((nseg, M), -1, dtype=np.int64)
     val = np.zeros((nseg, M))
     if n == 0:
         return bi, val
     cand = q > -np.inf
+    if ok is not None:
+        cand &= ok
     qm = np.where(cand, q, -np.inf)
     top = np.maximum.reduceat(qm, starts, axis=0)  # max is exact: only ties need care
-    best = cand & (qm == np.repeat(top, lens, axis=0))
+    has = top > -np.inf  # some pair counts (then the pairs equal to top count)
+    best = qm == np.repeat(top, lens, axis=0)
     first = np.minimum.reduceat(np.where(best, np.arange(n)[:, None], n), starts, axis=0)  # the first best pair
-    has = first < n
-    f = np.minimum(first, n - 1)
-    bi[rows] = np.where(has, a[f], -1)
-    val[rows] = np.where(has, np.take_along_axis(q, f, axis=0), 0.0)
+    bi[rows] = np.where(has, a[first], -1)
+    at = first * M
+    at += np.arange(M)
+    val[rows] = np.where(has, q.reshape(-1)[at], 0.0)
     return bi, val
 
 
