@@ -142,6 +142,28 @@ def test_nphigh_imports_no_numba():
     assert out.stdout.split() == ["False", "False"]
 
 
+def test_unique_ints_is_np_unique():
+    from mdpdsl.bilevel.layout import unique_ints
+
+    rng = np.random.default_rng(3)
+    for n, hi, dtype in [(0, 5, np.int64), (1, 5, np.int64), (50, 7, np.int64), (1000, 10 ** 9, np.int64),
+                         (300, 40, np.int32), (64, 3, np.int8)]:
+        x = rng.integers(-hi, hi, size=n).astype(dtype)
+        got, want = unique_ints(x), np.unique(x)
+        assert got.dtype == want.dtype and np.array_equal(got, want)
+    assert np.array_equal(unique_ints(np.array([[3, 1], [3, 2]])), [1, 2, 3])
+
+
+def test_the_numpy_engine_solve_imports_no_numpy_ma():
+    """numpy 2's np.unique imports numpy.ma on its first plain call (tens of ms of a fresh process): the numpy
+    engine's solve does without it."""
+    code = ("import sys, mdpdsl; from mdpdsl.bilevel import derive; "
+            "bl = derive(mdpdsl.check_file('examples/helicopter.mdp'), engine='numpy'); "
+            "had = 'numpy.ma' in sys.modules; bl.solve(); print(had, 'numpy.ma' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.split() == ["False", "False"]
+
+
 @pytest.mark.parametrize("alternatives,ties,lookahead,rollout", [
     (0, False, False, 0), (1, False, False, 0), (2, False, True, 0), (3, False, False, 1),
     (1, True, False, 0), (2, True, True, 2), (0, False, True, 0), (0, True, True, 0),
