@@ -77,6 +77,12 @@ DETERMINISTIC_KEYS_PER_TARGET_STATE = 4
 #: and the bytes each keeps per action and outcome.
 _BLOCK_ROWS = 1 << 18
 _BLOCK_BYTES = 200
+#: The same with the numpy engine, which decodes only the live successors (``nplow.fill_step``): per action
+#: and outcome, and per row (the evaluator's values of the model's expressions); fitted to the flat step's
+#: peak on five examples (helicopter, rover_visit N=10 and 20, rover_measure, rover_measure_drill: the
+#: estimate 1.07-1.21x of the measured peak).
+_NUMPY_SLOT_BYTES = 56
+_NUMPY_ROW_BYTES = 1000
 
 
 def _size(m, cids) -> float:
@@ -135,7 +141,13 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     flat_step = nZ * (1 + A * V + A * O * V * (8 + zb + K * yb) + A * (8 + 4 + 1 + K))
     # One evaluator chunk, the ``rr`` reward block of that chunk, and the event counts built from it.
     chunk = max(1.0, _BLOCK_ROWS / max(1.0, A * O * V))
-    fill = min(nZ, chunk) * V * (A * O * _BLOCK_BYTES + A * K * 8) + nZ * A * 8
+    n_keys = nZ * float(np.prod(ys, dtype=np.float64))
+    dense = dense_table(n_keys)
+    from .engines import choose_engine
+
+    numpy_engine = choose_engine(engine, int(n_keys), dense) == "numpy"
+    per_row = A * O * _NUMPY_SLOT_BYTES + _NUMPY_ROW_BYTES if numpy_engine else A * O * _BLOCK_BYTES
+    fill = min(nZ, chunk) * V * (per_row + A * K * 8) + nZ * A * 8
     # Options: continue (K targets + finish), next (K), pairs (per k, each other target's open digits).
     cont = [nZ * y for y in ys] + [nZ]
     nxt = [nZ * y for y in ys] if K >= 2 else []
@@ -151,11 +163,6 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     variants = (sum(nxt) + sum(pairs)) * 2
     exits_peak = sum(sorted(per_target, reverse=True)[:max(1, min(K + 1, workers))]) * (8 + 2 + 2)
     branching = O > 1
-    n_keys = nZ * float(np.prod(ys, dtype=np.float64))
-    dense = dense_table(n_keys)
-    from .engines import choose_engine
-
-    numpy_engine = choose_engine(engine, int(n_keys), dense) == "numpy"
     ends_per_state = max(1.0, ENDS_PER_CLOCK2 * float(m.clock.size) ** 2) if branching else None
     options, build = _options(nZ, ys, cont, bool(nxt), eager, every, ends_per_state, numpy_engine, workers)
     # A deterministic split reaches few of its keys when they are many (targets collected in order along
