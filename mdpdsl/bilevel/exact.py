@@ -815,7 +815,10 @@ def build_options(bl, F, lows) -> tuple:
         low.stop = stop[sl]
         seconds[o] += time.perf_counter() - t0
 
-    run = _run_all(len(lows), bl.engine)
+    # A small split on the numpy engine: its options in one sweep, in turn (numpy's cost per call dominates and
+    # threads fight over the GIL); a larger one option by option on the pool (each call's arrays stay small).
+    sweep = bl.engine == "numpy" and int(loff[n_hl]) <= SWEEP_MAX_STATES
+    run = _run_all(len(lows), parallel=not sweep)
     run(stops, range(len(lows)))
     orank = row_ranks(stop[:int(loff[n_hl])], ROW_SHIFT)
     roff = np.zeros(n_hl + 1, dtype=np.int64)
@@ -831,7 +834,7 @@ def build_options(bl, F, lows) -> tuple:
                                       stop[lo:hi], gamma, ropt[rlo:rhi], eptr[rlo + 1:rhi + 1])
         seconds[o] += time.perf_counter() - t0
 
-    if bl.engine == "numpy":  # all in one sweep over the layers (a small split: numpy's cost per call)
+    if sweep:
         t0 = time.perf_counter()
         got = kernels.option_models(F, [-1 if low.target is None else low.target for low in lows[:n_hl]],
                                     [low.ysize for low in lows[:n_hl]], loff[:n_hl + 1], pol, stop, gamma, ropt,
@@ -848,11 +851,17 @@ def build_options(bl, F, lows) -> tuple:
     return loff, pol, stop, orank, eptr, ropt
 
 
-def _run_all(n: int, engine: str = "numba"):
-    """``run(f, items)``: ``f`` over ``items`` in a pool of this machine's cores (the numba kernels release the
-    GIL; each option writes its own slices), or in turn (the numpy engine: its many small calls hold the GIL,
-    and threads only fight over it)."""
-    workers = max(1, min(n, os.cpu_count() or 1)) if engine == "numba" else 1
+#: The numpy engine builds the options of a split in one sweep over the clock layers, in turn, while the high
+#: level's options have at most this many states (the helicopter: 58 k; past it the sweep's arrays outgrow the
+#: caches: sample_return's 0.96 M took 3.6 s that way, 2.1 s option by option on two threads).
+SWEEP_MAX_STATES = 1 << 18
+
+
+def _run_all(n: int, parallel: bool = True):
+    """``run(f, items)``: ``f`` over ``items`` in a pool of this machine's cores (the kernels release the GIL;
+    each option writes its own slices), or in turn (``parallel=False``: a small split on the numpy engine,
+    whose many small calls hold the GIL: threads only fight over it)."""
+    workers = max(1, min(n, os.cpu_count() or 1)) if parallel else 1
 
     def run(f, items):
         if workers > 1:
