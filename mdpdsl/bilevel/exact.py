@@ -52,6 +52,7 @@ from typing import Optional
 import numpy as np
 
 from ..errors import Diagnostic, MdpdslError
+from .layout import unique_ints
 from .rollout import rounds_of
 from .structure import FINISH
 
@@ -307,7 +308,9 @@ class _FlatStepBuild:
 
     def _keep_paid(self, lo, n, rr):
         A = self.A
-        nz_rows = np.flatnonzero(rr.reshape(n * A, -1).any(axis=1))
+        per_row = self.K * self.V
+        # the rows holding a nonzero (numpy's any over a short last axis is slow; few rows are paid)
+        nz_rows = unique_ints(np.flatnonzero(rr) // per_row) if per_row else np.zeros(0, dtype=np.int64)
         if nz_rows.size:
             self.paid[lo] = (lo * A + nz_rows, rr.reshape(n * A, self.K, self.V)[nz_rows])
 
@@ -320,7 +323,9 @@ class _FlatStepBuild:
         term, av, cols, probs, entries, _R, parts = _evaluate(bl.flat, block)
         self.term_z[lo:lo + n] = term.reshape(n, V)[:, 0]
         prob = entries.astype(np.float64) if probs is None else np.where(entries, probs, 0.0)
-        self._fill(lo, n, codes, np.ascontiguousarray(cols, dtype=np.int64), np.ascontiguousarray(prob))
+        if bl.engine != "numpy":  # the numba kernel's signature (the numpy engine reads the live slots only)
+            cols = np.ascontiguousarray(cols, dtype=np.int64)
+        self._fill(lo, n, codes, cols, np.ascontiguousarray(prob))
         sl = slice(lo, lo + n)
         self.avail[sl] = av.reshape(n, V, A).transpose(0, 2, 1)
         rr = np.zeros((n, A, K, V))
@@ -830,7 +835,10 @@ def build_options(bl, F, lows) -> tuple:
         low.stop = stop[sl]
         seconds[o] += time.perf_counter() - t0
 
-    run = _run_all(len(lows))
+    # A small split on the numpy engine: its options in one sweep, in turn (numpy's cost per call dominates and
+    # threads fight over the GIL); a larger one option by option on the pool (each call's arrays stay small).
+    sweep = bl.engine == "numpy" and int(loff[n_hl]) <= SWEEP_MAX_STATES
+    run = _run_all(len(lows), parallel=not sweep)
     run(stops, range(len(lows)))
     ev_count = None  # only the stops read it: freed before the option models allocate
     orank = row_ranks(stop[:int(loff[n_hl])], ROW_SHIFT)
@@ -847,18 +855,34 @@ def build_options(bl, F, lows) -> tuple:
                                       stop[lo:hi], gamma, ropt[rlo:rhi], eptr[rlo + 1:rhi + 1])
         seconds[o] += time.perf_counter() - t0
 
-    run(model, range(n_hl))
+    if sweep:
+        t0 = time.perf_counter()
+        got = kernels.option_models(F, [-1 if low.target is None else low.target for low in lows[:n_hl]],
+                                    [low.ysize for low in lows[:n_hl]], loff[:n_hl + 1], pol, stop, gamma, ropt,
+                                    eptr[1:])
+        for low, om in zip(lows[:n_hl], got, strict=True):
+            low.om = om
+        seconds[:n_hl] += (time.perf_counter() - t0) / max(n_hl, 1)
+    else:
+        run(model, range(n_hl))
+        for o in range(1, n_hl):  # each option's row ends count from 0: shift them past the options before it
+            eptr[roff[o] + 1:roff[o + 1] + 1] += eptr[roff[o]]
     for o, low in enumerate(lows):
         low.option_seconds = float(seconds[o])
-    for o in range(1, n_hl):  # each option's row ends count from 0: shift them past the options before it
-        eptr[roff[o] + 1:roff[o + 1] + 1] += eptr[roff[o]]
     return loff, pol, stop, orank, eptr, ropt
 
 
-def _run_all(n: int):
+#: The numpy engine builds the options of a split in one sweep over the clock layers, in turn, while the high
+#: level's options have at most this many states (the helicopter: 58 k; past it the sweep's arrays outgrow the
+#: caches: sample_return's 0.96 M took 3.6 s that way, 2.1 s option by option on two threads).
+SWEEP_MAX_STATES = 1 << 18
+
+
+def _run_all(n: int, parallel: bool = True):
     """``run(f, items)``: ``f`` over ``items`` in a pool of this machine's cores (the kernels release the GIL;
-    each option writes its own slices), or in turn."""
-    workers = max(1, min(n, os.cpu_count() or 1))
+    each option writes its own slices), or in turn (``parallel=False``: a small split on the numpy engine,
+    whose many small calls hold the GIL: threads only fight over it)."""
+    workers = max(1, min(n, os.cpu_count() or 1)) if parallel else 1
 
     def run(f, items):
         if workers > 1:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["fill_step", "add_term", "step_events", "low_solve", "low_solve_exits", "low_reach", "low_levels",
-           "low_levels_exits", "levels_at_once", "option_stops", "option_model"]
+           "low_levels_exits", "levels_at_once", "option_stops", "option_model", "option_models"]
 
 #: Elements of the largest temporary of a chunked elementwise pass (bounds the working memory).
 _CHUNK_ELEMS = 1 << 22
@@ -52,39 +52,53 @@ def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz
 
     Returns the first ``(row, action, outcome, target)`` in the kernel's loop order where a target's own
     action changes another target's tracking, or ``(-1, -1, -1, -1)``.
+
+    Only the live slots (``prob > 0``, or NaN) are decoded: on a sparse model most are not, and they get
+    the kernel's constants (``0``, ``0``, the digit ``v``) by whole-slice writes.
     """
     R, A, O = cols.shape
     K = trk_ptr.size - 1
     V = int(V)
     n = R // V
     sl = slice(z0, z0 + n)
-    live = ~(prob <= 0.0)  # NaN counts as live, as in the kernel
-    # (n, V, A, O) -> (n, A, O, V): the flat step's layout
-    to_step = lambda x: x.reshape(n, V, A, O).transpose(0, 2, 3, 1)  # noqa: E731
-    pp[sl] = to_step(np.where(live, prob, 0.0))
-    digit = _digits(cols, [(int(f), int(z)) for f, z in zip(tel_fs, tel_sz, strict=True)]
+    pp[sl] = 0.0
+    pz[sl] = 0
+    # every digit v (a row of a z's digits broadcast: numpy's broadcast over a short last axis is slow)
+    pg[sl].reshape(n, -1)[:] = np.tile(np.arange(V, dtype=pg.dtype), A * O * K)
+    # the live slots in the kernel's loop order (row zi * V + v, action, outcome)
+    src = np.flatnonzero(~(prob <= 0.0))  # flat index into (R, A, O); NaN counts as live, as in the kernel
+    r = src // (A * O)
+    ai = src - r * (A * O)  # a * O + i
+    zi = r // V
+    v = r - zi * V
+    at = (zi * (A * O) + ai) * V + v  # flat index into the step's (n, A, O, V)
+    c = cols.reshape(-1)[src].astype(np.int64)  # any integer dtype
+    _flat(pp[sl])[at] = prob.reshape(-1)[src]
+    digit = _digits(c, [(int(f), int(z)) for f, z in zip(tel_fs, tel_sz, strict=True)]
                     + [(int(f), int(z)) for f, z in zip(trk_fs, trk_sz, strict=True)])
-    zn = np.zeros(cols.shape, dtype=np.int64)
+    zn = np.zeros(c.shape, dtype=np.int64)
     for q in range(tel_fs.size):
         zn += digit[int(tel_fs[q]), int(tel_sz[q])] * tel_zs[q]
-    pz[sl] = to_step(np.where(live, zn, 0))
-    del zn
-    v = np.arange(R, dtype=np.int64) % V
-    vv = np.broadcast_to(v[:, None, None], cols.shape)
-    own = owner[None, :, None] >= 0
+    _flat(pz[sl])[at] = zn
+    a = ai // O
+    own_a = owner[a]
+    pgv = _flat(pg[sl])
+    at_k = (at - v) * K + v  # flat index of target 0's digit in the step's (n, A, O, K, V)
     bad = None
     for j in range(K):
-        yj = np.zeros(cols.shape, dtype=np.int64)
+        yj = np.zeros(c.shape, dtype=np.int64)
         for q in range(trk_ptr[j], trk_ptr[j + 1]):
             yj += digit[int(trk_fs[q]), int(trk_sz[q])] * trk_mul[q]
-        other = own & (owner[None, :, None] != j)  # an own action of another target: leaves j's digit alone
-        wrong = live & other & (v < ysize[j])[:, None, None] & (yj != vv)
-        if wrong.any():
-            first = int(np.flatnonzero(wrong.reshape(-1))[0])
-            cand = (first // (A * O), (first // O) % A, first % O, j)
+        other = (own_a >= 0) & (own_a != j)  # an own action of another target: leaves j's digit alone
+        wrong = other & (v < ysize[j]) & (yj != v)
+        hit = np.flatnonzero(wrong)
+        if hit.size:
+            h = int(hit[0])
+            cand = (int(r[h]), int(a[h]), int(ai[h] % O), j)
             if bad is None or cand[:3] < bad[:3]:  # loop order (row, action, outcome, target)
                 bad = cand
-        pg[sl, :, :, j, :] = to_step(np.where(live & ~other, yj, vv))
+        keep = ~other
+        pgv[at_k[keep] + j * V] = yj[keep]
     return bad if bad is not None else (-1, -1, -1, -1)
 
 
@@ -121,31 +135,35 @@ def _any_last(x):
 
 
 def step_events(pp, avail, pg, ysize, owner, rrow, rrv, ev, touch):
-    """``ev[j, z, a]`` and ``touch[z, a]`` (see :func:`.kernels.step_events`)."""
+    """``ev[j, z, a]`` and ``touch[z, a]`` (see :func:`.kernels.step_events`), read off the live slots
+    (``pp > 0``) only: on a sparse model most are not."""
     nZ, A, O, V = pp.shape
     K = ysize.size
     if K == 0:
         touch[:] = False
         return
-    chunk = max(1, _CHUNK_ELEMS // max(1, A * O * K * V))
-    digit = np.arange(V)
-    counted = digit[None, :] < ysize[:, None]  # (K, V): the kernel reads target j's digits below ysize[j]
-    shared = owner < 0
-    for lo in range(0, nZ, chunk):
-        sl = slice(lo, min(nZ, lo + chunk))
-        live = pp[sl] > 0.0
-        moved = np.zeros((sl.stop - sl.start, A, K, V), dtype=bool)
-        for i in range(O):
-            moved |= live[:, :, i, None, :] & (pg[sl, :, i] != digit)
-        rows = rrow[sl]
-        hit = rows >= 0  # few (z, a) pay a target: read only those
-        if hit.any():
-            moved[hit] |= rrv[rows[hit]] != 0.0
-        moved &= avail[sl, :, None, :]
-        moved &= counted
-        e = _any_last(moved)  # (nz, A, K)
-        touch[sl] = _any_last(e)
-        ev[:, sl] |= (e & shared[None, :, None]).transpose(2, 0, 1)
+    counted = np.arange(V)[None, :] < ysize[:, None]  # (K, V): the kernel reads target j's digits below ysize[j]
+    e = np.zeros((nZ * A, K), dtype=bool)  # (z * A + a, j)
+    live = np.flatnonzero(_flat(pp) > 0.0)  # ((z * A + a) * O + i) * V + v
+    zao = live // V
+    v = live - zao * V
+    za = zao // O
+    on = _flat(avail)[za * V + v]
+    zao, v, za = zao[on], v[on], za[on]
+    at = zao * (K * V) + v  # target 0's digit in pg
+    pgf = _flat(pg)
+    for j in range(K):
+        moved = pgf[at + j * V] != v
+        moved &= v < ysize[j]
+        e[za[moved], j] = True
+    rows = _flat(rrow)
+    hit = np.flatnonzero(rows >= 0)  # few (z, a) pay a target: read only those
+    if hit.size:
+        paid = (rrv[rows[hit]] != 0.0) & avail.reshape(nZ * A, V)[hit][:, None, :] & counted
+        e[hit] |= _any_last(np.ascontiguousarray(paid))
+    touch[...] = _any_last(e).reshape(nZ, A)
+    e &= np.tile(owner < 0, nZ)[:, None]  # only shared actions are events of a target
+    ev |= e.T.reshape(K, nZ, A)
 
 
 # ---------------------------------------------------------------- low levels on the flat step
@@ -379,17 +397,6 @@ def low_reach(F, t, Y, allowed, own_event, reach):
 
 # ---------------------------------------------------------------- options
 
-def _at_policy(F, t, Y, za, y, i):
-    """Outcome ``i`` of the policy's action at ``za = z * A + a`` (flat index into ``(z, a)``), digit ``y``:
-    probability, next telemetry, next local state and digit (flat indices: numpy's 4-d fancy indexing is slow)."""
-    O, V = int(F.n_out), F.pp.shape[3]
-    zai = za * O + i
-    p = _flat(F.pp)[zai * V + y]
-    z2 = _flat(F.pz)[zai * V + y].astype(np.int64)
-    y2 = _flat(F.pg)[(zai * F.pg.shape[3] + t) * V + y] if t >= 0 else 0
-    return p, z2, z2 * Y + y2, y2
-
-
 def option_stops(F, t, Y, pol, reach, ev_count, stop):
     """Where an option following ``pol`` hands back control (see :func:`.kernels.option_stops`)."""
     Y = int(Y)
@@ -418,27 +425,36 @@ def option_stops(F, t, Y, pol, reach, ev_count, stop):
         stop[ls] = out | (others > 0)
 
 
-def _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
-    """One layer of :func:`option_model`: ``r_next`` of running states (policy actions at ``za = z * A + a``,
-    digits ``y``) and their successors' contributions ``(state position, end, weight)`` in generation order
-    (per state: outcomes in order, a running successor's row entries in order), and whether some state has
-    more than one contributing outcome (else no end repeats within a state)."""
+def _layer_rows(F, t, Y, base, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
+    """One layer of :func:`option_models`: ``r_next`` of running states (policy actions at ``za = z * A + a``,
+    digits ``y``, of options of targets ``t`` with ``Y`` digits whose states start at ``base``: per state)
+    and their successors' contributions ``(state position, end, weight)`` in generation order (per state:
+    outcomes in order, a running successor's row entries in order), and whether some state has more than
+    one contributing outcome (else no end repeats within a state).  Ends are local states."""
     n = za.size
+    O, Vp, K = int(F.n_out), F.pp.shape[3], F.pg.shape[3]
     r_next = np.zeros(n)
     who, end, wt = [], [], []
     fed = np.zeros(n, dtype=bool)  # some earlier outcome contributed
     repeats = False
-    for i in range(int(F.n_out)):
-        p, z2, s2, _y2 = _at_policy(F, t, Y, za, y, i)
+    own = t >= 0
+    tk = np.maximum(t, 0)
+    for i in range(O):
+        zai = za * O + i
+        p = _flat(F.pp)[zai * Vp + y]
+        z2 = _flat(F.pz)[zai * Vp + y].astype(np.int64)
+        y2 = np.where(own, _flat(F.pg)[(zai * K + tk) * Vp + y], 0) if K else 0
+        s2 = z2 * Y + y2  # local
+        g2 = base + s2
         live = p > 0.0
-        halt = stop[s2]
+        halt = stop[g2]
         into = np.flatnonzero(live & halt & ~F.term_z[z2])
         run = np.flatnonzero(live & ~halt)
-        r_next[run] += p[run] * reward[s2[run]]
+        r_next[run] += p[run] * reward[g2[run]]
         # a stop successor gives one entry (itself, weight p), a running one its row (weights p * w)
         lens = np.zeros(n, dtype=np.int64)
         lens[into] = 1
-        lens[run] = row_len[s2[run]]
+        lens[run] = row_len[g2[run]]
         tot = int(lens.sum())
         if tot == 0:
             continue
@@ -448,7 +464,7 @@ def _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
         rows = np.repeat(np.arange(n), lens)
         k = np.arange(tot) - (np.cumsum(lens) - lens)[rows]  # position within the successor's row
         is_run = ~halt[rows]
-        f = np.where(is_run, row_start[s2[rows]] + k, 0)
+        f = np.where(is_run, row_start[g2[rows]] + k, 0)
         end.append(np.where(is_run, buf_i[f], s2[rows]).astype(np.int64))
         wt.append(np.where(is_run, p[rows] * buf_w[f], p[rows]))
         who.append(rows)
@@ -459,7 +475,7 @@ def _layer_rows(F, t, Y, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
 
 def _merge(who, end, wt, repeats, S):
     """Rows of unique ends, ascending per state: ``(state position, end, summed weight)``, the duplicates of a
-    (state, end) summed in their generation order from 0.0 (the kernel's ``scratch``)."""
+    (state, end) summed in their generation order from 0.0 (the kernel's ``scratch``; ends below ``S``)."""
     if not repeats:  # one source per state (its successor's row: ascending, no repeats) or one stop successor
         order = np.argsort(who, kind="stable")
         return who[order], end[order], 0.0 + wt[order]
@@ -476,34 +492,55 @@ def _merge(who, end, wt, repeats, S):
 def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
     """End distributions (CSR over local states, weights ``P * gamma^tau``) and rewards of following ``pol``
     (see :func:`.kernels.option_model`): writes ``reward`` and ``row_end`` (one entry per state that does not
-    stop) in place, returns ``(ends, weights)``.
+    stop) in place, returns ``(ends, weights)``.  :func:`option_models` of one option."""
+    loff = np.array([0, stop.size], dtype=np.int64)
+    return option_models(F, [int(t)], [int(Y)], loff, pol, stop, gamma, reward, row_end)[0]
+
+
+def option_models(F, ts, Ys, loff, pol, stop, gamma, reward, row_end):
+    """:func:`option_model` of several options in one sweep over the clock layers (a small split's layers cost
+    mostly numpy's fixed cost per call, paid once for all options): option ``o`` follows target ``ts[o]``'s
+    low level (``Ys[o]`` digits) on states ``loff[o]..loff[o + 1] - 1`` of ``pol`` and ``stop``; ``reward``
+    and ``row_end`` hold every option's rows in turn (``row_end`` counted from 0 over all of them).  Returns
+    each option's ``(ends, weights)``, the same to the last bit as :func:`option_model` option by option.
 
     One clock layer at a time: every contribution of a state's successors (a stop successor's ``p``, a
     running successor's row entries times ``p``) is keyed by (state, end) in the kernel's order — outcomes
     in order, a successor row's entries in order — then summed per key in that order from 0.0.
     """
-    Y = int(Y)
-    S = stop.size
-    reward_of = np.zeros(S)  # per state while the layers read their successors' (a small split's scratch)
-    row_start = np.zeros(S, dtype=np.int64)
-    row_len = np.zeros(S, dtype=np.int64)
-    buf_i, buf_w = np.empty(max(16, S), dtype=np.int32), np.empty(max(16, S))
+    loff = np.asarray(loff, dtype=np.int64)
+    n_opt = loff.size - 1
+    G = int(loff[-1])
+    ts, Ys = np.asarray(ts, dtype=np.int64), np.asarray(Ys, dtype=np.int64)
+    A, zl = int(F.n_actions), int(F.zlayer)
+    stop = stop[:G]
+    # the running states of every option, by clock layer (last first), each layer's in (option, state) order
+    g = np.flatnonzero(~stop)
+    o = np.searchsorted(loff, g, side="right") - 1
+    s = g - loff[o]
+    Yg = Ys[o]
+    z = s // Yg
+    y = s - z * Yg
+    layer = z // zl
+    order = np.argsort(-layer, kind="stable")
+    bounds = np.flatnonzero(np.diff(layer[order])) + 1
+    reward_of = np.zeros(G)  # per state while the layers read their successors' (a small split's scratch)
+    row_start = np.zeros(G, dtype=np.int64)
+    row_len = np.zeros(G, dtype=np.int64)
+    buf_i, buf_w = np.empty(max(16, G), dtype=np.int32), np.empty(max(16, G))
     used = 0
-    blocks = []  # (lo, hi) of each layer's rows in the buffer, last layer first
-    for zlo, zhi in _layers(F):
-        zi, y = np.nonzero(~stop[zlo * Y:zhi * Y].reshape(-1, Y))  # no divisions: numpy's // and % are slow
-        if y.size == 0:
-            continue
-        s = (zlo + zi) * Y + y
-        a = pol[s].astype(np.int64)
-        za = (zlo + zi) * int(F.n_actions) + a
-        r_next, got = _layer_rows(F, t, Y, za, y, stop, reward_of, row_start, row_len, buf_i, buf_w)
+    r0 = _flat(F.r0)
+    for sel in np.split(order, bounds) if g.size else []:
+        gs, ts_, ys = g[sel], ts[o[sel]], y[sel]
+        za = z[sel] * A + pol[gs].astype(np.int64)
+        r_next, got = _layer_rows(F, ts_, Yg[sel], loff[o[sel]], za, ys, stop, reward_of, row_start, row_len,
+                                  buf_i, buf_w)
         row = _flat(F.rrow)[za]
-        tr = np.where(row >= 0, F.rrv[np.maximum(row, 0), t, y], 0.0) if t >= 0 else 0.0
-        reward_of[s] = _flat(F.r0)[za] + tr + gamma * r_next
+        tr = np.where((row >= 0) & (ts_ >= 0), F.rrv[np.maximum(row, 0), np.maximum(ts_, 0), ys], 0.0)
+        reward_of[gs] = r0[za] + tr + gamma * r_next
         if got is None:
             continue
-        rows_of, ends, acc = _merge(*got, S)
+        rows_of, ends, acc = _merge(*got, G)
         m = acc.size
         if used + m > buf_i.size:
             cap = buf_i.size
@@ -513,18 +550,21 @@ def option_model(F, t, Y, pol, stop, gamma, reward, row_end):
             buf_w = np.concatenate([buf_w[:used], np.empty(cap - used)])
         buf_i[used:used + m] = ends
         buf_w[used:used + m] = gamma * acc
-        cnt = np.bincount(rows_of, minlength=s.size)
-        row_len[s] = cnt
-        row_start[s] = used + np.cumsum(cnt) - cnt
-        blocks.append((used, used + m))
+        cnt = np.bincount(rows_of, minlength=gs.size)
+        row_len[gs] = cnt
+        row_start[gs] = used + np.cumsum(cnt) - cnt
         used += m
-    run = ~stop
-    reward[:] = reward_of[run]
-    np.cumsum(row_len[run], out=row_end)
-    # rows in state order: the layers' blocks, first layer first (each block is in state order)
-    eidx = np.concatenate([buf_i[lo:hi] for lo, hi in reversed(blocks)]) if blocks else np.zeros(0, dtype=np.int32)
-    ew = np.concatenate([buf_w[lo:hi] for lo, hi in reversed(blocks)]) if blocks else np.zeros(0)
-    return eidx, ew
+    reward[:] = reward_of[g]
+    lens = row_len[g]
+    np.cumsum(lens, out=row_end)
+    # every option's rows in state order, read off the buffer
+    n_e = int(row_end[-1]) if g.size else 0
+    at = np.repeat(row_start[g] - (row_end - lens), lens) + np.arange(n_e)
+    eidx, ew = buf_i[at], buf_w[at]
+    cum = np.zeros(g.size + 1, dtype=np.int64)
+    cum[1:] = row_end
+    eb = cum[np.searchsorted(g, loff)]  # each option's first entry
+    return [(eidx[eb[q]:eb[q + 1]], ew[eb[q]:eb[q + 1]]) for q in range(n_opt)]
 
 
 # ---------------------------------------------------------------- several low levels in one sweep
@@ -563,20 +603,26 @@ class _Levels:
         self.p0 = np.empty((O, n))
         self.l2 = np.empty((O, n, len(levels)), dtype=np.int64)
         moved = np.zeros((n, len(levels)), dtype=bool)
+        pg, at_t = _flat(F.pg), (tt * Vp)[None, :]  # a level's target's digit in the flat step
         for i in range(O):
-            zai = (za * O + i) * Vp + v
-            p = _flat(F.pp)[zai]
-            z2 = _flat(F.pz)[zai].astype(np.int64)
-            on = (p > 0.0) & ~F.term_z[z2]
+            zai = za * O + i
+            at = zai * Vp + v
+            p = _flat(F.pp)[at]
+            z2 = _flat(F.pz)[at]
+            live = p > 0.0
+            on = live & ~F.term_z[z2]
+            l2 = self.l2[i]
+            np.multiply(z2[:, None], W, out=l2)
             if own.any():
-                y2 = _flat(F.pg)[((za * O + i) * K)[:, None] * Vp + tt[None, :] * Vp + v[:, None]]
-                y2 = np.where(own[None, :], y2, 0).astype(np.int64)
+                y2 = pg[(zai * (K * Vp) + v)[:, None] + at_t]
+                y2[:, ~own] = 0  # finish has no digit
+                l2 += y2
             else:
-                y2 = np.zeros((n, len(levels)), dtype=np.int64)
+                y2 = np.zeros((n, len(levels)), dtype=np.int8)
             if events:
-                moved |= (p > 0.0)[:, None] & (y2 != v[:, None])
+                moved |= live[:, None] & (y2 != v[:, None])
+            l2[~on] = self.S
             self.p0[i] = np.where(on, p, 0.0)
-            self.l2[i] = np.where(on[:, None], z2[:, None] * W + y2, self.S)
         rows = _flat(F.rrow)[za]
         hit = np.flatnonzero(rows >= 0)  # few (z, a) pay a target: read only those
         tr = np.zeros((n, len(levels)))
@@ -594,6 +640,7 @@ class _Levels:
         self.sstart = np.searchsorted(firsts, self.pstart)
         layer_of = self.g[firsts] // width
         self.ev = None
+        self._l2f = None
         if events:
             e = own[None, :] & self.mask & ((F.owner[a][:, None] == ts[None, :]) | moved | (tr != 0.0))
             self.ev = np.zeros(((bhi - blo) * W, len(levels)), dtype=bool)
@@ -601,6 +648,13 @@ class _Levels:
                 self.ev[self.g[firsts]] = np.logical_or.reduceat(e, firsts, axis=0)
         self.firsts = firsts - self.pstart[layer_of]  # within its layer's pairs
         self.rows = self.g[firsts] - layer_of * width  # within its layer's states
+
+    def _flat_l2(self):
+        """``l2`` as flat indices into a ``(S + 1, levels)`` array (row ``l2``, the level's column), made once."""
+        if self._l2f is None:
+            L = self.l2.shape[2]
+            self._l2f = self.l2 * L + np.arange(L)
+        return self._l2f
 
     def _segments(self, j):
         s0, s1 = self.sstart[j], self.sstart[j + 1]
@@ -611,13 +665,20 @@ class _Levels:
         each column of ``Vx`` (``(S + 1, C)``): column ``c`` is level ``cols[c]``'s (default: level ``c``'s)."""
         e0, e1 = self.pstart[j], self.pstart[j + 1]
         pick = (lambda x: x) if cols is None else (lambda x: x[:, cols])  # noqa: E731
-        acc = np.zeros((e1 - e0, Vx.shape[1]))
+        C = Vx.shape[1]
+        vx = Vx.reshape(-1)  # read as Vx[l2, c] (a flat gather: take_along_axis costs more)
+        acc = np.zeros((e1 - e0, C))
         with np.errstate(all="ignore"):
             for i in range(self.p0.shape[0]):
-                acc += self.p0[i, e0:e1, None] * np.take_along_axis(Vx, pick(self.l2[i, e0:e1]), axis=0)
+                if cols is None:
+                    at = self._flat_l2()[i, e0:e1]
+                else:
+                    at = self.l2[i, e0:e1][:, cols] * C
+                    at += np.arange(C)
+                acc += self.p0[i, e0:e1, None] * vx[at]
             q = pick(self.r[e0:e1]) + gamma * acc
-        q = np.where(pick(self.mask[e0:e1]), q, -np.inf)  # not the level's pair: never chosen
-        return _first_best_of(q, self.a[e0:e1], *self._segments(j), self.zl * self.W)
+        # not the level's pair: never chosen
+        return _first_best_of(q, self.a[e0:e1], *self._segments(j), self.zl * self.W, ok=pick(self.mask[e0:e1]))
 
     def reach(self, rx, j):
         """Whether some pair of each level's state of the block's layer ``j`` leads to a state in ``rx``
@@ -626,31 +687,36 @@ class _Levels:
         out = np.zeros((self.zl * self.W, rx.shape[1]), dtype=bool)
         if e1 > e0:
             hit = np.zeros((e1 - e0, rx.shape[1]), dtype=bool)
+            flat = rx.reshape(-1)
             for i in range(self.l2.shape[0]):
-                hit |= np.take_along_axis(rx, self.l2[i, e0:e1], axis=0)
+                hit |= flat[self._flat_l2()[i, e0:e1]]
             hit &= self.mask[e0:e1]
             firsts, _lens, rows = self._segments(j)
             out[rows] = np.logical_or.reduceat(hit, firsts, axis=0)
         return out
 
 
-def _first_best_of(q, a, starts, lens, rows, nseg):
-    """:func:`_first_best` with the segments given: ``starts`` (first pair of each state with pairs),
-    ``lens`` (its number of pairs) and ``rows`` (the state)."""
+def _first_best_of(q, a, starts, lens, rows, nseg, ok=None):
+    """:func:`_first_best` with the segments given: ``starts`` (first pair of each state with pairs, each
+    segment non-empty), ``lens`` (its number of pairs) and ``rows`` (the state); ``ok``: the pairs that
+    count (default: all)."""
     n, M = q.shape
     bi = np.full((nseg, M), -1, dtype=np.int64)
     val = np.zeros((nseg, M))
     if n == 0:
         return bi, val
     cand = q > -np.inf
+    if ok is not None:
+        cand &= ok
     qm = np.where(cand, q, -np.inf)
     top = np.maximum.reduceat(qm, starts, axis=0)  # max is exact: only ties need care
-    best = cand & (qm == np.repeat(top, lens, axis=0))
+    has = top > -np.inf  # some pair counts (then the pairs equal to top count)
+    best = qm == np.repeat(top, lens, axis=0)
     first = np.minimum.reduceat(np.where(best, np.arange(n)[:, None], n), starts, axis=0)  # the first best pair
-    has = first < n
-    f = np.minimum(first, n - 1)
-    bi[rows] = np.where(has, a[f], -1)
-    val[rows] = np.where(has, np.take_along_axis(q, f, axis=0), 0.0)
+    bi[rows] = np.where(has, a[first], -1)
+    at = first * M
+    at += np.arange(M)
+    val[rows] = np.where(has, q.reshape(-1)[at], 0.0)
     return bi, val
 
 
