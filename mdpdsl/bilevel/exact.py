@@ -211,11 +211,12 @@ def first_phase(bl):
     A large split's (numba engine) phases make and free arrays of a few MB: from here on they are mapped on
     their own, so that what a phase frees leaves the resident set before the next one allocates, and the heap
     is trimmed after the flat step (:mod:`mdpdsl.lower.heap`)."""
-    from ..lower.heap import map_large_blocks, trim_heap
     from ..lower.llvmpages import release_llvm_pages
 
     large = bl.engine == "numba"
-    if large:
+    if large:  # imported here only: ctypes.util brings subprocess, shutil, tempfile (~10 ms of a fresh process)
+        from ..lower.heap import map_large_blocks, trim_heap
+
         map_large_blocks()
     F, goals = flat_step(bl)
     load_kernels(bl, F)
