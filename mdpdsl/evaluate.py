@@ -122,6 +122,11 @@ class Evaluator:
             self._can_fault[node] = got
         return got
 
+    def assume_fault_free(self, node: ir.Node) -> None:
+        """Take ``node`` for one that cannot fault (its values were checked apart), in :meth:`can_fault` of it
+        and of the nodes above it asked afterwards."""
+        self._can_fault[node] = False
+
     def with_action(self, action: int) -> "Evaluator":
         return Evaluator(self.tables, self.comp_value, action=action, base=self, bounds=self.bounds)
 

@@ -183,6 +183,13 @@ class Bounds:
             return (node.value, node.value) if node.ty.kind in ("int", "real") else None
         if t is ir.Comp:
             return self.comp_range(node.cid) if self.comp_range is not None else None
+        if t is ir.FamilyVar:  # an outcome family's variable takes its set's values
+            values = node.values
+            if node.ty.kind in ("int", "real") and values and all(
+                    isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+                    for v in values):
+                return (min(values), max(values))
+            return None
         if t is ir.Lookup:
             return self.table_range(node.table)
         if t is ir.Select:

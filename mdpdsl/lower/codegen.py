@@ -17,6 +17,10 @@ outputs.  The modes (one function each):
             buffer of clock layers (matrix-free backward induction);
 ``sweep``   one Jacobi value-iteration sweep (matrix-free, clock-free models).
 
+An outcome family (``for r in S: ...``) is a loop over its members in slot order;
+its sub-expressions that read only the family's variables are evaluated by numpy
+when generating (:class:`_FamilyConstants`) and read from an array per member.
+
 The arithmetic is the numpy evaluator's (:mod:`mdpdsl.evaluate`), operation by
 operation and in the same order, so both give identical matrices.  The model
 checks (E400-E407) are *flags*: a function that meets a fault or a violated
@@ -71,7 +75,7 @@ _KNOWN_FIELDS = {
                    "labels", "tag", "is_clock", "init", "span", "ty"},
     ir.ActionIR: {"aid", "name", "family", "index", "index_value", "index_set", "guard", "outcomes", "span",
                   "guard_span"},
-    ir.OutcomeIR: {"prob", "updates", "span"},
+    ir.OutcomeIR: {"prob", "updates", "span", "family"},
     ir.RewardTerm: {"name", "tag", "family", "index", "index_value", "index_set", "value", "actions", "span"},
 }
 
@@ -141,6 +145,9 @@ def _check_model(mir: ir.ModelIR) -> None:
             raise Unsupported(f"component kind {c.kind!r}")
     for a in mir.actions:
         for o in a.outcomes:
+            if o.family is not None:
+                for var in o.family.vars:
+                    _family_values(var)  # declines values it cannot loop over
             for cid, node in o.updates.items():
                 comp = mir.components[cid]
                 want = {"bool": "bool", "enum": "enum", "range": "int"}[comp.kind]
@@ -170,6 +177,11 @@ class _Faults:
         """Whether ``node`` reads ``action`` (memoised: the emitters ask for every node they meet)."""
         return self.numpy.node_uses_action(node)
 
+    def assume_fault_free(self, node: ir.Node) -> None:
+        """A node whose values were evaluated apart (a family constant): it faults nowhere, on either side."""
+        self.memo[node] = False
+        self.numpy.assume_fault_free(node)
+
     def faulty(self, node: ir.Node) -> bool:
         got = self.memo.get(node)
         if got is None:
@@ -186,6 +198,87 @@ class _Faults:
 
 def _no_state(cid):  # pragma: no cover - the fault analysis never evaluates
     raise KeyError(cid)
+
+
+# --------------------------------------------------------------------- outcome families
+
+
+def _family_values(var: ir.FamilyVar) -> np.ndarray:
+    """The values of an outcome family's variable as an array (integers, enumeration ordinals or bools)."""
+    values = var.values
+    if var.ty.kind in ("int", "enum") and all(
+            isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for v in values):
+        return np.array(values, dtype=np.int64)
+    if var.ty.kind == "bool" and all(isinstance(v, (bool, np.bool_)) for v in values):
+        return np.array(values, dtype=np.bool_)
+    raise Unsupported(f"an outcome family over values of type {var.ty}")
+
+
+class _FamilyConstants:
+    """The sub-expressions of outcome families that read the family's variables and nothing of the state.
+
+    Such a node has one value per member, whatever the state: numpy evaluates it here, once, on the family's
+    axes — the very arrays (and operations) the numpy evaluator's block evaluation makes of it — and the kernel
+    reads ``data[member]``.  So probability helpers (``binomial_pmf(r, 2, p)``), tables of a family variable
+    and all their arithmetic cost the kernel nothing and round as numpy does.  A node that faults at some
+    member (E405-E407, wherever numpy's fault search would look) is left to the kernel, which checks it as
+    any expression (or declines it).
+    """
+
+    def __init__(self, tables: dict, bounds):
+        self.numpy = Evaluator(tables, _no_state, bounds=bounds)
+        self.axes_memo: dict = {}
+        #: node -> (its values, raveled over the family axes it reads, and those axes, ascending)
+        self.values: dict[ir.Node, tuple[np.ndarray, tuple]] = {}
+        self.seen: set = set()
+
+    def axes(self, node: ir.Node) -> Optional[frozenset]:
+        """The family axes ``node`` reads, or ``None`` when it reads the state (or the action, or a successor)."""
+        got = self.axes_memo.get(node, False)
+        if got is not False:
+            return got
+        t = type(node)
+        if t is ir.FamilyVar:
+            got = frozenset((node.axis,))
+        elif t is ir.Comp or t is ir.ActionIs or t is ir.Next:
+            got = None
+        else:
+            got = frozenset()
+            for c in node.children():
+                sub = self.axes(c)
+                if sub is None:
+                    got = None
+                    break
+                got = got | sub
+        self.axes_memo[node] = got
+        return got
+
+    def collect(self, root: ir.Node) -> None:
+        """Evaluate the largest fault-free family constants of ``root`` (stack-based: IR trees can be deep)."""
+        stack = [root]
+        while stack:
+            node = stack.pop()
+            if node in self.seen:
+                continue
+            self.seen.add(node)
+            axes = self.axes(node)
+            if axes and type(node) is not ir.FamilyVar and self._evaluate(node, axes):
+                continue
+            stack.extend(node.children())
+
+    def _evaluate(self, node: ir.Node, axes: frozenset) -> bool:
+        if node.ty.kind not in ("int", "enum", "real", "bool") or self.numpy.find_fault(node, True) is not None:
+            return False
+        var = next(n for n in ir.walk(node) if type(n) is ir.FamilyVar)
+        lengths = {n.axis: len(n.values) for n in ir.walk(node) if type(n) is ir.FamilyVar}
+        shape = tuple(lengths.get(a, 1) for a in range(var.n_axes))
+        dtype = {"real": np.float64, "bool": np.bool_}.get(node.ty.kind, np.int64)
+        value = np.asarray(self.numpy.value(node))
+        if value.dtype != dtype and not (dtype is np.int64 and value.dtype.kind == "i"):
+            return False  # not the dtype the numpy evaluator computes in: leave it to the kernel
+        flat = np.ascontiguousarray(np.broadcast_to(value, shape), dtype=dtype).reshape(-1)
+        self.values[node] = (flat, tuple(sorted(axes)))
+        return True
 
 
 # --------------------------------------------------------------------- the model's plan
@@ -212,9 +305,56 @@ class _Plan:
             # numpy reports a reward total beyond the 64-bit reals (E407); the kernels do not check sums.
             raise Unsupported("reward totals the static bounds cannot keep finite")
         self.roots = self._roots() + list(extra_roots)
+        self.families = _FamilyConstants(mir.tables, getattr(low, "bounds", None))
+        self.constants: dict[ir.Node, tuple[str, tuple]] = {}  # family constant -> (its data, its axes)
+        self.family_data: dict[ir.FamilyVar, str] = {}  # a family variable's values, unless a range
+        self._family_use: dict = {}
+        self._family_roots()
         for root in self.roots:
             self.faults.verify(root)
             self._register(root)
+
+    def _family_roots(self) -> None:
+        """The family constants (:class:`_FamilyConstants`) of the outcome families' probabilities and updates."""
+        for a in self.mir.actions:
+            for o in a.outcomes:
+                if o.family is None:
+                    continue
+                for var in o.family.vars:
+                    values = _family_values(var)
+                    contiguous = values.dtype == np.int64 and np.array_equal(values, values[0] + np.arange(values.size))
+                    if not contiguous and var not in self.family_data:
+                        self.family_data[var] = self._add(values)
+                for node in (o.prob, *o.updates.values()):
+                    self.families.collect(node)
+        for node, (values, axes) in self.families.values.items():
+            self.constants[node] = (self._add(values), axes)
+            self.faults.assume_fault_free(node)
+
+    def valid_probability(self, node: ir.Node) -> bool:
+        """Whether ``node`` is a family constant whose every member's value is in [0, 1] (no E402 to check)."""
+        got = self.constants.get(node)
+        if got is None:
+            return False
+        values = self.families.values[node][0].astype(np.float64)
+        return bool(np.all((values >= 0.0) & (values <= 1.0)))
+
+    def uses_family(self, node: ir.Node) -> bool:
+        """Whether ``node`` reads an outcome family's variable."""
+        got = self._family_use.get(node)
+        if got is None:
+            got = type(node) is ir.FamilyVar or any(self.uses_family(c) for c in node.children())
+            self._family_use[node] = got
+        return got
+
+    def walk(self, root: ir.Node):
+        """:func:`~mdpdsl.ir.walk` that does not enter family constants (the kernel reads their values)."""
+        stack = [root]
+        while stack:
+            n = stack.pop()
+            yield n
+            if n not in self.constants:
+                stack.extend(reversed(n.children()))
 
     def _roots(self) -> list[ir.Node]:
         mir = self.mir
@@ -229,7 +369,7 @@ class _Plan:
         return roots
 
     def _register(self, root: ir.Node) -> None:
-        for node in ir.walk(root):
+        for node in self.walk(root):
             t = type(node)
             if t is ir.Lookup and node.table not in self.table_arg:
                 table = self.mir.tables[node.table]
@@ -324,6 +464,9 @@ def _interval(node: ir.Node, comps) -> Optional[tuple[int, int]]:
     if t is ir.Comp:
         c = comps[node.cid]
         return (c.lo, c.lo + c.size - 1) if c.kind in ("range", "enum") else None
+    if t is ir.FamilyVar:
+        values = [int(v) for v in node.values]
+        return (min(values), max(values)) if values else None
     if t is ir.If:
         a, b = _interval(node.then, comps), _interval(node.orelse, comps)
         return None if a is None or b is None else (min(a[0], b[0]), max(a[1], b[1]))
@@ -360,6 +503,8 @@ class _Emitter:
         self.pending = False  # a check was emitted since the last settle()
         self.checked = False  # any check was emitted for this state
         self.n_tmp = 0
+        self.family_vars: dict[ir.FamilyVar, str] = {}  # inside an outcome family's loops: its variables' names
+        self.member_sizes: list[int] = []  # ... and the members along each of its axes (loop ``fm<axis>``)
 
     # ---------------------------------------------------------------- text
     def w(self, text: str) -> None:
@@ -424,12 +569,17 @@ class _Emitter:
             return f"v{node.cid}"
         if t is ir.ActionIs:
             return "True" if self.action is not None and self.action in node.actions else "False"
+        if t is ir.FamilyVar:
+            got = self.family_vars.get(node)
+            if got is None:
+                raise Unsupported("an outcome family's variable outside its family")
+            return got
         key = self.key(node)
         for scope in reversed(self.scopes):
             got = scope.get(key)
             if got is not None:
                 return got
-        handler = _HANDLERS.get(t)
+        handler = _constant if node in self.plan.constants else _HANDLERS.get(t)
         if handler is None:
             raise Unsupported(f"IR node {t.__name__}")
         expr = handler(self, node)
@@ -438,11 +588,27 @@ class _Emitter:
         self.scopes[-1][key] = name
         return name
 
+    def member_index(self, axes) -> str:
+        """The position of the current family member in an array over the family axes ``axes`` (row-major)."""
+        terms, stride = [], 1
+        for a in sorted(axes, reverse=True):
+            terms.append(f"fm{a}" if stride == 1 else f"fm{a} * {stride}")
+            stride *= self.member_sizes[a]
+        return " + ".join(reversed(terms)) if terms else "0"
+
     def as_ty(self, expr: str, ty: ir.Ty) -> str:
         return f"float({expr})" if ty.kind == "real" else expr
 
     def faulty(self, node: ir.Node) -> bool:
         return self.plan.faults.faulty(node)
+
+
+def _constant(e: _Emitter, n: ir.Node) -> str:
+    """A family constant: its value at the current member, evaluated by numpy when generating."""
+    data, axes = e.plan.constants[n]
+    if not e.member_sizes:
+        raise Unsupported("an outcome family's constant outside its family")
+    return f"{data}[{e.member_index(axes)}]"
 
 
 def _cmp(e: _Emitter, n: ir.Cmp) -> str:
@@ -694,8 +860,9 @@ _HANDLERS = {
 # --------------------------------------------------------------------- the per-state body
 
 
-def _postorder(roots) -> list[ir.Node]:
-    """Every node of ``roots`` once, children before parents (iterative: IR trees can be deep)."""
+def _postorder(roots, leaves=()) -> list[ir.Node]:
+    """Every node of ``roots`` once, children before parents (iterative: IR trees can be deep), not
+    entering the nodes ``leaves``."""
     seen: set = set()
     out: list[ir.Node] = []
     for root in roots:
@@ -710,7 +877,8 @@ def _postorder(roots) -> list[ir.Node]:
             if node in seen:
                 continue
             stack.append((node, True))
-            stack.extend((c, False) for c in reversed(node.children()))
+            if node not in leaves:
+                stack.extend((c, False) for c in reversed(node.children()))
     return out
 
 
@@ -731,7 +899,7 @@ def _mode_roots(plan: _Plan, mode: str) -> list[ir.Node]:
     for a in plan.mir.actions:
         if a.guard is not None:
             roots.append(a.guard)
-        successors = mode != "count" or len(a.outcomes) > 1
+        successors = mode != "count" or ir.outcome_slots(a) > 1
         for o in a.outcomes:
             roots.append(o.prob)
             if successors:
@@ -745,12 +913,13 @@ def _hoist(e: _Emitter, mode: str) -> None:
     """Evaluate, once per state, the fault-free action-independent sub-expressions used more than once."""
     roots = _mode_roots(e.plan, mode)
     uses: dict = {}
+    plan = e.plan
     for root in roots:
-        for node in ir.walk(root):
+        for node in plan.walk(root):
             uses[node] = uses.get(node, 0) + 1
-    for node in _postorder(roots):
+    for node in _postorder(roots, plan.constants):
         if (uses[node] >= 2 and type(node) not in (ir.Lit, ir.Comp, ir.ActionIs) and not e.faulty(node)
-                and not e.plan.faults.uses_action(node)):
+                and not plan.faults.uses_action(node) and not plan.uses_family(node)):
             e.val(node)
 
 
@@ -785,7 +954,8 @@ def _common_updates(plan: _Plan) -> list[tuple[int, ir.Node]]:
         return []
     first = outcomes[0].updates
     return [(cid, node) for cid, node in first.items()
-            if all(o.updates.get(cid) == node for o in outcomes[1:]) and not plan.faults.faulty(node)]
+            if all(o.updates.get(cid) == node for o in outcomes[1:]) and not plan.faults.faulty(node)
+            and not plan.uses_family(node)]
 
 
 def _update_term(e: _Emitter, cid: int, node: ir.Node) -> tuple[str, str, str]:
@@ -897,41 +1067,97 @@ def _entry(e: _Emitter, mode: str, succ: str, prob: str, layer: Optional[str] = 
         e.w(f"acc += {prob} * V_in[np.uint64({succ})]")
 
 
-def _outcomes(e: _Emitter, action: ir.ActionIR, mode: str) -> None:
-    """An available action's outcomes: probabilities (checked), successors, entries in CSR order."""
+@contextmanager
+def _members(e: _Emitter, family: ir.OutcomeFamily) -> Iterator[str]:
+    """Loops over an outcome family's members in slot order (row-major over its variables): inside, its
+    variables have their member's values; yields the member's number within the family."""
+    assert not e.member_sizes, "outcome families do not nest"
+    sizes = [len(var.values) for var in family.vars]
+    for a, var in enumerate(family.vars):
+        e.open(f"for fm{a} in range({sizes[a]}):")
+        data = e.plan.family_data.get(var)
+        if data is not None:
+            e.w(f"fv{a} = {data}[fm{a}]")
+        else:  # a range of integers
+            e.w(f"fv{a} = fm{a} + {_literal(var.values[0], ir.INT)}")
+        e.family_vars[var] = f"fv{a}"
+    e.member_sizes = sizes
+    try:
+        yield e.member_index(range(len(sizes)))
+    finally:
+        e.close(len(sizes))
+        e.family_vars = {}
+        e.member_sizes = []
+
+
+def _sum_tolerance(action: ir.ActionIR) -> float:
+    """How far from 1 the kernel lets an action's probabilities add up before it flags the state (E401).
+
+    Plain outcomes are added in numpy's order; a family's members numpy adds as one array reduction (pairwise,
+    or a multiple of a sum), which rounds otherwise than adding them one by one.  Both sums are within
+    ``(n - 1) * eps`` of the exact one for ``n`` terms in [0, 1] adding up to about 1, so narrowing the
+    tolerance by that much twice over flags every state numpy rejects (and, rarely, one it accepts: numpy
+    then gives the rows)."""
+    if all(o.family is None for o in action.outcomes):
+        return PROB_TOLERANCE
+    return PROB_TOLERANCE - 4.0 * (ir.outcome_slots(action) + 2) * 2.0**-52
+
+
+def _each_outcome(e: _Emitter, action: ir.ActionIR, body, preamble=()) -> None:
+    """An available action's outcome probabilities in slot order, checked as the numpy evaluator checks them:
+    each in [0, 1] (E402), their sum 1 (E401); ``body(outcome, prob, slot)`` emits what an outcome of positive
+    probability does (``slot``: an expression of its outcome slot; an outcome family's members take one each).
+    ``preamble``: statements after the sum is started."""
     outs = action.outcomes
-    multi = len(outs) > 1
-    successors = mode != "count" or multi
-    check_sum = not (len(outs) <= 1 and all(isinstance(o.prob, ir.Lit) for o in outs))
+    check_sum = not (ir.outcome_slots(action) <= 1 and all(isinstance(o.prob, ir.Lit) for o in outs))
     if check_sum:
         e.w("tot = 0.0")
-    if multi and successors:
-        e.w("n = 0")
-    if mode in ("backup", "sweep"):
-        e.w("acc = 0.0")
+    for line in preamble:
+        e.w(line)
+    slot = 0
     for o in outs:
-        prob = e.tmp()
-        e.w(f"{prob} = {e.as_ty(e.val(o.prob), ir.REAL)}")
-        if not isinstance(o.prob, ir.Lit):
-            e.fail_if(f"({prob} < 0.0) | ({prob} > 1.0) | ({prob} != {prob})")  # E402
-        if check_sum:
-            e.w(f"tot = tot + {prob}")
-        if isinstance(o.prob, ir.Lit) and not float(o.prob.value) > 0:
-            continue  # never a transition
-        header = "if True:" if isinstance(o.prob, ir.Lit) else f"if {prob} > 0.0:"
-        with e.block(header):
-            if not successors:
-                e.w("cnt += 1")
-                continue
-            succ, layer = _successor(e, o)
-            if multi:
-                e.w(f"sb[n] = {succ}")
-                e.w(f"pb[n] = {prob}")
-                e.w("n += 1")
-            else:
-                _entry(e, mode, succ, prob, layer)
+        if o.family is None:
+            _one_outcome(e, o, str(slot), check_sum, body)
+        else:
+            with _members(e, o.family) as member:
+                _one_outcome(e, o, f"{slot} + {member}" if slot else member, check_sum, body)
+        slot += o.count
     if check_sum:
-        e.fail_if(f"abs(tot - 1.0) > {PROB_TOLERANCE!r}")  # E401
+        e.fail_if(f"abs(tot - 1.0) > {_sum_tolerance(action)!r}")  # E401
+
+
+def _one_outcome(e: _Emitter, o: ir.OutcomeIR, slot: str, check_sum: bool, body) -> None:
+    prob = e.tmp()
+    e.w(f"{prob} = {e.as_ty(e.val(o.prob), ir.REAL)}")
+    if not isinstance(o.prob, ir.Lit) and not e.plan.valid_probability(o.prob):
+        e.fail_if(f"({prob} < 0.0) | ({prob} > 1.0) | ({prob} != {prob})")  # E402
+    if check_sum:
+        e.w(f"tot = tot + {prob}")
+    if isinstance(o.prob, ir.Lit) and not float(o.prob.value) > 0:
+        return  # never a transition
+    with e.block("if True:" if isinstance(o.prob, ir.Lit) else f"if {prob} > 0.0:"):
+        body(o, prob, slot)
+
+
+def _outcomes(e: _Emitter, action: ir.ActionIR, mode: str) -> None:
+    """An available action's outcomes: probabilities (checked), successors, entries in CSR order."""
+    multi = ir.outcome_slots(action) > 1
+    successors = mode != "count" or multi
+
+    def body(o, prob, _slot):
+        if not successors:
+            e.w("cnt += 1")
+            return
+        succ, layer = _successor(e, o)
+        if multi:
+            e.w(f"sb[n] = {succ}")
+            e.w(f"pb[n] = {prob}")
+            e.w("n += 1")
+        else:
+            _entry(e, mode, succ, prob, layer)
+
+    preamble = (["n = 0"] if multi and successors else []) + (["acc = 0.0"] if mode in ("backup", "sweep") else [])
+    _each_outcome(e, action, body, preamble)
     if multi and successors:
         e.w("m = _canon(sb, pb, n)")
         if mode == "count":
@@ -1017,7 +1243,7 @@ def _state_body(plan: _Plan, mode: str) -> list[str]:
     e.w("f = False")
     _terminal(e, mode)
     _hoist(e, mode)
-    if mode != "count" or any(len(a.outcomes) > 1 for a in plan.mir.actions):
+    if mode != "count" or any(ir.outcome_slots(a) > 1 for a in plan.mir.actions):
         _shared_delta(e)
     e.w("anyav = False")
     if mode in ("backup", "sweep"):
@@ -1094,7 +1320,7 @@ def _function(plan: _Plan, mode: str) -> str:
     n0 = int(plan.comps[inner].size)
     lines = ["@njit(**_JIT)", f"def {mode}(lo, hi, {data}{args}):"]
     body = [pre] if pre else []
-    if any(len(a.outcomes) > 1 for a in plan.mir.actions):
+    if any(ir.outcome_slots(a) > 1 for a in plan.mir.actions):
         body += [f"sb = np.empty({plan.O}, np.int64)", f"pb = np.empty({plan.O}, np.float64)"]
     body += _decode(plan)
     body += ["code = lo", "while code < hi:", f"    first = code % {n0}", "    row = code - first",
@@ -1225,34 +1451,23 @@ def _step_deltas(e: _Emitter, updates) -> tuple[dict, Optional[str], bool]:
 
 
 def _step_outcomes(e: _Emitter, action: ir.ActionIR, numberings, shared: dict) -> None:
-    """An available action's outcomes, one slot each in declaration order and not merged, as the numpy
-    evaluator's ``(n, A, O)`` arrays hold them (``probs`` stays 0 where an outcome cannot happen); each
-    successor as its number in every numbering (``nums[i, a, slot, k]``)."""
-    aid, outs = action.aid, action.outcomes
+    """An available action's outcomes, one slot each in declaration order (an outcome family's members in
+    theirs) and not merged, as the numpy evaluator's ``(n, A, O)`` arrays hold them (``probs`` stays 0 where
+    an outcome cannot happen); each successor as its number in every numbering (``nums[i, a, slot, k]``)."""
+    aid = action.aid
     clock = e.plan.mir.clock
-    check_sum = not (len(outs) <= 1 and all(isinstance(o.prob, ir.Lit) for o in outs))
-    if check_sum:
-        e.w("tot = 0.0")
-    for j, o in enumerate(outs):
-        prob = e.tmp()
-        e.w(f"{prob} = {e.as_ty(e.val(o.prob), ir.REAL)}")
-        if not isinstance(o.prob, ir.Lit):
-            e.fail_if(f"({prob} < 0.0) | ({prob} > 1.0) | ({prob} != {prob})")  # E402
-        if check_sum:
-            e.w(f"tot = tot + {prob}")
-        if isinstance(o.prob, ir.Lit) and not float(o.prob.value) > 0:
-            continue  # never a transition
-        with e.block("if True:" if isinstance(o.prob, ir.Lit) else f"if {prob} > 0.0:"):
-            own, new_clock, has_clock = _step_deltas(e, [(c, n) for c, n in o.updates.items() if c not in shared])
-            if clock is not None and clock.cid not in shared:
-                _clock_check(e, new_clock if has_clock else None)
-            deltas = {**shared, **own}
-            for k, strides in enumerate(numberings):
-                terms = [f"{name} * {int(strides[cid])}" for cid, name in deltas.items() if int(strides[cid])]
-                e.w(f"nums[i, {aid}, {j}, {k}] = " + " + ".join([f"b{k}"] + terms))
-            e.w(f"probs[i, {aid}, {j}] = {prob}")
-    if check_sum:
-        e.fail_if(f"abs(tot - 1.0) > {PROB_TOLERANCE!r}")  # E401
+
+    def body(o, prob, slot):
+        own, new_clock, has_clock = _step_deltas(e, [(c, n) for c, n in o.updates.items() if c not in shared])
+        if clock is not None and clock.cid not in shared:
+            _clock_check(e, new_clock if has_clock else None)
+        deltas = {**shared, **own}
+        for k, strides in enumerate(numberings):
+            terms = [f"{name} * {int(strides[cid])}" for cid, name in deltas.items() if int(strides[cid])]
+            e.w(f"nums[i, {aid}, {slot}, {k}] = " + " + ".join([f"b{k}"] + terms))
+        e.w(f"probs[i, {aid}, {slot}] = {prob}")
+
+    _each_outcome(e, action, body)
 
 
 def _step_body(plan: _Plan, goals, numberings) -> list[str]:

@@ -28,10 +28,9 @@ CASES = [
     (EXAMPLES / "rover_targets.mdp", {"TARGETS": 5, "T": 8}),
     (EXAMPLES / "rover_visit.mdp", {}),
 ] + [(p, {}) for p in sorted(MISSIONS.glob("*.mdp"))]
-#: Missions whose flat step the generator declines (then the numpy evaluator builds it with either setting).
-#: Missions the generator declines, and why: numpy's array power rounds otherwise than libm's pow; the
-#: generated kernels do not write outcome families yet (the numpy evaluator builds their flat step).
-DECLINED = {"heli_scout": "a real power", "dust_rover": "family"}
+#: Missions whose flat step the generator declines (then the numpy evaluator builds it with either setting),
+#: and why: numpy's array power rounds otherwise than libm's pow.
+DECLINED = {"heli_scout": "a real power"}
 IDS = [f"{p.stem}-{'-'.join(f'{k}{v}' for k, v in q.items()) or 'defaults'}" for p, q in CASES]
 
 
@@ -104,7 +103,14 @@ PROBABILITY = test_bilevel.INDEPENDENT.replace(
     "action wait : (if t == 3 then 1.5 else 0.5) : t' = t + 1 | (if t == 3 then -0.5 else 0.5) : t' = t + 1")
 
 
-@pytest.mark.parametrize("text,code", [(DIVIDES, "E405"), (PROBABILITY, "E402")], ids=["divides", "probability"])
+#: Outcome families' members whose probabilities do not sum to 1 at one state.
+FAMILY_SUM = test_bilevel.INDEPENDENT.replace(
+    "action wait : t' = t + 1",
+    "action wait : for r in 1..2: (if t == 3 then 0.4 else 0.5) : t' = min(t + r, T + 1)")
+
+
+@pytest.mark.parametrize("text,code", [(DIVIDES, "E405"), (PROBABILITY, "E402"), (FAMILY_SUM, "E401")],
+                         ids=["divides", "probability", "family sum"])
 def test_model_errors_are_the_numpy_evaluators(text, code, monkeypatch):
     got = []
     for kernels in ("always", "never"):
@@ -114,6 +120,25 @@ def test_model_errors_are_the_numpy_evaluators(text, code, monkeypatch):
         assert d.code == code
         got.append((d.code, d.message, d.example_state, d.span))
     assert got[0] == got[1]
+
+
+#: Outcome families mixed with plain outcomes, members colliding on a successor (at the last clock value), a
+#: target's own action with a family.
+FAMILIES = test_bilevel.INDEPENDENT.replace(
+    "action wait : t' = t + 1",
+    "action wait : 0.5 : t' = t + 1 | for r in 1..2: 0.25 : t' = min(t + 1 + r, T + 1)").replace(
+    "action collect[k in targets] when not done[k] : done[k]' = true, t' = t + 1",
+    "action collect[k in targets] when not done[k] : for r in 0..1: (if r == 0 then 0.75 else 0.25) : "
+    "done[k]' = r == 0, t' = min(t + 1 + r, T + 1)")
+
+
+def test_families_in_the_flat_step_are_the_numpy_evaluators(monkeypatch):
+    from mdpdsl.bilevel.exact import _FlatStepBuild  # noqa: PLC2701
+
+    ir = mdpdsl.check(FAMILIES)
+    monkeypatch.setenv("MDPDSL_KERNELS", "always")
+    assert _FlatStepBuild(derive(ir, engine="numba")).generated_kernel() is not None
+    assert_same_step(step_of(ir, "always", monkeypatch), step_of(ir, "never", monkeypatch))
 
 
 def test_chunks_the_kernel_flags_but_numpy_accepts_keep_their_rows(monkeypatch):
