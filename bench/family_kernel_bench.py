@@ -3,10 +3,12 @@
     python bench/family_kernel_bench.py [--repeat 3] [--against DIR]
 
 Fresh processes (``mdpdsl solve ... --json``): the flat model with the default backend (matrix-free, on the
-generated kernels where the generator translates the model), with ``--backend backward`` (the assembled
-matrix), and the bi-level split on the numba engine (``MDPDSL_BILEVEL_ENGINE=numba solve --bilevel``,
-whose flat step is the generated step kernel).  Prints the median ``solve_seconds`` and whole
-process ``wall_seconds`` of ``--repeat`` runs and the value at the initial distribution.
+generated kernels where the generator translates the model), with ``--backend backward`` (backward
+induction streamed over clock layers, each evaluated by the numpy evaluator), and the bi-level split on the
+numba engine (``MDPDSL_BILEVEL_ENGINE=numba solve --bilevel``, whose flat step is the generated step kernel).
+Prints the median ``solve_seconds`` and whole process ``wall_seconds`` of ``--repeat`` runs and the value at
+the initial distribution; then the bi-level flat step alone (``flat_step``, warm, the median of five calls in
+one fresh process per run).
 
 ``--against DIR``: a checkout of another commit (``git archive <commit> | tar -x -C DIR``), run with the same
 interpreter from that directory, alternately with this tree's runs (the same minutes, the same load), and the
@@ -50,6 +52,31 @@ def run(tree: Path, args, env_extra) -> dict:
     return data
 
 
+#: The bi-level flat step alone (the generated step kernel on the numba engine), warm, in one process.
+FLAT_STEP = """
+import statistics, sys, time
+import mdpdsl
+from mdpdsl.bilevel import derive
+from mdpdsl.bilevel.exact import flat_step
+ir = mdpdsl.check_file(sys.argv[1])
+flat_step(derive(ir, engine="numba"))  # loads (or compiles) the kernels
+times = []
+for _ in range(5):
+    bl = derive(ir, engine="numba")
+    t0 = time.perf_counter()
+    flat_step(bl)
+    times.append(time.perf_counter() - t0)
+print(statistics.median(times))
+"""
+
+
+def flat_step_seconds(tree: Path) -> float:
+    """The median of five warm :func:`~mdpdsl.bilevel.exact.flat_step` calls in a fresh process of ``tree``."""
+    out = subprocess.run([sys.executable, "-c", FLAT_STEP, str(MODEL)], capture_output=True, text=True, cwd=tree,
+                         timeout=3600, check=True)
+    return float(out.stdout.split()[-1])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=3)
@@ -76,6 +103,16 @@ def main() -> None:
             (s1, w1), (s0, w0) = med["this"], med["against"]
             line.append(f"this / against: solve {s1 / s0:.3f}x, wall {w1 / w0:.3f}x")
         print(" ".join(line))
+    got = {label: [] for label in trees}
+    for _ in range(args.repeat):
+        for label, tree in trees.items():
+            got[label].append(flat_step_seconds(tree))
+    med = {label: statistics.median(v) for label, v in got.items()}
+    line = "bi-level flat step (warm, in one process, median of 5): " + "; ".join(
+        f"{label} {m:.4f} s" for label, m in med.items())
+    if "against" in med:
+        line += f"; this / against {med['this'] / med['against']:.3f}x"
+    print(line)
     print(f"# done ({load_note()})")
 
 
