@@ -301,6 +301,8 @@ class _Plan:
         self.data_names: list[str] = []
         self.table_arg: dict[str, str] = {}
         self.keys_arg: dict[ir.Node, str] = {}
+        self.powers: dict[ir.Node, tuple] = {}  # constant ^ integer: its table, lowest exponent, size
+        self._power_data: dict = {}  # (base, lowest exponent, size) -> the same, one table each
         if any(low.reward_total_can_overflow(aid) for aid in range(self.A)):
             # numpy reports a reward total beyond the 64-bit reals (E407); the kernels do not check sums.
             raise Unsupported("reward totals the static bounds cannot keep finite")
@@ -382,12 +384,44 @@ class _Plan:
                 self.table_arg[node.table] = self._add(arr)
             elif t is ir.InValues and node not in self.keys_arg and _keyed(node):
                 self.keys_arg[node] = self._add(_member_keys(node)[0])
+            elif t is ir.Bin and node.op == "^" and node.ty.kind == "real" and node not in self.powers:
+                table = _power_table(node, self.low)
+                if table is not None:
+                    key = (float(node.left.value), table[1], table[0].size)
+                    if key not in self._power_data:
+                        self._power_data[key] = (self._add(table[0]), table[1], table[0].size)
+                    self.powers[node] = self._power_data[key]
 
     def _add(self, arr: np.ndarray) -> str:
         name = f"data{len(self.data)}"
         self.data.append(arr)
         self.data_names.append(name)
         return name
+
+
+#: A real power of a constant base is a table when its integer exponent takes at most this many values.
+_POWER_TABLE = 1 << 16
+
+
+def _power_table(node: ir.Bin, low) -> Optional[tuple[np.ndarray, int]]:
+    """``base ^ k`` for a constant real base and every integer ``k`` the exponent can take (static bounds),
+    computed as the numpy evaluator computes it: numpy's power of a 0-d base and an array of exponents is
+    its vectorised routine, which rounds otherwise than libm's ``pow`` (0.8 ^ 2 is 0.64 there,
+    0.6400000000000001 from ``pow``).  ``None`` where there is no such table (or 0 may meet a negative
+    exponent: E405)."""
+    base, exp = node.left, node.right
+    bounds = getattr(low, "bounds", None)
+    if type(base) is not ir.Lit or base.ty.kind not in ("int", "real") or exp.ty.kind != "int" or bounds is None:
+        return None
+    got = bounds.of(exp)
+    if got is None:
+        return None
+    lo, hi = int(got[0]), int(got[1])
+    if hi - lo + 1 > _POWER_TABLE or (float(base.value) == 0.0 and lo < 0):
+        return None
+    with np.errstate(all="ignore"):
+        table = np.power(np.asarray(base.value, dtype=np.float64), np.arange(lo, hi + 1, dtype=np.int64))
+    return np.ascontiguousarray(table, dtype=np.float64), lo
 
 
 def _keyed(node: ir.InValues) -> bool:
@@ -649,6 +683,11 @@ def _un(e: _Emitter, n: ir.Un) -> str:
 
 
 def _bin(e: _Emitter, n: ir.Bin) -> str:
+    power = e.plan.powers.get(n)
+    if power is not None:  # a constant to an integer power: numpy's value from its table (see _power_table)
+        data, lo, size = power
+        k = e.val(n.right)  # within the static bounds; clamped all the same, a flagged state reads inside
+        return f"{data}[min(max({k} - ({lo}), 0), {size - 1})]"
     return _arith(e, n.op, e.val(n.left), e.val(n.right), n.left.ty, n.right.ty, n.ty)
 
 

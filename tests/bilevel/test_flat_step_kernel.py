@@ -29,8 +29,8 @@ CASES = [
     (EXAMPLES / "rover_visit.mdp", {}),
 ] + [(p, {}) for p in sorted(MISSIONS.glob("*.mdp"))]
 #: Missions whose flat step the generator declines (then the numpy evaluator builds it with either setting),
-#: and why: numpy's array power rounds otherwise than libm's pow.
-DECLINED = {"heli_scout": "a real power"}
+#: and why (none: heli_scout's real powers of a constant are numpy's tables).
+DECLINED: dict = {}
 IDS = [f"{p.stem}-{'-'.join(f'{k}{v}' for k, v in q.items()) or 'defaults'}" for p, q in CASES]
 
 

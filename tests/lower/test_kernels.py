@@ -126,6 +126,29 @@ def test_golden_model_errors_are_reported_identically(name):
         assert texts[0] == texts[1]
 
 
+#: A constant to a state's integer power: numpy's vectorised power rounds 0.8 ^ 2 to 0.64, libm's pow (and
+#: numba's ``**``) to 0.6400000000000001; the kernels read numpy's values from a table.
+POWERS = """mdp powers
+discount 0.9
+state x : 0..5 init 0
+state y : 0..3 init 0
+formula flip(n) = (1 - 0.8 ^ n) / 2
+action go : flip(x) : x' = min(x + 1, 5) | 1 - flip(x) : y' = min(y + 1, 3)
+action back : 0.5 : x' = max(x - y, 0) | 0.5 : skip
+reward r : 0.9 ^ (x - y) - 1.5 ^ y
+"""
+
+
+def test_real_powers_of_a_constant_are_numpys(monkeypatch):
+    mir = mdpdsl.check(POWERS)
+    assert jit.declined(Lowering(mir)) is None
+    assert not isinstance(assert_same_outcome(mir), MdpdslError)
+    ref = solve(compile_ir(mir, kernels="never"), "vi", tol=1e-13)
+    monkeypatch.setenv("MDPDSL_KERNELS", "always")
+    pol = solve(mir, "matrixfree", tol=1e-13)
+    assert np.array_equal(np.asarray(pol.values), ref.values)
+
+
 # ---------------------------------------------------------------- matrix-free solves
 
 
