@@ -12,7 +12,9 @@ successors and rewards on the fly while backing it up:
 - without one, *value iteration*: Jacobi sweeps over all states, each state's
   transitions recomputed every sweep, stopped by the rule of ``vi`` (the
   a-priori bound ``gamma / (1 - gamma) * max|V_k - V_{k-1}|`` at most ``tol``,
-  default ``1e-8``).
+  default ``1e-8``) — except for models with outcome families, whose many
+  outcomes per state would be evaluated again every sweep: those build the
+  matrix once (with the kernels) and run ``vi`` on it.
 
 Successors are summed in CSR order (sorted, equal successors merged) with the
 arithmetic of the CSR kernels, so the values and actions are those of
@@ -28,7 +30,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -308,6 +310,10 @@ def _value_iteration(low, opts: SolveOptions, name: str) -> Policy:
     max_iter = 100_000 if opts.max_iter is None else opts.max_iter
     kern = _kernels(low)
     init = None
+    if kern is not None and any(o.family is not None for a in low.ir.actions for o in a.outcomes):
+        # An outcome family is many outcomes per state, which every sweep would evaluate and merge again
+        # (jack_car_rental: 441 per action, ~0.3 s a sweep): the matrix, built once by the kernels, is cheaper.
+        return _compiled(low, opts, name, kernels=None)
     if kern is not None:
         sweep = _kernel_sweeper(low, kern)
     else:
@@ -349,10 +355,11 @@ def _value_iteration(low, opts: SolveOptions, name: str) -> Policy:
                   init_defaults=low.codec.constant_digits(init), info={"matrix_free": True, "kernels": kern is not None})
 
 
-def _compiled(low, opts: SolveOptions, name: str) -> Policy:
+def _compiled(low, opts: SolveOptions, name: str, kernels: Optional[str] = "never") -> Policy:
+    """The CSR algorithm on the compiled model (built by the numpy evaluator, or as ``kernels`` says)."""
     from ..lower import compile_ir
 
-    return MatrixFree().solve_model(compile_ir(low.ir, max_states=None, kernels="never"), opts)
+    return MatrixFree().solve_model(compile_ir(low.ir, max_states=None, kernels=kernels), opts)
 
 
 def _kernel_sweeper(low, kern) -> Callable:

@@ -148,7 +148,10 @@ def test_matrixfree_on_families_is_bitwise_backward_or_vi(text, monkeypatch):
     for kernels in ("never", "always"):
         monkeypatch.setenv("MDPDSL_KERNELS", kernels)
         pol = solve(mir, "matrixfree", tol=1e-13)
-        assert pol.info["kernels"] == (kernels == "always")
+        if clocked:
+            assert pol.info["kernels"] == (kernels == "always")
+        elif kernels == "always":
+            assert pol.info["matrices"]  # a family's outcomes: the matrix, built by the kernels, not sweeps
         assert np.array_equal(np.asarray(pol.values), ref.values), kernels
         assert np.array_equal(pol.actions, ref.actions), kernels
 
