@@ -14,7 +14,8 @@ successors and rewards on the fly while backing it up:
   a-priori bound ``gamma / (1 - gamma) * max|V_k - V_{k-1}|`` at most ``tol``,
   default ``1e-8``) — except for models with outcome families, whose many
   outcomes per state would be evaluated again every sweep: those build the
-  matrix once (with the kernels) and run ``vi`` on it.
+  matrix once (with the kernels) and run ``vi`` on it, while it takes at most
+  :data:`FAMILY_MATRIX_MAX_BYTES`.
 
 Successors are summed in CSR order (sorted, equal successors merged) with the
 arithmetic of the CSR kernels, so the values and actions are those of
@@ -310,9 +311,7 @@ def _value_iteration(low, opts: SolveOptions, name: str) -> Policy:
     max_iter = 100_000 if opts.max_iter is None else opts.max_iter
     kern = _kernels(low)
     init = None
-    if kern is not None and any(o.family is not None for a in low.ir.actions for o in a.outcomes):
-        # An outcome family is many outcomes per state, which every sweep would evaluate and merge again
-        # (jack_car_rental: 441 per action, ~0.3 s a sweep): the matrix, built once by the kernels, is cheaper.
+    if kern is not None and _families_cheaper_as_matrix(low):
         return _compiled(low, opts, name, kernels=None)
     if kern is not None:
         sweep = _kernel_sweeper(low, kern)
@@ -353,6 +352,22 @@ def _value_iteration(low, opts: SolveOptions, name: str) -> Policy:
                   codec=low.codec, action_names=[a.name for a in mir.actions], discount=gamma, model_name=mir.name,
                   init_index=init, init_prob=np.full(init.size, 1.0 / init.size),
                   init_defaults=low.codec.constant_digits(init), info={"matrix_free": True, "kernels": kern is not None})
+
+
+#: Largest matrix (its transitions' bytes, ~16 per outcome slot) a model with outcome families is solved on
+#: instead of matrix-free: above it the backend keeps its promise not to build P (and the memory estimate,
+#: which counts only values for this backend, stays true).
+FAMILY_MATRIX_MAX_BYTES = 256 << 20
+
+
+def _families_cheaper_as_matrix(low) -> bool:
+    """An outcome family is many outcomes per state, which every sweep would evaluate and merge again
+    (jack_car_rental: 441 per action, ~0.3 s a sweep): a small enough matrix, built once by the kernels,
+    is cheaper."""
+    if not any(o.family is not None for a in low.ir.actions for o in a.outcomes):
+        return False
+    slots = float(low.n_codes) * max(low.n_actions, 1) * max(low.max_outcomes, 1)
+    return slots * 16 <= FAMILY_MATRIX_MAX_BYTES
 
 
 def _compiled(low, opts: SolveOptions, name: str, kernels: Optional[str] = "never") -> Policy:

@@ -156,6 +156,23 @@ def test_matrixfree_on_families_is_bitwise_backward_or_vi(text, monkeypatch):
         assert np.array_equal(pol.actions, ref.actions), kernels
 
 
+def test_a_family_model_over_the_matrix_cap_stays_matrix_free(monkeypatch):
+    """Above ``FAMILY_MATRIX_MAX_BYTES`` a family model is swept without building P (the backend's memory
+    estimate counts only its values), with the same values and actions as below it."""
+    from mdpdsl.solvers import matrixfree
+
+    mir = check(HEAD + MODELS["nested"])
+    monkeypatch.setenv("MDPDSL_KERNELS", "always")
+    on_matrix = solve(mir, "matrixfree", tol=1e-13)
+    monkeypatch.setattr(matrixfree, "FAMILY_MATRIX_MAX_BYTES", 0)
+    swept = solve(mir, "matrixfree", tol=1e-13)
+    assert on_matrix.info.get("matrices") and swept.info.get("matrix_free") and swept.info["kernels"]
+    ref = solve(compile_ir(mir, kernels="never"), "vi", tol=1e-13)
+    for pol in (on_matrix, swept):
+        assert np.array_equal(np.asarray(pol.values), ref.values)
+        assert np.array_equal(pol.actions, ref.actions)
+
+
 def test_the_clocked_family_model_builds_identically():
     assert not isinstance(assert_same_outcome(check(CLOCKED)), MdpdslError)
 
