@@ -138,6 +138,7 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
         Part name -> bytes; the estimate is their sum (with the numba engine, one part is the largest
         phase's).
     """
+    from .engines import choose_engine
     from .exact import DENSE_BYTES_PER_KEY, dense_table, pairs_affordable
 
     m = dec.ir
@@ -154,8 +155,6 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     chunk = max(1.0, _BLOCK_ROWS / max(1.0, A * O * V))
     n_keys = nZ * float(np.prod(ys, dtype=np.float64))
     dense = dense_table(n_keys)
-    from .engines import choose_engine
-
     numpy_engine = choose_engine(engine, int(n_keys), dense) == "numpy"
     per_row = A * O * _NUMPY_SLOT_BYTES + _NUMPY_ROW_BYTES if numpy_engine else A * O * _BLOCK_BYTES
     fill = min(nZ, chunk) * V * (per_row + A * K * 8) + nZ * A * 8
