@@ -1414,34 +1414,6 @@ def low_solve_exits(F, t, Y, allowed, H, reach, gamma, V, pol):
                 V[l, m] = bv[m] if pol[l, m] >= 0 else 0.0
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _pay_term(val, r_first, avail, V, a, j, is_obst, owner, ysize, r0, z, rr):
-    """One reward term's values ``val[r]`` for flat action ``a`` at the representative states ``r = r_first ..
-    r_first + V - 1`` (digits ``v = r - r_first``) of telemetry state ``z``: an obstacle term's (``is_obst``)
-    read where the action is first available, into ``r0[z, a]``; target ``j``'s into ``rr[j, v]`` where it is
-    available.  Returns the first row where a target's own action pays another target, or -1."""
-    if is_obst:
-        for v in range(V):
-            if avail[r_first + v, a]:
-                r0[z, a] += val[r_first + v]
-                break
-        return -1
-    bad = -1
-    for v in range(V):
-        r = r_first + v
-        if not avail[r, a]:
-            continue
-        x = val[r]
-        if x == 0.0:
-            continue
-        if owner[a] >= 0 and owner[a] != j:
-            if v < ysize[j] and bad < 0:
-                bad = r
-            continue
-        rr[j, v] += x
-    return bad
-
-
 @njit(cache=True, nogil=True)
 def add_term(val, avail, V, a, j, is_obst, owner, ysize, r0, z0, rr):
     """Add one reward term's values ``val`` (per representative state ``zi * V + v``) for flat action ``a``:
@@ -1450,9 +1422,24 @@ def add_term(val, avail, V, a, j, is_obst, owner, ysize, r0, z0, rr):
     n = val.size // V
     bad = -1
     for zi in range(n):
-        got = _pay_term(val, zi * V, avail, V, a, j, is_obst, owner, ysize, r0, z0 + zi, rr[zi, a])
-        if got >= 0 and bad < 0:
-            bad = got
+        if is_obst:
+            for v in range(V):
+                if avail[zi * V + v, a]:
+                    r0[z0 + zi, a] += val[zi * V + v]
+                    break
+            continue
+        for v in range(V):
+            r = zi * V + v
+            if not avail[r, a]:
+                continue
+            x = val[r]
+            if x == 0.0:
+                continue
+            if owner[a] >= 0 and owner[a] != j:
+                if v < ysize[j] and bad < 0:
+                    bad = r
+                continue
+            rr[zi, a, j, v] += x
     return bad
 
 
@@ -1528,9 +1515,24 @@ def fill_chunk(nums, prob, mask, parts, target, obst, applies, V, z0, owner, ysi
                 j = target[ti]
                 if (j < 0 and not obst[ti]) or not applies[ti, a]:
                     continue
-                r = _pay_term(parts[ti, a], zi * V, mask, V, a, j, obst[ti], owner, ysize, r0, z, rr)
-                if r >= 0 and _before(ti, a, r, bt, ba, brow):  # the row's first is the earliest it can give
-                    bt, ba, brow = ti, a, r
+                if obst[ti]:
+                    for v in range(V):
+                        if mask[zi * V + v, a]:
+                            r0[z, a] += parts[ti, a, zi * V + v]
+                            break
+                    continue
+                for v in range(V):
+                    r = zi * V + v
+                    if not mask[r, a]:
+                        continue
+                    x = parts[ti, a, r]
+                    if x == 0.0:
+                        continue
+                    if owner[a] >= 0 and owner[a] != j:
+                        if v < ysize[j] and _before(ti, a, r, bt, ba, brow):
+                            bt, ba, brow = ti, a, r
+                        continue
+                    rr[j, v] += x
             p = False
             t = False
             for j in range(K):
