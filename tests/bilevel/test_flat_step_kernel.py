@@ -83,14 +83,23 @@ def test_the_numpy_engine_and_small_splits_keep_the_numpy_evaluator(monkeypatch)
 @pytest.mark.parametrize("text,what", [(test_engine_low.CHANGES, "changes the tracking of target 'b'"),
                                        (test_engine_low.PAYS, "pays a reward of target 'b'")], ids=["changes", "pays"])
 def test_E701_is_the_same_from_the_generated_kernel(text, what, monkeypatch):
+    kernel, numpy = _errors_both_ways(text, monkeypatch)
+    assert kernel.code == "E701" and what in kernel.message
+    assert _said(kernel) == _said(numpy)
+
+
+def _errors_both_ways(text: str, monkeypatch) -> list:
+    """The first diagnostic of the flat step of ``text`` with the generated kernel, then with numpy."""
     got = []
     for kernels in ("always", "never"):
         with pytest.raises(MdpdslError) as e:
             step_of(mdpdsl.check(text), kernels, monkeypatch)
-        d = e.value.diagnostics[0]
-        assert d.code == "E701" and what in d.message
-        got.append((d.message, d.example_state, d.span))
-    assert got[0] == got[1]
+        got.append(e.value.diagnostics[0])
+    return got
+
+
+def _said(d) -> tuple:
+    return d.code, d.message, d.example_state, d.span
 
 
 #: A reward that divides by zero at t = 4: a model error the flat step meets.
@@ -112,14 +121,9 @@ FAMILY_SUM = test_bilevel.INDEPENDENT.replace(
 @pytest.mark.parametrize("text,code", [(DIVIDES, "E405"), (PROBABILITY, "E402"), (FAMILY_SUM, "E401")],
                          ids=["divides", "probability", "family sum"])
 def test_model_errors_are_the_numpy_evaluators(text, code, monkeypatch):
-    got = []
-    for kernels in ("always", "never"):
-        with pytest.raises(MdpdslError) as e:
-            step_of(mdpdsl.check(text), kernels, monkeypatch)
-        d = e.value.diagnostics[0]
-        assert d.code == code
-        got.append((d.code, d.message, d.example_state, d.span))
-    assert got[0] == got[1]
+    kernel, numpy = _errors_both_ways(text, monkeypatch)
+    assert kernel.code == code
+    assert _said(kernel) == _said(numpy)
 
 
 #: Outcome families mixed with plain outcomes, members colliding on a successor (at the last clock value), a
