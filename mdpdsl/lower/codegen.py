@@ -1423,18 +1423,8 @@ def _member(keys, key):
 
 
 @njit(**_JIT)
-def _canon(sb, pb, n):
-    # Stable sort by successor, then merge equal successors right to left (canonical_outcomes).
-    for k in range(1, n):
-        s = sb[k]
-        p = pb[k]
-        j = k - 1
-        while j >= 0 and sb[j] > s:
-            sb[j + 1] = sb[j]
-            pb[j + 1] = pb[j]
-            j -= 1
-        sb[j + 1] = s
-        pb[j + 1] = p
+def _merge_runs(sb, pb, n):
+    # sb[:n] sorted: merge equal successors, summing right to left (canonical_outcomes).
     m = 0
     k = 0
     while k < n:
@@ -1449,6 +1439,22 @@ def _canon(sb, pb, n):
         m += 1
         k = last + 1
     return m
+
+
+@njit(**_JIT)
+def _canon(sb, pb, n):
+    # Stable sort by successor, then merge equal successors.
+    for k in range(1, n):
+        s = sb[k]
+        p = pb[k]
+        j = k - 1
+        while j >= 0 and sb[j] > s:
+            sb[j + 1] = sb[j]
+            pb[j + 1] = pb[j]
+            j -= 1
+        sb[j + 1] = s
+        pb[j + 1] = p
+    return _merge_runs(sb, pb, n)
 '''
 
 
@@ -1462,22 +1468,9 @@ _CANON_SORTED = '''
 def _canon_sorted(sb, pb, n):
     # _canon with a stable merge sort: the same order, so the same merged sums.
     order = np.argsort(sb[:n], kind="mergesort")
-    ss = sb[:n][order]
-    ps = pb[:n][order]
-    m = 0
-    k = 0
-    while k < n:
-        last = k
-        while last + 1 < n and ss[last + 1] == ss[k]:
-            last += 1
-        acc = ps[last]
-        for j in range(last - 1, k - 1, -1):
-            acc = ps[j] + acc
-        sb[m] = ss[k]
-        pb[m] = acc
-        m += 1
-        k = last + 1
-    return m
+    sb[:n] = sb[:n][order]
+    pb[:n] = pb[:n][order]
+    return _merge_runs(sb, pb, n)
 '''
 
 
