@@ -169,12 +169,11 @@ class BiLevel:
             raise MdpdslError(Diagnostic("E703", f"rollout must be a whole number of rounds >= 0, not {rollout!r}"))
         self.rollout = int(rollout)  # rounds of rollout, see .rollout
         if fidelity == "exact" and self.engine == "numba":
-            # numba, the engine's kernels and the model's flat-step kernel are set up here, before solve(), as the
-            # flat solve sets up its kernels before its clock starts (their machine code loads when first used).
-            from .exact import step_kernel
+            # numba, the engine's kernels and the model's flat-step kernel are set up and loaded here, before
+            # solve(), as the flat solve sets up its kernels before its clock starts (see .exact.load_ahead).
+            from .exact import load_ahead
 
-            _ = self.kernels
-            step_kernel(self)
+            load_ahead(self)
 
     def _check_fidelity(self):
         m = self.ir

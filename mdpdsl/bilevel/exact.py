@@ -58,7 +58,7 @@ from .structure import FINISH
 
 __all__ = ["EXITS", "ExactLow", "CONTROLLER_ALTERNATIVES", "CONTROLLER_LOOKAHEAD", "CONTROLLER_ROLLOUT",
            "ROLLOUT_MAX_KEYS", "ROLLOUT_MAX_LAYERS", "rollout_rounds_by_default", "TIES_MAX_KEYS",
-           "weigh_ties_by_default", "flat_step", "first_phase", "load_kernels", "release_after", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
+           "weigh_ties_by_default", "flat_step", "first_phase", "load_ahead", "load_kernels", "release_after", "solve_target", "solve_variants", "ExactHighLevel", "build_high_level",
            "DENSE_BYTES_PER_KEY", "dense_limit", "THEN", "ExactView", "telemetry_strides"]
 
 #: What a target's leg counts once nothing more of the target can be collected: the finish value
@@ -206,11 +206,12 @@ def flat_step(bl):
 
 
 def first_phase(bl):
-    """:func:`flat_step` as the solve's first phase: then every later kernel is loaded (:func:`load_kernels`)
-    and LLVM's code that maps back in dropped (:mod:`mdpdsl.lower.llvmpages`) before the next phase allocates.
-    A large split's (numba engine) phases make and free arrays of a few MB: from here on they are mapped on
-    their own, so that what a phase frees leaves the resident set before the next one allocates, and the heap
-    is trimmed after the flat step (:mod:`mdpdsl.lower.heap`)."""
+    """:func:`flat_step` as the solve's first phase.  Every kernel of the solve is loaded before it
+    (:func:`load_ahead`, when the split is derived), else here, right after the flat step
+    (:func:`load_kernels`), and LLVM's code that maps back in dropped (:mod:`mdpdsl.lower.llvmpages`) before
+    the next phase allocates.  A large split's (numba engine) phases make and free arrays of a few MB: from here
+    on they are mapped on their own, so that what a phase frees leaves the resident set before the next one
+    allocates, and the heap is trimmed after the flat step (:mod:`mdpdsl.lower.heap`)."""
     from ..lower.llvmpages import release_llvm_pages
 
     large = bl.engine == "numba"
@@ -219,11 +220,44 @@ def first_phase(bl):
 
         map_large_blocks()
     F, goals = flat_step(bl)
-    load_kernels(bl, F)
-    release_llvm_pages()
+    if "_loaded_kernels" in bl.__dict__:
+        release_after(bl)  # (nothing to drop unless the flat step loaded a kernel: a chunk by numpy)
+    else:
+        load_kernels(bl, F)
+        release_llvm_pages()
     if large:
         trim_heap()
     return F, goals
+
+
+def load_ahead(bl) -> None:
+    """Load every kernel of the exact solve and of the controller's evaluation before the solve, from
+    :class:`~mdpdsl.bilevel.BiLevel` (numba engine only): the model's flat-step kernel and
+    :func:`.kernels.fill_chunk` on no telemetry states, then every later kernel (:func:`load_kernels`) on an
+    empty flat step of the types :func:`flat_step` gives; then drop LLVM's code that their loads mapped back in
+    (:mod:`mdpdsl.lower.llvmpages`), once, while nothing of the solve is built.
+
+    The flat solve loads its kernels before its clock starts; so does the split now: its solve maps no LLVM
+    code back in (unless a chunk of the flat step falls back to the numpy evaluator, or a kernel is called on
+    other types: then it loads there, and :func:`release_after` drops it)."""
+    if bl.engine != "numba" or bl.fidelity != "exact":
+        return
+    from ..lower.heap import trim_heap
+    from ..lower.llvmpages import release_llvm_pages
+
+    def loaded(gen) -> int:  # (a split of a model derived before in this process loads nothing new)
+        return _kernel_signatures(bl.kernels) + (0 if gen is None else _kernel_signatures(vars(gen.module)))
+
+    before = loaded(step_kernel(bl))
+    b = _FlatStepBuild(bl, n_states=0)
+    gen = b.generated_kernel()
+    if gen is not None:
+        b.kernel_chunk(gen, 0)
+    F, _goals = b.finish()
+    load_kernels(bl, F)
+    if loaded(gen) != before:
+        release_llvm_pages()
+    trim_heap()
 
 
 def step_kernel(bl):
@@ -246,7 +280,9 @@ def step_kernel(bl):
 class _FlatStepBuild:
     """The arrays of :func:`flat_step` being filled, and how to fill one chunk of telemetry states."""
 
-    def __init__(self, bl):
+    def __init__(self, bl, n_states: Optional[int] = None):
+        """``n_states``: fill only the first telemetry states (0: none, the arrays of :func:`load_ahead`); their
+        dtypes are the whole split's either way."""
         self.bl = bl
         self.kernels = bl.kernels
         dec = bl.structure
@@ -254,7 +290,7 @@ class _FlatStepBuild:
         self.K = K = bl.n_targets
         self.A = A = len(m.actions)
         self.O = O = max(bl.flat.max_outcomes, 1)  # outcome slots: an outcome family has one per member
-        self.nZ = nZ = bl.nZ
+        self.nZ = nZ = bl.nZ if n_states is None else n_states
         self.ysize = bl.ysize
         self.V = V = int(self.ysize.max()) if K else 1
         self.tel_code = bl.telemetry_codes()
@@ -266,7 +302,7 @@ class _FlatStepBuild:
         self.tgt_of_term = {name: j for j, t in enumerate(dec.targets) for name in t.rewards}
         self.obst = set(dec.obst_rewards)
         ydt = np.int8 if V <= 127 else (np.int16 if V <= 32767 else np.int32)
-        zdt = np.int32 if nZ < 2 ** 31 else np.int64
+        zdt = np.int32 if bl.nZ < 2 ** 31 else np.int64
         self.term_z = np.zeros(nZ, dtype=bool)
         self.avail = np.zeros((nZ, A, V), dtype=bool)
         self.pp = np.zeros((nZ, A, O, V))
@@ -937,8 +973,10 @@ def load_kernels(bl, F) -> None:
 
 
 def _kernel_signatures(kernels) -> int:
-    """How many compiled variants the engine's kernels have loaded (numba dispatchers' ``signatures``)."""
-    return sum(len(v.signatures) for v in vars(kernels).values() if isinstance(getattr(v, "signatures", None), list))
+    """How many compiled variants the kernels of a module (or a namespace dict) have loaded (numba dispatchers'
+    ``signatures``)."""
+    names = kernels if isinstance(kernels, dict) else vars(kernels)
+    return sum(len(v.signatures) for v in names.values() if isinstance(getattr(v, "signatures", None), list))
 
 
 def release_after(bl) -> None:
