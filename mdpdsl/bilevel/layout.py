@@ -58,17 +58,35 @@ UNKNOWN = -2
 HASH_MULTIPLIER = np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15, Fibonacci hashing
 
 
-def unique_ints(x) -> np.ndarray:
+def unique_ints(x, return_index: bool = False, return_inverse: bool = False):
     """The sorted distinct values of an integer array (what ``np.unique`` gives), by a sort: numpy 2's
     ``np.unique`` imports ``numpy.ma`` on its first plain call, a cost of tens of milliseconds in a fresh
-    process that a small split's whole solve is of the order of."""
-    x = np.sort(np.asarray(x).reshape(-1))
-    if x.size > 1:
-        keep = np.empty(x.size, dtype=bool)
-        keep[0] = True
-        np.not_equal(x[1:], x[:-1], out=keep[1:])
-        x = x[keep]
-    return x
+    process that a small split's whole solve is of the order of.
+
+    With ``return_index`` / ``return_inverse``, also (in that order, as ``np.unique`` of a 1-d array gives
+    them) the index of each value's first occurrence and each element's value's index in the result."""
+    x = np.asarray(x).reshape(-1)
+    if not (return_index or return_inverse):
+        x = np.sort(x)
+        if x.size > 1:
+            keep = np.empty(x.size, dtype=bool)
+            keep[0] = True
+            np.not_equal(x[1:], x[:-1], out=keep[1:])
+            x = x[keep]
+        return x
+    perm = np.argsort(x, kind="stable")  # a stable sort: each run of equal values starts at its first occurrence
+    srt = x[perm]
+    keep = np.empty(x.size, dtype=bool)
+    keep[:1] = True
+    np.not_equal(srt[1:], srt[:-1], out=keep[1:])
+    out = [srt[keep]]
+    if return_index:
+        out.append(perm[keep])
+    if return_inverse:
+        inv = np.empty(x.size, dtype=np.intp)
+        inv[perm] = np.cumsum(keep) - 1
+        out.append(inv)
+    return tuple(out)
 
 
 def grow(a, n, need):

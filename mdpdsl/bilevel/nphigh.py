@@ -257,7 +257,7 @@ def _lz_closure(Dm, Op, St, row, starts):
             g2 = g2[~Op.stop[g2] & (row[g2] < 0) & ~inset[g2]]
             inset[g2] = True
             found.append(g2)
-        frontier = np.unique(np.concatenate(found))
+        frontier = unique_ints(np.concatenate(found))
     return np.flatnonzero(inset).astype(_I64)
 
 
@@ -276,7 +276,7 @@ def _lz_build(Dm, Op, St, Lz, starts):
     todo = _lz_closure(Dm, Op, St, row, starts)
     own, tt, Y, base, z, y, a = _lz_states(Op, St, todo)
     clock = z // int(Dm.zlayer)
-    for ck in np.unique(clock)[::-1]:
+    for ck in unique_ints(clock)[::-1]:
         at = np.flatnonzero(clock == ck)
         G = todo[at]
         m = G.size
@@ -305,7 +305,7 @@ def _lz_build(Dm, Op, St, Lz, starts):
         state = np.concatenate(e_state)[srt]
         h = np.concatenate(e_h)[srt]
         w = np.concatenate(e_w)[srt]
-        uniq, first, inv = np.unique(state * HN + h, return_index=True, return_inverse=True)
+        uniq, first, inv = unique_ints(state * HN + h, return_index=True, return_inverse=True)
         sums = np.bincount(inv.reshape(-1), weights=w, minlength=uniq.size)
         order = np.argsort(first, kind="stable")
         uniq, sums = uniq[order], sums[order]
@@ -619,7 +619,7 @@ def ctrl_ensure(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, keys, Lz):
         g, y, st = g[s, o], y[s, o], st[o]
         missing = Lz[0][g] < 0
         if missing.any():
-            Lz = _lz_build(Dm, Op, St, Lz, np.unique(g[missing]))
+            Lz = _lz_build(Dm, Op, St, Lz, unique_ints(g[missing]))
         lrow, lptr = Lz[0], Lz[1]
         r = lrow[g]
         owner, idx = _expand(lptr[r], lptr[r + 1] - lptr[r])
@@ -808,7 +808,7 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
     starts = np.asarray(starts, dtype=_I64)
     live = ~St.term_z[starts % nZ]
     q = starts[live]
-    frontier = np.unique(q[np.isnan(mval[q])])
+    frontier = unique_ints(q[np.isnan(mval[q])])
     gens = []
     while frontier.size:
         mval[frontier] = np.inf  # visited, not evaluated yet
@@ -823,7 +823,7 @@ def ctrl_values(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot,
         okey, oprob, ok, rew, _act = _steps(Dm, Op, St, frontier[cs], cd)
         gens.append((frontier, cs, cr, cd, okey, oprob, ok, rew))
         nxt = okey[ok & (okey >= 0)]
-        nxt = np.unique(nxt)
+        nxt = unique_ints(nxt)
         frontier = nxt[np.isnan(mval[nxt])]
     if gens:
         _ctrl_backward(gamma, nZ, zlayer, mval, mdec, gens)
@@ -848,7 +848,7 @@ def _ctrl_backward(gamma, nZ, zlayer, mval, mdec, gens):
     cclock = clock[cs]
     bv = np.zeros(keys.size)
     bd = np.full(keys.size, -1, dtype=_I64)
-    for ck in np.unique(clock)[::-1]:
+    for ck in unique_ints(clock)[::-1]:
         cand = np.flatnonzero(cclock == ck)
         u = use[cand]
         ent = np.flatnonzero(u.reshape(-1))  # candidate-major, outcomes in order
@@ -892,7 +892,7 @@ def ctrl_steps(Dm, Op, St, dense, tkeys, tslot, skey, V, best, n, mkeys, mslot, 
         k = keys[live[opt]]
         z, c = k % int(Dm.nZ), k // int(Dm.nZ)
         dig = _digits(St, int(Dm.K), c)
-        for o in np.unique(b[opt]):
+        for o in unique_ints(b[opt]):
             at = np.flatnonzero(b[opt] == o)
             g, _y, _st = _gid(Op, St, [d[at] for d in dig], int(o), z[at])
             a[opt[at]] = Op.pol[g]

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .layout import TIE_TOLERANCE
+from .layout import TIE_TOLERANCE, unique_ints
 from .nphigh import all_steps, most_likely_path
 
 _I64 = np.int64
@@ -142,7 +142,7 @@ class Rollout:
     def restore(self, keys, values, decisions, actions) -> None:
         """Fill the store from saved arrays (see :mod:`mdpdsl.bilevel.io`); the first of repeated keys counts."""
         keys = np.asarray(keys, dtype=_I64)
-        _u, first = np.unique(keys, return_index=True)
+        _u, first = unique_ints(keys, return_index=True)
         found, _i = self.store.find(keys[first])
         first = first[~found]
         self.store.add(keys[first], np.asarray(values, dtype=np.float64)[first],
@@ -152,16 +152,16 @@ class Rollout:
     def _evaluate(self, starts) -> None:
         """Evaluate this round at the non-terminal ``starts`` and every state it reaches from them."""
         found, _i = self.store.find(starts)
-        frontier = np.unique(starts[~found])
+        frontier = unique_ints(starts[~found])
         visited = np.zeros(0, dtype=_I64)
         gens = []
         while frontier.size:
-            visited = np.union1d(visited, frontier)
+            visited = unique_ints(np.concatenate((visited, frontier)))  # np.union1d, without numpy.ma
             gen = self._generation(frontier)
             gens.append(gen)
             _keys, dec, _act, okey, oprob, _rew = gen
             nxt = okey[(oprob > 0.0) & (okey >= 0) & (dec >= 0)[:, None]]
-            nxt = np.unique(nxt)
+            nxt = unique_ints(nxt)
             found, _i = self.store.find(nxt)
             frontier = np.setdiff1d(nxt[~found], visited, assume_unique=True)
         if gens:
@@ -174,7 +174,7 @@ class Rollout:
         NC, gamma = int(Dm.NC), Dm.gamma
         avail, okey, oprob, rew = all_steps(Dm, Op, St, frontier)
         use = avail[:, :, None] & (oprob > 0.0) & (okey >= 0)
-        succ = np.unique(okey[use])
+        succ = unique_ints(okey[use])
         W = self.inner.values(succ) if succ.size else np.zeros(0)
         bdec, bact = self.inner.decide(frontier)
         acc = np.zeros(avail.shape)
@@ -204,7 +204,7 @@ class Rollout:
         keys, dec, act, okey, oprob, rew = (np.concatenate([g[f] for g in gens]) for f in range(6))
         self.store.add(keys, np.full(keys.size, np.nan), dec, act)
         clock = (keys % nZ) // zlayer
-        for ck in np.unique(clock)[::-1]:
+        for ck in unique_ints(clock)[::-1]:
             layer = np.flatnonzero(clock == ck)
             acc = np.zeros(layer.size)
             for i in range(okey.shape[1]):
