@@ -242,9 +242,10 @@ def load_ahead(bl) -> None:
     other types: then it loads there, and :func:`release_after` drops it)."""
     if bl.engine != "numba" or bl.fidelity != "exact":
         return
-    from ..lower.heap import trim_heap
+    from ..lower.heap import map_large_blocks, trim_heap
     from ..lower.llvmpages import release_llvm_pages
 
+    map_large_blocks()
     def loaded(gen) -> int:  # (a split of a model derived before in this process loads nothing new)
         return _kernel_signatures(bl.kernels) + (0 if gen is None else _kernel_signatures(vars(gen.module)))
 
