@@ -583,7 +583,7 @@ class _Levels:
     ``events``, ``ev`` holds each state's own events per level (finish has none: its reach is not asked for).
     """
 
-    def __init__(self, F, blo, bhi, levels, events=False):
+    def __init__(self, F, blo, bhi, levels, events=False, skip=None):
         A, O, Vp, K = int(F.n_actions), int(F.n_out), F.pp.shape[3], F.pg.shape[3]
         zl = int(F.zlayer)
         Ys = np.array([int(Y) for _t, Y, _al in levels], dtype=np.int64)
@@ -593,10 +593,13 @@ class _Levels:
         self.W, self.zl, self.S = W, zl, int(F.nZ) * W
         ok = F.avail[blo:bhi, :, :W] & allowed.any(axis=1)[None, :, None] & ~F.term_z[blo:bhi, None, None]
         zi, v, a = np.nonzero(ok.transpose(0, 2, 1))  # (z, v, a) ascending: the kernels' order
-        n = a.size
         self.g = zi * W + v  # the pair's state, within the block
-        self.a = a
         self.mask = allowed[a] & (v[:, None] < Ys[None, :])
+        if skip is not None:  # only the pairs of states some level decides at (see :meth:`without`)
+            keep = np.flatnonzero((self.mask & ~skip[self.g]).any(axis=1))
+            zi, v, a, self.g, self.mask = zi[keep], v[keep], a[keep], self.g[keep], self.mask[keep]
+        n = a.size
+        self.a = a
         own = ts >= 0
         tt = np.where(own, ts, 0)
         za = (blo + zi) * A + a
@@ -630,24 +633,44 @@ class _Levels:
             tr[hit] = np.where(own[None, :], F.rrv[rows[hit][:, None], tt[None, :], v[hit][:, None]], 0.0)
         with np.errstate(all="ignore"):
             self.r = _flat(F.r0)[za][:, None] + tr
-        # the segments of _first_best_of: each state's run of pairs, each layer's run of states
-        new = np.ones(n, dtype=bool)
-        new[1:] = self.g[1:] != self.g[:-1]
-        firsts = np.flatnonzero(new)
-        self.lens = np.diff(np.append(firsts, n))
-        width = zl * W  # states per layer
-        self.pstart = np.searchsorted(self.g, np.arange(0, (bhi - blo) * W + 1, width))
-        self.sstart = np.searchsorted(firsts, self.pstart)
-        layer_of = self.g[firsts] // width
         self.ev = None
         self._l2f = None
+        firsts = self._index(bhi - blo)
         if events:
             e = own[None, :] & self.mask & ((F.owner[a][:, None] == ts[None, :]) | moved | (tr != 0.0))
             self.ev = np.zeros(((bhi - blo) * W, len(levels)), dtype=bool)
             if n:
                 self.ev[self.g[firsts]] = np.logical_or.reduceat(e, firsts, axis=0)
+
+    def _index(self, nz):
+        """The segments of :func:`_first_best_of` over ``nz`` telemetry states: each state's run of pairs
+        (``firsts`` within its layer's pairs, ``lens``, ``rows`` within its layer's states), each layer's run of
+        pairs (``pstart``) and of states with pairs (``sstart``).  Returns each state's first pair (in the block)."""
+        n = self.g.size
+        new = np.ones(n, dtype=bool)
+        new[1:] = self.g[1:] != self.g[:-1]
+        firsts = np.flatnonzero(new)
+        self.lens = np.diff(np.append(firsts, n))
+        width = self.zl * self.W  # states per layer
+        self.pstart = np.searchsorted(self.g, np.arange(0, nz * self.W + 1, width))
+        self.sstart = np.searchsorted(firsts, self.pstart)
+        layer_of = self.g[firsts] // width
         self.firsts = firsts - self.pstart[layer_of]  # within its layer's pairs
         self.rows = self.g[firsts] - layer_of * width  # within its layer's states
+        return firsts
+
+    def without(self, skip, nz):
+        """These pairs (over ``nz`` telemetry states) less those no level decides at: ``skip`` ``(nz * W,
+        levels)`` marks the states where a level's decision is not wanted (a leg's end, overwritten by its exit
+        value).  The same arithmetic at every pair kept, so the same decisions, bit for bit, where wanted."""
+        keep = np.flatnonzero((self.mask & ~skip[self.g]).any(axis=1))
+        out = object.__new__(_Levels)
+        out.W, out.zl, out.S = self.W, self.zl, self.S
+        out.g, out.a, out.mask, out.r = self.g[keep], self.a[keep], self.mask[keep], self.r[keep]
+        out.p0, out.l2 = self.p0[:, keep], self.l2[:, keep]
+        out.ev, out._l2f = None, None
+        out._index(nz)
+        return out
 
     def _flat_l2(self):
         """``l2`` as flat indices into a ``(S + 1, levels)`` array (row ``l2``, the level's column), made once."""
@@ -804,8 +827,9 @@ def low_levels_exits(F, levels, H, reach, gamma, pol, shared=None):
     level ``k``'s exit values ``(nZ, M_k)``, ``reach[k]`` and ``pol[k]`` ``(nZ * Y, M_k)`` its arrays; the
     values are not kept).  The same decisions, bit for bit, as :func:`low_solve_exits` level by level.
 
-    Each exit value is a column (:meth:`_Levels.best`); the pairs of states where the leg ends are weighed
-    too and then overwritten by the exit value, as if they had been left out.  ``shared``: ``(pairs,
+    Each exit value is a column (:meth:`_Levels.best`); where the leg ends the exit value is the value, so
+    the pairs of states where every level's leg ends are left out (:meth:`_Levels.without`), and those of
+    states where only some level's ends are weighed too and then overwritten.  ``shared``: ``(pairs,
     index)``, the pairs :func:`low_levels` returned for levels among which ``levels[k]`` is ``index[k]``
     (they are used instead of setting them up again)."""
     nZ = int(F.nZ)
@@ -817,6 +841,8 @@ def low_levels_exits(F, levels, H, reach, gamma, pol, shared=None):
     # where the leg ends (nothing of the target left, the flat model goes on): the exit value
     done = np.zeros((S, C), dtype=bool)
     Hx = np.zeros((S, C))
+    # per level of the pairs: the states where no decision of it is wanted (its leg ends; not one of levels)
+    skip = np.ones((S, shared[0].mask.shape[1] if shared is not None else len(levels)), dtype=bool)
     c0 = 0
     for k, (_t, Y, _al) in enumerate(levels):
         Y, M = int(Y), H[k].shape[1]
@@ -824,12 +850,16 @@ def low_levels_exits(F, levels, H, reach, gamma, pol, shared=None):
         d = done.reshape(nZ, W, C)[:, :Y, c0:c0 + M]
         d[:] = out[:, :, None]
         Hx.reshape(nZ, W, C)[:, :Y, c0:c0 + M] = np.where(d, H[k][:, None, :], 0.0)
+        skip.reshape(nZ, W, -1)[:, :Y, index[k]] &= out
         c0 += M
     Vx = np.zeros((S + 1, C))
     polx = np.full((S, C), -1, dtype=np.int64)
     blocks = [(0, nZ, _layers(F))] if shared is not None else _level_blocks(F, levels, C)
     for blo, bhi, layers in blocks:
-        pairs = shared[0] if shared is not None else _Levels(F, blo, bhi, levels)
+        if shared is not None:
+            pairs = shared[0].without(skip, nZ)
+        else:
+            pairs = _Levels(F, blo, bhi, levels, skip=skip[blo * W:bhi * W])
         for lo, hi in layers:
             sl = slice(lo * W, hi * W)
             bi, val = pairs.best(Vx, (lo - blo) // int(F.zlayer), gamma, cols)
