@@ -840,7 +840,16 @@ def build_options(bl, F, lows) -> tuple:
     # threads fight over the GIL); a larger one option by option on the pool (each call's arrays stay small).
     sweep = bl.engine == "numpy" and int(loff[n_hl]) <= SWEEP_MAX_STATES
     run = _run_all(len(lows), parallel=not sweep)
-    run(stops, range(len(lows)))
+    if sweep:
+        t0 = time.perf_counter()
+        kernels.option_stops_of(F, [-1 if low.target is None else low.target for low in lows],
+                                [low.ysize for low in lows], loff, pol, np.concatenate([low.reach for low in lows]),
+                                ev_count, stop)
+        for o, low in enumerate(lows):
+            low.stop = stop[loff[o]:loff[o + 1]]
+        seconds += (time.perf_counter() - t0) / max(len(lows), 1)
+    else:
+        run(stops, range(len(lows)))
     ev_count = None  # only the stops read it: freed before the option models allocate
     orank = row_ranks(stop[:int(loff[n_hl])], ROW_SHIFT)
     roff = np.zeros(n_hl + 1, dtype=np.int64)

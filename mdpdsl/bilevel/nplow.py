@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .layout import unique_ints
+
 __all__ = ["fill_step", "add_term", "step_events", "low_solve", "low_solve_exits", "low_reach", "low_levels",
-           "low_levels_exits", "levels_at_once", "option_stops", "option_model", "option_models"]
+           "low_levels_exits", "levels_at_once", "option_stops", "option_stops_of", "option_model", "option_models"]
 
 #: Elements of the largest temporary of a chunked elementwise pass (bounds the working memory).
 _CHUNK_ELEMS = 1 << 22
@@ -23,6 +25,9 @@ _CHUNK_ELEMS = 1 << 22
 _BLOCK_ELEMS = 1 << 20
 #: Low-level states of a chunk of :func:`option_stops`.
 _STATES_CHUNK = 1 << 18
+#: States of a chunk of :func:`option_stops_of` (several options): its dozen temporaries then stay in the
+#: caches (the helicopter's 141 k states: 8-13 ms in one chunk, 4.4 ms option by option, 3.7 ms in chunks of 32 k).
+_STOPS_CHUNK = 1 << 15
 
 
 def _layers(F):
@@ -399,30 +404,50 @@ def low_reach(F, t, Y, allowed, own_event, reach):
 
 def option_stops(F, t, Y, pol, reach, ev_count, stop):
     """Where an option following ``pol`` hands back control (see :func:`.kernels.option_stops`)."""
-    Y = int(Y)
+    option_stops_of(F, [int(t)], [int(Y)], np.array([0, int(F.nZ) * int(Y)], dtype=np.int64), pol, reach, ev_count,
+                    stop, _STATES_CHUNK)
+
+
+def option_stops_of(F, ts, Ys, loff, pol, reach, ev_count, stop, chunk=None):
+    """:func:`option_stops` of several options at once (a small split's options cost mostly numpy's fixed cost per
+    call, paid once for all): option ``o`` follows target ``ts[o]``'s low level (``Ys[o]`` digits, ``-1``: finish)
+    on states ``loff[o]..loff[o + 1] - 1`` of ``pol``, ``reach`` and ``stop``, ``chunk`` states at a time (default
+    :data:`_STOPS_CHUNK`)."""
+    chunk = _STOPS_CHUNK if chunk is None else max(1, int(chunk))
     nZ, A = int(F.nZ), int(F.n_actions)
-    step = max(1, _STATES_CHUNK // Y)
-    for zlo in range(0, nZ, step):
-        zhi = min(nZ, zlo + step)
-        ls = slice(zlo * Y, zhi * Y)
-        z = np.repeat(np.arange(zlo, zhi), Y)  # no divisions: numpy's integer // and % are slow
-        y = np.tile(np.arange(Y), zhi - zlo)
-        a0 = pol[ls].astype(np.int64)
+    O, V, K = int(F.n_out), F.pp.shape[3], F.pg.shape[3]
+    loff = np.asarray(loff, dtype=np.int64)
+    G = int(loff[-1])
+    ts, Ys = np.asarray(ts, dtype=np.int64), np.asarray(Ys, dtype=np.int64)
+    # each state's telemetry, digit and target, per option (no divisions: numpy's integer // and % are slow)
+    zy = {int(Y): (np.repeat(np.arange(nZ), Y), np.tile(np.arange(Y), nZ)) for Y in unique_ints(Ys)}
+    for lo in range(0, G, chunk):
+        hi = min(G, lo + chunk)
+        o0, o1 = np.searchsorted(loff, [lo, hi], side="right") - 1
+        o1 = min(int(o1), ts.size - 1)
+        parts = [(int(max(lo, loff[o])), int(min(hi, loff[o + 1])), o) for o in range(int(o0), o1 + 1)]
+        parts = [(a, b, o) for a, b, o in parts if b > a]
+        z = np.concatenate([zy[int(Ys[o])][0][a - loff[o]:b - loff[o]] for a, b, o in parts])
+        y = np.concatenate([zy[int(Ys[o])][1][a - loff[o]:b - loff[o]] for a, b, o in parts])
+        t = np.repeat(ts[[o for _a, _b, o in parts]], [b - a for a, b, _o in parts])
+        a0 = pol[lo:hi].astype(np.int64)
         a = np.maximum(a0, 0)
         za = z * A + a
         out = F.term_z[z] | (a0 < 0)
         others = _flat(ev_count)[za].astype(np.int64)
-        if t >= 0:
+        if (ts >= 0).any():
+            tgt = t >= 0
+            tk = np.maximum(t, 0)
             own = F.owner[a]
-            out |= ~reach[ls] | (own == t)
-            O, V, K = int(F.n_out), F.pp.shape[3], F.pg.shape[3]
+            mine = ~reach[lo:hi] | (own == t)
             for i in range(O):
                 zai = za * O + i
                 moved = _flat(F.pp)[zai * V + y] > 0.0
-                moved &= _flat(F.pg)[(zai * K + t) * V + y] != y
-                out |= moved
-            others -= (own < 0) & _flat(F.ev)[t * nZ * A + za]
-        stop[ls] = out | (others > 0)
+                moved &= _flat(F.pg)[(zai * K + tk) * V + y] != y
+                mine |= moved
+            out |= mine & tgt
+            others -= (own < 0) & _flat(F.ev)[tk * nZ * A + za] & tgt
+        stop[lo:hi] = out | (others > 0)
 
 
 def _layer_rows(F, t, Y, base, za, y, stop, reward, row_start, row_len, buf_i, buf_w):

@@ -257,6 +257,28 @@ def test_option_stops_and_option_model_match_their_kernels(path, params, monkeyp
                 assert_same(x, y, "option_model")
 
 
+@pytest.mark.parametrize("chunk", [None, 1000])
+@pytest.mark.parametrize("path,params", UNIT, ids=[p.stem for p, _ in UNIT])
+def test_option_stops_of_several_options_match_the_kernel_option_by_option(path, params, chunk):
+    """nplow.option_stops_of (several options at once, in chunks that cut across options) against
+    kernels.option_stops per option."""
+    bl, F = flat_of(path, params)
+    rng = np.random.default_rng(13)
+    nZ = int(F.nZ)
+    ev_count = F.ev.sum(axis=0).astype(np.int32)
+    ts, Ys, pols, reaches = [], [], [], []
+    for t, Y in targets_of(bl) * 2:  # each target twice: options of the same level side by side
+        ts.append(t), Ys.append(Y), pols.append(random_policy(rng, F, Y))
+        reaches.append(rng.random(nZ * Y) < 0.9)
+    loff = np.cumsum([0] + [p.size for p in pols])
+    got = np.zeros(int(loff[-1]), dtype=bool)
+    nplow.option_stops_of(F, ts, Ys, loff, np.concatenate(pols), np.concatenate(reaches), ev_count, got, chunk)
+    for q, (t, Y) in enumerate(zip(ts, Ys, strict=True)):
+        want = np.zeros(nZ * Y, dtype=bool)
+        kernels.option_stops(F, t, Y, pols[q], reaches[q], ev_count, want)
+        assert_same(got[loff[q]:loff[q + 1]], want, f"option_stops_of, option {q}")
+
+
 @pytest.mark.parametrize("path,params", UNIT, ids=[p.stem for p, _ in UNIT])
 def test_option_models_in_one_sweep_match_the_kernel_option_by_option(path, params):
     """nplow.option_models (every option in one sweep over the layers) against kernels.option_model per option:
