@@ -301,8 +301,9 @@ class _FlatStepBuild:
         return codes
 
     def _fill(self, lo, n, codes, cols, prob):
-        bad = self.kernels.fill_step(cols, prob, self.V, lo, *self.decode, self.owner, self.ysize,
-                                     self.pz, self.pg, self.pp)
+        args = (cols, prob, self.V, lo, *self.decode, self.owner, self.ysize, self.pz, self.pg, self.pp)
+        # (the numpy engine: this chunk's rows of pp and pz still hold the zeros they were made with)
+        bad = self.kernels.fill_step(*args, cleared=True) if self.bl.engine == "numpy" else self.kernels.fill_step(*args)
         if bad[0] >= 0:
             r, a, _i, j = bad
             _unsound(self.bl, a, j, "changes the tracking of", int(codes[r]))

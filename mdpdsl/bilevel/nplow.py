@@ -52,22 +52,25 @@ def _digits(cols, specs):
     return out
 
 
-def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz, trk_mul, owner, ysize, pz, pg, pp):
+def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz, trk_mul, owner, ysize, pz, pg, pp,
+              cleared=False):
     """Decode one chunk of flat successor codes into ``pz``/``pg``/``pp`` (see :func:`.kernels.fill_step`).
 
     Returns the first ``(row, action, outcome, target)`` in the kernel's loop order where a target's own
     action changes another target's tracking, or ``(-1, -1, -1, -1)``.
 
     Only the live slots (``prob > 0``, or NaN) are decoded: on a sparse model most are not, and they get
-    the kernel's constants (``0``, ``0``, the digit ``v``) by whole-slice writes.
+    the kernel's constants (``0``, ``0``, the digit ``v``) by whole-slice writes (``cleared``: ``pp`` and
+    ``pz`` hold zeros there already).
     """
     R, A, O = cols.shape
     K = trk_ptr.size - 1
     V = int(V)
     n = R // V
     sl = slice(z0, z0 + n)
-    pp[sl] = 0.0
-    pz[sl] = 0
+    if not cleared:
+        pp[sl] = 0.0
+        pz[sl] = 0
     # every digit v (a row of a z's digits broadcast: numpy's broadcast over a short last axis is slow)
     pg[sl].reshape(n, -1)[:] = np.tile(np.arange(V, dtype=pg.dtype), A * O * K)
     # the live slots in the kernel's loop order (row zi * V + v, action, outcome)
@@ -81,20 +84,16 @@ def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz
     _flat(pp[sl])[at] = prob.reshape(-1)[src]
     digit = _digits(c, [(int(f), int(z)) for f, z in zip(tel_fs, tel_sz, strict=True)]
                     + [(int(f), int(z)) for f, z in zip(trk_fs, trk_sz, strict=True)])
-    zn = np.zeros(c.shape, dtype=np.int64)
-    for q in range(tel_fs.size):
-        zn += digit[int(tel_fs[q]), int(tel_sz[q])] * tel_zs[q]
-    _flat(pz[sl])[at] = zn
+    _flat(pz[sl])[at] = _number(digit, tel_fs, tel_sz, tel_zs, 0, tel_fs.size, c.shape)
     a = ai // O
     own_a = owner[a]
     pgv = _flat(pg[sl])
     at_k = (at - v) * K + v  # flat index of target 0's digit in the step's (n, A, O, K, V)
     bad = None
+    owned = own_a >= 0
     for j in range(K):
-        yj = np.zeros(c.shape, dtype=np.int64)
-        for q in range(trk_ptr[j], trk_ptr[j + 1]):
-            yj += digit[int(trk_fs[q]), int(trk_sz[q])] * trk_mul[q]
-        other = (own_a >= 0) & (own_a != j)  # an own action of another target: leaves j's digit alone
+        yj = _number(digit, trk_fs, trk_sz, trk_mul, int(trk_ptr[j]), int(trk_ptr[j + 1]), c.shape)
+        other = owned & (own_a != j)  # an own action of another target: leaves j's digit alone
         wrong = other & (v < ysize[j]) & (yj != v)
         hit = np.flatnonzero(wrong)
         if hit.size:
@@ -102,9 +101,18 @@ def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz
             cand = (int(r[h]), int(a[h]), int(ai[h] % O), j)
             if bad is None or cand[:3] < bad[:3]:  # loop order (row, action, outcome, target)
                 bad = cand
-        keep = ~other
-        pgv[at_k[keep] + j * V] = yj[keep]
+        pgv[at_k + j * V] = np.where(other, v, yj)  # where left alone: the digit v, as every slot holds already
     return bad if bad is not None else (-1, -1, -1, -1)
+
+
+def _number(digit, fs, sz, mul, q0, q1, shape):
+    """``sum(digit[fs[q], sz[q]] * mul[q] for q in q0..q1-1)`` (int64; zeros where there is none)."""
+    if q1 <= q0:
+        return np.zeros(shape, dtype=np.int64)
+    out = digit[int(fs[q0]), int(sz[q0])] * mul[q0]
+    for q in range(q0 + 1, q1):
+        out += digit[int(fs[q]), int(sz[q])] * mul[q]
+    return out
 
 
 def add_term(val, avail, V, a, j, is_obst, owner, ysize, r0, z0, rr):
@@ -659,7 +667,7 @@ class _Levels:
         with np.errstate(all="ignore"):
             self.r = _flat(F.r0)[za][:, None] + tr
         self.ev = None
-        self._l2f = None
+        self._l2f = self._cols = self._idx = None
         firsts = self._index(bhi - blo)
         if events:
             e = own[None, :] & self.mask & ((F.owner[a][:, None] == ts[None, :]) | moved | (tr != 0.0))
@@ -693,7 +701,7 @@ class _Levels:
         out.W, out.zl, out.S = self.W, self.zl, self.S
         out.g, out.a, out.mask, out.r = self.g[keep], self.a[keep], self.mask[keep], self.r[keep]
         out.p0, out.l2 = self.p0[:, keep], self.l2[:, keep]
-        out.ev, out._l2f = None, None
+        out.ev = out._l2f = out._cols = out._idx = None
         out._index(nz)
         return out
 
@@ -704,29 +712,43 @@ class _Levels:
             self._l2f = self.l2 * L + np.arange(L)
         return self._l2f
 
+    def _columns_of(self, cols):
+        """For the columns ``cols`` (level ``cols[c]``'s; None: every level's): ``l2`` as flat indices into a
+        ``(S + 1, C)`` array, the rewards and the mask, made once per ``cols`` (the same array every layer)."""
+        got = self._cols
+        if got is None or got[0] is not cols:
+            if cols is None:
+                got = (None, self._flat_l2(), self.r, self.mask)
+            else:
+                at = self.l2[:, :, cols] * cols.size
+                at += np.arange(cols.size)
+                got = (cols, at, self.r[:, cols], self.mask[:, cols])
+            self._cols = got
+        return got[1:]
+
     def _segments(self, j):
         s0, s1 = self.sstart[j], self.sstart[j + 1]
         return self.firsts[s0:s1], self.lens[s0:s1], self.rows[s0:s1]
 
-    def best(self, Vx, j, gamma, cols=None):
+    def best(self, Vx, j, gamma, cols=None, out=None):
         """The kernels' decision ``(action, value)`` ``(zl * W, C)`` of each state of the block's layer ``j``, for
-        each column of ``Vx`` (``(S + 1, C)``): column ``c`` is level ``cols[c]``'s (default: level ``c``'s)."""
+        each column of ``Vx`` (``(S + 1, C)``): column ``c`` is level ``cols[c]``'s (default: level ``c``'s).
+        ``out``: the two arrays to write them to (else new ones)."""
         e0, e1 = self.pstart[j], self.pstart[j + 1]
-        pick = (lambda x: x) if cols is None else (lambda x: x[:, cols])  # noqa: E731
+        at, r, ok = self._columns_of(cols)
         C = Vx.shape[1]
         vx = Vx.reshape(-1)  # read as Vx[l2, c] (a flat gather: take_along_axis costs more)
         acc = np.zeros((e1 - e0, C))
         with np.errstate(all="ignore"):
             for i in range(self.p0.shape[0]):
-                if cols is None:
-                    at = self._flat_l2()[i, e0:e1]
-                else:
-                    at = self.l2[i, e0:e1][:, cols] * C
-                    at += np.arange(C)
-                acc += self.p0[i, e0:e1, None] * vx[at]
-            q = pick(self.r[e0:e1]) + gamma * acc
+                acc += self.p0[i, e0:e1, None] * vx[at[i, e0:e1]]
+            np.multiply(acc, gamma, out=acc)
+            q = np.add(r[e0:e1], acc, out=acc)  # r + gamma * acc, in the kernels' order
+        if self._idx is None or self._idx.size < q.shape[0]:
+            self._idx = np.arange(int(np.diff(self.pstart).max(initial=0)))[:, None]
         # not the level's pair: never chosen
-        return _first_best_of(q, self.a[e0:e1], *self._segments(j), self.zl * self.W, ok=pick(self.mask[e0:e1]))
+        return _first_best_of(q, self.a[e0:e1], *self._segments(j), self.zl * self.W, ok=ok[e0:e1], out=out,
+                              index=self._idx[:q.shape[0]])
 
     def reach(self, rx, j):
         """Whether some pair of each level's state of the block's layer ``j`` leads to a state in ``rx``
@@ -744,23 +766,27 @@ class _Levels:
         return out
 
 
-def _first_best_of(q, a, starts, lens, rows, nseg, ok=None):
+def _first_best_of(q, a, starts, lens, rows, nseg, ok=None, out=None, index=None):
     """:func:`_first_best` with the segments given: ``starts`` (first pair of each state with pairs, each
     segment non-empty), ``lens`` (its number of pairs) and ``rows`` (the state); ``ok``: the pairs that
-    count (default: all)."""
+    count (default: all); ``out``: the two arrays ``(nseg, M)`` to write to (else new ones); ``index``:
+    ``np.arange(n)[:, None]`` (made if not given)."""
     n, M = q.shape
-    bi = np.full((nseg, M), -1, dtype=np.int64)
-    val = np.zeros((nseg, M))
+    if out is None:
+        out = (np.empty((nseg, M), dtype=np.int64), np.empty((nseg, M)))
+    bi, val = out
+    bi[...] = -1
+    val[...] = 0.0
     if n == 0:
         return bi, val
-    cand = q > -np.inf
-    if ok is not None:
-        cand &= ok
-    qm = np.where(cand, q, -np.inf)
-    top = np.maximum.reduceat(qm, starts, axis=0)  # max is exact: only ties need care
+    # NaN stays NaN (never equal to the top, which fmax takes over the other pairs); -inf is never > -inf
+    qm = q if ok is None else np.where(ok, q, -np.inf)
+    top = np.fmax.reduceat(qm, starts, axis=0)  # max is exact: only ties need care
     has = top > -np.inf  # some pair counts (then the pairs equal to top count)
     best = qm == np.repeat(top, lens, axis=0)
-    first = np.minimum.reduceat(np.where(best, np.arange(n)[:, None], n), starts, axis=0)  # the first best pair
+    if index is None:
+        index = np.arange(n)[:, None]
+    first = np.minimum.reduceat(np.where(best, index, n - 1), starts, axis=0)  # the first best pair
     bi[rows] = np.where(has, a[first], -1)
     at = first * M
     at += np.arange(M)
@@ -835,7 +861,7 @@ def low_levels(F, levels, gamma, V, pol, own_event, reach):
         for lo, hi in layers:
             j = (lo - blo) // int(F.zlayer)
             sl = slice(lo * W, hi * W)
-            polx[sl], Vx[sl] = pairs.best(Vx, j, gamma)
+            pairs.best(Vx, j, gamma, out=(polx[sl], Vx[sl]))
             if want_reach:
                 rx[sl] = evx[sl] | pairs.reach(rx, j)
     for k, (_t, Y, _al) in enumerate(levels):
@@ -887,12 +913,9 @@ def low_levels_exits(F, levels, H, reach, gamma, pol, shared=None):
             pairs = _Levels(F, blo, bhi, levels, skip=skip[blo * W:bhi * W])
         for lo, hi in layers:
             sl = slice(lo * W, hi * W)
-            bi, val = pairs.best(Vx, (lo - blo) // int(F.zlayer), gamma, cols)
-            out = done[sl]
-            val[out] = Hx[sl][out]
-            bi[out] = -1
-            Vx[sl] = val
-            polx[sl] = bi
+            pairs.best(Vx, (lo - blo) // int(F.zlayer), gamma, cols, out=(polx[sl], Vx[sl]))
+            np.copyto(Vx[sl], Hx[sl], where=done[sl])
+            np.copyto(polx[sl], -1, where=done[sl])
     c0 = 0
     for k, (_t, Y, _al) in enumerate(levels):
         for m in range(H[k].shape[1]):
