@@ -844,7 +844,7 @@ def build_options(bl, F, lows) -> tuple:
     if sweep:
         t0 = time.perf_counter()
         kernels.option_stops_of(F, [-1 if low.target is None else low.target for low in lows],
-                                [low.ysize for low in lows], loff, pol, np.concatenate([low.reach for low in lows]),
+                                [low.ysize for low in lows], loff, pol, [low.reach for low in lows],
                                 ev_count, stop)
         for o, low in enumerate(lows):
             low.stop = stop[loff[o]:loff[o + 1]]

@@ -26,8 +26,8 @@ _BLOCK_ELEMS = 1 << 20
 #: Low-level states of a chunk of :func:`option_stops`.
 _STATES_CHUNK = 1 << 18
 #: States of a chunk of :func:`option_stops_of` (several options): its dozen temporaries then stay in the
-#: caches (the helicopter's 141 k states: 8-13 ms in one chunk, 4.4 ms option by option, 3.7 ms in chunks of 32 k).
-_STOPS_CHUNK = 1 << 15
+#: caches and below glibc's first mmap threshold (128 KB: larger blocks are mapped, and fault in, anew every time).
+_STOPS_CHUNK = 1 << 13
 
 
 def _layers(F):
@@ -419,8 +419,8 @@ def option_stops(F, t, Y, pol, reach, ev_count, stop):
 def option_stops_of(F, ts, Ys, loff, pol, reach, ev_count, stop, chunk=None):
     """:func:`option_stops` of several options at once (a small split's options cost mostly numpy's fixed cost per
     call, paid once for all): option ``o`` follows target ``ts[o]``'s low level (``Ys[o]`` digits, ``-1``: finish)
-    on states ``loff[o]..loff[o + 1] - 1`` of ``pol``, ``reach`` and ``stop``, ``chunk`` states at a time (default
-    :data:`_STOPS_CHUNK`)."""
+    on states ``loff[o]..loff[o + 1] - 1`` of ``pol``, ``reach`` (or ``reach[o]``, a list of each option's) and
+    ``stop``, ``chunk`` states at a time (default :data:`_STOPS_CHUNK`)."""
     chunk = _STOPS_CHUNK if chunk is None else max(1, int(chunk))
     nZ, A = int(F.nZ), int(F.n_actions)
     O, V, K = int(F.n_out), F.pp.shape[3], F.pg.shape[3]
@@ -438,6 +438,8 @@ def option_stops_of(F, ts, Ys, loff, pol, reach, ev_count, stop, chunk=None):
         z = np.concatenate([zy[int(Ys[o])][0][a - loff[o]:b - loff[o]] for a, b, o in parts])
         y = np.concatenate([zy[int(Ys[o])][1][a - loff[o]:b - loff[o]] for a, b, o in parts])
         t = np.repeat(ts[[o for _a, _b, o in parts]], [b - a for a, b, _o in parts])
+        rc = reach[lo:hi] if isinstance(reach, np.ndarray) else \
+            np.concatenate([reach[o][a - loff[o]:b - loff[o]] for a, b, o in parts])
         a0 = pol[lo:hi].astype(np.int64)
         a = np.maximum(a0, 0)
         za = z * A + a
@@ -447,7 +449,7 @@ def option_stops_of(F, ts, Ys, loff, pol, reach, ev_count, stop, chunk=None):
             tgt = t >= 0
             tk = np.maximum(t, 0)
             own = F.owner[a]
-            mine = ~reach[lo:hi] | (own == t)
+            mine = ~rc | (own == t)
             for i in range(O):
                 zai = za * O + i
                 moved = _flat(F.pp)[zai * V + y] > 0.0
@@ -667,7 +669,7 @@ class _Levels:
         with np.errstate(all="ignore"):
             self.r = _flat(F.r0)[za][:, None] + tr
         self.ev = None
-        self._l2f = self._cols = self._idx = None
+        self._l2f = self._idx = None
         firsts = self._index(bhi - blo)
         if events:
             e = own[None, :] & self.mask & ((F.owner[a][:, None] == ts[None, :]) | moved | (tr != 0.0))
@@ -701,7 +703,7 @@ class _Levels:
         out.W, out.zl, out.S = self.W, self.zl, self.S
         out.g, out.a, out.mask, out.r = self.g[keep], self.a[keep], self.mask[keep], self.r[keep]
         out.p0, out.l2 = self.p0[:, keep], self.l2[:, keep]
-        out.ev = out._l2f = out._cols = out._idx = None
+        out.ev = out._l2f = out._idx = None
         out._index(nz)
         return out
 
@@ -712,20 +714,6 @@ class _Levels:
             self._l2f = self.l2 * L + np.arange(L)
         return self._l2f
 
-    def _columns_of(self, cols):
-        """For the columns ``cols`` (level ``cols[c]``'s; None: every level's): ``l2`` as flat indices into a
-        ``(S + 1, C)`` array, the rewards and the mask, made once per ``cols`` (the same array every layer)."""
-        got = self._cols
-        if got is None or got[0] is not cols:
-            if cols is None:
-                got = (None, self._flat_l2(), self.r, self.mask)
-            else:
-                at = self.l2[:, :, cols] * cols.size
-                at += np.arange(cols.size)
-                got = (cols, at, self.r[:, cols], self.mask[:, cols])
-            self._cols = got
-        return got[1:]
-
     def _segments(self, j):
         s0, s1 = self.sstart[j], self.sstart[j + 1]
         return self.firsts[s0:s1], self.lens[s0:s1], self.rows[s0:s1]
@@ -735,19 +723,26 @@ class _Levels:
         each column of ``Vx`` (``(S + 1, C)``): column ``c`` is level ``cols[c]``'s (default: level ``c``'s).
         ``out``: the two arrays to write them to (else new ones)."""
         e0, e1 = self.pstart[j], self.pstart[j + 1]
-        at, r, ok = self._columns_of(cols)
         C = Vx.shape[1]
+        # (the columns' indices are made layer by layer: made once for a sweep, their megabytes cost more in
+        # page faults than the calls they save)
+        r, ok = (self.r[e0:e1], self.mask[e0:e1]) if cols is None else (self.r[e0:e1, cols], self.mask[e0:e1, cols])
         vx = Vx.reshape(-1)  # read as Vx[l2, c] (a flat gather: take_along_axis costs more)
         acc = np.zeros((e1 - e0, C))
         with np.errstate(all="ignore"):
             for i in range(self.p0.shape[0]):
-                acc += self.p0[i, e0:e1, None] * vx[at[i, e0:e1]]
+                if cols is None:
+                    at = self._flat_l2()[i, e0:e1]
+                else:
+                    at = self.l2[i, e0:e1][:, cols] * C
+                    at += np.arange(C)
+                acc += self.p0[i, e0:e1, None] * vx[at]
             np.multiply(acc, gamma, out=acc)
-            q = np.add(r[e0:e1], acc, out=acc)  # r + gamma * acc, in the kernels' order
+            q = np.add(r, acc, out=acc)  # r + gamma * acc, in the kernels' order
         if self._idx is None or self._idx.size < q.shape[0]:
             self._idx = np.arange(int(np.diff(self.pstart).max(initial=0)))[:, None]
         # not the level's pair: never chosen
-        return _first_best_of(q, self.a[e0:e1], *self._segments(j), self.zl * self.W, ok=ok[e0:e1], out=out,
+        return _first_best_of(q, self.a[e0:e1], *self._segments(j), self.zl * self.W, ok=ok, out=out,
                               index=self._idx[:q.shape[0]])
 
     def reach(self, rx, j):

@@ -260,8 +260,8 @@ def test_option_stops_and_option_model_match_their_kernels(path, params, monkeyp
 @pytest.mark.parametrize("chunk", [None, 1000])
 @pytest.mark.parametrize("path,params", UNIT, ids=[p.stem for p, _ in UNIT])
 def test_option_stops_of_several_options_match_the_kernel_option_by_option(path, params, chunk):
-    """nplow.option_stops_of (several options at once, in chunks that cut across options) against
-    kernels.option_stops per option."""
+    """nplow.option_stops_of (several options at once, in chunks that cut across options; their reach as one
+    array or a list) against kernels.option_stops per option."""
     bl, F = flat_of(path, params)
     rng = np.random.default_rng(13)
     nZ = int(F.nZ)
@@ -272,7 +272,8 @@ def test_option_stops_of_several_options_match_the_kernel_option_by_option(path,
         reaches.append(rng.random(nZ * Y) < 0.9)
     loff = np.cumsum([0] + [p.size for p in pols])
     got = np.zeros(int(loff[-1]), dtype=bool)
-    nplow.option_stops_of(F, ts, Ys, loff, np.concatenate(pols), np.concatenate(reaches), ev_count, got, chunk)
+    reach = reaches if chunk else np.concatenate(reaches)  # each option's own, or one array
+    nplow.option_stops_of(F, ts, Ys, loff, np.concatenate(pols), reach, ev_count, got, chunk)
     for q, (t, Y) in enumerate(zip(ts, Ys, strict=True)):
         want = np.zeros(nZ * Y, dtype=bool)
         kernels.option_stops(F, t, Y, pols[q], reaches[q], ev_count, want)
