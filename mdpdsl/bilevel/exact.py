@@ -308,9 +308,19 @@ class _FlatStepBuild:
             r, a, _i, j = bad
             _unsound(self.bl, a, j, "changes the tracking of", int(codes[r]))
 
-    def _keep_paid(self, lo, n, rr):
+    def _keep_paid(self, lo, n, rr, actions=None):
+        """The paid ``(z, a)`` rows of ``rr`` (``(n, A, K, V)``); ``actions``: the only actions that may be paid, as
+        rows of an action-major array (``rr`` its transpose; else ``rr`` is C-contiguous)."""
         A = self.A
         per_row = self.K * self.V
+        if actions is not None:  # each action's rows holding a nonzero, then (z, a) in order
+            base = rr.transpose(1, 0, 2, 3)
+            got = [np.flatnonzero((base[a].reshape(n, per_row) != 0.0).any(axis=1)) * A + a for a in sorted(actions)]
+            nz_rows = np.sort(np.concatenate(got)) if got and per_row else np.zeros(0, dtype=np.int64)
+            if nz_rows.size:
+                zi = nz_rows // A
+                self.paid[lo] = (lo * A + nz_rows, rr[zi, nz_rows - zi * A])
+            return
         # the rows holding a nonzero (numpy's any over a short last axis is slow; few rows are paid)
         nz_rows = unique_ints(np.flatnonzero(rr) // per_row) if per_row else np.zeros(0, dtype=np.int64)
         if nz_rows.size:
@@ -330,7 +340,10 @@ class _FlatStepBuild:
         self._fill(lo, n, codes, cols, np.ascontiguousarray(prob))
         sl = slice(lo, lo + n)
         self.avail[sl] = av.reshape(n, V, A).transpose(0, 2, 1)
-        rr = np.zeros((n, A, K, V))
+        # the numpy engine: the target rewards action-major (a term writes only its action's rows, and only
+        # those are read back; the numba kernel's signature wants them C-contiguous)
+        paid_actions = set() if bl.engine == "numpy" else None
+        rr = np.zeros((A, n, K, V)).transpose(1, 0, 2, 3) if paid_actions is not None else np.zeros((n, A, K, V))
         av2 = np.ascontiguousarray(av)
         for name, per_action in parts.items():
             j = self.tgt_of_term.get(name)
@@ -345,11 +358,13 @@ class _FlatStepBuild:
                                        self.ysize, self.r0, lo, rr)
                 if bad >= 0:
                     _unsound(bl, a, j, "pays a reward of", int(codes[bad]))
+                if paid_actions is not None and j is not None and name not in self.obst:
+                    paid_actions.add(a)
         for j, t in enumerate(bl.structure.targets):
             with np.errstate(all="ignore"):
                 g = np.broadcast_to(np.asarray(block.ev.value(t.goal)), (n * V,)).reshape(n, V)
             self.goals[j][sl] = g
-        self._keep_paid(lo, n, rr)
+        self._keep_paid(lo, n, rr, paid_actions)
 
     def generated_kernel(self):
         """The model's flat-step kernel if this split uses one (:func:`step_kernel`), with what it reads set up."""
