@@ -23,6 +23,9 @@ _CHUNK_ELEMS = 1 << 22
 #: (state, action, outcome) elements of a block of clock layers in the low levels' solves (~40 bytes each
 #: while the block is set up: several low levels are solved at once on the thread pool).
 _BLOCK_ELEMS = 1 << 20
+#: Live slots decoded at a time by :func:`fill_step` (its int64 temporaries then stay below glibc's first
+#: mmap threshold, 128 KB: a larger block is mapped, and faults in, anew each time).
+_FILL_PIECE = 1 << 13
 #: Low-level states of a chunk of :func:`option_stops`.
 _STATES_CHUNK = 1 << 18
 #: States of a chunk of :func:`option_stops_of` (several options): its dozen temporaries then stay in the
@@ -74,34 +77,37 @@ def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz
     # every digit v (a row of a z's digits broadcast: numpy's broadcast over a short last axis is slow)
     pg[sl].reshape(n, -1)[:] = np.tile(np.arange(V, dtype=pg.dtype), A * O * K)
     # the live slots in the kernel's loop order (row zi * V + v, action, outcome)
-    src = np.flatnonzero(~(prob <= 0.0))  # flat index into (R, A, O); NaN counts as live, as in the kernel
-    r = src // (A * O)
-    ai = src - r * (A * O)  # a * O + i
-    zi = r // V
-    v = r - zi * V
-    at = (zi * (A * O) + ai) * V + v  # flat index into the step's (n, A, O, V)
-    c = cols.reshape(-1)[src].astype(np.int64)  # any integer dtype
-    _flat(pp[sl])[at] = prob.reshape(-1)[src]
-    digit = _digits(c, [(int(f), int(z)) for f, z in zip(tel_fs, tel_sz, strict=True)]
-                    + [(int(f), int(z)) for f, z in zip(trk_fs, trk_sz, strict=True)])
-    _flat(pz[sl])[at] = _number(digit, tel_fs, tel_sz, tel_zs, 0, tel_fs.size, c.shape)
-    a = ai // O
-    own_a = owner[a]
-    pgv = _flat(pg[sl])
-    at_k = (at - v) * K + v  # flat index of target 0's digit in the step's (n, A, O, K, V)
+    live = np.flatnonzero(~(prob <= 0.0))  # flat index into (R, A, O); NaN counts as live, as in the kernel
+    specs = sorted(set([(int(f), int(z)) for f, z in zip(tel_fs, tel_sz, strict=True)]
+                       + [(int(f), int(z)) for f, z in zip(trk_fs, trk_sz, strict=True)]))
     bad = None
-    owned = own_a >= 0
-    for j in range(K):
-        yj = _number(digit, trk_fs, trk_sz, trk_mul, int(trk_ptr[j]), int(trk_ptr[j + 1]), c.shape)
-        other = owned & (own_a != j)  # an own action of another target: leaves j's digit alone
-        wrong = other & (v < ysize[j]) & (yj != v)
-        hit = np.flatnonzero(wrong)
-        if hit.size:
-            h = int(hit[0])
-            cand = (int(r[h]), int(a[h]), int(ai[h] % O), j)
-            if bad is None or cand[:3] < bad[:3]:  # loop order (row, action, outcome, target)
-                bad = cand
-        pgv[at_k + j * V] = np.where(other, v, yj)  # where left alone: the digit v, as every slot holds already
+    for p0 in range(0, live.size, _FILL_PIECE):  # pieces: their dozens of temporaries stay small
+        src = live[p0:p0 + _FILL_PIECE]
+        r = src // (A * O)
+        ai = src - r * (A * O)  # a * O + i
+        zi = r // V
+        v = r - zi * V
+        at = (zi * (A * O) + ai) * V + v  # flat index into the step's (n, A, O, V)
+        c = cols.reshape(-1)[src].astype(np.int64)  # any integer dtype
+        _flat(pp[sl])[at] = prob.reshape(-1)[src]
+        digit = _digits(c, specs)
+        _flat(pz[sl])[at] = _number(digit, tel_fs, tel_sz, tel_zs, 0, tel_fs.size, c.shape)
+        a = ai // O
+        own_a = owner[a]
+        owned = own_a >= 0
+        pgv = _flat(pg[sl])
+        at_k = (at - v) * K + v  # flat index of target 0's digit in the step's (n, A, O, K, V)
+        for j in range(K):
+            yj = _number(digit, trk_fs, trk_sz, trk_mul, int(trk_ptr[j]), int(trk_ptr[j + 1]), c.shape)
+            other = owned & (own_a != j)  # an own action of another target: leaves j's digit alone
+            wrong = other & (v < ysize[j]) & (yj != v)
+            hit = np.flatnonzero(wrong)
+            if hit.size:
+                h = int(hit[0])
+                cand = (int(r[h]), int(a[h]), int(ai[h] % O), j)
+                if bad is None or cand[:3] < bad[:3]:  # loop order (row, action, outcome, target)
+                    bad = cand
+            pgv[at_k + j * V] = np.where(other, v, yj)  # where left alone: the digit v, as every slot holds already
     return bad if bad is not None else (-1, -1, -1, -1)
 
 

@@ -341,8 +341,13 @@ def synthetic_chunk(rng, n, V, A, O, K):
     return cols, prob, (tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz, trk_mul)
 
 
+@pytest.mark.parametrize("pieces", ["one", "many", "cleared"])
 @pytest.mark.parametrize("seed", range(6))
-def test_fill_step_and_add_term_match_their_kernels(seed):
+def test_fill_step_and_add_term_match_their_kernels(seed, pieces, monkeypatch):
+    # the live slots decoded in one piece or many (the first error found across pieces), or onto arrays of zeros
+    # the numpy side need not clear
+    if pieces == "many":
+        monkeypatch.setattr(nplow, "_FILL_PIECE", 7)
     rng = np.random.default_rng(seed)
     n, V, A, O, K = 7, 6, 5, 3, 3
     cols, prob, codec = synthetic_chunk(rng, n, V, A, O, K)
@@ -358,10 +363,12 @@ def test_fill_step_and_add_term_match_their_kernels(seed):
     z0, nZ = 2, 12
     got = []
     for mod in (kernels, nplow):
-        pz = np.full((nZ, A, O, V), 99, dtype=np.int32)
+        fill = 0 if pieces == "cleared" else 99
+        pz = np.full((nZ, A, O, V), fill, dtype=np.int32)
         pg = np.full((nZ, A, O, K, V), 99, dtype=np.int8)
-        pp = np.full((nZ, A, O, V), 99.0)
-        bad = mod.fill_step(cols, prob, V, z0, *codec, owner, ysize, pz, pg, pp)
+        pp = np.full((nZ, A, O, V), float(fill))
+        more = {"cleared": True} if pieces == "cleared" and mod is nplow else {}
+        bad = mod.fill_step(cols, prob, V, z0, *codec, owner, ysize, pz, pg, pp, **more)
         got.append((tuple(int(b) for b in bad), pz, pg, pp))
     assert got[0][0] == got[1][0]
     for x, y in zip(got[0][1:], got[1][1:], strict=True):
