@@ -618,7 +618,8 @@ class _Levels:
     rewards.  So the pairs are listed once, for every level at once — the ``(z, v, a)`` with ``v`` below the
     largest level's digits ``W`` where some level may take ``a``, in the kernels' order (states ascending,
     then actions) — and each level is a column: ``mask`` (the level takes this pair), ``r`` (its reward)
-    and per outcome ``i`` ``l2`` (its successor ``z2 * W + y2``, ``S`` where the outcome does not count),
+    and per outcome ``i`` ``l2`` (its successor ``z2 * W + y2``, ``S`` where the outcome does not count; held
+    as ``l2f``, flat indices ``l2 * levels + level`` into a ``(S + 1, levels)`` array),
     with the shared ``p0``; its states are numbered ``z * W + y``.  One vectorised step per clock layer then
     serves every level: on a small split each step costs mostly its fixed cost per numpy call.  With
     ``events``, ``ev`` holds each state's own events per level (finish has none: its reach is not asked for).
@@ -645,7 +646,8 @@ class _Levels:
         tt = np.where(own, ts, 0)
         za = (blo + zi) * A + a
         self.p0 = np.empty((O, n))
-        self.l2 = np.empty((O, n, len(levels)), dtype=np.int64)
+        L = len(levels)
+        self.l2f = np.empty((O, n, L), dtype=np.int64)
         moved = np.zeros((n, len(levels)), dtype=bool)
         pg, at_t = _flat(F.pg), (tt * Vp)[None, :]  # a level's target's digit in the flat step
         for i in range(O):
@@ -655,7 +657,7 @@ class _Levels:
             z2 = _flat(F.pz)[at]
             live = p > 0.0
             on = live & ~F.term_z[z2]
-            l2 = self.l2[i]
+            l2 = self.l2f[i]
             np.multiply(z2[:, None], W, out=l2)
             if own.any():
                 y2 = pg[(zai * (K * Vp) + v)[:, None] + at_t]
@@ -666,6 +668,8 @@ class _Levels:
             if events:
                 moved |= live[:, None] & (y2 != v[:, None])
             l2[~on] = self.S
+            l2 *= L  # as flat indices, in place
+            l2 += np.arange(L)
             self.p0[i] = np.where(on, p, 0.0)
         rows = _flat(F.rrow)[za]
         hit = np.flatnonzero(rows >= 0)  # few (z, a) pay a target: read only those
@@ -675,7 +679,7 @@ class _Levels:
         with np.errstate(all="ignore"):
             self.r = _flat(F.r0)[za][:, None] + tr
         self.ev = None
-        self._l2f = self._idx = None
+        self._idx = None
         firsts = self._index(bhi - blo)
         if events:
             e = own[None, :] & self.mask & ((F.owner[a][:, None] == ts[None, :]) | moved | (tr != 0.0))
@@ -708,17 +712,10 @@ class _Levels:
         out = object.__new__(_Levels)
         out.W, out.zl, out.S = self.W, self.zl, self.S
         out.g, out.a, out.mask, out.r = self.g[keep], self.a[keep], self.mask[keep], self.r[keep]
-        out.p0, out.l2 = self.p0[:, keep], self.l2[:, keep]
-        out.ev = out._l2f = out._idx = None
+        out.p0, out.l2f = self.p0[:, keep], self.l2f[:, keep]
+        out.ev = out._idx = None
         out._index(nz)
         return out
-
-    def _flat_l2(self):
-        """``l2`` as flat indices into a ``(S + 1, levels)`` array (row ``l2``, the level's column), made once."""
-        if self._l2f is None:
-            L = self.l2.shape[2]
-            self._l2f = self.l2 * L + np.arange(L)
-        return self._l2f
 
     def _segments(self, j):
         s0, s1 = self.sstart[j], self.sstart[j + 1]
@@ -738,9 +735,10 @@ class _Levels:
         with np.errstate(all="ignore"):
             for i in range(self.p0.shape[0]):
                 if cols is None:
-                    at = self._flat_l2()[i, e0:e1]
+                    at = self.l2f[i, e0:e1]
                 else:
-                    at = self.l2[i, e0:e1][:, cols] * C
+                    at = self.l2f[i, e0:e1][:, cols] // self.l2f.shape[2]  # l2 (level < levels)
+                    at *= C
                     at += np.arange(C)
                 acc += self.p0[i, e0:e1, None] * vx[at]
             np.multiply(acc, gamma, out=acc)
@@ -759,8 +757,8 @@ class _Levels:
         if e1 > e0:
             hit = np.zeros((e1 - e0, rx.shape[1]), dtype=bool)
             flat = rx.reshape(-1)
-            for i in range(self.l2.shape[0]):
-                hit |= flat[self._flat_l2()[i, e0:e1]]
+            for i in range(self.l2f.shape[0]):
+                hit |= flat[self.l2f[i, e0:e1]]
             hit &= self.mask[e0:e1]
             firsts, _lens, rows = self._segments(j)
             out[rows] = np.logical_or.reduceat(hit, firsts, axis=0)
@@ -818,10 +816,14 @@ def _level_blocks(F, levels, columns):
     on a sparse split): ``(lo, hi, layers)`` as :func:`_blocks`."""
     allowed = np.stack([np.asarray(al, dtype=bool) for _t, _Y, al in levels], axis=1).any(axis=1)
     W = max(int(Y) for _t, Y, _al in levels)
-    per_z = np.count_nonzero(F.avail[:, allowed, :W], axis=(1, 2)) * ~F.term_z
+    avail = F.avail[:, allowed, :W]
+    layers = _layers(F)
+    if layers and np.count_nonzero(avail) * (int(F.n_out) * columns) <= _BLOCK_ELEMS:  # (terminal states too)
+        return [(layers[-1][0], layers[0][1], layers)]  # all in one: what the loop below gives then
+    per_z = np.count_nonzero(avail.reshape(avail.shape[0], -1), axis=1) * ~F.term_z
     per_layer = per_z.reshape(-1, int(F.zlayer)).sum(axis=1) * (int(F.n_out) * columns)
     out, cur, size = [], [], 0
-    for lo, hi in _layers(F):
+    for lo, hi in layers:
         n = int(per_layer[lo // int(F.zlayer)])
         if cur and size + n > _BLOCK_ELEMS:
             out.append((cur[-1][0], cur[0][1], cur))
