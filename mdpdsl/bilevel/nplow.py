@@ -13,16 +13,24 @@ from __future__ import annotations
 
 import numpy as np
 
+from .layout import unique_ints
+
 __all__ = ["fill_step", "add_term", "step_events", "low_solve", "low_solve_exits", "low_reach", "low_levels",
-           "low_levels_exits", "levels_at_once", "option_stops", "option_model", "option_models"]
+           "low_levels_exits", "levels_at_once", "option_stops", "option_stops_of", "option_model", "option_models"]
 
 #: Elements of the largest temporary of a chunked elementwise pass (bounds the working memory).
 _CHUNK_ELEMS = 1 << 22
 #: (state, action, outcome) elements of a block of clock layers in the low levels' solves (~40 bytes each
 #: while the block is set up: several low levels are solved at once on the thread pool).
 _BLOCK_ELEMS = 1 << 20
+#: Live slots decoded at a time by :func:`fill_step` (its int64 temporaries then stay below glibc's first
+#: mmap threshold, 128 KB: a larger block is mapped, and faults in, anew each time).
+_FILL_PIECE = 1 << 13
 #: Low-level states of a chunk of :func:`option_stops`.
 _STATES_CHUNK = 1 << 18
+#: States of a chunk of :func:`option_stops_of` (several options): its dozen temporaries then stay in the
+#: caches and below glibc's first mmap threshold (128 KB: larger blocks are mapped, and fault in, anew every time).
+_STOPS_CHUNK = 1 << 13
 
 
 def _layers(F):
@@ -47,59 +55,70 @@ def _digits(cols, specs):
     return out
 
 
-def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz, trk_mul, owner, ysize, pz, pg, pp):
+def fill_step(cols, prob, V, z0, tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz, trk_mul, owner, ysize, pz, pg, pp,
+              cleared=False):
     """Decode one chunk of flat successor codes into ``pz``/``pg``/``pp`` (see :func:`.kernels.fill_step`).
 
     Returns the first ``(row, action, outcome, target)`` in the kernel's loop order where a target's own
     action changes another target's tracking, or ``(-1, -1, -1, -1)``.
 
     Only the live slots (``prob > 0``, or NaN) are decoded: on a sparse model most are not, and they get
-    the kernel's constants (``0``, ``0``, the digit ``v``) by whole-slice writes.
+    the kernel's constants (``0``, ``0``, the digit ``v``) by whole-slice writes (``cleared``: ``pp`` and
+    ``pz`` hold zeros there already).
     """
     R, A, O = cols.shape
     K = trk_ptr.size - 1
     V = int(V)
     n = R // V
     sl = slice(z0, z0 + n)
-    pp[sl] = 0.0
-    pz[sl] = 0
+    if not cleared:
+        pp[sl] = 0.0
+        pz[sl] = 0
     # every digit v (a row of a z's digits broadcast: numpy's broadcast over a short last axis is slow)
     pg[sl].reshape(n, -1)[:] = np.tile(np.arange(V, dtype=pg.dtype), A * O * K)
     # the live slots in the kernel's loop order (row zi * V + v, action, outcome)
-    src = np.flatnonzero(~(prob <= 0.0))  # flat index into (R, A, O); NaN counts as live, as in the kernel
-    r = src // (A * O)
-    ai = src - r * (A * O)  # a * O + i
-    zi = r // V
-    v = r - zi * V
-    at = (zi * (A * O) + ai) * V + v  # flat index into the step's (n, A, O, V)
-    c = cols.reshape(-1)[src].astype(np.int64)  # any integer dtype
-    _flat(pp[sl])[at] = prob.reshape(-1)[src]
-    digit = _digits(c, [(int(f), int(z)) for f, z in zip(tel_fs, tel_sz, strict=True)]
-                    + [(int(f), int(z)) for f, z in zip(trk_fs, trk_sz, strict=True)])
-    zn = np.zeros(c.shape, dtype=np.int64)
-    for q in range(tel_fs.size):
-        zn += digit[int(tel_fs[q]), int(tel_sz[q])] * tel_zs[q]
-    _flat(pz[sl])[at] = zn
-    a = ai // O
-    own_a = owner[a]
-    pgv = _flat(pg[sl])
-    at_k = (at - v) * K + v  # flat index of target 0's digit in the step's (n, A, O, K, V)
+    live = np.flatnonzero(~(prob <= 0.0))  # flat index into (R, A, O); NaN counts as live, as in the kernel
+    specs = sorted(set([(int(f), int(z)) for f, z in zip(tel_fs, tel_sz, strict=True)]
+                       + [(int(f), int(z)) for f, z in zip(trk_fs, trk_sz, strict=True)]))
     bad = None
-    for j in range(K):
-        yj = np.zeros(c.shape, dtype=np.int64)
-        for q in range(trk_ptr[j], trk_ptr[j + 1]):
-            yj += digit[int(trk_fs[q]), int(trk_sz[q])] * trk_mul[q]
-        other = (own_a >= 0) & (own_a != j)  # an own action of another target: leaves j's digit alone
-        wrong = other & (v < ysize[j]) & (yj != v)
-        hit = np.flatnonzero(wrong)
-        if hit.size:
-            h = int(hit[0])
-            cand = (int(r[h]), int(a[h]), int(ai[h] % O), j)
-            if bad is None or cand[:3] < bad[:3]:  # loop order (row, action, outcome, target)
-                bad = cand
-        keep = ~other
-        pgv[at_k[keep] + j * V] = yj[keep]
+    for p0 in range(0, live.size, _FILL_PIECE):  # pieces: their dozens of temporaries stay small
+        src = live[p0:p0 + _FILL_PIECE]
+        r = src // (A * O)
+        ai = src - r * (A * O)  # a * O + i
+        zi = r // V
+        v = r - zi * V
+        at = (zi * (A * O) + ai) * V + v  # flat index into the step's (n, A, O, V)
+        c = cols.reshape(-1)[src].astype(np.int64)  # any integer dtype
+        _flat(pp[sl])[at] = prob.reshape(-1)[src]
+        digit = _digits(c, specs)
+        _flat(pz[sl])[at] = _number(digit, tel_fs, tel_sz, tel_zs, 0, tel_fs.size, c.shape)
+        a = ai // O
+        own_a = owner[a]
+        owned = own_a >= 0
+        pgv = _flat(pg[sl])
+        at_k = (at - v) * K + v  # flat index of target 0's digit in the step's (n, A, O, K, V)
+        for j in range(K):
+            yj = _number(digit, trk_fs, trk_sz, trk_mul, int(trk_ptr[j]), int(trk_ptr[j + 1]), c.shape)
+            other = owned & (own_a != j)  # an own action of another target: leaves j's digit alone
+            wrong = other & (v < ysize[j]) & (yj != v)
+            hit = np.flatnonzero(wrong)
+            if hit.size:
+                h = int(hit[0])
+                cand = (int(r[h]), int(a[h]), int(ai[h] % O), j)
+                if bad is None or cand[:3] < bad[:3]:  # loop order (row, action, outcome, target)
+                    bad = cand
+            pgv[at_k + j * V] = np.where(other, v, yj)  # where left alone: the digit v, as every slot holds already
     return bad if bad is not None else (-1, -1, -1, -1)
+
+
+def _number(digit, fs, sz, mul, q0, q1, shape):
+    """``sum(digit[fs[q], sz[q]] * mul[q] for q in q0..q1-1)`` (int64; zeros where there is none)."""
+    if q1 <= q0:
+        return np.zeros(shape, dtype=np.int64)
+    out = digit[int(fs[q0]), int(sz[q0])] * mul[q0]
+    for q in range(q0 + 1, q1):
+        out += digit[int(fs[q]), int(sz[q])] * mul[q]
+    return out
 
 
 def add_term(val, avail, V, a, j, is_obst, owner, ysize, r0, z0, rr):
@@ -399,30 +418,52 @@ def low_reach(F, t, Y, allowed, own_event, reach):
 
 def option_stops(F, t, Y, pol, reach, ev_count, stop):
     """Where an option following ``pol`` hands back control (see :func:`.kernels.option_stops`)."""
-    Y = int(Y)
+    option_stops_of(F, [int(t)], [int(Y)], np.array([0, int(F.nZ) * int(Y)], dtype=np.int64), pol, reach, ev_count,
+                    stop, _STATES_CHUNK)
+
+
+def option_stops_of(F, ts, Ys, loff, pol, reach, ev_count, stop, chunk=None):
+    """:func:`option_stops` of several options at once (a small split's options cost mostly numpy's fixed cost per
+    call, paid once for all): option ``o`` follows target ``ts[o]``'s low level (``Ys[o]`` digits, ``-1``: finish)
+    on states ``loff[o]..loff[o + 1] - 1`` of ``pol``, ``reach`` (or ``reach[o]``, a list of each option's) and
+    ``stop``, ``chunk`` states at a time (default :data:`_STOPS_CHUNK`)."""
+    chunk = _STOPS_CHUNK if chunk is None else max(1, int(chunk))
     nZ, A = int(F.nZ), int(F.n_actions)
-    step = max(1, _STATES_CHUNK // Y)
-    for zlo in range(0, nZ, step):
-        zhi = min(nZ, zlo + step)
-        ls = slice(zlo * Y, zhi * Y)
-        z = np.repeat(np.arange(zlo, zhi), Y)  # no divisions: numpy's integer // and % are slow
-        y = np.tile(np.arange(Y), zhi - zlo)
-        a0 = pol[ls].astype(np.int64)
+    O, V, K = int(F.n_out), F.pp.shape[3], F.pg.shape[3]
+    loff = np.asarray(loff, dtype=np.int64)
+    G = int(loff[-1])
+    ts, Ys = np.asarray(ts, dtype=np.int64), np.asarray(Ys, dtype=np.int64)
+    # each state's telemetry, digit and target, per option (no divisions: numpy's integer // and % are slow)
+    zy = {int(Y): (np.repeat(np.arange(nZ), Y), np.tile(np.arange(Y), nZ)) for Y in unique_ints(Ys)}
+    for lo in range(0, G, chunk):
+        hi = min(G, lo + chunk)
+        o0, o1 = np.searchsorted(loff, [lo, hi], side="right") - 1
+        o1 = min(int(o1), ts.size - 1)
+        parts = [(int(max(lo, loff[o])), int(min(hi, loff[o + 1])), o) for o in range(int(o0), o1 + 1)]
+        parts = [(a, b, o) for a, b, o in parts if b > a]
+        z = np.concatenate([zy[int(Ys[o])][0][a - loff[o]:b - loff[o]] for a, b, o in parts])
+        y = np.concatenate([zy[int(Ys[o])][1][a - loff[o]:b - loff[o]] for a, b, o in parts])
+        t = np.repeat(ts[[o for _a, _b, o in parts]], [b - a for a, b, _o in parts])
+        rc = reach[lo:hi] if isinstance(reach, np.ndarray) else \
+            np.concatenate([reach[o][a - loff[o]:b - loff[o]] for a, b, o in parts])
+        a0 = pol[lo:hi].astype(np.int64)
         a = np.maximum(a0, 0)
         za = z * A + a
         out = F.term_z[z] | (a0 < 0)
         others = _flat(ev_count)[za].astype(np.int64)
-        if t >= 0:
+        if (ts >= 0).any():
+            tgt = t >= 0
+            tk = np.maximum(t, 0)
             own = F.owner[a]
-            out |= ~reach[ls] | (own == t)
-            O, V, K = int(F.n_out), F.pp.shape[3], F.pg.shape[3]
+            mine = ~rc | (own == t)
             for i in range(O):
                 zai = za * O + i
                 moved = _flat(F.pp)[zai * V + y] > 0.0
-                moved &= _flat(F.pg)[(zai * K + t) * V + y] != y
-                out |= moved
-            others -= (own < 0) & _flat(F.ev)[t * nZ * A + za]
-        stop[ls] = out | (others > 0)
+                moved &= _flat(F.pg)[(zai * K + tk) * V + y] != y
+                mine |= moved
+            out |= mine & tgt
+            others -= (own < 0) & _flat(F.ev)[tk * nZ * A + za] & tgt
+        stop[lo:hi] = out | (others > 0)
 
 
 def _layer_rows(F, t, Y, base, za, y, stop, reward, row_start, row_len, buf_i, buf_w):
@@ -577,13 +618,14 @@ class _Levels:
     rewards.  So the pairs are listed once, for every level at once — the ``(z, v, a)`` with ``v`` below the
     largest level's digits ``W`` where some level may take ``a``, in the kernels' order (states ascending,
     then actions) — and each level is a column: ``mask`` (the level takes this pair), ``r`` (its reward)
-    and per outcome ``i`` ``l2`` (its successor ``z2 * W + y2``, ``S`` where the outcome does not count),
+    and per outcome ``i`` ``l2`` (its successor ``z2 * W + y2``, ``S`` where the outcome does not count; held
+    as ``l2f``, flat indices ``l2 * levels + level`` into a ``(S + 1, levels)`` array),
     with the shared ``p0``; its states are numbered ``z * W + y``.  One vectorised step per clock layer then
     serves every level: on a small split each step costs mostly its fixed cost per numpy call.  With
     ``events``, ``ev`` holds each state's own events per level (finish has none: its reach is not asked for).
     """
 
-    def __init__(self, F, blo, bhi, levels, events=False):
+    def __init__(self, F, blo, bhi, levels, events=False, skip=None):
         A, O, Vp, K = int(F.n_actions), int(F.n_out), F.pp.shape[3], F.pg.shape[3]
         zl = int(F.zlayer)
         Ys = np.array([int(Y) for _t, Y, _al in levels], dtype=np.int64)
@@ -593,15 +635,19 @@ class _Levels:
         self.W, self.zl, self.S = W, zl, int(F.nZ) * W
         ok = F.avail[blo:bhi, :, :W] & allowed.any(axis=1)[None, :, None] & ~F.term_z[blo:bhi, None, None]
         zi, v, a = np.nonzero(ok.transpose(0, 2, 1))  # (z, v, a) ascending: the kernels' order
-        n = a.size
         self.g = zi * W + v  # the pair's state, within the block
-        self.a = a
         self.mask = allowed[a] & (v[:, None] < Ys[None, :])
+        if skip is not None:  # only the pairs of states some level decides at (see :meth:`without`)
+            keep = np.flatnonzero((self.mask & ~skip[self.g]).any(axis=1))
+            zi, v, a, self.g, self.mask = zi[keep], v[keep], a[keep], self.g[keep], self.mask[keep]
+        n = a.size
+        self.a = a
         own = ts >= 0
         tt = np.where(own, ts, 0)
         za = (blo + zi) * A + a
         self.p0 = np.empty((O, n))
-        self.l2 = np.empty((O, n, len(levels)), dtype=np.int64)
+        L = len(levels)
+        self.l2f = np.empty((O, n, L), dtype=np.int64)
         moved = np.zeros((n, len(levels)), dtype=bool)
         pg, at_t = _flat(F.pg), (tt * Vp)[None, :]  # a level's target's digit in the flat step
         for i in range(O):
@@ -611,7 +657,7 @@ class _Levels:
             z2 = _flat(F.pz)[at]
             live = p > 0.0
             on = live & ~F.term_z[z2]
-            l2 = self.l2[i]
+            l2 = self.l2f[i]
             np.multiply(z2[:, None], W, out=l2)
             if own.any():
                 y2 = pg[(zai * (K * Vp) + v)[:, None] + at_t]
@@ -622,6 +668,8 @@ class _Levels:
             if events:
                 moved |= live[:, None] & (y2 != v[:, None])
             l2[~on] = self.S
+            l2 *= L  # as flat indices, in place
+            l2 += np.arange(L)
             self.p0[i] = np.where(on, p, 0.0)
         rows = _flat(F.rrow)[za]
         hit = np.flatnonzero(rows >= 0)  # few (z, a) pay a target: read only those
@@ -630,55 +678,76 @@ class _Levels:
             tr[hit] = np.where(own[None, :], F.rrv[rows[hit][:, None], tt[None, :], v[hit][:, None]], 0.0)
         with np.errstate(all="ignore"):
             self.r = _flat(F.r0)[za][:, None] + tr
-        # the segments of _first_best_of: each state's run of pairs, each layer's run of states
-        new = np.ones(n, dtype=bool)
-        new[1:] = self.g[1:] != self.g[:-1]
-        firsts = np.flatnonzero(new)
-        self.lens = np.diff(np.append(firsts, n))
-        width = zl * W  # states per layer
-        self.pstart = np.searchsorted(self.g, np.arange(0, (bhi - blo) * W + 1, width))
-        self.sstart = np.searchsorted(firsts, self.pstart)
-        layer_of = self.g[firsts] // width
         self.ev = None
-        self._l2f = None
+        self._idx = None
+        firsts = self._index(bhi - blo)
         if events:
             e = own[None, :] & self.mask & ((F.owner[a][:, None] == ts[None, :]) | moved | (tr != 0.0))
             self.ev = np.zeros(((bhi - blo) * W, len(levels)), dtype=bool)
             if n:
                 self.ev[self.g[firsts]] = np.logical_or.reduceat(e, firsts, axis=0)
+
+    def _index(self, nz):
+        """The segments of :func:`_first_best_of` over ``nz`` telemetry states: each state's run of pairs
+        (``firsts`` within its layer's pairs, ``lens``, ``rows`` within its layer's states), each layer's run of
+        pairs (``pstart``) and of states with pairs (``sstart``).  Returns each state's first pair (in the block)."""
+        n = self.g.size
+        new = np.ones(n, dtype=bool)
+        new[1:] = self.g[1:] != self.g[:-1]
+        firsts = np.flatnonzero(new)
+        self.lens = np.diff(np.append(firsts, n))
+        width = self.zl * self.W  # states per layer
+        self.pstart = np.searchsorted(self.g, np.arange(0, nz * self.W + 1, width))
+        self.sstart = np.searchsorted(firsts, self.pstart)
+        layer_of = self.g[firsts] // width
         self.firsts = firsts - self.pstart[layer_of]  # within its layer's pairs
         self.rows = self.g[firsts] - layer_of * width  # within its layer's states
+        return firsts
 
-    def _flat_l2(self):
-        """``l2`` as flat indices into a ``(S + 1, levels)`` array (row ``l2``, the level's column), made once."""
-        if self._l2f is None:
-            L = self.l2.shape[2]
-            self._l2f = self.l2 * L + np.arange(L)
-        return self._l2f
+    def without(self, skip, nz):
+        """These pairs (over ``nz`` telemetry states) less those no level decides at: ``skip`` ``(nz * W,
+        levels)`` marks the states where a level's decision is not wanted (a leg's end, overwritten by its exit
+        value).  The same arithmetic at every pair kept, so the same decisions, bit for bit, where wanted."""
+        keep = np.flatnonzero((self.mask & ~skip[self.g]).any(axis=1))
+        out = object.__new__(_Levels)
+        out.W, out.zl, out.S = self.W, self.zl, self.S
+        out.g, out.a, out.mask, out.r = self.g[keep], self.a[keep], self.mask[keep], self.r[keep]
+        out.p0, out.l2f = self.p0[:, keep], self.l2f[:, keep]
+        out.ev = out._idx = None
+        out._index(nz)
+        return out
 
     def _segments(self, j):
         s0, s1 = self.sstart[j], self.sstart[j + 1]
         return self.firsts[s0:s1], self.lens[s0:s1], self.rows[s0:s1]
 
-    def best(self, Vx, j, gamma, cols=None):
+    def best(self, Vx, j, gamma, cols=None, out=None):
         """The kernels' decision ``(action, value)`` ``(zl * W, C)`` of each state of the block's layer ``j``, for
-        each column of ``Vx`` (``(S + 1, C)``): column ``c`` is level ``cols[c]``'s (default: level ``c``'s)."""
+        each column of ``Vx`` (``(S + 1, C)``): column ``c`` is level ``cols[c]``'s (default: level ``c``'s).
+        ``out``: the two arrays to write them to (else new ones)."""
         e0, e1 = self.pstart[j], self.pstart[j + 1]
-        pick = (lambda x: x) if cols is None else (lambda x: x[:, cols])  # noqa: E731
         C = Vx.shape[1]
+        # (the columns' indices are made layer by layer: made once for a sweep, their megabytes cost more in
+        # page faults than the calls they save)
+        r, ok = (self.r[e0:e1], self.mask[e0:e1]) if cols is None else (self.r[e0:e1, cols], self.mask[e0:e1, cols])
         vx = Vx.reshape(-1)  # read as Vx[l2, c] (a flat gather: take_along_axis costs more)
         acc = np.zeros((e1 - e0, C))
         with np.errstate(all="ignore"):
             for i in range(self.p0.shape[0]):
                 if cols is None:
-                    at = self._flat_l2()[i, e0:e1]
+                    at = self.l2f[i, e0:e1]
                 else:
-                    at = self.l2[i, e0:e1][:, cols] * C
+                    at = self.l2f[i, e0:e1][:, cols] // self.l2f.shape[2]  # l2 (level < levels)
+                    at *= C
                     at += np.arange(C)
                 acc += self.p0[i, e0:e1, None] * vx[at]
-            q = pick(self.r[e0:e1]) + gamma * acc
+            np.multiply(acc, gamma, out=acc)
+            q = np.add(r, acc, out=acc)  # r + gamma * acc, in the kernels' order
+        if self._idx is None or self._idx.size < q.shape[0]:
+            self._idx = np.arange(int(np.diff(self.pstart).max(initial=0)))[:, None]
         # not the level's pair: never chosen
-        return _first_best_of(q, self.a[e0:e1], *self._segments(j), self.zl * self.W, ok=pick(self.mask[e0:e1]))
+        return _first_best_of(q, self.a[e0:e1], *self._segments(j), self.zl * self.W, ok=ok, out=out,
+                              index=self._idx[:q.shape[0]])
 
     def reach(self, rx, j):
         """Whether some pair of each level's state of the block's layer ``j`` leads to a state in ``rx``
@@ -688,31 +757,35 @@ class _Levels:
         if e1 > e0:
             hit = np.zeros((e1 - e0, rx.shape[1]), dtype=bool)
             flat = rx.reshape(-1)
-            for i in range(self.l2.shape[0]):
-                hit |= flat[self._flat_l2()[i, e0:e1]]
+            for i in range(self.l2f.shape[0]):
+                hit |= flat[self.l2f[i, e0:e1]]
             hit &= self.mask[e0:e1]
             firsts, _lens, rows = self._segments(j)
             out[rows] = np.logical_or.reduceat(hit, firsts, axis=0)
         return out
 
 
-def _first_best_of(q, a, starts, lens, rows, nseg, ok=None):
+def _first_best_of(q, a, starts, lens, rows, nseg, ok=None, out=None, index=None):
     """:func:`_first_best` with the segments given: ``starts`` (first pair of each state with pairs, each
     segment non-empty), ``lens`` (its number of pairs) and ``rows`` (the state); ``ok``: the pairs that
-    count (default: all)."""
+    count (default: all); ``out``: the two arrays ``(nseg, M)`` to write to (else new ones); ``index``:
+    ``np.arange(n)[:, None]`` (made if not given)."""
     n, M = q.shape
-    bi = np.full((nseg, M), -1, dtype=np.int64)
-    val = np.zeros((nseg, M))
+    if out is None:
+        out = (np.empty((nseg, M), dtype=np.int64), np.empty((nseg, M)))
+    bi, val = out
+    bi[...] = -1
+    val[...] = 0.0
     if n == 0:
         return bi, val
-    cand = q > -np.inf
-    if ok is not None:
-        cand &= ok
-    qm = np.where(cand, q, -np.inf)
-    top = np.maximum.reduceat(qm, starts, axis=0)  # max is exact: only ties need care
+    # NaN stays NaN (never equal to the top, which fmax takes over the other pairs); -inf is never > -inf
+    qm = q if ok is None else np.where(ok, q, -np.inf)
+    top = np.fmax.reduceat(qm, starts, axis=0)  # max is exact: only ties need care
     has = top > -np.inf  # some pair counts (then the pairs equal to top count)
     best = qm == np.repeat(top, lens, axis=0)
-    first = np.minimum.reduceat(np.where(best, np.arange(n)[:, None], n), starts, axis=0)  # the first best pair
+    if index is None:
+        index = np.arange(n)[:, None]
+    first = np.minimum.reduceat(np.where(best, index, n - 1), starts, axis=0)  # the first best pair
     bi[rows] = np.where(has, a[first], -1)
     at = first * M
     at += np.arange(M)
@@ -743,10 +816,14 @@ def _level_blocks(F, levels, columns):
     on a sparse split): ``(lo, hi, layers)`` as :func:`_blocks`."""
     allowed = np.stack([np.asarray(al, dtype=bool) for _t, _Y, al in levels], axis=1).any(axis=1)
     W = max(int(Y) for _t, Y, _al in levels)
-    per_z = np.count_nonzero(F.avail[:, allowed, :W], axis=(1, 2)) * ~F.term_z
+    avail = F.avail[:, allowed, :W]
+    layers = _layers(F)
+    if layers and np.count_nonzero(avail) * (int(F.n_out) * columns) <= _BLOCK_ELEMS:  # (terminal states too)
+        return [(layers[-1][0], layers[0][1], layers)]  # all in one: what the loop below gives then
+    per_z = np.count_nonzero(avail.reshape(avail.shape[0], -1), axis=1) * ~F.term_z
     per_layer = per_z.reshape(-1, int(F.zlayer)).sum(axis=1) * (int(F.n_out) * columns)
     out, cur, size = [], [], 0
-    for lo, hi in _layers(F):
+    for lo, hi in layers:
         n = int(per_layer[lo // int(F.zlayer)])
         if cur and size + n > _BLOCK_ELEMS:
             out.append((cur[-1][0], cur[0][1], cur))
@@ -787,7 +864,7 @@ def low_levels(F, levels, gamma, V, pol, own_event, reach):
         for lo, hi in layers:
             j = (lo - blo) // int(F.zlayer)
             sl = slice(lo * W, hi * W)
-            polx[sl], Vx[sl] = pairs.best(Vx, j, gamma)
+            pairs.best(Vx, j, gamma, out=(polx[sl], Vx[sl]))
             if want_reach:
                 rx[sl] = evx[sl] | pairs.reach(rx, j)
     for k, (_t, Y, _al) in enumerate(levels):
@@ -804,8 +881,9 @@ def low_levels_exits(F, levels, H, reach, gamma, pol, shared=None):
     level ``k``'s exit values ``(nZ, M_k)``, ``reach[k]`` and ``pol[k]`` ``(nZ * Y, M_k)`` its arrays; the
     values are not kept).  The same decisions, bit for bit, as :func:`low_solve_exits` level by level.
 
-    Each exit value is a column (:meth:`_Levels.best`); the pairs of states where the leg ends are weighed
-    too and then overwritten by the exit value, as if they had been left out.  ``shared``: ``(pairs,
+    Each exit value is a column (:meth:`_Levels.best`); where the leg ends the exit value is the value, so
+    the pairs of states where every level's leg ends are left out (:meth:`_Levels.without`), and those of
+    states where only some level's ends are weighed too and then overwritten.  ``shared``: ``(pairs,
     index)``, the pairs :func:`low_levels` returned for levels among which ``levels[k]`` is ``index[k]``
     (they are used instead of setting them up again)."""
     nZ = int(F.nZ)
@@ -817,6 +895,8 @@ def low_levels_exits(F, levels, H, reach, gamma, pol, shared=None):
     # where the leg ends (nothing of the target left, the flat model goes on): the exit value
     done = np.zeros((S, C), dtype=bool)
     Hx = np.zeros((S, C))
+    # per level of the pairs: the states where no decision of it is wanted (its leg ends; not one of levels)
+    skip = np.ones((S, shared[0].mask.shape[1] if shared is not None else len(levels)), dtype=bool)
     c0 = 0
     for k, (_t, Y, _al) in enumerate(levels):
         Y, M = int(Y), H[k].shape[1]
@@ -824,20 +904,21 @@ def low_levels_exits(F, levels, H, reach, gamma, pol, shared=None):
         d = done.reshape(nZ, W, C)[:, :Y, c0:c0 + M]
         d[:] = out[:, :, None]
         Hx.reshape(nZ, W, C)[:, :Y, c0:c0 + M] = np.where(d, H[k][:, None, :], 0.0)
+        skip.reshape(nZ, W, -1)[:, :Y, index[k]] &= out
         c0 += M
     Vx = np.zeros((S + 1, C))
     polx = np.full((S, C), -1, dtype=np.int64)
     blocks = [(0, nZ, _layers(F))] if shared is not None else _level_blocks(F, levels, C)
     for blo, bhi, layers in blocks:
-        pairs = shared[0] if shared is not None else _Levels(F, blo, bhi, levels)
+        if shared is not None:
+            pairs = shared[0].without(skip, nZ)
+        else:
+            pairs = _Levels(F, blo, bhi, levels, skip=skip[blo * W:bhi * W])
         for lo, hi in layers:
             sl = slice(lo * W, hi * W)
-            bi, val = pairs.best(Vx, (lo - blo) // int(F.zlayer), gamma, cols)
-            out = done[sl]
-            val[out] = Hx[sl][out]
-            bi[out] = -1
-            Vx[sl] = val
-            polx[sl] = bi
+            pairs.best(Vx, (lo - blo) // int(F.zlayer), gamma, cols, out=(polx[sl], Vx[sl]))
+            np.copyto(Vx[sl], Hx[sl], where=done[sl])
+            np.copyto(polx[sl], -1, where=done[sl])
     c0 = 0
     for k, (_t, Y, _al) in enumerate(levels):
         for m in range(H[k].shape[1]):

@@ -257,6 +257,29 @@ def test_option_stops_and_option_model_match_their_kernels(path, params, monkeyp
                 assert_same(x, y, "option_model")
 
 
+@pytest.mark.parametrize("chunk", [None, 1000])
+@pytest.mark.parametrize("path,params", UNIT, ids=[p.stem for p, _ in UNIT])
+def test_option_stops_of_several_options_match_the_kernel_option_by_option(path, params, chunk):
+    """nplow.option_stops_of (several options at once, in chunks that cut across options; their reach as one
+    array or a list) against kernels.option_stops per option."""
+    bl, F = flat_of(path, params)
+    rng = np.random.default_rng(13)
+    nZ = int(F.nZ)
+    ev_count = F.ev.sum(axis=0).astype(np.int32)
+    ts, Ys, pols, reaches = [], [], [], []
+    for t, Y in targets_of(bl) * 2:  # each target twice: options of the same level side by side
+        ts.append(t), Ys.append(Y), pols.append(random_policy(rng, F, Y))
+        reaches.append(rng.random(nZ * Y) < 0.9)
+    loff = np.cumsum([0] + [p.size for p in pols])
+    got = np.zeros(int(loff[-1]), dtype=bool)
+    reach = reaches if chunk else np.concatenate(reaches)  # each option's own, or one array
+    nplow.option_stops_of(F, ts, Ys, loff, np.concatenate(pols), reach, ev_count, got, chunk)
+    for q, (t, Y) in enumerate(zip(ts, Ys, strict=True)):
+        want = np.zeros(nZ * Y, dtype=bool)
+        kernels.option_stops(F, t, Y, pols[q], reaches[q], ev_count, want)
+        assert_same(got[loff[q]:loff[q + 1]], want, f"option_stops_of, option {q}")
+
+
 @pytest.mark.parametrize("path,params", UNIT, ids=[p.stem for p, _ in UNIT])
 def test_option_models_in_one_sweep_match_the_kernel_option_by_option(path, params):
     """nplow.option_models (every option in one sweep over the layers) against kernels.option_model per option:
@@ -318,8 +341,13 @@ def synthetic_chunk(rng, n, V, A, O, K):
     return cols, prob, (tel_fs, tel_sz, tel_zs, trk_ptr, trk_fs, trk_sz, trk_mul)
 
 
+@pytest.mark.parametrize("pieces", ["one", "many", "cleared"])
 @pytest.mark.parametrize("seed", range(6))
-def test_fill_step_and_add_term_match_their_kernels(seed):
+def test_fill_step_and_add_term_match_their_kernels(seed, pieces, monkeypatch):
+    # the live slots decoded in one piece or many (the first error found across pieces), or onto arrays of zeros
+    # the numpy side need not clear
+    if pieces == "many":
+        monkeypatch.setattr(nplow, "_FILL_PIECE", 7)
     rng = np.random.default_rng(seed)
     n, V, A, O, K = 7, 6, 5, 3, 3
     cols, prob, codec = synthetic_chunk(rng, n, V, A, O, K)
@@ -335,10 +363,12 @@ def test_fill_step_and_add_term_match_their_kernels(seed):
     z0, nZ = 2, 12
     got = []
     for mod in (kernels, nplow):
-        pz = np.full((nZ, A, O, V), 99, dtype=np.int32)
+        fill = 0 if pieces == "cleared" else 99
+        pz = np.full((nZ, A, O, V), fill, dtype=np.int32)
         pg = np.full((nZ, A, O, K, V), 99, dtype=np.int8)
-        pp = np.full((nZ, A, O, V), 99.0)
-        bad = mod.fill_step(cols, prob, V, z0, *codec, owner, ysize, pz, pg, pp)
+        pp = np.full((nZ, A, O, V), float(fill))
+        more = {"cleared": True} if pieces == "cleared" and mod is nplow else {}
+        bad = mod.fill_step(cols, prob, V, z0, *codec, owner, ysize, pz, pg, pp, **more)
         got.append((tuple(int(b) for b in bad), pz, pg, pp))
     assert got[0][0] == got[1][0]
     for x, y in zip(got[0][1:], got[1][1:], strict=True):
