@@ -15,6 +15,7 @@ conditions where a sub-expression is actually used (``if``, ``and`` and
 
 from __future__ import annotations
 
+import weakref
 from typing import Callable, Optional
 
 import numpy as np
@@ -50,6 +51,42 @@ def _as_array(value, ty: ir.Ty):
     return np.asarray(value, dtype=np.int64)
 
 
+class _StaticFacts:
+    """What evaluation asks about a node that holds for every state: the same in every block of a model.
+
+    ``uses_action``: node -> whether it reads ``action``; ``can_fault``: node
+    -> whether evaluating it can fault (under the bounds these facts belong
+    to); ``checked_indexes``: table lookup -> per index, whether its positions
+    can leave the table's domain (else they are not checked).
+    """
+
+    __slots__ = ("uses_action", "can_fault", "checked_indexes")
+
+    def __init__(self):
+        self.uses_action: dict = {}
+        self.can_fault: dict = {}
+        self.checked_indexes: dict = {}
+
+    def copy(self) -> "_StaticFacts":
+        out = _StaticFacts()
+        out.uses_action = dict(self.uses_action)
+        out.can_fault = dict(self.can_fault)
+        out.checked_indexes = dict(self.checked_indexes)
+        return out
+
+
+#: The static facts of the evaluators over one :class:`~mdpdsl.numeric.Bounds` (a lowering's: every block of a
+#: model shares them), gone with the bounds.
+_SHARED_FACTS: "weakref.WeakKeyDictionary[Bounds, _StaticFacts]" = weakref.WeakKeyDictionary()
+
+
+def _shared_facts(bounds: Bounds) -> _StaticFacts:
+    got = _SHARED_FACTS.get(bounds)
+    if got is None:
+        got = _SHARED_FACTS.setdefault(bounds, _StaticFacts())
+    return got
+
+
 class Evaluator:
     """Evaluate IR nodes over broadcastable component arrays.
 
@@ -66,8 +103,12 @@ class Evaluator:
         An evaluator over the same states whose memo serves action-free nodes.
     bounds:
         Static value ranges (:class:`~mdpdsl.numeric.Bounds`), which spare the
-        overflow checks of results that cannot leave the numeric range
+        overflow checks of results that cannot leave the numeric range and the
+        range checks of table indexes that cannot leave the table's domain
         (default: the base's, or ranges known from literals and tables only).
+        The evaluators given the same bounds share what they find out about
+        nodes that does not depend on the states (whether a node reads
+        ``action``, whether it can fault): a lowering's blocks work it out once.
     state_ndim:
         The number of axes of the states' arrays (``comp_value``'s arrays have
         at most this many).  An outcome family's variables
@@ -89,8 +130,18 @@ class Evaluator:
         self.base = base
         self.state_ndim = base.state_ndim if base is not None else state_ndim
         self.memo: dict = {}
-        self._uses_action: dict = base._uses_action if base is not None else {}
-        self._can_fault: dict = base._can_fault if base is not None else {}
+        if base is not None:
+            facts, shared = base._facts, base._facts_shared
+        elif bounds is None or isinstance(bounds, Unchecked):  # a bounds object of its own (or everyone's)
+            facts, shared = _StaticFacts(), False
+        else:
+            facts, shared = _shared_facts(bounds), True
+        self._facts = facts
+        self._facts_shared = shared
+        self._uses_action: dict = facts.uses_action
+        self._can_fault: dict = facts.can_fault
+        #: Table lookup -> its out-of-range positions (``None``: none), found when it is evaluated.
+        self._lookup_bad: dict = {}
         if bounds is None:
             bounds = base.bounds if base is not None else Bounds(tables)
         self.bounds = bounds
@@ -114,7 +165,7 @@ class Evaluator:
                 or (t is ir.Product and any(op in ("/", "//", "%") for op in node.ops))
                 or (t is ir.Bin and node.op == "^" and node.ty.kind == "real")
                 or (t is ir.Fn and node.name in _FN_WITH_FAULTS)
-                or t is ir.Lookup
+                or (t is ir.Lookup and any(self._checked_indexes(node)))
                 or t is ir.Select
                 or (self._checks_overflow and self.bounds.needs_check(node))
             )
@@ -122,9 +173,28 @@ class Evaluator:
             self._can_fault[node] = got
         return got
 
+    def _checked_indexes(self, node: ir.Lookup) -> tuple:
+        """Per index of a table lookup, whether its positions can leave the table's domain (then they are checked).
+
+        An index whose static range (:class:`~mdpdsl.numeric.Bounds`) lies within
+        an integer range or enumeration domain cannot; a subset domain is always checked.
+        """
+        got = self._facts.checked_indexes.get(node)
+        if got is None:
+            table = self.tables[node.table]
+            got = tuple(not _index_within(self.bounds, arg, dom)
+                        for arg, dom in zip(node.args, table.domains, strict=True))
+            self._facts.checked_indexes[node] = got
+        return got
+
     def assume_fault_free(self, node: ir.Node) -> None:
         """Take ``node`` for one that cannot fault (its values were checked apart), in :meth:`can_fault` of it
-        and of the nodes above it asked afterwards."""
+        and of the nodes above it asked afterwards (of this evaluator and those it makes from now on)."""
+        if self._facts_shared:  # what other evaluators over the same bounds know stays as it is
+            self._facts = self._facts.copy()
+            self._facts_shared = False
+            self._uses_action = self._facts.uses_action
+            self._can_fault = self._facts.can_fault
         self._can_fault[node] = False
 
     def with_action(self, action: int) -> "Evaluator":
@@ -292,23 +362,34 @@ class Evaluator:
     def _positions(self, node: ir.Lookup):
         table = self.tables[node.table]
         pos, bad = [], None
-        for arg, dom in zip(node.args, table.domains, strict=True):
+        for arg, dom, checked in zip(node.args, table.domains, self._checked_indexes(node), strict=True):
             v = self.value(arg)
             if dom.kind == "values":
                 p = _subset_positions(dom, v)
             else:
                 p = v - dom.lo if dom.kind == "range" else v
             p = np.asarray(p, dtype=np.int64)
-            out = (p < 0) | (p >= dom.size)
-            if out.any():
-                bad = out if bad is None else (bad | out)
-                p = np.clip(p, 0, dom.size - 1)
+            if checked:
+                out = (p < 0) | (p >= dom.size)
+                if out.any():
+                    bad = out if bad is None else (bad | out)
+                    p = np.clip(p, 0, dom.size - 1)
             pos.append(p)
         return table, pos, bad
 
     def _lookup(self, node: ir.Lookup):
+        """The values of a table lookup (out-of-range positions clipped) and where its positions are out of range."""
         table, pos, bad = self._positions(node)
+        self._lookup_bad[node] = bad
         return table.array[tuple(pos)], bad
+
+    def _lookup_out_of_range(self, node: ir.Lookup):
+        """Where a table lookup's positions are out of range (``None``: nowhere), from its evaluation."""
+        holder = self
+        if self.base is not None and not self.node_uses_action(node):
+            holder = self.base  # its value is the base's
+        holder.value(node)
+        return holder._lookup_bad[node]
 
     def _in_values(self, node: ir.InValues):
         items = [self.value(i) for i in node.items]
@@ -439,7 +520,7 @@ class Evaluator:
             if fault is not None:
                 return fault
         elif t is ir.Lookup:
-            _, bad = self._lookup(node)
+            bad = self._lookup_out_of_range(node)
             if bad is not None:
                 bad = bad & cond
                 if np.any(bad):
@@ -498,6 +579,28 @@ def _binary_op(op: str, a, b, ty: ir.Ty):
             return np.power(a, np.maximum(b, 0))
         return np.power(np.asarray(a, dtype=np.float64), b)
     raise TypeError(op)  # pragma: no cover
+
+
+def _index_within(bounds: Bounds, arg: ir.Node, dom: ir.FiniteSet) -> bool:
+    """Whether every value of ``arg`` is a position of an integer range or enumeration domain ``dom`` (by ``bounds``)."""
+    if dom.kind == "values":
+        return False
+    t = type(arg)
+    if t is ir.Lit:
+        v = arg.value
+        iv = (v, v) if isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) else None
+    elif t is ir.FamilyVar:
+        vals = arg.values
+        ok = vals and all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for v in vals)
+        iv = (min(vals), max(vals)) if ok else None
+    elif arg.ty.kind in ("int", "enum"):
+        iv = bounds.of(arg)
+    else:
+        iv = None
+    if iv is None:
+        return False
+    first = dom.lo if dom.kind == "range" else 0
+    return first <= iv[0] and iv[1] <= first + dom.size - 1
 
 
 def _subset_positions(dom: ir.FiniteSet, v) -> np.ndarray:
