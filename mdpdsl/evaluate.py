@@ -23,7 +23,7 @@ import numpy as np
 from . import ir
 from .numeric import Bounds, Unchecked, overflow_mask, step_overflow_mask
 
-__all__ = ["Evaluator", "eval_const", "Fault"]
+__all__ = ["Evaluator", "eval_const", "Fault", "static_range"]
 
 
 class Fault:
@@ -581,22 +581,33 @@ def _binary_op(op: str, a, b, ty: ir.Ty):
     raise TypeError(op)  # pragma: no cover
 
 
+def static_range(bounds: Bounds, node: ir.Node) -> Optional[tuple]:
+    """``(lo, hi)`` bounding every value of an integer or enumeration-valued node (ordinals), or ``None`` if unknown.
+
+    Literals and an outcome family's variables give their values; other
+    nodes what ``bounds`` (:class:`~mdpdsl.numeric.Bounds`) shows.
+    """
+    t = type(node)
+    if t is ir.Lit:
+        v = node.value
+        return (v, v) if _is_int(v) else None
+    if t is ir.FamilyVar:
+        vals = node.values
+        return (min(vals), max(vals)) if vals and all(_is_int(v) for v in vals) else None
+    if node.ty.kind in ("int", "enum"):
+        return bounds.of(node)
+    return None
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
 def _index_within(bounds: Bounds, arg: ir.Node, dom: ir.FiniteSet) -> bool:
     """Whether every value of ``arg`` is a position of an integer range or enumeration domain ``dom`` (by ``bounds``)."""
     if dom.kind == "values":
         return False
-    t = type(arg)
-    if t is ir.Lit:
-        v = arg.value
-        iv = (v, v) if isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) else None
-    elif t is ir.FamilyVar:
-        vals = arg.values
-        ok = vals and all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for v in vals)
-        iv = (min(vals), max(vals)) if ok else None
-    elif arg.ty.kind in ("int", "enum"):
-        iv = bounds.of(arg)
-    else:
-        iv = None
+    iv = static_range(bounds, arg)
     if iv is None:
         return False
     first = dom.lo if dom.kind == "range" else 0

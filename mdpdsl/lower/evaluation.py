@@ -92,15 +92,27 @@ def family_sum(arr, family: Optional[ir.OutcomeFamily], state_ndim: int):
     return out * (family.size // covered) if covered != family.size else out
 
 
-def _members_first(slots: np.ndarray, family: ir.OutcomeFamily) -> np.ndarray:
-    """A view of ``(*states, members)`` slots as ``(*family.shape, *states)``, where compact family arrays broadcast."""
-    view = slots.reshape(slots.shape[:-1] + family.shape)  # the member axis is a plain slice: no copy
-    lead = len(family.shape)
-    return np.moveaxis(view, tuple(range(view.ndim - lead, view.ndim)), tuple(range(lead)))
+#: Blocks of at most this many (state, action, outcome) entries fill their successor arrays slot-major,
+#: each outcome one contiguous write, and transpose them once at the end: writing an outcome's slot straight
+#: into the ``(n, A, O)`` arrays touches a cache line per state for every slot, which is most of what a small
+#: block costs.  Larger blocks (the flat compile's) write in place: no second copy of their arrays.
+STAGED_ENTRIES = 1 << 18
+
+
+def _split_leading(arr: np.ndarray, shape: tuple) -> np.ndarray:
+    """A view of ``arr`` with its first axis split into ``shape`` (never a copy: it is written through)."""
+    view = arr.view()
+    view.shape = shape + arr.shape[1:]
+    return view
 
 
 class TransitionArrays:
     """The availability mask and (optionally) the successor arrays of a block, filled action by action.
+
+    Outcomes are written through slot-major arrays (``(A, O) + block shape``):
+    for a block of at most :data:`STAGED_ENTRIES` entries, contiguous arrays of
+    their own that :meth:`finish` transposes into ``cols``/``probs``/``entries``;
+    for a larger one, views of those arrays.  The arrays are the same either way.
 
     Parameters
     ----------
@@ -113,21 +125,31 @@ class TransitionArrays:
     def __init__(self, block: Block, want_cols: bool):
         low = block.lowering
         n, A, O, shape = block.n, low.n_actions, low.max_outcomes, block.shape
+        self._n_slots = (n, A, O)
         self.mask = np.zeros((n, A), dtype=np.bool_)
         self._mask = self.mask.reshape(shape + (A,))
         self.cols = self.probs = self.entries = None
+        self._cols = self._probs = self._entries = None
         self.deterministic = is_deterministic(low.ir)
-        if want_cols:
+        self._staged = want_cols and n * A * O <= STAGED_ENTRIES
+        if self._staged:
+            self._cols = np.zeros((A, O) + shape, dtype=low.index_dtype)
+            if not self.deterministic:
+                self._probs = np.zeros((A, O) + shape, dtype=np.float64)
+                self._entries = np.zeros((A, O) + shape, dtype=np.bool_)
+        elif want_cols:
             self.cols = np.zeros((n, A, O), dtype=low.index_dtype)
-            self._cols = self.cols.reshape(shape + (A, O))
-            if self.deterministic:
-                self.entries = self.mask.reshape(n, A, 1)  # one outcome of probability 1: entries = mask
-            else:
+            self._cols = _slot_major(self.cols, shape)
+            if not self.deterministic:
                 self.probs = np.zeros((n, A, O), dtype=np.float64)
                 self.entries = np.zeros((n, A, O), dtype=np.bool_)
-                self._probs = self.probs.reshape(shape + (A, O))
-                self._entries = self.entries.reshape(shape + (A, O))
+                self._probs = _slot_major(self.probs, shape)
+                self._entries = _slot_major(self.entries, shape)
+        if want_cols and self.deterministic:
+            self.entries = self.mask.reshape(n, A, 1)  # one outcome of probability 1: entries = mask
         self._base = block.base.reshape(shape)
+        self._block = block
+        self._code_parts: dict = {}
 
     def set_available(self, aid: int, available) -> None:
         self._mask[..., aid] = available
@@ -138,18 +160,47 @@ class TransitionArrays:
         An outcome family fills the slots ``j .. j + family.size - 1``, one per
         member (``delta``, ``prob`` and ``relevant`` carry the members on their leading axes).
         """
-        if self.cols is None:
+        if self._cols is None:
             return
         if family is None:
-            np.add(self._base, delta, out=self._cols[..., aid, j], casting="unsafe")
+            np.add(self._base, delta, out=self._cols[aid, j], casting="unsafe")
             if not self.deterministic:
-                self._probs[..., aid, j] = prob
-                self._entries[..., aid, j] = relevant
+                self._probs[aid, j] = prob
+                self._entries[aid, j] = relevant
             return
         k = slice(j, j + family.size)
-        np.add(self._base, delta, out=_members_first(self._cols[..., aid, k], family), casting="unsafe")
-        _members_first(self._probs[..., aid, k], family)[...] = prob
-        _members_first(self._entries[..., aid, k], family)[...] = relevant
+        np.add(self._base, delta, out=_split_leading(self._cols[aid, k], family.shape), casting="unsafe")
+        _split_leading(self._probs[aid, k], family.shape)[...] = prob
+        _split_leading(self._entries[aid, k], family.shape)[...] = relevant
+
+    def code_part(self, cid: int) -> np.ndarray:
+        """Component ``cid``'s part of the block's state codes (its digits times its stride; compact, computed once)."""
+        got = self._code_parts.get(cid)
+        if got is None:
+            low = self._block.lowering
+            digits = low.ir.components[cid].digits_of(self._block.comp_value(cid))
+            got = self._code_parts[cid] = digits * int(low.strides[cid])
+        return got
+
+    def finish(self) -> None:
+        """Put the staged outcomes into ``cols``/``probs``/``entries`` (after the last :meth:`set_outcome`)."""
+        if not self._staged:
+            return
+        self._staged = False
+        self.cols = _state_major(self._cols, self._n_slots)
+        if not self.deterministic:
+            self.probs = _state_major(self._probs, self._n_slots)
+            self.entries = _state_major(self._entries, self._n_slots)
+
+
+def _slot_major(arr: np.ndarray, shape: tuple) -> np.ndarray:
+    """A ``(A, O) + shape`` view of ``(n, A, O)`` slots."""
+    return np.moveaxis(arr.reshape(shape + arr.shape[1:]), (-2, -1), (0, 1))
+
+
+def _state_major(staged: np.ndarray, n_slots: tuple) -> np.ndarray:
+    """``(A, O) + shape`` staged slots as a new C-ordered ``(n, A, O)`` array."""
+    return np.ascontiguousarray(np.moveaxis(staged, (0, 1), (-2, -1))).reshape(n_slots)
 
 
 def evaluate_terminal(block: Block):
@@ -188,11 +239,12 @@ def evaluate_action(block: Block, action: ir.ActionIR, nonterminal, arrays: Tran
         checks.check_fault(block, ev, outcome.prob, available, f"the probability of {where}")
         prob = np.asarray(ev.value(outcome.prob), dtype=np.float64)
         checks.check_probability_range(block, outcome, where, prob, available)
-        prob = checks.clamp_probability(prob)
+        if not (isinstance(outcome.prob, ir.Lit) and 0.0 <= prob <= 1.0):  # a constant in [0, 1] stays as it is
+            prob = checks.clamp_probability(prob)
         total = total + family_sum(prob, outcome.family, len(block.shape))
         relevant = available & (prob > 0)
         if np.any(relevant):
-            delta = _outcome_delta(block, outcome, where, relevant)
+            delta = _outcome_delta(block, outcome, where, relevant, arrays)
             arrays.set_outcome(action.aid, slot, delta, prob, relevant, outcome.family)
         slot += outcome.count
     checks.check_probability_sum(block, action, total, available)
@@ -201,7 +253,7 @@ def evaluate_action(block: Block, action: ir.ActionIR, nonterminal, arrays: Tran
     return available
 
 
-def _outcome_delta(block: Block, outcome: ir.OutcomeIR, where: str, relevant):
+def _outcome_delta(block: Block, outcome: ir.OutcomeIR, where: str, relevant, arrays: TransitionArrays):
     """How an outcome changes the state code (compact), after the domain and clock checks."""
     low = block.lowering
     ev = block.ev
@@ -213,8 +265,9 @@ def _outcome_delta(block: Block, outcome: ir.OutcomeIR, where: str, relevant):
         checks.check_fault(block, ev, node, relevant, f"the update of '{comp.name}' in {where}")
         value = ev.value(node)
         digits = comp.digits_of(value)
-        checks.check_update_domain(block, comp, where, value, digits, relevant, node.span or outcome.span)
-        delta = delta + (digits - comp.digits_of(block.comp_value(cid))) * int(low.strides[cid])
+        if not low.update_within_domain(cid, node, value):
+            checks.check_update_domain(block, comp, where, value, digits, relevant, node.span or outcome.span)
+        delta = delta + (digits * int(low.strides[cid]) - arrays.code_part(cid))
         if clock is not None and cid == clock.cid:
             new_clock = value
     if clock is not None:

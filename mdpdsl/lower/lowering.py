@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Callable, Iterator, Optional
 import numpy as np
 
 from .. import ir
+from ..evaluate import static_range
 from ..model import ComponentSpec, StateCodec
 from ..numeric import REAL_LIMIT, Bounds
 from . import checks, initial
@@ -124,6 +125,22 @@ class Lowering:
             got = memo[aid] = not total <= REAL_LIMIT
         return got
 
+    def update_within_domain(self, cid: int, node: ir.Node, value) -> bool:
+        """Whether an update of component ``cid`` to ``node`` (its ``value`` over a block) cannot leave the component's
+        domain: a boolean array, or a node whose static range (:func:`~mdpdsl.evaluate.static_range`) lies inside it
+        (then the E400 check is spared)."""
+        comp = self.ir.components[cid]
+        if comp.kind == "bool":
+            return np.asarray(value).dtype == np.bool_
+        memo = self.__dict__.setdefault("_update_within", {})
+        key = (cid, node)
+        got = memo.get(key)
+        if got is None:
+            lo, hi = self.component_range(cid)
+            iv = static_range(self.bounds, node)
+            got = memo[key] = iv is not None and lo <= iv[0] and iv[1] <= hi
+        return got
+
     def state_of_code(self, code: int) -> dict:
         """The named valuation of a state code."""
         return {c.name: spec.value_of((code // int(self.strides[c.cid])) % c.size)
@@ -190,6 +207,7 @@ class Lowering:
                 available[action.aid] = avail
                 any_available = any_available | avail
         checks.check_some_action(block, nonterminal, any_available)
+        arrays.finish()
         R, parts = evaluate_rewards(block, available, want_parts)
         labels = evaluate_labels(block) if self.ir.labels else {}
         return BlockResult(block.flat(terminal, np.bool_).copy(), arrays.mask, arrays.cols, arrays.probs,

@@ -13,11 +13,15 @@ import weakref
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from support import kernel_models
+from support.paths import GOLDEN, ROOT
 
 import mdpdsl
 from mdpdsl import evaluate, ir
 from mdpdsl.errors import MdpdslError
-from mdpdsl.lower import Lowering
+from mdpdsl.lower import Lowering, evaluation
+from mdpdsl.numeric import Bounds
 
 MODEL = """mdp facts
 discount 0.9
@@ -106,3 +110,99 @@ def test_assume_fault_free_stays_with_its_evaluator(low):
     assert not a.ev.can_fault(node)
     assert b.ev.can_fault(node)
     assert low.grid_block(0, 1).ev.can_fault(node)
+
+
+# ---------------------------------------------------------------- the checks spared change nothing
+
+def _block_outcome(low: Lowering, spare: bool):
+    """Every grid block of ``low`` (and a batch of some of its states) evaluated, or the first model error's text.
+
+    ``spare=False``: with every check (no table index or update taken for one that stays in its domain) and the
+    outcomes written in place.
+    """
+    with pytest.MonkeyPatch.context() as mp:
+        if not spare:
+            mp.setattr(evaluation, "STAGED_ENTRIES", -1)
+            mp.setattr(evaluate, "_index_within", lambda *_args: False)
+            mp.setattr(Lowering, "update_within_domain", lambda *_args: False)
+        return _blocks(low)
+
+
+def _blocks(low: Lowering):
+    out = []
+    try:
+        for lo, hi in low.block_ranges():
+            res = low.evaluate(low.grid_block(lo, hi))
+            out.append((res.terminal, res.mask, res.cols, res.probs, res.entries, res.R,
+                        {k: [None if a is None else np.asarray(a) for a in v] for k, v in res.parts.items()}))
+            codes = np.arange(low.grid_block(lo, hi).n)[::3] + lo * low.layer_size
+            res = low.evaluate(low.batch_block(codes))
+            out.append((res.terminal, res.mask, res.cols, res.probs, res.entries, res.R, {}))
+    except MdpdslError as exc:
+        return str(exc)
+    return out
+
+
+def _bitwise(u, v) -> bool:
+    if u is None or v is None:
+        return u is None and v is None
+    return (u.dtype == v.dtype and u.shape == v.shape and u.flags.c_contiguous == v.flags.c_contiguous
+            and np.ascontiguousarray(u).tobytes() == np.ascontiguousarray(v).tobytes())
+
+
+def _assert_same(a, b):
+    if isinstance(a, str) or isinstance(b, str):
+        assert a == b
+        return
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        for u, v in zip(x[:6], y[:6], strict=True):
+            assert _bitwise(u, v)
+        assert x[6].keys() == y[6].keys()
+        for k in x[6]:
+            for u, v in zip(x[6][k], y[6][k], strict=True):
+                assert _bitwise(u, v), k
+
+
+def assert_spared_checks_change_nothing(mir):
+    """The lowering's evaluation against one with every check, that knows no component ranges (so checks every
+    result for overflow) and writes its outcomes in place: the same arrays, or the same first error."""
+    fast = _block_outcome(Lowering(mir), True)
+    blind = Lowering(mir)
+    blind.bounds = Bounds(mir.tables)
+    _assert_same(fast, _block_outcome(blind, False))
+    return fast
+
+
+FEW = settings(max_examples=40, deadline=None, derandomize=True, database=None,
+               suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+
+
+@FEW
+@given(kernel_models.models())
+def test_generated_models_evaluate_as_with_every_check(text):
+    try:
+        mir = mdpdsl.check(text)
+    except MdpdslError:
+        return
+    assert_spared_checks_change_nothing(mir)
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in GOLDEN.glob("*.mdp")))
+def test_golden_models_evaluate_as_with_every_check(name):
+    try:
+        mir = mdpdsl.check_file(GOLDEN / name)
+        size = Lowering(mir).n_codes
+    except MdpdslError:
+        pytest.skip("rejected before lowering")
+    if size > 1 << 20:
+        pytest.skip("too large to evaluate here")
+    assert_spared_checks_change_nothing(mir)
+
+
+@pytest.mark.parametrize("name,params", [("helicopter.mdp", {"TARGETS": 2, "T": 8}), ("rover_targets.mdp", {"N": 12, "T": 12, "TARGETS": 3}),
+                                         ("rover_measure_drill.mdp", {}), ("jack_car_rental.mdp", {"MAXC": 6, "MAXM": 2}),
+                                         ("site_survey.mdp", {}), ("gambler.mdp", {"GOAL": 30})])
+def test_examples_evaluate_as_with_every_check(name, params):
+    mir = mdpdsl.check_file(ROOT / "examples" / name, params)
+    assert not isinstance(assert_spared_checks_change_nothing(mir), str)
