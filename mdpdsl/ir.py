@@ -475,10 +475,15 @@ def walk(node: Node):
 
 
 def components_read(node: Optional[Node]) -> frozenset[int]:
-    """The state components an expression (syntactically) reads."""
+    """The state components an expression (syntactically) reads (computed once per node object)."""
     if node is None:
         return frozenset()
-    return frozenset(n.cid for n in walk(node) if isinstance(n, Comp))
+    try:
+        return object.__getattribute__(node, "_reads")
+    except AttributeError:
+        got = frozenset(n.cid for n in walk(node) if isinstance(n, Comp))
+        object.__setattr__(node, "_reads", got)  # like the hash: not a field, not compared, not pickled
+        return got
 
 
 def uses_action(node: Optional[Node]) -> bool:

@@ -206,3 +206,15 @@ def test_golden_models_evaluate_as_with_every_check(name):
 def test_examples_evaluate_as_with_every_check(name, params):
     mir = mdpdsl.check_file(ROOT / "examples" / name, params)
     assert not isinstance(assert_spared_checks_change_nothing(mir), str)
+
+
+def test_components_read_is_kept_on_the_node_but_not_shipped(low):
+    import pickle
+
+    guard = low.ir.actions[0].guard
+    reads = ir.components_read(guard)
+    assert reads == {low.ir.component("x").cid, low.ir.component("c").cid}
+    assert ir.components_read(guard) is reads  # computed once
+    copy = pickle.loads(pickle.dumps(guard))
+    assert copy == guard and hash(copy) == hash(guard) and "_reads" not in vars(copy)
+    assert ir.components_read(copy) == reads
