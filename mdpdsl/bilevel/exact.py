@@ -852,6 +852,31 @@ def _generic_solve(bl, F, t, Y, allowed, exit_h, reach):
     return np.asarray(values, dtype=np.float64), actions.astype(action_dtype(F)), int(pol.iterations)
 
 
+def _option_stops(bl, F, lows, loff, pol, stop, ev_count, seconds, sweep: bool, run) -> None:
+    """Every option's stops into its slice of ``stop`` (``low.stop`` a view), timed into ``seconds``."""
+    kernels = bl.kernels
+    if sweep:
+        t0 = time.perf_counter()
+        kernels.option_stops_of(F, [-1 if low.target is None else low.target for low in lows],
+                                [low.ysize for low in lows], loff, pol, [low.reach for low in lows],
+                                ev_count, stop)
+        for o, low in enumerate(lows):
+            low.stop = stop[loff[o]:loff[o + 1]]
+        seconds += (time.perf_counter() - t0) / max(len(lows), 1)
+        return
+
+    def stops(o):
+        t0 = time.perf_counter()
+        low = lows[o]
+        sl = slice(int(loff[o]), int(loff[o + 1]))
+        kernels.option_stops(F, -1 if low.target is None else low.target, low.ysize, pol[sl], low.reach, ev_count,
+                             stop[sl])
+        low.stop = stop[sl]
+        seconds[o] += time.perf_counter() - t0
+
+    run(stops, range(len(lows)))
+
+
 def build_options(bl, F, lows) -> tuple:
     """Stops and option models of every option (in place).
 
@@ -880,29 +905,11 @@ def build_options(bl, F, lows) -> tuple:
     _load_option_kernels(bl, F, ev_count, pol, stop, gamma)
     seconds = np.zeros(len(lows))
 
-    def stops(o):
-        t0 = time.perf_counter()
-        low = lows[o]
-        sl = slice(int(loff[o]), int(loff[o + 1]))
-        kernels.option_stops(F, -1 if low.target is None else low.target, low.ysize, pol[sl], low.reach, ev_count,
-                             stop[sl])
-        low.stop = stop[sl]
-        seconds[o] += time.perf_counter() - t0
-
     # A small split on the numpy engine: its options in one sweep, in turn (numpy's cost per call dominates and
     # threads fight over the GIL); a larger one option by option on the pool (each call's arrays stay small).
     sweep = bl.engine == "numpy" and int(loff[n_hl]) <= SWEEP_MAX_STATES
     run = _run_all(len(lows), parallel=not sweep)
-    if sweep:
-        t0 = time.perf_counter()
-        kernels.option_stops_of(F, [-1 if low.target is None else low.target for low in lows],
-                                [low.ysize for low in lows], loff, pol, [low.reach for low in lows],
-                                ev_count, stop)
-        for o, low in enumerate(lows):
-            low.stop = stop[loff[o]:loff[o + 1]]
-        seconds += (time.perf_counter() - t0) / max(len(lows), 1)
-    else:
-        run(stops, range(len(lows)))
+    _option_stops(bl, F, lows, loff, pol, stop, ev_count, seconds, sweep, run)
     ev_count = None  # only the stops read it: freed before the option models allocate
     orank = row_ranks(stop[:int(loff[n_hl])], ROW_SHIFT)
     roff = np.zeros(n_hl + 1, dtype=np.int64)

@@ -71,7 +71,7 @@ NUMPY_PROCESS_BASE_BYTES = 47 << 20
 #: The numpy engine's low levels are solved a block of clock layers at a time: (state, action, outcome)
 #: elements per block (``nplow._BLOCK_ELEMS``) and the bytes each takes while the block is set up.
 _NUMPY_BLOCK_ELEMS = 1 << 20
-_NUMPY_BLOCK_BYTES = 56
+_NUMPY_BLOCK_BYTES = 40
 #: End-distribution entries per option state per squared clock size where outcomes branch (see above).
 ENDS_PER_CLOCK2 = 0.0016
 #: Hashed high-level tables and lazily modelled controller options, per possible key, where outcomes branch.
@@ -89,10 +89,10 @@ _BLOCK_ROWS = 1 << 18
 _BLOCK_BYTES = 200
 #: The same with the numpy engine, which decodes only the live successors (``nplow.fill_step``): per action
 #: and outcome, and per row (the evaluator's values of the model's expressions); fitted to the flat step's
-#: peak on five examples (helicopter, rover_visit N=10 and 20, rover_measure, rover_measure_drill: the
-#: estimate 1.07-1.21x of the measured peak).
-_NUMPY_SLOT_BYTES = 56
-_NUMPY_ROW_BYTES = 1000
+#: peak on seven examples (helicopter, rover_visit N=10, 20 and 30, rover_measure with N=20 and 30,
+#: rover_measure_drill: the whole estimate 1.06-1.33x of the measured peak, ``python bench/bilevel_memory_bench.py`` and three runs each).
+_NUMPY_SLOT_BYTES = 36
+_NUMPY_ROW_BYTES = 600
 
 
 def _size(m, cids) -> float:
