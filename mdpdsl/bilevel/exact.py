@@ -205,20 +205,35 @@ def flat_step(bl):
     return b.finish()
 
 
+#: A numpy-engine split whose flat step has at most this many (telemetry state, action, outcome, digit)
+#: entries -- one chunk of the block evaluator -- is solved on a heap that keeps what it frees
+#: (:func:`mdpdsl.lower.heap.keep_freed_blocks`): the helicopter (261 k entries) faulted 5.0 k pages -> ~0.3 k,
+#: solve ~83 -> ~75 ms, peak +4-7 MB.  Larger ones peaked 16-30 % higher that way (rover_visit N=30, 439 k:
+#: 135 -> 157 MB; rover_measure N=30 T=60, 1.1 M: 190 -> 250 MB), so they keep glibc's own thresholds.
+KEEP_FREED_MAX_ENTRIES = 1 << 18
+
+
+def _flat_step_entries(bl) -> int:
+    V = int(bl.ysize.max()) if bl.n_targets else 1
+    return int(bl.nZ) * len(bl.ir.actions) * max(int(bl.flat.max_outcomes), 1) * V
+
+
 def first_phase(bl):
     """:func:`flat_step` as the solve's first phase.  Every kernel of the solve is loaded before it
     (:func:`load_ahead`, when the split is derived), else here, right after the flat step
     (:func:`load_kernels`), and LLVM's code that maps back in dropped (:mod:`mdpdsl.lower.llvmpages`) before
     the next phase allocates.  A large split's (numba engine) phases make and free arrays of a few MB: from here
     on they are mapped on their own, so that what a phase frees leaves the resident set before the next one
-    allocates, and the heap is trimmed after the flat step (:mod:`mdpdsl.lower.heap`)."""
+    allocates, and the heap is trimmed after the flat step (:mod:`mdpdsl.lower.heap`); a small one's (numpy
+    engine, :data:`KEEP_FREED_MAX_ENTRIES`) are served from the heap, which keeps what they free."""
+    from ..lower.heap import keep_freed_blocks, map_large_blocks, trim_heap
     from ..lower.llvmpages import release_llvm_pages
 
     large = bl.engine == "numba"
-    if large:  # imported here only: ctypes.util brings subprocess, shutil, tempfile (~10 ms of a fresh process)
-        from ..lower.heap import map_large_blocks, trim_heap
-
+    if large:
         map_large_blocks()
+    elif _flat_step_entries(bl) <= KEEP_FREED_MAX_ENTRIES:  # a small split's arrays reuse the heap's pages
+        keep_freed_blocks()
     F, goals = flat_step(bl)
     if "_loaded_kernels" in bl.__dict__:
         release_after(bl)  # (nothing to drop unless the flat step loaded a kernel: a chunk by numpy)

@@ -47,6 +47,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..ir import outcome_slots
+from .exact import KEEP_FREED_MAX_ENTRIES
 
 __all__ = ["estimate_bilevel", "PROCESS_BASE_BYTES", "NUMBA_BASE_BYTES", "KERNEL_LOAD_BYTES", "NUMBA_SETUP_PEAK_BYTES", "NUMPY_PROCESS_BASE_BYTES", "ENDS_PER_CLOCK2",
            "KEY_BYTES_STOCHASTIC", "KEY_BYTES_DETERMINISTIC", "DETERMINISTIC_KEYS_PER_TARGET_STATE"]
@@ -91,6 +92,9 @@ _BLOCK_BYTES = 200
 #: and outcome, and per row (the evaluator's values of the model's expressions); fitted to the flat step's
 #: peak on seven examples (helicopter, rover_visit N=10, 20 and 30, rover_measure with N=20 and 30,
 #: rover_measure_drill: the whole estimate 1.06-1.33x of the measured peak, ``python bench/bilevel_memory_bench.py`` and three runs each).
+#: A small numpy-engine split's heap keeps what it frees, partly on huge pages (``exact.KEEP_FREED_MAX_ENTRIES``):
+#: measured 3-7 MB more at the peak (helicopter, rover_visit N=10 and 20, rover_measure, rover_measure_drill).
+KEPT_HEAP_BYTES = 4 << 20
 _NUMPY_SLOT_BYTES = 36
 _NUMPY_ROW_BYTES = 600
 
@@ -192,7 +196,7 @@ def estimate_bilevel(dec, workers: int = 2, engine: str = "auto") -> dict:
     # The numpy engine's blocks, one per low level solved at once.
     blocks = max(1, min(K + 1, workers)) * min(_NUMPY_BLOCK_ELEMS, nZ * V * A * O) * _NUMPY_BLOCK_BYTES
     parts = {
-        "process (numpy)": NUMPY_PROCESS_BASE_BYTES,
+        "process (numpy)": NUMPY_PROCESS_BASE_BYTES + (KEPT_HEAP_BYTES if nZ * A * O * V <= KEEP_FREED_MAX_ENTRIES else 0),
         "flat step": flat_step,
         "low levels": lows + variants,
         "options": options,
