@@ -610,6 +610,11 @@ def option_models(F, ts, Ys, loff, pol, stop, gamma, reward, row_end):
 
 # ---------------------------------------------------------------- several low levels in one sweep
 
+def _decided(mask, g, skip) -> np.ndarray:
+    """The pairs (rows of ``mask``, at states ``g``) some level takes at a state ``skip`` does not mark."""
+    return np.flatnonzero((mask & ~skip[g]).any(axis=1))
+
+
 class _Levels:
     """The (state, action) pairs of several low levels over one block of clock layers, as columns of one table.
 
@@ -638,7 +643,7 @@ class _Levels:
         self.g = zi * W + v  # the pair's state, within the block
         self.mask = allowed[a] & (v[:, None] < Ys[None, :])
         if skip is not None:  # only the pairs of states some level decides at (see :meth:`without`)
-            keep = np.flatnonzero((self.mask & ~skip[self.g]).any(axis=1))
+            keep = _decided(self.mask, self.g, skip)
             zi, v, a, self.g, self.mask = zi[keep], v[keep], a[keep], self.g[keep], self.mask[keep]
         n = a.size
         self.a = a
@@ -708,7 +713,7 @@ class _Levels:
         """These pairs (over ``nz`` telemetry states) less those no level decides at: ``skip`` ``(nz * W,
         levels)`` marks the states where a level's decision is not wanted (a leg's end, overwritten by its exit
         value).  The same arithmetic at every pair kept, so the same decisions, bit for bit, where wanted."""
-        keep = np.flatnonzero((self.mask & ~skip[self.g]).any(axis=1))
+        keep = _decided(self.mask, self.g, skip)
         out = object.__new__(_Levels)
         out.W, out.zl, out.S = self.W, self.zl, self.S
         out.g, out.a, out.mask, out.r = self.g[keep], self.a[keep], self.mask[keep], self.r[keep]
